@@ -1,0 +1,11 @@
+//! board-sim: the firmware core on simulated boards.
+//!
+//! Each node runs [`firmware::Node`] in its own thread. Neighbours are joined
+//! by [`uart`] pairs that deliver each byte only after its ten bit times at
+//! the link's baud rate, so link cost is real time, as on hardware.
+
+pub mod chain;
+pub mod uart;
+
+pub use chain::{Chain, ChainConfig};
+pub use uart::{HostReader, HostWriter, Uart};

@@ -1,0 +1,21 @@
+//! The calculator node of the paper, portable to any board.
+//!
+//! - [`node`]: the paper's `throughput` and `feedback` processes, which
+//!   route at high priority, and the driver of `render`.
+//! - [`trace`]: the ray tracer (Whitted 1980), generic over [`scalar::Scalar`].
+//!
+//! The node is generic over the embedded-io traits: a board supplies two
+//! UARTs and a clock and calls [`node::Node::poll`] from its main loop.
+#![no_std]
+#![forbid(unsafe_code)]
+
+#[macro_use]
+mod fmt;
+pub mod node;
+pub mod scalar;
+pub mod trace;
+
+pub use node::{Activity, Config, Node};
+
+/// Firmware version reported at enumeration.
+pub const FIRMWARE_VERSION: [u8; 3] = [0, 1, 0];

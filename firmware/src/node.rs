@@ -1,0 +1,454 @@
+//! One calculator node: the paper's `throughput`, `render` and `feedback`.
+//!
+//! The paper runs `throughput` and `feedback` at high priority and `render`
+//! at low priority (`PRI PAR`). Here [`Node::poll`] does all routing a link
+//! has ready before it renders a single pixel, so a request passing a busy
+//! node waits at most one pixel, never a patch.
+//!
+//! The node is sans-IO apart from the embedded-io traits: it never blocks.
+//! It reads only when it is sure it can queue what the frame will produce,
+//! so a full link pushes back instead of dropping frames.
+
+use crate::trace::Tracer;
+use embedded_io::{Read, ReadReady, Write, WriteReady};
+use heapless::{Deque, String, Vec};
+use protocol::{
+    checksum, encode, Decoder, ErrorCode, Event, LinkCounters, Message, NodeId, NodeInfo, NodeStats, NumberFormat,
+    Patch, PixelEncoding, Pixels, SceneCapacity, World, MAX_FRAME, MAX_LIGHTS, MAX_MATERIALS, MAX_PATCH_EDGE,
+    MAX_PLANES, MAX_SPHERES, MAX_WORLD_BYTES, PROTOCOL_VERSION,
+};
+
+/// Output queue per link: room for a frame being sent plus two waiting.
+const TX_QUEUE: usize = 3 * MAX_FRAME;
+/// Bytes taken from a UART per read call.
+const RX_CHUNK: usize = 32;
+
+/// The board's clock, in ticks of [`Config::tick_hz`].
+pub trait Clock {
+    fn now(&self) -> u64;
+}
+
+/// A link as the node needs it. Every embedded-io UART is one.
+pub trait Link: Read + ReadReady + Write + WriteReady {}
+impl<T: Read + ReadReady + Write + WriteReady> Link for T {}
+
+#[derive(Debug, Clone)]
+pub struct Config {
+    pub board: &'static str,
+    /// Keep a second patch waiting behind the one rendering (the paper's
+    /// buffer). Off reproduces the paper's unbuffered figures.
+    pub buffered: bool,
+    pub tick_hz: u32,
+    /// How long a neighbour may stay silent before it is taken as absent.
+    pub neighbour_timeout: u64,
+}
+
+/// What the node has left to do after a poll; a board may sleep when idle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Activity {
+    Idle,
+    Busy,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Downstream {
+    Unknown,
+    Probing { deadline: u64 },
+    Present,
+    Absent,
+}
+
+struct Port {
+    decoder: Decoder,
+    chunk: [u8; RX_CHUNK],
+    chunk_len: usize,
+    chunk_pos: usize,
+    tx: Deque<u8, TX_QUEUE>,
+    counters: LinkCounters,
+}
+
+impl Port {
+    const fn new() -> Self {
+        Port { decoder: Decoder::new(), chunk: [0; RX_CHUNK], chunk_len: 0, chunk_pos: 0, tx: Deque::new(), counters: LinkCounters { bytes_rx: 0, bytes_tx: 0, frames_dropped: 0 } }
+    }
+
+    fn has_room(&self) -> bool {
+        TX_QUEUE - self.tx.len() >= MAX_FRAME
+    }
+
+    /// Queues `msg` as one frame. Callers check [`Port::has_room`] first, so
+    /// a `false` here only means a message that could never be encoded.
+    fn send(&mut self, msg: &Message) -> bool {
+        let mut frame = [0u8; MAX_FRAME];
+        let Ok(n) = encode(msg, &mut frame) else { return false };
+        if TX_QUEUE - self.tx.len() < n {
+            return false;
+        }
+        for &b in &frame[..n] {
+            let _ = self.tx.push_back(b);
+        }
+        true
+    }
+
+    /// Next received frame, if one completes from bytes the link has ready.
+    fn receive<L: Link>(&mut self, link: &mut L) -> Option<Message> {
+        loop {
+            if self.chunk_pos == self.chunk_len {
+                if !link.read_ready().unwrap_or(false) {
+                    return None;
+                }
+                match link.read(&mut self.chunk) {
+                    Ok(n) if n > 0 => {
+                        self.chunk_len = n;
+                        self.chunk_pos = 0;
+                        self.counters.bytes_rx = self.counters.bytes_rx.wrapping_add(n as u32);
+                    }
+                    // A UART error (overrun, framing) has lost bytes mid-frame.
+                    Err(_) => {
+                        self.decoder.reset();
+                        self.counters.frames_dropped = self.counters.frames_dropped.wrapping_add(1);
+                        return None;
+                    }
+                    Ok(_) => return None,
+                }
+            }
+            let byte = self.chunk[self.chunk_pos];
+            self.chunk_pos += 1;
+            match self.decoder.push(byte) {
+                Some(Event::Message(m)) => return Some(m),
+                Some(Event::Dropped { .. }) => {
+                    self.counters.frames_dropped = self.counters.frames_dropped.wrapping_add(1);
+                }
+                None => {}
+            }
+        }
+    }
+
+    fn transmit<L: Link>(&mut self, link: &mut L) {
+        while !self.tx.is_empty() && link.write_ready().unwrap_or(false) {
+            let (front, _) = self.tx.as_slices();
+            match link.write(front) {
+                Ok(n) if n > 0 => {
+                    for _ in 0..n {
+                        self.tx.pop_front();
+                    }
+                    self.counters.bytes_tx = self.counters.bytes_tx.wrapping_add(n as u32);
+                }
+                _ => return,
+            }
+        }
+    }
+}
+
+/// The world model as it arrives in segments.
+struct SceneStore {
+    job: u16,
+    len: usize,
+    checksum: u32,
+    received: usize,
+    failed: bool,
+    bytes: [u8; MAX_WORLD_BYTES],
+}
+
+/// The patch render is working on.
+struct Work {
+    patch: Patch,
+    start: u64,
+    ticks: u64,
+    pixels: Vec<u8, { protocol::MAX_PIXEL_BYTES }>,
+}
+
+impl Work {
+    fn done(&self) -> bool {
+        self.pixels.len() == self.patch.pixels() * 3
+    }
+}
+
+pub struct Node {
+    config: Config,
+    id: NodeId,
+    host_protocol: u16,
+    up: Port,
+    down: Port,
+    downstream: Downstream,
+    store: SceneStore,
+    scene: Option<(u16, Tracer<f32>)>,
+    rendering: Option<Work>,
+    buffered: Option<Patch>,
+    patches: u32,
+    busy_ticks: u64,
+}
+
+impl Node {
+    pub fn new(config: Config) -> Self {
+        Node {
+            config,
+            id: 0,
+            host_protocol: PROTOCOL_VERSION,
+            up: Port::new(),
+            down: Port::new(),
+            downstream: Downstream::Unknown,
+            store: SceneStore { job: 0, len: 0, checksum: 0, received: 0, failed: true, bytes: [0; MAX_WORLD_BYTES] },
+            scene: None,
+            rendering: None,
+            buffered: None,
+            patches: 0,
+            busy_ticks: 0,
+        }
+    }
+
+    pub fn id(&self) -> NodeId {
+        self.id
+    }
+
+    /// The capacities reported at enumeration.
+    pub fn capacity() -> SceneCapacity {
+        SceneCapacity {
+            bytes: MAX_WORLD_BYTES as u32,
+            materials: MAX_MATERIALS as u8,
+            spheres: MAX_SPHERES as u8,
+            planes: MAX_PLANES as u8,
+            lights: MAX_LIGHTS as u8,
+        }
+    }
+
+    /// Does everything that can be done now without waiting: routing first,
+    /// then at most one pixel of rendering.
+    pub fn poll<U: Link, D: Link, C: Clock>(&mut self, up: &mut U, down: &mut D, clock: &C) -> Activity {
+        self.up.transmit(up);
+        self.down.transmit(down);
+        self.feedback_local();
+        // throughput and feedback: everything both links have ready.
+        while self.up.has_room() && self.down.has_room() {
+            let Some(msg) = self.up.receive(up) else { break };
+            self.from_upstream(msg, clock.now());
+        }
+        while self.up.has_room() {
+            let Some(msg) = self.down.receive(down) else { break };
+            self.from_downstream(msg);
+        }
+        self.check_downstream(clock.now());
+        self.up.transmit(up);
+        self.down.transmit(down);
+        // render, at low priority: one pixel.
+        self.render_pixel(clock);
+        if self.rendering.is_some() || !self.up.tx.is_empty() || !self.down.tx.is_empty() {
+            Activity::Busy
+        } else {
+            Activity::Idle
+        }
+    }
+
+    fn info(&self) -> NodeInfo {
+        let mut board = String::new();
+        for c in self.config.board.chars() {
+            if board.push(c).is_err() {
+                break;
+            }
+        }
+        NodeInfo {
+            protocol: PROTOCOL_VERSION,
+            id: self.id,
+            firmware: crate::FIRMWARE_VERSION,
+            board,
+            capacity: Self::capacity(),
+            formats: NumberFormat::F32.bit(),
+            slots: if self.config.buffered { 2 } else { 1 },
+            tick_hz: self.config.tick_hz,
+        }
+    }
+
+    fn error(&mut self, code: ErrorCode) {
+        warn!("node error");
+        let node = self.id;
+        self.up.send(&Message::Error { node, code });
+    }
+
+    fn from_upstream(&mut self, msg: Message, now: u64) {
+        match msg {
+            Message::Enumerate { next_id, protocol } => {
+                self.id = next_id;
+                self.host_protocol = protocol;
+                info!("enumerated as node {}", next_id);
+                let me = Message::NodeInfo(self.info());
+                self.up.send(&me);
+                self.down.send(&Message::Enumerate { next_id: next_id.wrapping_add(1), protocol });
+                self.downstream = Downstream::Probing { deadline: now.saturating_add(self.config.neighbour_timeout) };
+            }
+            Message::SceneBegin { job, len, checksum } => {
+                self.down.send(&msg);
+                if self.host_protocol != PROTOCOL_VERSION {
+                    return self.error(ErrorCode::ProtocolMismatch);
+                }
+                let fits = (len as usize) <= MAX_WORLD_BYTES;
+                let s = &mut self.store;
+                (s.job, s.len, s.checksum, s.received, s.failed) = (job, len as usize, checksum, 0, !fits);
+                self.scene = None;
+                self.rendering = None;
+                self.buffered = None;
+                if !fits {
+                    self.error(ErrorCode::SceneInvalid);
+                }
+            }
+            Message::SceneSegment { job, offset, ref data } => {
+                self.down.send(&msg);
+                self.store_segment(job, offset as usize, data);
+            }
+            Message::Render(patch) => self.throughput(patch),
+            Message::Report => {
+                let stats = NodeStats {
+                    node: self.id,
+                    up: self.up.counters,
+                    down: self.down.counters,
+                    patches: self.patches,
+                    busy_ticks: self.busy_ticks,
+                };
+                self.up.send(&Message::NodeStats(stats));
+                self.down.send(&Message::Report);
+            }
+            // Upstream-bound kinds arriving from upstream are nonsense; drop them.
+            _ => {}
+        }
+    }
+
+    fn store_segment(&mut self, job: u16, offset: usize, data: &[u8]) {
+        let s = &mut self.store;
+        if s.failed || job != s.job {
+            return;
+        }
+        // Links are FIFO, so a gap means a segment was lost: wait for a resend.
+        let end = offset + data.len();
+        if offset != s.received || end > s.len {
+            s.failed = true;
+            return self.error(ErrorCode::SceneInvalid);
+        }
+        s.bytes[offset..end].copy_from_slice(data);
+        s.received = end;
+        if s.received < s.len {
+            return;
+        }
+        let got = checksum(&s.bytes[..s.len]);
+        if got != s.checksum {
+            s.failed = true;
+            return self.error(ErrorCode::SceneChecksum);
+        }
+        let world = match World::from_bytes(&s.bytes[..s.len]) {
+            Ok(w) => w,
+            Err(_) => return self.error(ErrorCode::SceneInvalid),
+        };
+        if world.number != NumberFormat::F32 {
+            return self.error(ErrorCode::FormatUnsupported);
+        }
+        match Tracer::new(&world) {
+            Ok(t) => {
+                self.scene = Some((job, t));
+                let node = self.id;
+                self.up.send(&Message::SceneAck { node, job, checksum: got });
+            }
+            Err(_) => self.error(ErrorCode::SceneInvalid),
+        }
+    }
+
+    /// The paper's throughput: keep one patch rendering and one buffered,
+    /// pass the rest on.
+    fn throughput(&mut self, patch: Patch) {
+        if self.rendering.is_none() || (self.config.buffered && self.buffered.is_none()) {
+            if self.host_protocol != PROTOCOL_VERSION {
+                return self.error(ErrorCode::ProtocolMismatch);
+            }
+            let Some((job, tracer)) = &self.scene else { return self.error(ErrorCode::NoScene) };
+            if *job != patch.job {
+                return self.error(ErrorCode::NoScene);
+            }
+            let fits = patch.w > 0
+                && patch.h > 0
+                && patch.w <= MAX_PATCH_EDGE
+                && patch.h <= MAX_PATCH_EDGE
+                && patch.x as u32 + patch.w as u32 <= tracer.width() as u32
+                && patch.y as u32 + patch.h as u32 <= tracer.height() as u32;
+            if !fits {
+                return self.error(ErrorCode::BadPatch);
+            }
+            if self.rendering.is_none() {
+                self.rendering = Some(Work { patch, start: 0, ticks: 0, pixels: Vec::new() });
+            } else {
+                self.buffered = Some(patch);
+            }
+        } else if self.downstream == Downstream::Absent {
+            self.error(ErrorCode::NoRoom { patch: patch.patch });
+        } else {
+            self.down.send(&Message::Render(patch));
+        }
+    }
+
+    /// The paper's feedback for results from further down: pass them up.
+    fn from_downstream(&mut self, msg: Message) {
+        self.downstream = Downstream::Present;
+        match msg {
+            Message::NodeInfo(_)
+            | Message::EnumerateEnd { .. }
+            | Message::SceneAck { .. }
+            | Message::Pixels(_)
+            | Message::Error { .. }
+            | Message::NodeStats(_) => {
+                self.up.send(&msg);
+            }
+            _ => {}
+        }
+    }
+
+    /// The paper's feedback for the local result, then the next patch.
+    fn feedback_local(&mut self) {
+        let Some(work) = &self.rendering else { return };
+        if !work.done() || !self.up.has_room() {
+            return;
+        }
+        let Some(work) = self.rendering.take() else { return };
+        let msg = Message::Pixels(Pixels {
+            job: work.patch.job,
+            patch: work.patch.patch,
+            node: self.id,
+            encoding: PixelEncoding::Rgb888,
+            start: work.start,
+            ticks: work.ticks.min(u32::MAX as u64) as u32,
+            data: work.pixels,
+        });
+        self.up.send(&msg);
+        self.patches = self.patches.wrapping_add(1);
+        self.busy_ticks = self.busy_ticks.wrapping_add(work.ticks);
+        if let Some(next) = self.buffered.take() {
+            self.rendering = Some(Work { patch: next, start: 0, ticks: 0, pixels: Vec::new() });
+        }
+    }
+
+    fn check_downstream(&mut self, now: u64) {
+        if let Downstream::Probing { deadline } = self.downstream {
+            if now >= deadline {
+                // Nobody answered below: this node is the end of the chain
+                // and turns the count around, as the paper's last transputer.
+                self.downstream = Downstream::Absent;
+                let nodes = self.id.wrapping_add(1);
+                info!("last node; chain of {}", nodes);
+                self.up.send(&Message::EnumerateEnd { nodes });
+            }
+        }
+    }
+
+    fn render_pixel<C: Clock>(&mut self, clock: &C) {
+        let (Some(work), Some((_, tracer))) = (&mut self.rendering, &self.scene) else { return };
+        if work.done() {
+            return;
+        }
+        let i = work.pixels.len() / 3;
+        let p = work.patch;
+        let (px, py) = (p.x + (i % p.w as usize) as u16, p.y + (i / p.w as usize) as u16);
+        let before = clock.now();
+        if i == 0 {
+            work.start = before;
+        }
+        let rgb = tracer.pixel(px, py);
+        // Only the pixel itself is counted, so routing does not inflate the cost.
+        work.ticks += clock.now().wrapping_sub(before);
+        let _ = work.pixels.extend_from_slice(&rgb);
+    }
+}

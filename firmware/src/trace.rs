@@ -1,0 +1,367 @@
+//! Whitted's ray tracer (1980): spheres and planes, point lights with hard
+//! shadows, ambient + diffuse + Phong specular shading, mirror reflection,
+//! Snell refraction with total internal reflection, checkerboard planes and
+//! a recursion limit.
+//!
+//! [`Tracer::new`] converts a [`World`] into the number type `S` once, so
+//! the per-ray code does no conversions.
+
+use crate::scalar::Scalar;
+use heapless::Vec;
+use protocol::world::{self, World, MAX_LIGHTS, MAX_MATERIALS, MAX_PLANES, MAX_SPHERES};
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct V3<S>(pub S, pub S, pub S);
+
+impl<S: Scalar> V3<S> {
+    fn from(v: world::Vec3) -> Self {
+        V3(S::from_f32(v[0]), S::from_f32(v[1]), S::from_f32(v[2]))
+    }
+    fn splat(s: S) -> Self {
+        V3(s, s, s)
+    }
+    fn dot(self, o: Self) -> S {
+        self.0 * o.0 + self.1 * o.1 + self.2 * o.2
+    }
+    fn cross(self, o: Self) -> Self {
+        V3(self.1 * o.2 - self.2 * o.1, self.2 * o.0 - self.0 * o.2, self.0 * o.1 - self.1 * o.0)
+    }
+    fn scale(self, s: S) -> Self {
+        V3(self.0 * s, self.1 * s, self.2 * s)
+    }
+    fn mul(self, o: Self) -> Self {
+        V3(self.0 * o.0, self.1 * o.1, self.2 * o.2)
+    }
+    fn add(self, o: Self) -> Self {
+        V3(self.0 + o.0, self.1 + o.1, self.2 + o.2)
+    }
+    fn sub(self, o: Self) -> Self {
+        V3(self.0 - o.0, self.1 - o.1, self.2 - o.2)
+    }
+    fn normalize(self) -> Self {
+        let len = self.dot(self).sqrt();
+        if len > S::ZERO {
+            self.scale(S::ONE / len)
+        } else {
+            self
+        }
+    }
+    /// Mirror `self` (pointing at the surface) about unit normal `n`.
+    fn reflect(self, n: Self) -> Self {
+        let two = S::from_i32(2);
+        self.sub(n.scale(two * self.dot(n)))
+    }
+}
+
+struct Material<S> {
+    color: V3<S>,
+    diffuse: S,
+    specular: S,
+    shininess: u16,
+    reflect: S,
+    transmit: S,
+    ior: S,
+    checker: Option<(V3<S>, S)>,
+}
+
+struct Sphere<S> {
+    center: V3<S>,
+    radius2: S,
+    material: u8,
+}
+
+struct Plane<S> {
+    point: V3<S>,
+    normal: V3<S>,
+    /// In-plane axes for the checkerboard.
+    u: V3<S>,
+    v: V3<S>,
+    material: u8,
+}
+
+struct Light<S> {
+    position: V3<S>,
+    color: V3<S>,
+}
+
+/// What a world model can be refused for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WorldError {
+    /// An object names a material that does not exist.
+    BadMaterial,
+    /// Image size, samples or a length is zero or otherwise unusable.
+    BadShape,
+}
+
+#[derive(Clone, Copy)]
+enum Object {
+    Sphere(u8),
+    Plane(u8),
+}
+
+struct Hit<S> {
+    t: S,
+    object: Object,
+}
+
+pub struct Tracer<S> {
+    width: u16,
+    height: u16,
+    samples: u8,
+    max_depth: u8,
+    epsilon: S,
+    eye: V3<S>,
+    forward: V3<S>,
+    right: V3<S>,
+    up: V3<S>,
+    background: V3<S>,
+    ambient: V3<S>,
+    materials: Vec<Material<S>, MAX_MATERIALS>,
+    spheres: Vec<Sphere<S>, MAX_SPHERES>,
+    planes: Vec<Plane<S>, MAX_PLANES>,
+    lights: Vec<Light<S>, MAX_LIGHTS>,
+}
+
+impl<S: Scalar> Tracer<S> {
+    pub fn new(w: &World) -> Result<Self, WorldError> {
+        if w.width == 0 || w.height == 0 || w.samples == 0 {
+            return Err(WorldError::BadShape);
+        }
+        let n_mat = w.materials.len();
+        let mat_ok = |m: u8| (m as usize) < n_mat;
+        if !w.spheres.iter().all(|s| mat_ok(s.material)) || !w.planes.iter().all(|p| mat_ok(p.material)) {
+            return Err(WorldError::BadMaterial);
+        }
+        let mut t = Tracer {
+            width: w.width,
+            height: w.height,
+            samples: w.samples,
+            max_depth: w.max_depth,
+            epsilon: S::from_f32(w.epsilon),
+            eye: V3::from(w.camera.eye),
+            forward: V3::from(w.camera.forward),
+            right: V3::from(w.camera.right),
+            up: V3::from(w.camera.up),
+            background: V3::from(w.background),
+            ambient: V3::from(w.ambient),
+            materials: Vec::new(),
+            spheres: Vec::new(),
+            planes: Vec::new(),
+            lights: Vec::new(),
+        };
+        // Capacities match the World's, so these pushes cannot fail.
+        for m in &w.materials {
+            let _ = t.materials.push(Material {
+                color: V3::from(m.color),
+                diffuse: S::from_f32(m.diffuse),
+                specular: S::from_f32(m.specular),
+                shininess: m.shininess,
+                reflect: S::from_f32(m.reflect),
+                transmit: S::from_f32(m.transmit),
+                ior: S::from_f32(m.ior),
+                checker: m.checker.map(|c| (V3::from(c.color), S::from_f32(c.size))),
+            });
+        }
+        for s in &w.spheres {
+            let r = S::from_f32(s.radius);
+            let _ = t.spheres.push(Sphere { center: V3::from(s.center), radius2: r * r, material: s.material });
+        }
+        for p in &w.planes {
+            let n = V3::<S>::from(p.normal).normalize();
+            let helper = if n.2.abs() > S::from_f32(0.9) { V3(S::ONE, S::ZERO, S::ZERO) } else { V3(S::ZERO, S::ZERO, S::ONE) };
+            let u = n.cross(helper).normalize();
+            let v = n.cross(u);
+            let _ = t.planes.push(Plane { point: V3::from(p.point), normal: n, u, v, material: p.material });
+        }
+        for l in &w.lights {
+            let _ = t.lights.push(Light { position: V3::from(l.position), color: V3::from(l.color) });
+        }
+        Ok(t)
+    }
+
+    pub fn width(&self) -> u16 {
+        self.width
+    }
+
+    pub fn height(&self) -> u16 {
+        self.height
+    }
+
+    /// The colour of image pixel (`px`, `py`), averaged over its samples.
+    pub fn pixel(&self, px: u16, py: u16) -> [u8; 3] {
+        let n = self.samples as i32;
+        let two = S::from_i32(2);
+        let w = S::from_i32(self.width as i32);
+        let h = S::from_i32(self.height as i32);
+        let mut sum = V3::splat(S::ZERO);
+        for sy in 0..n {
+            for sx in 0..n {
+                // Sample centres on an n×n grid inside the pixel.
+                let fx = S::from_i32(px as i32) + S::from_i32(2 * sx + 1) / S::from_i32(2 * n);
+                let fy = S::from_i32(py as i32) + S::from_i32(2 * sy + 1) / S::from_i32(2 * n);
+                let u = two * fx / w - S::ONE;
+                let v = S::ONE - two * fy / h;
+                let dir = self.forward.add(self.right.scale(u)).add(self.up.scale(v)).normalize();
+                sum = sum.add(self.trace(self.eye, dir, 0));
+            }
+        }
+        let c = sum.scale(S::ONE / S::from_i32(n * n));
+        [c.0.to_u8(), c.1.to_u8(), c.2.to_u8()]
+    }
+
+    fn nearest(&self, o: V3<S>, d: V3<S>) -> Option<Hit<S>> {
+        let mut best: Option<Hit<S>> = None;
+        let mut consider = |t: S, object| {
+            if t > self.epsilon && best.as_ref().map_or(true, |b| t < b.t) {
+                best = Some(Hit { t, object });
+            }
+        };
+        for (i, s) in self.spheres.iter().enumerate() {
+            if let Some(t) = self.hit_sphere(s, o, d) {
+                consider(t, Object::Sphere(i as u8));
+            }
+        }
+        for (i, p) in self.planes.iter().enumerate() {
+            if let Some(t) = hit_plane(p, o, d) {
+                consider(t, Object::Plane(i as u8));
+            }
+        }
+        best
+    }
+
+    /// Nearest root beyond epsilon of |o + t·d − c|² = r² for unit `d`,
+    /// using the Hearn–Baker discriminant and the Press et al. stable
+    /// quadratic (Ray Tracing Gems, ch. 7), which keep far or small spheres
+    /// from cancelling to garbage.
+    fn hit_sphere(&self, s: &Sphere<S>, o: V3<S>, d: V3<S>) -> Option<S> {
+        let f = o.sub(s.center);
+        let b = f.dot(d);
+        let l = f.sub(d.scale(b));
+        let disc = s.radius2 - l.dot(l);
+        if disc < S::ZERO {
+            return None;
+        }
+        let c = f.dot(f) - s.radius2;
+        let root = disc.sqrt();
+        let q = if b > S::ZERO { -(b + root) } else { root - b };
+        let (t0, t1) = if q == S::ZERO { (S::ZERO, S::ZERO) } else { (c / q, q) };
+        let (near, far) = if t0 < t1 { (t0, t1) } else { (t1, t0) };
+        if near > self.epsilon {
+            Some(near)
+        } else if far > self.epsilon {
+            Some(far)
+        } else {
+            None
+        }
+    }
+
+    fn trace(&self, o: V3<S>, d: V3<S>, depth: u8) -> V3<S> {
+        let Some(hit) = self.nearest(o, d) else {
+            return self.background;
+        };
+        let p = o.add(d.scale(hit.t));
+        let (outward, material) = match hit.object {
+            Object::Sphere(i) => {
+                let s = &self.spheres[i as usize];
+                (p.sub(s.center).normalize(), s.material)
+            }
+            Object::Plane(i) => {
+                let pl = &self.planes[i as usize];
+                (pl.normal, pl.material)
+            }
+        };
+        let m = &self.materials[material as usize];
+        let inside = outward.dot(d) > S::ZERO;
+        let n = if inside { outward.scale(-S::ONE) } else { outward };
+        let base = match (m.checker, hit.object) {
+            (Some((other, size)), Object::Plane(i)) => {
+                let pl = &self.planes[i as usize];
+                let rel = p.sub(pl.point);
+                let cu = (rel.dot(pl.u) / size).floor_i32();
+                let cv = (rel.dot(pl.v) / size).floor_i32();
+                if (cu.wrapping_add(cv)) & 1 == 0 {
+                    m.color
+                } else {
+                    other
+                }
+            }
+            _ => m.color,
+        };
+
+        let mut color = self.ambient.mul(base);
+        let lifted = p.add(n.scale(self.epsilon));
+        for light in &self.lights {
+            let to_light = light.position.sub(lifted);
+            let dist2 = to_light.dot(to_light);
+            let l = to_light.normalize();
+            let lambert = n.dot(l);
+            if lambert <= S::ZERO {
+                continue;
+            }
+            // Hard shadow: anything between the point and the light blocks it.
+            if let Some(block) = self.nearest(lifted, l) {
+                if block.t * block.t < dist2 {
+                    continue;
+                }
+            }
+            color = color.add(base.mul(light.color).scale(m.diffuse * lambert));
+            if m.specular > S::ZERO {
+                let r = l.scale(-S::ONE).reflect(n);
+                let cos = r.dot(d.scale(-S::ONE));
+                if cos > S::ZERO {
+                    color = color.add(light.color.scale(m.specular * powi(cos, m.shininess)));
+                }
+            }
+        }
+
+        if depth >= self.max_depth {
+            return color;
+        }
+        let reflected = d.reflect(n).normalize();
+        if m.reflect > S::ZERO {
+            color = color.add(self.trace(lifted, reflected, depth + 1).scale(m.reflect));
+        }
+        if m.transmit > S::ZERO {
+            // Snell's law; `eta` is n1/n2 for the side the ray comes from.
+            let eta = if inside { m.ior } else { S::ONE / m.ior };
+            let cos_i = -n.dot(d);
+            let k = S::ONE - eta * eta * (S::ONE - cos_i * cos_i);
+            let bent = if k < S::ZERO {
+                // Total internal reflection: the energy goes back in.
+                self.trace(lifted, reflected, depth + 1)
+            } else {
+                let t = d.scale(eta).add(n.scale(eta * cos_i - k.sqrt())).normalize();
+                self.trace(p.sub(n.scale(self.epsilon)), t, depth + 1)
+            };
+            color = color.add(bent.scale(m.transmit));
+        }
+        color
+    }
+}
+
+fn hit_plane<S: Scalar>(p: &Plane<S>, o: V3<S>, d: V3<S>) -> Option<S> {
+    let denom = p.normal.dot(d);
+    if denom == S::ZERO {
+        return None;
+    }
+    let t = p.point.sub(o).dot(p.normal) / denom;
+    if t > S::ZERO {
+        Some(t)
+    } else {
+        None
+    }
+}
+
+/// `x^n` by repeated squaring: cheap in every number format.
+fn powi<S: Scalar>(x: S, mut n: u16) -> S {
+    let mut base = x;
+    let mut acc = S::ONE;
+    while n > 0 {
+        if n & 1 == 1 {
+            acc = acc * base;
+        }
+        base = base * base;
+        n >>= 1;
+    }
+    acc
+}

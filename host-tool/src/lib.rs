@@ -1,0 +1,185 @@
+//! raychain's host side: the paper's control/display role on a PC.
+//!
+//! [`connect`] opens a chain (simulated, or real boards on a serial port),
+//! [`run_render`] drives one render end to end and gathers its figures.
+
+pub mod control;
+pub mod link;
+pub mod output;
+pub mod scene;
+
+use anyhow::{bail, Context, Result};
+use board_sim::{Chain, ChainConfig};
+use control::{Order, RenderJob};
+use link::{Connection, READ_POLL};
+use output::{LinkFigures, NodeFigures, Stats};
+use protocol::{NodeInfo, NumberFormat, MAX_PATCH_EDGE, MAX_WORLD_BYTES};
+use scene::Scene;
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+/// Where the chain is.
+#[derive(Debug, Clone)]
+pub enum Target {
+    Sim(ChainConfig),
+    Serial { path: String, baud: u32 },
+}
+
+/// An open chain and what is known about its clocks.
+pub struct Connected {
+    pub conn: Connection,
+    /// Set where a node tick is a fixed number of instructions (QEMU -icount).
+    pub instructions_per_tick: Option<f64>,
+}
+
+pub fn connect(target: &Target) -> Result<Connected> {
+    match target {
+        Target::Sim(cfg) => {
+            if cfg.nodes == 0 {
+                bail!("--sim needs at least one node");
+            }
+            let (chain, r, w) = Chain::start(cfg, READ_POLL);
+            Ok(Connected { conn: Connection::new(Box::new(r), Box::new(w), Box::new(chain)), instructions_per_tick: None })
+        }
+        Target::Serial { path, baud } => {
+            let port = serialport::new(path, *baud)
+                .timeout(READ_POLL)
+                .open()
+                .with_context(|| format!("opening serial port {path} at {baud} baud"))?;
+            let writer = port.try_clone().with_context(|| format!("cloning serial port {path}"))?;
+            Ok(Connected { conn: Connection::new(Box::new(port), Box::new(writer), Box::new(())), instructions_per_tick: None })
+        }
+    }
+}
+
+/// Timeouts the host applies; every wait is bounded.
+#[derive(Debug, Clone)]
+pub struct Timeouts {
+    pub enumerate: Duration,
+    pub scene: Duration,
+    pub stall: Duration,
+}
+
+impl Default for Timeouts {
+    fn default() -> Self {
+        Timeouts { enumerate: Duration::from_secs(3), scene: Duration::from_secs(5), stall: Duration::from_secs(20) }
+    }
+}
+
+pub struct RenderSettings {
+    pub patch: u8,
+    pub order: Order,
+    pub seed: u64,
+    pub timeouts: Timeouts,
+}
+
+impl Default for RenderSettings {
+    fn default() -> Self {
+        RenderSettings { patch: 8, order: Order::Random, seed: 0x5eed, timeouts: Timeouts::default() }
+    }
+}
+
+pub struct Rendered {
+    pub rgb: Vec<u8>,
+    pub width: u16,
+    pub height: u16,
+    pub chain: Vec<NodeInfo>,
+    pub stats: Stats,
+}
+
+/// Enumerates, checks the scene against the nodes' capacity, sends it and
+/// renders it. `on_patch` is given the growing picture after every patch.
+pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, on_patch: impl FnMut(&[u8], usize, usize)) -> Result<Rendered> {
+    if settings.patch == 0 || settings.patch > MAX_PATCH_EDGE {
+        bail!("--patch must be 1 to {MAX_PATCH_EDGE}, got {}", settings.patch);
+    }
+    let chain = control::enumerate(&mut c.conn, settings.timeouts.enumerate)?;
+    let number = NumberFormat::F32;
+    for n in &chain {
+        if n.formats & number.bit() == 0 {
+            bail!("node {} ({}) cannot render {number:?}", n.id, n.board);
+        }
+        scene.check_capacity(&n.capacity, &format!("node {} ({})", n.id, n.board))?;
+    }
+    let world = scene.world(number)?;
+    let mut buf = vec![0u8; MAX_WORLD_BYTES * 2];
+    let bytes = world.to_bytes(&mut buf).map_err(|e| anyhow::anyhow!("encoding the world model: {e}"))?;
+    let smallest = chain.iter().map(|n| n.capacity.bytes).min().unwrap_or(0);
+    if bytes.len() > smallest as usize {
+        bail!("{}: the world model takes {} bytes, but the nodes hold at most {smallest} (capacity reported at enumeration); nothing was sent", scene.path.display(), bytes.len());
+    }
+    let job = (std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(1, |d| d.as_millis()) % 65_000) as u16 + 1;
+    control::load_scene(&mut c.conn, chain.len(), job, bytes, settings.timeouts.scene)?;
+    let render_job = RenderJob {
+        job,
+        width: scene.width(),
+        height: scene.height(),
+        patch: settings.patch,
+        order: settings.order,
+        seed: settings.seed,
+        stall_timeout: settings.timeouts.stall,
+    };
+    let outcome = control::render(&mut c.conn, &chain, &render_job, on_patch)?;
+    let node_stats = control::report(&mut c.conn, chain.len(), settings.timeouts.scene)?;
+    let stats = figures(c, &chain, &outcome, &node_stats);
+    Ok(Rendered { rgb: outcome.rgb, width: scene.width(), height: scene.height(), chain, stats })
+}
+
+fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, node_stats: &[protocol::NodeStats]) -> Stats {
+    use std::sync::atomic::Ordering::Relaxed;
+    let wall_s = outcome.wall.as_secs_f64();
+    let mut per_node: BTreeMap<u16, Vec<&control::PatchRecord>> = BTreeMap::new();
+    for r in &outcome.records {
+        per_node.entry(r.node).or_default().push(r);
+    }
+    let nodes = chain
+        .iter()
+        .map(|info| {
+            let mut recs = per_node.remove(&info.id).unwrap_or_default();
+            recs.sort_by_key(|r| r.start);
+            let hz = info.tick_hz.max(1) as f64;
+            let ticks: u64 = recs.iter().map(|r| r.ticks as u64).sum();
+            let pixels: u64 = recs.iter().map(|r| r.pixels as u64).sum();
+            let span = match (recs.first(), recs.last()) {
+                (Some(a), Some(b)) => (b.start + b.ticks as u64).saturating_sub(a.start),
+                _ => 0,
+            };
+            NodeFigures {
+                id: info.id,
+                board: info.board.to_string(),
+                patches: recs.len() as u32,
+                pixels,
+                busy: if wall_s > 0.0 { (ticks as f64 / hz / wall_s).min(1.0) } else { 0.0 },
+                idle: if span > 0 { 1.0 - (ticks as f64 / span as f64).min(1.0) } else { 0.0 },
+                instructions: c.instructions_per_tick.filter(|_| pixels > 0).map(|k| ticks as f64 * k / pixels as f64),
+            }
+        })
+        .collect();
+    let host = &c.conn.counters;
+    let mut links = vec![LinkFigures {
+        from: "host".into(),
+        to: "node0".into(),
+        bytes_down: host.bytes_tx.load(Relaxed),
+        bytes_up: host.bytes_rx.load(Relaxed),
+        frames_dropped: host.frames_dropped.load(Relaxed) + node_stats.first().map_or(0, |s| s.up.frames_dropped as u64),
+    }];
+    for pair in node_stats.windows(2) {
+        links.push(LinkFigures {
+            from: format!("node{}", pair[0].node),
+            to: format!("node{}", pair[1].node),
+            bytes_down: pair[0].down.bytes_tx as u64,
+            bytes_up: pair[0].down.bytes_rx as u64,
+            frames_dropped: (pair[0].down.frames_dropped + pair[1].up.frames_dropped) as u64,
+        });
+    }
+    let pixels = outcome.records.iter().map(|r| r.pixels as u64).sum();
+    Stats {
+        wall_s,
+        pixels,
+        pixels_per_s: if wall_s > 0.0 { pixels as f64 / wall_s } else { 0.0 },
+        patches: outcome.records.len(),
+        duplicates_dropped: outcome.duplicates,
+        nodes,
+        links,
+    }
+}

@@ -1,0 +1,181 @@
+//! `raychain`: render scenes on a chain of boards, real or simulated.
+
+use anyhow::{bail, Context, Result};
+use board_sim::ChainConfig;
+use clap::{Args, Parser, Subcommand};
+use host_tool::control::Order;
+use host_tool::output::{write_png, Preview};
+use host_tool::scene::Scene;
+use host_tool::{connect, run_render, RenderSettings, Target};
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(name = "raychain", version, about = "The 1987 transputer ray tracer, on a chain of microcontrollers")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Render a scene file to a PNG.
+    Render(RenderArgs),
+    /// Count the chain and list its nodes.
+    Scan(ChainArgs),
+}
+
+#[derive(Args)]
+struct ChainArgs {
+    /// Run on N simulated boards (board-sim). The default, with 4, when no port is given.
+    #[arg(long, value_name = "N", conflicts_with = "port")]
+    sim: Option<usize>,
+    /// Serial port of the first board, e.g. /dev/ttyACM0.
+    #[arg(long, value_name = "DEV")]
+    port: Option<String>,
+    /// Link rate: of the serial port, or of every simulated link.
+    #[arg(long, default_value_t = 1_000_000)]
+    baud: u32,
+    /// Run without the throughput buffer (one patch per node, as the paper's slower variant).
+    #[arg(long)]
+    no_buffer: bool,
+}
+
+impl ChainArgs {
+    fn target(&self) -> Target {
+        match &self.port {
+            Some(path) => Target::Serial { path: path.clone(), baud: self.baud },
+            None => {
+                let nodes = self.sim.unwrap_or_else(|| {
+                    eprintln!("no --port given: using 4 simulated boards");
+                    4
+                });
+                Target::Sim(ChainConfig { nodes, baud: self.baud, buffered: !self.no_buffer, ..ChainConfig::default() })
+            }
+        }
+    }
+}
+
+#[derive(Args)]
+struct RenderArgs {
+    scene: PathBuf,
+    /// Output PNG; defaults to the scene's name with .png, here.
+    #[arg(short, long)]
+    output: Option<PathBuf>,
+    #[command(flatten)]
+    chain: ChainArgs,
+    /// Image size, overriding the scene's, e.g. 64x64.
+    #[arg(long, value_name = "WxH", value_parser = parse_size)]
+    size: Option<(u16, u16)>,
+    /// Patch edge in pixels (1 to 16).
+    #[arg(long, default_value_t = 8)]
+    patch: u8,
+    #[arg(long, value_enum, default_value_t = Order::Random)]
+    order: Order,
+    /// Seed of the random patch order.
+    #[arg(long, default_value_t = 0x5eed)]
+    seed: u64,
+    /// Write the figures as JSON.
+    #[arg(long, value_name = "FILE")]
+    stats_json: Option<PathBuf>,
+    /// Rewrite the output PNG as patches arrive.
+    #[arg(long)]
+    progressive_png: bool,
+    /// Never draw the live preview.
+    #[arg(long)]
+    no_preview: bool,
+    /// Give up when no result arrives for this many seconds.
+    #[arg(long, default_value_t = 20.0)]
+    stall_timeout: f64,
+}
+
+fn parse_size(s: &str) -> Result<(u16, u16), String> {
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(|| format!("expected WxH, like 64x64, got {s:?}"))?;
+    let w: u16 = w.parse().map_err(|_| format!("bad width in {s:?}"))?;
+    let h: u16 = h.parse().map_err(|_| format!("bad height in {s:?}"))?;
+    if w == 0 || h == 0 {
+        return Err(format!("size must be at least 1x1, got {s:?}"));
+    }
+    Ok((w, h))
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Render(args) => render(args),
+        Command::Scan(args) => scan(args),
+    };
+    if let Err(e) = result {
+        eprintln!("raychain: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn render(args: RenderArgs) -> Result<()> {
+    let mut scene = Scene::load(&args.scene)?;
+    if let Some((w, h)) = args.size {
+        scene.set_size(w, h);
+    }
+    let output = args.output.clone().unwrap_or_else(|| {
+        PathBuf::from(args.scene.file_stem().map_or("render".into(), |s| s.to_string_lossy().into_owned())).with_extension("png")
+    });
+    if output.extension().is_none_or(|e| !e.eq_ignore_ascii_case("png")) {
+        bail!("output {} must end in .png", output.display());
+    }
+    let mut settings = RenderSettings { patch: args.patch, order: args.order, seed: args.seed, ..RenderSettings::default() };
+    settings.timeouts.stall = Duration::from_secs_f64(args.stall_timeout.max(0.1));
+    let mut connected = connect(&args.chain.target())?;
+    let live = !args.no_preview && std::io::stderr().is_terminal();
+    let picture = live && std::io::stdout().is_terminal();
+    let mut preview = live.then(|| Preview::new(scene.width(), scene.height(), picture));
+    let (w, h) = (scene.width(), scene.height());
+    let mut pixels = 0u64;
+    let patch_px = args.patch as u64 * args.patch as u64;
+    let mut progressive_err = None;
+    let rendered = run_render(&mut connected, &scene, &settings, |rgb, done, total| {
+        pixels += patch_px;
+        if let Some(p) = &mut preview {
+            p.update(rgb, done, total, pixels.min(w as u64 * h as u64));
+        }
+        if args.progressive_png && progressive_err.is_none() {
+            progressive_err = write_png(&output, w, h, rgb).err();
+        }
+    })?;
+    if let Some(e) = progressive_err {
+        return Err(e.context("--progressive-png"));
+    }
+    write_png(&output, rendered.width, rendered.height, &rendered.rgb)?;
+    rendered.stats.print_table(&mut std::io::stdout().lock())?;
+    println!("wrote {}", output.display());
+    if let Some(path) = &args.stats_json {
+        let json = serde_json::to_string_pretty(&rendered.stats)?;
+        std::fs::write(path, json + "\n").with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn scan(args: ChainArgs) -> Result<()> {
+    let mut connected = connect(&args.target())?;
+    let nodes = host_tool::control::enumerate(&mut connected.conn, host_tool::Timeouts::default().enumerate)?;
+    println!("{} node(s)", nodes.len());
+    println!("{:>4} {:>12} {:>8} {:>8} {:>5} {:>9}  {}", "id", "board", "firmware", "protocol", "slots", "tick Hz", "capacity");
+    for n in &nodes {
+        let c = &n.capacity;
+        println!(
+            "{:>4} {:>12} {:>8} {:>8} {:>5} {:>9}  {} bytes, {} materials, {} spheres, {} planes, {} lights",
+            n.id,
+            n.board,
+            format!("{}.{}.{}", n.firmware[0], n.firmware[1], n.firmware[2]),
+            n.protocol,
+            n.slots,
+            n.tick_hz,
+            c.bytes,
+            c.materials,
+            c.spheres,
+            c.planes,
+            c.lights
+        );
+    }
+    Ok(())
+}

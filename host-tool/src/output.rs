@@ -1,0 +1,171 @@
+//! What the user sees: PNG files (written whole or not at all), the live
+//! terminal preview with its progress bar, the summary table and the JSON.
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+use std::io::Write;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// Writes an RGB image as PNG via a temporary file and a rename, so a
+/// reader never sees half a file, even while `--progressive-png` rewrites it.
+pub fn write_png(path: &Path, width: u16, height: u16, rgb: &[u8]) -> Result<()> {
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().context("output path has no file name")?.to_string_lossy();
+    let tmp = dir.join(format!(".{name}.partial"));
+    let result = (|| -> Result<()> {
+        let file = std::fs::File::create(&tmp)?;
+        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), width as u32, height as u32);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut w = enc.write_header()?;
+        w.write_image_data(rgb)?;
+        w.finish()?;
+        std::fs::rename(&tmp, path)?;
+        Ok(())
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.with_context(|| format!("writing {}", path.display()))
+}
+
+/// Reads an 8-bit RGB or RGBA PNG into RGB bytes.
+pub fn read_png(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
+    let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let mut dec = png::Decoder::new(std::io::BufReader::new(file));
+    dec.set_transformations(png::Transformations::EXPAND);
+    let mut reader = dec.read_info().with_context(|| format!("{}: not a PNG", path.display()))?;
+    let mut buf = vec![0; reader.output_buffer_size().context("image too large")?];
+    let info = reader.next_frame(&mut buf).with_context(|| format!("{}: damaged PNG", path.display()))?;
+    let channels = match info.color_type {
+        png::ColorType::Rgb => 3,
+        png::ColorType::Rgba => 4,
+        other => anyhow::bail!("{}: expected an RGB image, found {other:?}", path.display()),
+    };
+    let rgb = buf[..info.buffer_size()].chunks_exact(channels).flat_map(|p| [p[0], p[1], p[2]]).collect();
+    Ok((info.width, info.height, rgb))
+}
+
+/// The picture drawn in the terminal as it fills in, with half-block
+/// characters in 24-bit colour, and a progress line under it.
+pub struct Preview {
+    width: usize,
+    height: usize,
+    cols: usize,
+    lines_drawn: usize,
+    last: Option<Instant>,
+    started: Instant,
+    picture: bool,
+}
+
+impl Preview {
+    /// `picture` off draws just the progress line.
+    pub fn new(width: u16, height: u16, picture: bool) -> Preview {
+        let term_cols = terminal_size::terminal_size().map_or(80, |(w, _)| w.0 as usize);
+        let term_rows = terminal_size::terminal_size().map_or(24, |(_, h)| h.0 as usize);
+        let (width, height) = (width as usize, height as usize);
+        // Fit both ways; each character cell shows two pixel rows.
+        let by_rows = (term_rows.saturating_sub(3) * 2 * width) / height.max(1);
+        let cols = width.min(term_cols.saturating_sub(1)).min(by_rows).max(1);
+        Preview { width, height, cols, lines_drawn: 0, last: None, started: Instant::now(), picture }
+    }
+
+    pub fn update(&mut self, rgb: &[u8], done: usize, total: usize, pixels: u64) {
+        let now = Instant::now();
+        if done < total && self.last.is_some_and(|t| now - t < Duration::from_millis(100)) {
+            return;
+        }
+        self.last = Some(now);
+        let mut out = String::new();
+        if self.lines_drawn > 0 {
+            out.push_str(&format!("\x1b[{}F", self.lines_drawn));
+        }
+        let mut lines = 0;
+        if self.picture {
+            let rows = (self.height * self.cols / self.width).max(1);
+            for r in (0..rows).step_by(2) {
+                for c in 0..self.cols {
+                    let at = |row: usize| {
+                        let y = (row * self.height / rows).min(self.height - 1);
+                        let x = c * self.width / self.cols;
+                        let i = (y * self.width + x) * 3;
+                        (rgb[i], rgb[i + 1], rgb[i + 2])
+                    };
+                    let (t, b) = (at(r), at((r + 1).min(rows - 1)));
+                    out.push_str(&format!("\x1b[38;2;{};{};{}m\x1b[48;2;{};{};{}m▀", t.0, t.1, t.2, b.0, b.1, b.2));
+                }
+                out.push_str("\x1b[0m\n");
+                lines += 1;
+            }
+        }
+        let secs = self.started.elapsed().as_secs_f64().max(1e-9);
+        let bar = 30;
+        let filled = done * bar / total.max(1);
+        out.push_str(&format!(
+            "\x1b[2K[{}{}] {done}/{total} patches  {:.0} pixels/s\n",
+            "#".repeat(filled),
+            "-".repeat(bar - filled),
+            pixels as f64 / secs
+        ));
+        lines += 1;
+        self.lines_drawn = lines;
+        let mut stderr = std::io::stderr().lock();
+        let _ = stderr.write_all(out.as_bytes());
+        let _ = stderr.flush();
+    }
+}
+
+#[derive(Debug, Serialize, Clone)]
+pub struct NodeFigures {
+    pub id: u16,
+    pub board: String,
+    pub patches: u32,
+    pub pixels: u64,
+    /// Share of the render's wall time spent rendering.
+    pub busy: f64,
+    /// Share of the node's own span (first patch start to last patch end)
+    /// in which it had no pixel to compute.
+    pub idle: f64,
+    /// Instructions per pixel, where the node's clock counts instructions (QEMU -icount).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub instructions: Option<f64>,
+}
+
+#[derive(Debug, Serialize, Clone)]
+pub struct LinkFigures {
+    pub from: String,
+    pub to: String,
+    pub bytes_down: u64,
+    pub bytes_up: u64,
+    pub frames_dropped: u64,
+}
+
+#[derive(Debug, Serialize, Clone)]
+pub struct Stats {
+    pub wall_s: f64,
+    pub pixels: u64,
+    pub pixels_per_s: f64,
+    pub patches: usize,
+    pub duplicates_dropped: u32,
+    pub nodes: Vec<NodeFigures>,
+    pub links: Vec<LinkFigures>,
+}
+
+impl Stats {
+    pub fn print_table(&self, out: &mut impl Write) -> std::io::Result<()> {
+        writeln!(out, "rendered {} pixels in {:.2} s ({:.0} pixels/s)", self.pixels, self.wall_s, self.pixels_per_s)?;
+        let with_instr = self.nodes.iter().any(|n| n.instructions.is_some());
+        write!(out, "{:>5} {:>12} {:>8} {:>9} {:>6} {:>6}", "node", "board", "patches", "pixels", "busy", "idle")?;
+        writeln!(out, "{}", if with_instr { format!(" {:>12}", "instr/pixel") } else { String::new() })?;
+        for n in &self.nodes {
+            write!(out, "{:>5} {:>12} {:>8} {:>9} {:>5.1}% {:>5.1}%", n.id, n.board, n.patches, n.pixels, n.busy * 100.0, n.idle * 100.0)?;
+            writeln!(out, "{}", n.instructions.map_or(String::new(), |i| format!(" {i:>12.0}")))?;
+        }
+        writeln!(out, "{:>6} {:>6} {:>12} {:>12} {:>8}", "from", "to", "bytes down", "bytes up", "dropped")?;
+        for l in &self.links {
+            writeln!(out, "{:>6} {:>6} {:>12} {:>12} {:>8}", l.from, l.to, l.bytes_down, l.bytes_up, l.frames_dropped)?;
+        }
+        Ok(())
+    }
+}

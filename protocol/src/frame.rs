@@ -1,0 +1,341 @@
+//! Framing: COBS over the postcard bytes plus a CRC, ended by `0x00`.
+//!
+//! The CRC is CRC-32C (Castagnoli). Frames run up to about a kilobyte and
+//! links may flip or drop bytes at rates near 1e-4; a 16-bit check would let
+//! one corrupted frame in 65 536 through, which a long render reaches. CRC-32C
+//! keeps a Hamming distance of at least 4 over our whole frame length and
+//! misses one random corruption in 4e9; it is also the polynomial that most
+//! hardware CRC units offer, should a board want to offload it.
+
+use crate::message::Message;
+
+/// Largest postcard encoding of one [`Message`]. Fixes every frame buffer.
+pub const MAX_PAYLOAD: usize = 1024;
+const CRC_LEN: usize = 4;
+/// Largest encoded frame on the wire, delimiter included: COBS adds one byte
+/// per 254 and one at the start.
+pub const MAX_FRAME: usize = (MAX_PAYLOAD + CRC_LEN) + (MAX_PAYLOAD + CRC_LEN) / 254 + 2 + 1;
+
+const CRC32C: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISCSI);
+
+/// CRC-32C of `bytes`, also used for the scene checksum.
+pub fn checksum(bytes: &[u8]) -> u32 {
+    CRC32C.checksum(bytes)
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EncodeError {
+    /// The message does not fit [`MAX_PAYLOAD`] or the output buffer.
+    TooLarge,
+}
+
+/// Encodes `msg` as one complete frame into `out`; returns the frame length.
+pub fn encode(msg: &Message, out: &mut [u8]) -> Result<usize, EncodeError> {
+    let mut raw = [0u8; MAX_PAYLOAD + CRC_LEN];
+    let used = postcard::to_slice(msg, &mut raw[..MAX_PAYLOAD])
+        .map_err(|_| EncodeError::TooLarge)?
+        .len();
+    let crc = checksum(&raw[..used]).to_le_bytes();
+    raw[used..used + CRC_LEN].copy_from_slice(&crc);
+    let n = cobs_encode(&raw[..used + CRC_LEN], out).ok_or(EncodeError::TooLarge)?;
+    *out.get_mut(n).ok_or(EncodeError::TooLarge)? = 0;
+    Ok(n + 1)
+}
+
+/// COBS-encodes `src` into `dst` without the trailing delimiter.
+fn cobs_encode(src: &[u8], dst: &mut [u8]) -> Option<usize> {
+    let mut code_at = 0;
+    let mut out = 1;
+    let mut code: u8 = 1;
+    for &b in src {
+        if b == 0 {
+            *dst.get_mut(code_at)? = code;
+            code_at = out;
+            out += 1;
+            code = 1;
+        } else {
+            *dst.get_mut(out)? = b;
+            out += 1;
+            code += 1;
+            if code == 0xFF {
+                *dst.get_mut(code_at)? = code;
+                code_at = out;
+                out += 1;
+                code = 1;
+            }
+        }
+    }
+    *dst.get_mut(code_at)? = code;
+    Some(out)
+}
+
+/// Why a frame was dropped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DropReason {
+    /// Longer than [`MAX_FRAME`] before its delimiter.
+    Oversize,
+    /// The COBS structure is broken (a code byte points past the end).
+    Cobs,
+    /// The CRC does not match.
+    Crc,
+    /// CRC good but postcard could not decode a known message; on a sound
+    /// link this means the peer speaks another protocol version.
+    Undecodable,
+}
+
+/// One thing the decoder found in the byte stream.
+#[derive(Debug)]
+pub enum Event<'a> {
+    Message(Message),
+    /// A frame was dropped. For [`DropReason::Undecodable`] the CRC-checked
+    /// payload is given so a caller can still read a version prefix.
+    Dropped { reason: DropReason, payload: &'a [u8] },
+}
+
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct DecoderStats {
+    pub frames: u32,
+    pub dropped: u32,
+    pub bytes: u32,
+}
+
+/// Streaming frame decoder: feed it bytes in chunks of any size.
+///
+/// It holds at most one frame. On any damage it drops what it has, counts
+/// it, and resynchronises at the next `0x00`.
+pub struct Decoder {
+    buf: [u8; MAX_FRAME],
+    len: usize,
+    overflow: bool,
+    pub stats: DecoderStats,
+}
+
+impl Default for Decoder {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Decoder {
+    pub const fn new() -> Self {
+        Self { buf: [0; MAX_FRAME], len: 0, overflow: false, stats: DecoderStats { frames: 0, dropped: 0, bytes: 0 } }
+    }
+
+    /// Forgets any partial frame (for instance after a link reset).
+    pub fn reset(&mut self) {
+        self.len = 0;
+        self.overflow = false;
+    }
+
+    /// Pushes one byte. Returns an event when the byte ends a frame.
+    pub fn push(&mut self, byte: u8) -> Option<Event<'_>> {
+        self.stats.bytes = self.stats.bytes.wrapping_add(1);
+        if byte != 0 {
+            if self.len < self.buf.len() {
+                self.buf[self.len] = byte;
+                self.len += 1;
+            } else {
+                self.overflow = true;
+            }
+            return None;
+        }
+        let len = core::mem::replace(&mut self.len, 0);
+        if core::mem::replace(&mut self.overflow, false) {
+            return Some(self.dropped(DropReason::Oversize, 0));
+        }
+        if len == 0 {
+            // Back-to-back delimiters: a sender may use them to resync.
+            return None;
+        }
+        let Some(n) = cobs_decode_in_place(&mut self.buf[..len]) else {
+            return Some(self.dropped(DropReason::Cobs, 0));
+        };
+        if n < CRC_LEN + 1 {
+            return Some(self.dropped(DropReason::Cobs, 0));
+        }
+        let (payload, crc) = self.buf[..n].split_at(n - CRC_LEN);
+        if checksum(payload).to_le_bytes() != crc {
+            return Some(self.dropped(DropReason::Crc, 0));
+        }
+        match postcard::from_bytes::<Message>(payload) {
+            Ok(msg) => {
+                self.stats.frames = self.stats.frames.wrapping_add(1);
+                Some(Event::Message(msg))
+            }
+            Err(_) => Some(self.dropped(DropReason::Undecodable, n - CRC_LEN)),
+        }
+    }
+
+    fn dropped(&mut self, reason: DropReason, payload_len: usize) -> Event<'_> {
+        self.stats.dropped = self.stats.dropped.wrapping_add(1);
+        Event::Dropped { reason, payload: &self.buf[..payload_len] }
+    }
+}
+
+/// Decodes COBS in place; returns the decoded length, or `None` if broken.
+fn cobs_decode_in_place(buf: &mut [u8]) -> Option<usize> {
+    let mut read = 0;
+    let mut write = 0;
+    while read < buf.len() {
+        let code = buf[read] as usize;
+        if code == 0 || read + code > buf.len() {
+            return None;
+        }
+        read += 1;
+        for _ in 1..code {
+            buf[write] = buf[read];
+            write += 1;
+            read += 1;
+        }
+        if code != 0xFF && read < buf.len() {
+            buf[write] = 0;
+            write += 1;
+        }
+    }
+    Some(write)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::message::*;
+    use heapless::Vec;
+
+    fn frame(msg: &Message) -> heapless::Vec<u8, MAX_FRAME> {
+        let mut out = [0u8; MAX_FRAME];
+        let n = encode(msg, &mut out).unwrap();
+        Vec::from_slice(&out[..n]).unwrap()
+    }
+
+    fn decode_all(d: &mut Decoder, bytes: &[u8]) -> (heapless::Vec<Message, 64>, u32) {
+        let mut msgs = Vec::new();
+        let before = d.stats.dropped;
+        for &b in bytes {
+            if let Some(Event::Message(m)) = d.push(b) {
+                msgs.push(m).unwrap();
+            }
+        }
+        (msgs, d.stats.dropped - before)
+    }
+
+    fn big_pixels() -> Message {
+        let mut data = Vec::new();
+        for i in 0..MAX_PIXEL_BYTES {
+            data.push((i % 7) as u8).unwrap();
+        }
+        Message::Pixels(Pixels { job: 1, patch: 99, node: 3, encoding: PixelEncoding::Rgb888, start: u64::MAX, ticks: u32::MAX, data })
+    }
+
+    #[test]
+    fn largest_message_fits() {
+        let f = frame(&big_pixels());
+        assert!(f.len() <= MAX_FRAME);
+        assert_eq!(f.iter().filter(|&&b| b == 0).count(), 1, "only the delimiter is zero");
+        let (m, dropped) = decode_all(&mut Decoder::new(), &f);
+        assert_eq!(dropped, 0);
+        assert_eq!(m[0], big_pixels());
+    }
+
+    #[test]
+    fn any_chunking_decodes_the_same() {
+        let msgs = [Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION }, big_pixels(), Message::Report];
+        let mut stream: std::vec::Vec<u8> = std::vec::Vec::new();
+        for m in &msgs {
+            stream.extend_from_slice(&frame(m));
+        }
+        for chunk in [1, 2, 3, 7, 64, 1000, stream.len()] {
+            let mut d = Decoder::new();
+            let mut got = std::vec::Vec::new();
+            for c in stream.chunks(chunk) {
+                for &b in c {
+                    if let Some(Event::Message(m)) = d.push(b) {
+                        got.push(m);
+                    }
+                }
+            }
+            assert_eq!(got.as_slice(), &msgs[..], "chunk size {chunk}");
+        }
+    }
+
+    #[test]
+    fn truncated_frame_is_dropped_and_next_survives() {
+        let a = frame(&big_pixels());
+        let b = frame(&Message::Report);
+        let mut stream = std::vec::Vec::new();
+        stream.extend_from_slice(&a[..a.len() / 2]);
+        stream.push(0); // the cut frame ends early
+        stream.extend_from_slice(&b);
+        let (m, dropped) = decode_all(&mut Decoder::new(), &stream);
+        assert_eq!(dropped, 1);
+        assert_eq!(m.as_slice(), &[Message::Report]);
+    }
+
+    #[test]
+    fn every_single_byte_flip_is_caught() {
+        let good = frame(&Message::Render(Patch { job: 7, patch: 1234, x: 16, y: 32, w: 8, h: 8 }));
+        for i in 0..good.len() - 1 {
+            for bit in 0..8 {
+                let mut bad = good.clone();
+                bad[i] ^= 1 << bit;
+                let mut d = Decoder::new();
+                let (m, _) = decode_all(&mut d, &bad);
+                // A flip may create a 0x00 and split the frame; nothing may decode.
+                assert!(m.is_empty(), "byte {i} bit {bit} slipped through");
+                // The decoder is ready for the next frame.
+                let (m, _) = decode_all(&mut d, &[&[0u8][..], &good[..]].concat());
+                assert_eq!(m.len(), 1);
+            }
+        }
+    }
+
+    #[test]
+    fn oversize_is_dropped_and_resyncs() {
+        let mut stream = std::vec![0x55u8; MAX_FRAME * 3];
+        stream.push(0);
+        stream.extend_from_slice(&frame(&Message::Report));
+        let mut d = Decoder::new();
+        let (m, dropped) = decode_all(&mut d, &stream);
+        assert_eq!(dropped, 1);
+        assert_eq!(m.as_slice(), &[Message::Report]);
+    }
+
+    #[test]
+    fn unknown_variant_is_reported_with_payload() {
+        // A valid frame (good CRC) carrying a variant this version lacks.
+        let payload = [200u8, 1, 2, 3];
+        let mut raw = std::vec::Vec::from(payload);
+        raw.extend_from_slice(&checksum(&payload).to_le_bytes());
+        let mut out = [0u8; 64];
+        let n = cobs_encode(&raw, &mut out).unwrap();
+        let mut d = Decoder::new();
+        let mut seen = None;
+        for &b in out[..n].iter().chain([0u8].iter()) {
+            if let Some(Event::Dropped { reason, payload }) = d.push(b) {
+                seen = Some((reason, std::vec::Vec::from(payload)));
+            }
+        }
+        assert_eq!(seen, Some((DropReason::Undecodable, payload.to_vec())));
+    }
+
+    extern crate std;
+    proptest::proptest! {
+        #[test]
+        fn never_panics_and_resyncs(garbage in proptest::collection::vec(proptest::num::u8::ANY, 0..3000)) {
+            let mut d = Decoder::new();
+            for &b in &garbage { let _ = d.push(b); }
+            let mut stream = std::vec![0u8];
+            stream.extend_from_slice(&frame(&Message::Report));
+            let (m, _) = decode_all(&mut d, &stream);
+            proptest::prop_assert_eq!(m.as_slice(), &[Message::Report]);
+        }
+
+        #[test]
+        fn cobs_roundtrips(data in proptest::collection::vec(proptest::num::u8::ANY, 0..1100)) {
+            let mut enc = std::vec![0u8; data.len() + data.len() / 254 + 2];
+            let n = cobs_encode(&data, &mut enc).unwrap();
+            proptest::prop_assert!(!enc[..n].contains(&0));
+            let n = cobs_decode_in_place(&mut enc[..n]).unwrap();
+            proptest::prop_assert_eq!(&enc[..n], &data[..]);
+        }
+    }
+}

@@ -1,0 +1,17 @@
+//! The raychain wire, shared by the firmware and the host the way an
+//! "icd" crate is shared in postcard-rpc: this is the only place the wire is
+//! defined.
+//!
+//! A link carries frames. A frame is `COBS(postcard(Message) ++ CRC-32C)`
+//! followed by a single `0x00`. Every buffer is fixed in size, so the crate
+//! is `no_std` without `alloc` and decoding never allocates or panics.
+#![no_std]
+#![forbid(unsafe_code)]
+
+pub mod frame;
+pub mod message;
+pub mod world;
+
+pub use frame::{checksum, encode, DropReason, Decoder, DecoderStats, EncodeError, Event, MAX_FRAME, MAX_PAYLOAD};
+pub use message::*;
+pub use world::*;

@@ -1,0 +1,151 @@
+//! The messages that travel the chain.
+//!
+//! Downstream (host to the far end): [`Message::Enumerate`], scene segments,
+//! [`Message::Render`], [`Message::Report`]. Upstream (towards the host):
+//! everything a node says. A node routes by kind alone, as in the paper: a
+//! message is either taken locally or passed on.
+
+use heapless::{String, Vec};
+use serde::{Deserialize, Serialize};
+
+/// Bumped on any change to [`Message`] or [`crate::World`].
+pub const PROTOCOL_VERSION: u16 = 1;
+
+/// Bytes of world model per [`Message::SceneSegment`].
+pub const SEGMENT_BYTES: usize = 192;
+/// Largest patch edge: a 16×16 RGB888 patch fills one frame.
+pub const MAX_PATCH_EDGE: u8 = 16;
+pub const MAX_PATCH_PIXELS: usize = MAX_PATCH_EDGE as usize * MAX_PATCH_EDGE as usize;
+pub const MAX_PIXEL_BYTES: usize = MAX_PATCH_PIXELS * 3;
+pub const BOARD_NAME_LEN: usize = 16;
+
+/// Node id. The host is not a node; node 0 is the one wired to the host.
+pub type NodeId = u16;
+
+/// Everything on the wire.
+///
+/// Variant order is part of the protocol. `NodeInfo` stays variant 1 and
+/// starts with the protocol version in every version, so that a host can name
+/// the version of a node it cannot otherwise understand.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Message {
+    /// Down. The paper's count: each node takes `next_id` as its id and
+    /// passes `next_id + 1` on.
+    Enumerate { next_id: NodeId, protocol: u16 },
+    /// Up. One node describing itself.
+    NodeInfo(NodeInfo),
+    /// Up. From the last node: the chain holds `nodes` nodes.
+    EnumerateEnd { nodes: u16 },
+    /// Down. A new world model of `len` bytes with CRC-32C `checksum` follows.
+    SceneBegin { job: u16, len: u32, checksum: u32 },
+    /// Down. Bytes `offset..offset+data.len()` of the world model.
+    SceneSegment { job: u16, offset: u32, data: Vec<u8, SEGMENT_BYTES> },
+    /// Up. The node holds the whole world model; `checksum` is what it computed.
+    SceneAck { node: NodeId, job: u16, checksum: u32 },
+    /// Down. One patch to render: the paper's "two words" of position, plus size.
+    Render(Patch),
+    /// Up. The rendered patch.
+    Pixels(Pixels),
+    /// Up. Something went wrong at `node`.
+    Error { node: NodeId, code: ErrorCode },
+    /// Down. Every node answers with its [`NodeStats`].
+    Report,
+    /// Up.
+    NodeStats(NodeStats),
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NodeInfo {
+    pub protocol: u16,
+    pub id: NodeId,
+    pub firmware: [u8; 3],
+    pub board: String<BOARD_NAME_LEN>,
+    pub capacity: SceneCapacity,
+    /// The [`NumberFormat`]s this node renders, as a bit set of `1 << format`.
+    pub formats: u8,
+    /// Patches the node accepts at once: 2 with the throughput buffer, 1 without.
+    pub slots: u8,
+    /// Rate of the clock behind [`Pixels::start`] and [`Pixels::ticks`].
+    pub tick_hz: u32,
+}
+
+/// What a node can hold of a world model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SceneCapacity {
+    pub bytes: u32,
+    pub materials: u8,
+    pub spheres: u8,
+    pub planes: u8,
+    pub lights: u8,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Patch {
+    pub job: u16,
+    pub patch: u32,
+    pub x: u16,
+    pub y: u16,
+    pub w: u8,
+    pub h: u8,
+}
+
+impl Patch {
+    pub fn pixels(&self) -> usize {
+        self.w as usize * self.h as usize
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum PixelEncoding {
+    /// Row-major, 3 bytes a pixel.
+    Rgb888,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Pixels {
+    pub job: u16,
+    pub patch: u32,
+    pub node: NodeId,
+    pub encoding: PixelEncoding,
+    /// Node clock when rendering began, in [`NodeInfo::tick_hz`] ticks.
+    pub start: u64,
+    /// Ticks spent rendering (under QEMU `-icount` a fixed number of instructions each).
+    pub ticks: u32,
+    pub data: Vec<u8, MAX_PIXEL_BYTES>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ErrorCode {
+    /// The node speaks another protocol version and ignores this request.
+    ProtocolMismatch,
+    /// Render refused: no world model with this job id is loaded.
+    NoScene,
+    /// Render refused: the patch is empty, too big or outside the image.
+    BadPatch,
+    /// Render refused: every slot was full and there is nobody downstream.
+    NoRoom { patch: u32 },
+    /// The world model's checksum did not match.
+    SceneChecksum,
+    /// The world model decoded badly or exceeds this node's capacity.
+    SceneInvalid,
+    /// The world model asks for a number format this node lacks.
+    FormatUnsupported,
+}
+
+/// Counters a node keeps for each of its two links.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LinkCounters {
+    pub bytes_rx: u32,
+    pub bytes_tx: u32,
+    pub frames_dropped: u32,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NodeStats {
+    pub node: NodeId,
+    pub up: LinkCounters,
+    pub down: LinkCounters,
+    pub patches: u32,
+    /// Ticks spent in render.
+    pub busy_ticks: u64,
+}
