@@ -3,6 +3,7 @@
 use crate::uart::{Doorbell, HostReader, HostWriter, Uart};
 use firmware::node::{Clock, Config, Node};
 use firmware::Activity;
+use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -15,11 +16,15 @@ pub struct ChainConfig {
     /// The throughput buffer (the paper's second patch per node).
     pub buffered: bool,
     pub neighbour_timeout: Duration,
+    /// Each pixel takes this many times the CPU time it cost the host, so a
+    /// sim board renders at the speed of a slower board and a chain of them
+    /// is not held back by the host's few cores. 1 renders at host speed.
+    pub slowdown: f64,
 }
 
 impl Default for ChainConfig {
     fn default() -> Self {
-        ChainConfig { nodes: 1, baud: 1_000_000, buffered: true, neighbour_timeout: Duration::from_millis(50) }
+        ChainConfig { nodes: 1, baud: 1_000_000, buffered: true, neighbour_timeout: Duration::from_millis(50), slowdown: 1.0 }
     }
 }
 
@@ -29,13 +34,46 @@ pub struct Chain {
     threads: Vec<JoinHandle<()>>,
 }
 
-/// Microseconds since the chain started: the sim boards' clock.
-struct SimClock(Instant);
+/// Microseconds since the chain started: the sim boards' clock. It also
+/// paces rendering by [`ChainConfig::slowdown`].
+struct SimClock {
+    epoch: Instant,
+    slowdown: f64,
+    pixel_cpu: Cell<Duration>,
+    /// The paced pixel is done at this instant.
+    pixel_done_at: Cell<Instant>,
+}
 
 impl Clock for SimClock {
     fn now(&self) -> u64 {
-        self.0.elapsed().as_micros() as u64
+        self.epoch.elapsed().as_micros() as u64
     }
+
+    fn pixel_begin(&self) {
+        if self.slowdown > 1.0 {
+            self.pixel_cpu.set(thread_cpu_time());
+        }
+    }
+
+    fn pixel_end(&self) {
+        if self.slowdown > 1.0 {
+            // Thread CPU time, not wall time, so that sharing the host's
+            // cores with other nodes does not count as rendering.
+            let cost = thread_cpu_time().saturating_sub(self.pixel_cpu.get());
+            self.pixel_done_at.set(Instant::now() + cost.mul_f64(self.slowdown - 1.0));
+        }
+    }
+
+    fn render_ready(&self) -> bool {
+        Instant::now() >= self.pixel_done_at.get()
+    }
+}
+
+fn thread_cpu_time() -> Duration {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes one timespec through a valid pointer.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
 }
 
 pub const SIM_TICK_HZ: u32 = 1_000_000;
@@ -47,7 +85,9 @@ impl Chain {
         let epoch = Instant::now();
         let bells: Vec<Arc<Doorbell>> = (0..config.nodes).map(|_| Arc::new(Doorbell::default())).collect();
         let host_bell = Arc::new(Doorbell::default());
-        let (host_end, mut upstream) = Uart::pair(config.baud, host_bell.clone(), bells[0].clone());
+        // With no nodes the host's link leads nowhere, like an unplugged cable.
+        let first_bell = bells.first().cloned().unwrap_or_default();
+        let (host_end, mut upstream) = Uart::pair(config.baud, host_bell.clone(), first_bell);
         let mut threads = Vec::new();
         for i in 0..config.nodes {
             let (down, next_up) = if i + 1 < config.nodes {
@@ -64,10 +104,11 @@ impl Chain {
             };
             let bell = bells[i].clone();
             let stop = stop.clone();
+            let clock = SimClock { epoch, slowdown: config.slowdown, pixel_cpu: Cell::new(Duration::ZERO), pixel_done_at: Cell::new(epoch) };
             threads.push(
                 std::thread::Builder::new()
                     .name(format!("node{i}"))
-                    .spawn(move || run_node(Node::new(node_config), up, down, SimClock(epoch), bell, stop))
+                    .spawn(move || run_node(Node::new(node_config), up, down, clock, bell, stop))
                     .expect("spawn node thread"),
             );
         }
@@ -78,10 +119,14 @@ impl Chain {
 
 fn run_node(mut node: Node, mut up: Uart, mut down: Uart, clock: SimClock, bell: Arc<Doorbell>, stop: Arc<AtomicBool>) {
     while !stop.load(Ordering::Relaxed) {
-        if node.poll(&mut up, &mut down, &clock) == Activity::Idle {
-            // Like WFI: sleep until a byte lands, with a tick for timers.
+        let activity = node.poll(&mut up, &mut down, &clock);
+        let pacing = !clock.render_ready();
+        if activity == Activity::Idle || pacing {
+            // Like WFI: sleep until a byte lands or the paced pixel is done,
+            // with a tick for timers.
             let now = Instant::now();
-            let next = [up.next_arrival(), down.next_arrival()].into_iter().flatten().min();
+            let paced = pacing.then(|| clock.pixel_done_at.get());
+            let next = [up.next_arrival(), down.next_arrival(), paced].into_iter().flatten().min();
             let wait = next.map_or(Duration::from_millis(1), |t| t.saturating_duration_since(now).min(Duration::from_millis(1)));
             bell.wait(wait.max(Duration::from_micros(5)));
         }

@@ -26,6 +26,15 @@ const RX_CHUNK: usize = 32;
 /// The board's clock, in ticks of [`Config::tick_hz`].
 pub trait Clock {
     fn now(&self) -> u64;
+    /// Called before and after each pixel. A simulated board uses them to
+    /// render at the speed of the board it stands for; real boards need not.
+    fn pixel_begin(&self) {}
+    fn pixel_end(&self) {}
+    /// False while a simulated board is still "computing" its last pixel;
+    /// routing goes on meanwhile.
+    fn render_ready(&self) -> bool {
+        true
+    }
 }
 
 /// A link as the node needs it. Every embedded-io UART is one.
@@ -153,7 +162,9 @@ struct SceneStore {
 /// The patch render is working on.
 struct Work {
     patch: Patch,
+    /// Clock at the first pixel.
     start: u64,
+    /// Clock from the first pixel until the result is queued.
     ticks: u64,
     pixels: Vec<u8, { protocol::MAX_PIXEL_BYTES }>,
 }
@@ -217,7 +228,7 @@ impl Node {
     pub fn poll<U: Link, D: Link, C: Clock>(&mut self, up: &mut U, down: &mut D, clock: &C) -> Activity {
         self.up.transmit(up);
         self.down.transmit(down);
-        self.feedback_local();
+        self.feedback_local(clock);
         // throughput and feedback: everything both links have ready.
         while self.up.has_room() && self.down.has_room() {
             let Some(msg) = self.up.receive(up) else { break };
@@ -398,12 +409,15 @@ impl Node {
     }
 
     /// The paper's feedback for the local result, then the next patch.
-    fn feedback_local(&mut self) {
+    fn feedback_local<C: Clock>(&mut self, clock: &C) {
         let Some(work) = &self.rendering else { return };
-        if !work.done() || !self.up.has_room() {
+        if !work.done() || !self.up.has_room() || !clock.render_ready() {
             return;
         }
-        let Some(work) = self.rendering.take() else { return };
+        let Some(mut work) = self.rendering.take() else { return };
+        // Wall ticks around the whole patch, as the paper's figures are: on
+        // a node that also forwards, routing in between is included.
+        work.ticks = clock.now().wrapping_sub(work.start);
         let msg = Message::Pixels(Pixels {
             job: work.patch.job,
             patch: work.patch.patch,
@@ -436,19 +450,288 @@ impl Node {
 
     fn render_pixel<C: Clock>(&mut self, clock: &C) {
         let (Some(work), Some((_, tracer))) = (&mut self.rendering, &self.scene) else { return };
-        if work.done() {
+        if work.done() || !clock.render_ready() {
             return;
         }
         let i = work.pixels.len() / 3;
         let p = work.patch;
         let (px, py) = (p.x + (i % p.w as usize) as u16, p.y + (i / p.w as usize) as u16);
-        let before = clock.now();
         if i == 0 {
-            work.start = before;
+            work.start = clock.now();
         }
+        clock.pixel_begin();
         let rgb = tracer.pixel(px, py);
-        // Only the pixel itself is counted, so routing does not inflate the cost.
-        work.ticks += clock.now().wrapping_sub(before);
+        clock.pixel_end();
         let _ = work.pixels.extend_from_slice(&rgb);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+    use core::cell::Cell;
+    use protocol::{Camera, Material, Sphere, MAX_FRAME};
+    use std::collections::VecDeque;
+    use std::vec::Vec as StdVec;
+
+    /// An in-memory UART: bytes pushed into `rx` are read by the node,
+    /// bytes the node writes land in `tx`.
+    #[derive(Default)]
+    struct Pipe {
+        rx: VecDeque<u8>,
+        tx: StdVec<u8>,
+    }
+    impl embedded_io::ErrorType for Pipe {
+        type Error = core::convert::Infallible;
+    }
+    impl ReadReady for Pipe {
+        fn read_ready(&mut self) -> Result<bool, Self::Error> {
+            Ok(!self.rx.is_empty())
+        }
+    }
+    impl Read for Pipe {
+        fn read(&mut self, buf: &mut [u8]) -> Result<usize, Self::Error> {
+            let n = buf.len().min(self.rx.len());
+            for b in buf.iter_mut().take(n) {
+                *b = self.rx.pop_front().unwrap();
+            }
+            Ok(n)
+        }
+    }
+    impl WriteReady for Pipe {
+        fn write_ready(&mut self) -> Result<bool, Self::Error> {
+            Ok(true)
+        }
+    }
+    impl Write for Pipe {
+        fn write(&mut self, buf: &[u8]) -> Result<usize, Self::Error> {
+            self.tx.extend_from_slice(buf);
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> Result<(), Self::Error> {
+            Ok(())
+        }
+    }
+    impl Pipe {
+        fn push(&mut self, m: &Message) {
+            let mut f = [0u8; MAX_FRAME];
+            let n = encode(m, &mut f).unwrap();
+            self.rx.extend(&f[..n]);
+        }
+        fn take(&mut self) -> StdVec<Message> {
+            let mut d = Decoder::new();
+            let mut out = StdVec::new();
+            for b in self.tx.drain(..) {
+                if let Some(Event::Message(m)) = d.push(b) {
+                    out.push(m);
+                }
+            }
+            out
+        }
+    }
+
+    struct TestClock(Cell<u64>);
+    impl Clock for TestClock {
+        fn now(&self) -> u64 {
+            self.0.get()
+        }
+    }
+
+    fn world() -> World {
+        let mut w = World {
+            number: NumberFormat::F32,
+            width: 32,
+            height: 32,
+            camera: Camera { eye: [0.0, 0.0, -5.0], forward: [0.0, 0.0, 1.0], right: [0.5, 0.0, 0.0], up: [0.0, 0.5, 0.0] },
+            samples: 1,
+            max_depth: 6,
+            epsilon: 1e-4,
+            background: [0.0, 0.0, 0.5],
+            ambient: [0.1; 3],
+            materials: Vec::new(),
+            spheres: Vec::new(),
+            planes: Vec::new(),
+            lights: Vec::new(),
+        };
+        w.materials.push(Material { color: [1.0, 0.0, 0.0], diffuse: 0.8, specular: 0.0, shininess: 1, reflect: 0.0, transmit: 0.0, ior: 1.0, checker: None }).unwrap();
+        w.spheres.push(Sphere { center: [0.0; 3], radius: 1.0, material: 0 }).unwrap();
+        w
+    }
+
+    struct Rig {
+        node: Node,
+        up: Pipe,
+        down: Pipe,
+        clock: TestClock,
+    }
+
+    impl Rig {
+        fn new(buffered: bool) -> Rig {
+            let config = Config { board: "test", buffered, tick_hz: 1_000_000, neighbour_timeout: 1000 };
+            Rig { node: Node::new(config), up: Pipe::default(), down: Pipe::default(), clock: TestClock(Cell::new(0)) }
+        }
+        fn poll(&mut self) {
+            for _ in 0..4 {
+                self.node.poll(&mut self.up, &mut self.down, &self.clock);
+            }
+        }
+        fn load(&mut self, job: u16) {
+            let mut buf = [0u8; MAX_WORLD_BYTES];
+            let bytes = world().to_bytes(&mut buf).unwrap().to_vec();
+            self.up.push(&Message::SceneBegin { job, len: bytes.len() as u32, checksum: checksum(&bytes) });
+            for (i, c) in bytes.chunks(protocol::SEGMENT_BYTES).enumerate() {
+                self.up.push(&Message::SceneSegment { job, offset: (i * protocol::SEGMENT_BYTES) as u32, data: Vec::from_slice(c).unwrap() });
+            }
+            self.poll();
+        }
+    }
+
+    fn render(job: u16, patch: u32) -> Message {
+        Message::Render(Patch { job, patch, x: 0, y: 0, w: 4, h: 4 })
+    }
+
+    #[test]
+    fn last_node_turns_the_count_around() {
+        let mut r = Rig::new(true);
+        r.up.push(&Message::Enumerate { next_id: 3, protocol: PROTOCOL_VERSION });
+        r.poll();
+        assert_eq!(r.down.take(), [Message::Enumerate { next_id: 4, protocol: PROTOCOL_VERSION }]);
+        let up = r.up.take();
+        assert!(matches!(&up[..], [Message::NodeInfo(i)] if i.id == 3 && i.slots == 2 && i.protocol == PROTOCOL_VERSION));
+        // Silence from below until the timeout: this node is the last.
+        r.clock.0.set(999);
+        r.poll();
+        assert!(r.up.take().is_empty());
+        r.clock.0.set(1000);
+        r.poll();
+        assert_eq!(r.up.take(), [Message::EnumerateEnd { nodes: 4 }]);
+    }
+
+    #[test]
+    fn a_node_that_hears_from_below_is_not_last() {
+        let mut r = Rig::new(true);
+        r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION });
+        r.poll();
+        r.up.take();
+        r.down.push(&Message::EnumerateEnd { nodes: 2 });
+        r.clock.0.set(5000);
+        r.poll();
+        assert_eq!(r.up.take(), [Message::EnumerateEnd { nodes: 2 }], "passed up, and no second end of its own");
+    }
+
+    #[test]
+    fn scene_is_stored_forwarded_and_acknowledged() {
+        let mut r = Rig::new(true);
+        r.load(9);
+        let up = r.up.take();
+        assert!(matches!(&up[..], [Message::SceneAck { job: 9, .. }]), "{up:?}");
+        let down = r.down.take();
+        assert!(matches!(down[0], Message::SceneBegin { job: 9, .. }) && down.len() >= 2);
+    }
+
+    #[test]
+    fn throughput_keeps_two_and_forwards_the_rest() {
+        for (buffered, kept) in [(true, 2), (false, 1)] {
+            let mut r = Rig::new(buffered);
+            r.load(1);
+            r.up.take();
+            r.down.take();
+            for p in 0..4 {
+                r.up.push(&render(1, p));
+            }
+            r.node.poll(&mut r.up, &mut r.down, &r.clock);
+            let forwarded: StdVec<u32> = r.down.take().iter().filter_map(|m| if let Message::Render(p) = m { Some(p.patch) } else { None }).collect();
+            assert_eq!(forwarded, (kept..4).collect::<StdVec<_>>(), "buffered={buffered}");
+            // Both kept patches come back, in order, from this node.
+            for _ in 0..200 {
+                r.node.poll(&mut r.up, &mut r.down, &r.clock);
+            }
+            let done: StdVec<u32> = r.up.take().iter().filter_map(|m| if let Message::Pixels(p) = m { Some(p.patch) } else { None }).collect();
+            assert_eq!(done, (0..kept).collect::<StdVec<_>>());
+        }
+    }
+
+    #[test]
+    fn routing_does_not_wait_for_a_patch_in_progress() {
+        let mut r = Rig::new(true);
+        r.load(1);
+        r.up.take();
+        r.down.take();
+        r.up.push(&render(1, 0));
+        r.up.push(&render(1, 1));
+        r.node.poll(&mut r.up, &mut r.down, &r.clock);
+        // Rendering has begun; a third request and a result from below pass at once.
+        r.up.push(&render(1, 2));
+        let mut px = Vec::new();
+        px.extend_from_slice(&[1, 2, 3]).unwrap();
+        let from_below = Message::Pixels(Pixels { job: 1, patch: 7, node: 1, encoding: PixelEncoding::Rgb888, start: 0, ticks: 0, data: px });
+        r.down.push(&from_below);
+        r.node.poll(&mut r.up, &mut r.down, &r.clock);
+        assert_eq!(r.down.take(), [render(1, 2)]);
+        assert_eq!(r.up.take(), [from_below]);
+    }
+
+    #[test]
+    fn last_node_refuses_what_it_cannot_hold() {
+        let mut r = Rig::new(false);
+        r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION });
+        r.poll();
+        r.clock.0.set(2000);
+        r.poll();
+        r.load(1);
+        r.up.take();
+        r.up.push(&render(1, 0));
+        r.up.push(&render(1, 1));
+        r.node.poll(&mut r.up, &mut r.down, &r.clock);
+        assert!(r.up.take().contains(&Message::Error { node: 0, code: ErrorCode::NoRoom { patch: 1 } }));
+    }
+
+    #[test]
+    fn bad_requests_get_errors_not_panics() {
+        let mut r = Rig::new(true);
+        r.up.push(&render(1, 0));
+        r.poll();
+        assert_eq!(r.up.take(), [Message::Error { node: 0, code: ErrorCode::NoScene }]);
+        r.load(1);
+        r.up.take();
+        for bad in [Patch { job: 1, patch: 0, x: 30, y: 0, w: 4, h: 4 }, Patch { job: 1, patch: 0, x: 0, y: 0, w: 0, h: 4 }, Patch { job: 1, patch: 0, x: 0, y: 0, w: 17, h: 1 }] {
+            r.up.push(&Message::Render(bad));
+            r.poll();
+            assert_eq!(r.up.take(), [Message::Error { node: 0, code: ErrorCode::BadPatch }], "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn wrong_checksum_is_reported() {
+        let mut r = Rig::new(true);
+        let mut buf = [0u8; MAX_WORLD_BYTES];
+        let bytes = world().to_bytes(&mut buf).unwrap().to_vec();
+        r.up.push(&Message::SceneBegin { job: 1, len: bytes.len() as u32, checksum: checksum(&bytes) ^ 1 });
+        for (i, c) in bytes.chunks(protocol::SEGMENT_BYTES).enumerate() {
+            r.up.push(&Message::SceneSegment { job: 1, offset: (i * protocol::SEGMENT_BYTES) as u32, data: Vec::from_slice(c).unwrap() });
+        }
+        r.poll();
+        assert_eq!(r.up.take(), [Message::Error { node: 0, code: ErrorCode::SceneChecksum }]);
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+        #[test]
+        fn garbage_on_either_link_never_wedges(up in proptest::collection::vec(proptest::num::u8::ANY, 0..4000),
+                                                down in proptest::collection::vec(proptest::num::u8::ANY, 0..4000)) {
+            let mut r = Rig::new(true);
+            r.load(1);
+            r.up.rx.extend(&up);
+            r.down.rx.extend(&down);
+            r.poll();
+            r.up.take();
+            // A delimiter ends whatever partial frame the garbage left.
+            r.up.rx.push_back(0);
+            r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION });
+            r.poll();
+            let answered = r.up.take().iter().any(|m| matches!(m, Message::NodeInfo(_)));
+            proptest::prop_assert!(answered);
+        }
     }
 }

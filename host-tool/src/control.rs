@@ -24,6 +24,7 @@ pub fn enumerate(conn: &mut Connection, timeout: Duration) -> Result<Vec<NodeInf
                 }
                 bail!("enumeration got {} node(s) but the last node never closed the count within {timeout:?}", nodes.len() + foreign.len());
             }
+            Some(Incoming::Message(Message::NodeInfo(info))) if info.protocol != PROTOCOL_VERSION => foreign.push((info.id, info.protocol)),
             Some(Incoming::Message(Message::NodeInfo(info))) => nodes.push(info),
             Some(Incoming::Message(Message::EnumerateEnd { nodes: n })) => break n as usize,
             Some(Incoming::ForeignNode { id, protocol }) => foreign.push((id, protocol)),
@@ -151,6 +152,10 @@ pub struct RenderOutcome {
     pub records: Vec<PatchRecord>,
     pub wall: Duration,
     pub duplicates: u32,
+    /// Most patches out at once: never more than the credits.
+    pub max_outstanding: usize,
+    /// Requests bounced with `NoRoom` (none while the credits are right).
+    pub refused: u32,
 }
 
 pub struct RenderJob {
@@ -176,6 +181,7 @@ pub fn render(conn: &mut Connection, chain: &[NodeInfo], job: &RenderJob, mut on
     let mut credits: usize = chain.iter().map(|n| n.slots.max(1) as usize).sum();
     let mut records = Vec::with_capacity(list.len());
     let mut duplicates = 0;
+    let (mut outstanding, mut max_outstanding, mut refused) = (0usize, 0usize, 0u32);
     let started = Instant::now();
     while records.len() < list.len() {
         while credits > 0 {
@@ -183,6 +189,8 @@ pub fn render(conn: &mut Connection, chain: &[NodeInfo], job: &RenderJob, mut on
             let (x, y, pw, ph) = list[i];
             conn.send(&Message::Render(Patch { job: job.job, patch: i as u32, x, y, w: pw, h: ph }))?;
             credits -= 1;
+            outstanding += 1;
+            max_outstanding = max_outstanding.max(outstanding);
         }
         let item = conn.recv_until(Instant::now() + job.stall_timeout).ok_or_else(|| {
             anyhow!("no result for {:?} with {} patch(es) outstanding: the chain has stopped answering", job.stall_timeout, list.len() - records.len() - pending.len())
@@ -192,6 +200,7 @@ pub fn render(conn: &mut Connection, chain: &[NodeInfo], job: &RenderJob, mut on
                 let i = px.patch as usize;
                 let Some(&(x, y, pw, ph)) = list.get(i) else { bail!("node {} returned unknown patch {i}", px.node) };
                 credits += 1;
+                outstanding = outstanding.saturating_sub(1);
                 if done[i] {
                     duplicates += 1;
                     continue;
@@ -203,6 +212,8 @@ pub fn render(conn: &mut Connection, chain: &[NodeInfo], job: &RenderJob, mut on
             }
             Incoming::Message(Message::Error { code: ErrorCode::NoRoom { patch }, .. }) => {
                 credits += 1;
+                outstanding = outstanding.saturating_sub(1);
+                refused += 1;
                 if !done.get(patch as usize).copied().unwrap_or(true) {
                     pending.push_front(patch as usize);
                 }
@@ -212,7 +223,7 @@ pub fn render(conn: &mut Connection, chain: &[NodeInfo], job: &RenderJob, mut on
             _ => {}
         }
     }
-    Ok(RenderOutcome { rgb, records, wall: started.elapsed(), duplicates })
+    Ok(RenderOutcome { rgb, records, wall: started.elapsed(), duplicates, max_outstanding, refused })
 }
 
 fn place(rgb: &mut [u8], width: usize, px: &Pixels, (x, y, w, h): (u16, u16, u8, u8)) -> Result<()> {
@@ -231,6 +242,63 @@ fn place(rgb: &mut [u8], width: usize, px: &Pixels, (x, y, w, h): (u16, u16, u8,
 #[cfg(test)]
 mod tests {
     use super::*;
+    use protocol::{encode, NodeInfo, SceneCapacity, MAX_FRAME};
+
+    /// A connection whose far end replays `frames` and then closes.
+    fn replay(frames: &[Vec<u8>]) -> Connection {
+        let bytes: Vec<u8> = frames.concat();
+        Connection::new(Box::new(std::io::Cursor::new(bytes)), Box::new(std::io::sink()), Box::new(()))
+    }
+
+    fn frame(m: &Message) -> Vec<u8> {
+        let mut f = [0u8; MAX_FRAME];
+        let n = encode(m, &mut f).unwrap();
+        f[..n].to_vec()
+    }
+
+    fn info(id: u16, protocol: u16) -> Message {
+        let capacity = SceneCapacity { bytes: 1, materials: 1, spheres: 1, planes: 1, lights: 1 };
+        Message::NodeInfo(NodeInfo { protocol, id, firmware: [0; 3], board: "x".try_into().unwrap(), capacity, formats: 1, slots: 2, tick_hz: 1 })
+    }
+
+    #[test]
+    fn enumeration_collects_the_count() {
+        let mut c = replay(&[frame(&info(1, PROTOCOL_VERSION)), frame(&info(0, PROTOCOL_VERSION)), frame(&Message::EnumerateEnd { nodes: 2 })]);
+        let nodes = enumerate(&mut c, Duration::from_secs(2)).unwrap();
+        assert_eq!(nodes.iter().map(|n| n.id).collect::<Vec<_>>(), [0, 1]);
+    }
+
+    #[test]
+    fn enumeration_names_a_node_of_another_protocol_version() {
+        let mut c = replay(&[frame(&info(0, PROTOCOL_VERSION)), frame(&info(1, PROTOCOL_VERSION + 1)), frame(&Message::EnumerateEnd { nodes: 2 })]);
+        let e = enumerate(&mut c, Duration::from_secs(2)).unwrap_err().to_string();
+        assert!(e.contains(&format!("node 1 speaks protocol version {}", PROTOCOL_VERSION + 1)), "{e}");
+    }
+
+    #[test]
+    fn enumeration_names_a_node_it_cannot_decode() {
+        // A future NodeInfo: same stable prefix (variant 1, version, id), new layout after it.
+        let payload = [1u8, 9, 4, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff];
+        let mut raw = payload.to_vec();
+        raw.extend_from_slice(&protocol::checksum(&payload).to_le_bytes());
+        // No zero inside, so COBS is one block: length code, bytes, delimiter.
+        assert!(!raw.contains(&0));
+        let mut cobs = vec![0u8; raw.len() + 2];
+        cobs[0] = raw.len() as u8 + 1;
+        cobs[1..=raw.len()].copy_from_slice(&raw);
+        cobs[raw.len() + 1] = 0;
+        let mut c = replay(&[frame(&info(0, PROTOCOL_VERSION)), cobs, frame(&Message::EnumerateEnd { nodes: 2 })]);
+        let e = enumerate(&mut c, Duration::from_secs(2)).unwrap_err().to_string();
+        assert!(e.contains("node 4 speaks protocol version 9"), "{e}");
+    }
+
+    #[test]
+    fn enumeration_of_a_silent_port_times_out_clearly() {
+        let (_chain, r, w) = board_sim::Chain::start(&board_sim::ChainConfig { nodes: 0, ..Default::default() }, crate::link::READ_POLL);
+        let mut c = Connection::new(Box::new(r), Box::new(w), Box::new(()));
+        let e = enumerate(&mut c, Duration::from_millis(200)).unwrap_err().to_string();
+        assert!(e.contains("no node answered"), "{e}");
+    }
 
     #[test]
     fn both_orders_cover_every_pixel_once() {

@@ -81,6 +81,8 @@ impl Default for RenderSettings {
 
 pub struct Rendered {
     pub rgb: Vec<u8>,
+    pub max_outstanding: usize,
+    pub refused: u32,
     pub width: u16,
     pub height: u16,
     pub chain: Vec<NodeInfo>,
@@ -122,7 +124,7 @@ pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, o
     let outcome = control::render(&mut c.conn, &chain, &render_job, on_patch)?;
     let node_stats = control::report(&mut c.conn, chain.len(), settings.timeouts.scene)?;
     let stats = figures(c, &chain, &outcome, &node_stats);
-    Ok(Rendered { rgb: outcome.rgb, width: scene.width(), height: scene.height(), chain, stats })
+    Ok(Rendered { max_outstanding: outcome.max_outstanding, refused: outcome.refused, rgb: outcome.rgb, width: scene.width(), height: scene.height(), chain, stats })
 }
 
 fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, node_stats: &[protocol::NodeStats]) -> Stats {

@@ -40,6 +40,10 @@ struct ChainArgs {
     /// Run without the throughput buffer (one patch per node, as the paper's slower variant).
     #[arg(long)]
     no_buffer: bool,
+    /// Simulated boards render this many times slower than the host, to
+    /// stand for slower boards (1: host speed).
+    #[arg(long, default_value_t = 1.0, value_name = "K")]
+    sim_slowdown: f64,
 }
 
 impl ChainArgs {
@@ -51,7 +55,7 @@ impl ChainArgs {
                     eprintln!("no --port given: using 4 simulated boards");
                     4
                 });
-                Target::Sim(ChainConfig { nodes, baud: self.baud, buffered: !self.no_buffer, ..ChainConfig::default() })
+                Target::Sim(ChainConfig { nodes, baud: self.baud, buffered: !self.no_buffer, slowdown: self.sim_slowdown.max(1.0), ..ChainConfig::default() })
             }
         }
     }

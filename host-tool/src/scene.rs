@@ -179,7 +179,8 @@ impl Scene {
             message: e.message().to_owned(),
         })?;
         let file: SceneFile = serde_path_to_error::deserialize(de).map_err(|e| {
-            let field = e.path().to_string();
+            // Spanned<T> adds a private segment to the path; users never wrote it.
+            let field = e.path().to_string().replace(".$__serde_spanned_private_value", "");
             let inner = e.into_inner();
             SceneError {
                 file: path.to_owned(),
@@ -428,32 +429,32 @@ position = [5, 5, -5]
     fn wrong_type_names_line_and_field() {
         let bad = GOOD.replace("radius = 1", "radius = \"big\"");
         let e = parse(&bad).err().unwrap();
-        assert_eq!(e.line, Some(12), "{e}");
+        assert_eq!(e.line, Some(11), "{e}");
         assert_eq!(e.field.as_deref(), Some("sphere[0].radius"), "{e}");
-        assert!(e.to_string().starts_with("t.toml:12: sphere[0].radius:"), "{e}");
+        assert!(e.to_string().starts_with("t.toml:11: sphere[0].radius: invalid type"), "{e}");
     }
 
     #[test]
     fn unknown_field_is_named() {
         let bad = GOOD.replace("radius = 1", "radius = 1\nradiu = 2");
         let e = parse(&bad).err().unwrap();
-        assert_eq!(e.line, Some(13), "{e}");
+        assert_eq!(e.line, Some(12), "{e}");
         assert!(e.message.contains("radiu"), "{e}");
     }
 
     #[test]
     fn semantic_errors_name_line_and_field() {
         let e = parse(&GOOD.replace("radius = 1", "radius = -1")).err().unwrap();
-        assert_eq!((e.line, e.field.as_deref()), (Some(12), Some("sphere[0].radius")), "{e}");
+        assert_eq!((e.line, e.field.as_deref()), (Some(11), Some("sphere[0].radius")), "{e}");
         let e = parse(&GOOD.replace("material = \"red\"", "material = \"blue\"")).err().unwrap();
-        assert_eq!((e.line, e.field.as_deref()), (Some(13), Some("sphere[0].material")), "{e}");
+        assert_eq!((e.line, e.field.as_deref()), (Some(12), Some("sphere[0].material")), "{e}");
         assert!(e.message.contains("\"blue\"") && e.message.contains("red"), "{e}");
     }
 
     #[test]
     fn syntax_error_names_line() {
         let e = parse(&GOOD.replace("[[light]]", "[[light]")).err().unwrap();
-        assert_eq!(e.line, Some(15), "{e}");
+        assert_eq!(e.line, Some(14), "{e}");
     }
 
     #[test]

@@ -1,0 +1,87 @@
+//! The `raychain` binary as a user runs it.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn raychain(args: &[&str], dir: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_raychain")).args(args).current_dir(dir).output().expect("raychain runs")
+}
+
+fn scenes() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+#[test]
+fn readme_render_command_writes_the_picture_and_figures() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scenes().join("whitted.toml");
+    let out = raychain(&["render", scene.to_str().unwrap(), "--sim", "8", "-o", "whitted.png", "--stats-json", "stats.json"], dir.path());
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let (w, h, rgb) = host_tool::output::read_png(&dir.path().join("whitted.png")).unwrap();
+    assert_eq!((w, h, rgb.len()), (320, 240, 320 * 240 * 3));
+    let stats: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("stats.json")).unwrap()).unwrap();
+    assert_eq!(stats["pixels"], 320 * 240);
+    assert!(stats["wall_s"].as_f64().unwrap() > 0.0);
+    let nodes = stats["nodes"].as_array().unwrap();
+    assert_eq!(nodes.len(), 8);
+    for key in ["id", "patches", "pixels", "busy"] {
+        assert!(nodes.iter().all(|n| !n[key].is_null()), "nodes[].{key}");
+    }
+    let links = stats["links"].as_array().unwrap();
+    assert_eq!(links.len(), 8);
+    for key in ["from", "to", "bytes_down", "bytes_up", "frames_dropped"] {
+        assert!(links.iter().all(|l| !l[key].is_null()), "links[].{key}");
+    }
+    let table = text(&out.stdout);
+    assert!(table.contains("patches") && table.contains("bytes up"), "{table}");
+    // Nothing half-written is left beside the output.
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).filter(|n| n.to_string_lossy().contains("partial")).collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+#[test]
+fn scan_lists_the_chain() {
+    let out = raychain(&["scan", "--sim", "5"], Path::new("."));
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let stdout = text(&out.stdout);
+    assert!(stdout.starts_with("5 node(s)"), "{stdout}");
+    let ids: Vec<&str> = stdout.lines().skip(2).map(|l| l.split_whitespace().next().unwrap()).collect();
+    assert_eq!(ids, ["0", "1", "2", "3", "4"]);
+}
+
+#[test]
+fn bad_scene_file_names_file_line_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = std::fs::read_to_string(scenes().join("whitted.toml")).unwrap();
+    let bad = good.replacen("radius = 1.3", "radius = -1.3", 1);
+    let line = bad.lines().position(|l| l.contains("radius = -1.3")).unwrap() + 1;
+    std::fs::write(dir.path().join("bad.toml"), bad).unwrap();
+    let out = raychain(&["render", "bad.toml", "--sim", "1", "-o", "bad.png"], dir.path());
+    assert_eq!(out.status.code(), Some(1));
+    let err = text(&out.stderr);
+    assert!(err.contains(&format!("bad.toml:{line}: sphere[0].radius: must be positive")), "{err}");
+    assert!(!dir.path().join("bad.png").exists(), "no output for a bad scene");
+}
+
+#[test]
+fn missing_scene_file_is_a_clear_error() {
+    let out = raychain(&["render", "nope.toml", "--sim", "1"], Path::new("."));
+    assert_eq!(out.status.code(), Some(1));
+    assert!(text(&out.stderr).contains("nope.toml: cannot read"), "{}", text(&out.stderr));
+}
+
+#[test]
+fn progressive_png_leaves_a_complete_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scenes().join("whitted.toml");
+    let args = ["render", scene.to_str().unwrap(), "--sim", "2", "--size", "48x32", "--progressive-png"];
+    let out = raychain(&[&args[..], &["-o", "p.png"]].concat(), dir.path());
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let plain = raychain(&["render", scene.to_str().unwrap(), "--sim", "1", "--size", "48x32", "-o", "q.png"], dir.path());
+    assert!(plain.status.success());
+    assert_eq!(std::fs::read(dir.path().join("p.png")).unwrap(), std::fs::read(dir.path().join("q.png")).unwrap());
+}

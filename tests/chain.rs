@@ -1,0 +1,106 @@
+//! The whole chain end to end on board-sim: enumeration, scene loading, the
+//! credit scheme and load balance, and identical pictures whatever the chain.
+
+use host_tool::control::{self, Order};
+use host_tool::{connect, run_render, RenderSettings, Target};
+use std::sync::atomic::Ordering;
+use system_tests::*;
+
+#[test]
+fn scan_counts_five_nodes() {
+    let mut c = connect(&Target::Sim(sim(5))).unwrap();
+    let nodes = control::enumerate(&mut c.conn, host_tool::Timeouts::default().enumerate).unwrap();
+    let ids: Vec<u16> = nodes.iter().map(|n| n.id).collect();
+    assert_eq!(ids, [0, 1, 2, 3, 4]);
+    for n in &nodes {
+        assert_eq!(n.protocol, protocol::PROTOCOL_VERSION);
+        assert_eq!(n.board.as_str(), "board-sim");
+        assert_eq!(n.slots, 2);
+        assert!(n.capacity.spheres >= 8 && n.capacity.bytes >= 1024);
+        assert_ne!(n.formats & protocol::NumberFormat::F32.bit(), 0);
+    }
+    // A second count over the same chain gives the same answer.
+    let again = control::enumerate(&mut c.conn, host_tool::Timeouts::default().enumerate).unwrap();
+    assert_eq!(again.len(), 5);
+}
+
+#[test]
+fn picture_is_identical_for_any_chain_and_order() {
+    let scene = load_scene("whitted.toml", Some((160, 120)));
+    let reference = png_bytes(&render_sim(&scene, sim(1), Order::Raster));
+    for nodes in [1, 3, 8] {
+        for order in [Order::Random, Order::Raster] {
+            let r = render_sim(&scene, sim(nodes), order);
+            assert_eq!(r.stats.pixels, 160 * 120);
+            assert!(png_bytes(&r) == reference, "--sim {nodes} --order {order:?} differs from --sim 1");
+        }
+    }
+    // Not trivially equal: the picture has structure.
+    let r = render_sim(&scene, sim(2), Order::Random);
+    let distinct: std::collections::HashSet<&[u8]> = r.rgb.chunks(3).collect();
+    assert!(distinct.len() > 500, "only {} colours", distinct.len());
+}
+
+#[test]
+fn credits_fill_every_slot_and_never_overflow() {
+    let scene = load_scene("whitted.toml", Some((64, 48)));
+    for (buffered, per_node) in [(true, 2), (false, 1)] {
+        let chain = board_sim::ChainConfig { buffered, ..sim(3) };
+        let r = render_sim(&scene, chain, Order::Random);
+        assert_eq!(r.max_outstanding, 3 * per_node, "buffered={buffered}");
+        assert_eq!(r.refused, 0, "no request bounced: the credits match the slots");
+        assert_eq!(r.stats.patches, 48);
+    }
+}
+
+#[test]
+fn eight_nodes_share_a_uniform_scene_evenly_and_never_starve() {
+    // Sim boards render 20x slower than the host, so eight of them are not
+    // held back by two host cores and the chain is compute-bound at 1 Mbaud.
+    let scene = load_scene("uniform.toml", None);
+    let chain = board_sim::ChainConfig { slowdown: 20.0, ..sim(8) };
+    assert_eq!(chain.baud, 1_000_000);
+    let r = render_sim(&scene, chain, Order::Random);
+    let s = &r.stats;
+    assert_eq!(s.nodes.len(), 8);
+    let mean = s.pixels as f64 / 8.0;
+    for n in &s.nodes {
+        let off = (n.pixels as f64 - mean).abs() / mean;
+        assert!(off <= 0.15, "node {} rendered {} pixels, {:.0}% off the mean {mean}", n.id, n.pixels, off * 100.0);
+        assert!(n.idle < 0.05, "node {} sat idle {:.1}% of its span while patches remained", n.id, n.idle * 100.0);
+        assert!(n.busy > 0.8, "node {} busy only {:.1}% of the render", n.id, n.busy * 100.0);
+    }
+}
+
+#[test]
+fn over_capacity_scene_is_refused_before_anything_is_sent() {
+    let mut text = std::fs::read_to_string(scene_path("whitted.toml")).unwrap();
+    for i in 0..40 {
+        text += &format!("\n[[sphere]]\ncenter = [{i}.0, 5.0, 9.0]\nradius = 0.2\nmaterial = \"mirror\"\n");
+    }
+    let scene = host_tool::scene::Scene::parse(std::path::Path::new("crowded.toml"), text).unwrap();
+    let mut c = connect(&Target::Sim(sim(2))).unwrap();
+    let err = run_render(&mut c, &scene, &RenderSettings::default(), |_, _, _| {}).err().expect("refused");
+    let msg = format!("{err:#}");
+    assert!(msg.contains("42 spheres") && msg.contains("at most 32") && msg.contains("node 0"), "{msg}");
+    // Only the enumeration request went down the link.
+    let mut frame = [0u8; protocol::MAX_FRAME];
+    let enumerate = protocol::encode(&protocol::Message::Enumerate { next_id: 0, protocol: protocol::PROTOCOL_VERSION }, &mut frame).unwrap();
+    assert_eq!(c.conn.counters.bytes_tx.load(Ordering::Relaxed), enumerate as u64);
+}
+
+#[test]
+fn stats_account_for_every_pixel_and_link() {
+    let scene = load_scene("whitted.toml", Some((64, 64)));
+    let r = render_sim(&scene, sim(3), Order::Random);
+    let s = &r.stats;
+    assert_eq!(s.nodes.iter().map(|n| n.pixels).sum::<u64>(), 64 * 64);
+    assert_eq!(s.nodes.iter().map(|n| n.patches as usize).sum::<usize>(), s.patches);
+    assert_eq!(s.links.len(), 3);
+    assert_eq!((s.links[0].from.as_str(), s.links[0].to.as_str()), ("host", "node0"));
+    // Every pixel crossed the host link upwards, three bytes each plus framing.
+    assert!(s.links[0].bytes_up >= 64 * 64 * 3);
+    assert!(s.links.iter().all(|l| l.frames_dropped == 0));
+    // Traffic thins out down the chain.
+    assert!(s.links[0].bytes_up >= s.links[1].bytes_up && s.links[1].bytes_up >= s.links[2].bytes_up);
+}

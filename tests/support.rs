@@ -1,0 +1,39 @@
+//! Helpers shared by the system tests.
+
+use board_sim::ChainConfig;
+use host_tool::control::Order;
+use host_tool::scene::Scene;
+use host_tool::{connect, run_render, RenderSettings, Rendered, Target};
+use std::path::{Path, PathBuf};
+
+/// A bundled scene, by name.
+pub fn scene_path(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes").join(name)
+}
+
+pub fn load_scene(name: &str, size: Option<(u16, u16)>) -> Scene {
+    let mut s = Scene::load(&scene_path(name)).expect("bundled scene parses");
+    if let Some((w, h)) = size {
+        s.set_size(w, h);
+    }
+    s
+}
+
+pub fn sim(nodes: usize) -> ChainConfig {
+    ChainConfig { nodes, ..ChainConfig::default() }
+}
+
+/// Renders `scene` on a simulated chain.
+pub fn render_sim(scene: &Scene, chain: ChainConfig, order: Order) -> Rendered {
+    let mut c = connect(&Target::Sim(chain)).expect("sim chain starts");
+    let settings = RenderSettings { order, ..RenderSettings::default() };
+    run_render(&mut c, scene, &settings, |_, _, _| {}).expect("render completes")
+}
+
+/// The PNG bytes the CLI would write for this render.
+pub fn png_bytes(r: &Rendered) -> Vec<u8> {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("out.png");
+    host_tool::output::write_png(&path, r.width, r.height, &r.rgb).unwrap();
+    std::fs::read(path).unwrap()
+}
