@@ -39,7 +39,6 @@ pub struct Chain {
 struct SimClock {
     epoch: Instant,
     slowdown: f64,
-    pixel_cpu: Cell<Duration>,
     /// The paced pixel is done at this instant.
     pixel_done_at: Cell<Instant>,
 }
@@ -49,19 +48,16 @@ impl Clock for SimClock {
         self.epoch.elapsed().as_micros() as u64
     }
 
-    fn pixel_begin(&self) {
+    fn measure(&self, pixel: impl FnOnce() -> [u8; 3]) -> ([u8; 3], u64) {
+        // Thread CPU time, not wall time, so that sharing the host's cores
+        // with other nodes does not count as rendering.
+        let cpu = thread_cpu_time();
+        let rgb = pixel();
+        let cost = thread_cpu_time().saturating_sub(cpu).mul_f64(self.slowdown);
         if self.slowdown > 1.0 {
-            self.pixel_cpu.set(thread_cpu_time());
+            self.pixel_done_at.set(Instant::now() + cost.mul_f64(1.0 - 1.0 / self.slowdown));
         }
-    }
-
-    fn pixel_end(&self) {
-        if self.slowdown > 1.0 {
-            // Thread CPU time, not wall time, so that sharing the host's
-            // cores with other nodes does not count as rendering.
-            let cost = thread_cpu_time().saturating_sub(self.pixel_cpu.get());
-            self.pixel_done_at.set(Instant::now() + cost.mul_f64(self.slowdown - 1.0));
-        }
+        (rgb, cost.as_micros() as u64)
     }
 
     fn render_ready(&self) -> bool {
@@ -104,7 +100,7 @@ impl Chain {
             };
             let bell = bells[i].clone();
             let stop = stop.clone();
-            let clock = SimClock { epoch, slowdown: config.slowdown, pixel_cpu: Cell::new(Duration::ZERO), pixel_done_at: Cell::new(epoch) };
+            let clock = SimClock { epoch, slowdown: config.slowdown, pixel_done_at: Cell::new(epoch) };
             threads.push(
                 std::thread::Builder::new()
                     .name(format!("node{i}"))

@@ -26,10 +26,14 @@ const RX_CHUNK: usize = 32;
 /// The board's clock, in ticks of [`Config::tick_hz`].
 pub trait Clock {
     fn now(&self) -> u64;
-    /// Called before and after each pixel. A simulated board uses them to
-    /// render at the speed of the board it stands for; real boards need not.
-    fn pixel_begin(&self) {}
-    fn pixel_end(&self) {}
+    /// Computes one pixel with `pixel` and says what it cost in ticks. A
+    /// simulated board stretches the cost to the speed of the board it
+    /// stands for and is not [`Clock::render_ready`] until that has passed.
+    fn measure(&self, pixel: impl FnOnce() -> [u8; 3]) -> ([u8; 3], u64) {
+        let before = self.now();
+        let rgb = pixel();
+        (rgb, self.now().wrapping_sub(before))
+    }
     /// False while a simulated board is still "computing" its last pixel;
     /// routing goes on meanwhile.
     fn render_ready(&self) -> bool {
@@ -164,7 +168,7 @@ struct Work {
     patch: Patch,
     /// Clock at the first pixel.
     start: u64,
-    /// Clock from the first pixel until the result is queued.
+    /// Ticks spent computing its pixels.
     ticks: u64,
     pixels: Vec<u8, { protocol::MAX_PIXEL_BYTES }>,
 }
@@ -188,6 +192,8 @@ pub struct Node {
     buffered: Option<Patch>,
     patches: u32,
     busy_ticks: u64,
+    /// Clock when the first render request of the scene arrived.
+    render_since: Option<u64>,
 }
 
 impl Node {
@@ -205,6 +211,7 @@ impl Node {
             buffered: None,
             patches: 0,
             busy_ticks: 0,
+            render_since: None,
         }
     }
 
@@ -297,6 +304,7 @@ impl Node {
                 self.scene = None;
                 self.rendering = None;
                 self.buffered = None;
+                (self.patches, self.busy_ticks, self.render_since) = (0, 0, None);
                 if !fits {
                     self.error(ErrorCode::SceneInvalid);
                 }
@@ -305,7 +313,10 @@ impl Node {
                 self.down.send(&msg);
                 self.store_segment(job, offset as usize, data);
             }
-            Message::Render(patch) => self.throughput(patch),
+            Message::Render(patch) => {
+                self.render_since.get_or_insert(now);
+                self.throughput(patch)
+            }
             Message::Report => {
                 let stats = NodeStats {
                     node: self.id,
@@ -313,6 +324,7 @@ impl Node {
                     down: self.down.counters,
                     patches: self.patches,
                     busy_ticks: self.busy_ticks,
+                    elapsed_ticks: self.render_since.map_or(0, |t| now.wrapping_sub(t)),
                 };
                 self.up.send(&Message::NodeStats(stats));
                 self.down.send(&Message::Report);
@@ -414,16 +426,15 @@ impl Node {
         if !work.done() || !self.up.has_room() || !clock.render_ready() {
             return;
         }
-        let Some(mut work) = self.rendering.take() else { return };
-        // Wall ticks around the whole patch, as the paper's figures are: on
-        // a node that also forwards, routing in between is included.
-        work.ticks = clock.now().wrapping_sub(work.start);
+        let Some(work) = self.rendering.take() else { return };
+        let elapsed = clock.now().wrapping_sub(work.start);
         let msg = Message::Pixels(Pixels {
             job: work.patch.job,
             patch: work.patch.patch,
             node: self.id,
             encoding: PixelEncoding::Rgb888,
             start: work.start,
+            elapsed: elapsed.min(u32::MAX as u64) as u32,
             ticks: work.ticks.min(u32::MAX as u64) as u32,
             data: work.pixels,
         });
@@ -459,9 +470,9 @@ impl Node {
         if i == 0 {
             work.start = clock.now();
         }
-        clock.pixel_begin();
-        let rgb = tracer.pixel(px, py);
-        clock.pixel_end();
+        // Only the pixel is counted, so the cost does not depend on traffic.
+        let (rgb, ticks) = clock.measure(|| tracer.pixel(px, py));
+        work.ticks = work.ticks.wrapping_add(ticks);
         let _ = work.pixels.extend_from_slice(&rgb);
     }
 }
@@ -665,7 +676,7 @@ mod tests {
         r.up.push(&render(1, 2));
         let mut px = Vec::new();
         px.extend_from_slice(&[1, 2, 3]).unwrap();
-        let from_below = Message::Pixels(Pixels { job: 1, patch: 7, node: 1, encoding: PixelEncoding::Rgb888, start: 0, ticks: 0, data: px });
+        let from_below = Message::Pixels(Pixels { job: 1, patch: 7, node: 1, encoding: PixelEncoding::Rgb888, start: 0, elapsed: 0, ticks: 0, data: px });
         r.down.push(&from_below);
         r.node.poll(&mut r.up, &mut r.down, &r.clock);
         assert_eq!(r.down.take(), [render(1, 2)]);

@@ -144,6 +144,7 @@ pub struct PatchRecord {
     pub node: u16,
     pub pixels: u32,
     pub start: u64,
+    pub elapsed: u32,
     pub ticks: u32,
 }
 
@@ -207,7 +208,7 @@ pub fn render(conn: &mut Connection, chain: &[NodeInfo], job: &RenderJob, mut on
                 }
                 place(&mut rgb, w, &px, (x, y, pw, ph)).with_context(|| format!("patch {i} from node {}", px.node))?;
                 done[i] = true;
-                records.push(PatchRecord { patch: px.patch, node: px.node, pixels: pw as u32 * ph as u32, start: px.start, ticks: px.ticks });
+                records.push(PatchRecord { patch: px.patch, node: px.node, pixels: pw as u32 * ph as u32, start: px.start, elapsed: px.elapsed, ticks: px.ticks });
                 on_patch(&rgb, records.len(), list.len());
             }
             Incoming::Message(Message::Error { code: ErrorCode::NoRoom { patch }, .. }) => {

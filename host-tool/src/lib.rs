@@ -6,6 +6,7 @@
 pub mod control;
 pub mod link;
 pub mod output;
+pub mod qemu;
 pub mod scene;
 
 use anyhow::{bail, Context, Result};
@@ -23,13 +24,17 @@ use std::time::Duration;
 pub enum Target {
     Sim(ChainConfig),
     Serial { path: String, baud: u32 },
+    Qemu(qemu::QemuConfig),
 }
 
 /// An open chain and what is known about its clocks.
 pub struct Connected {
     pub conn: Connection,
-    /// Set where a node tick is a fixed number of instructions (QEMU -icount).
-    pub instructions_per_tick: Option<f64>,
+    /// Set where the nodes' clocks count instructions: under QEMU
+    /// `-icount shift=0` a virtual second is 1e9 instructions.
+    pub instructions_per_second: Option<f64>,
+    /// The QEMU boards, when the chain is emulated (dropped after `conn`).
+    pub qemu: Option<qemu::QemuChain>,
 }
 
 pub fn connect(target: &Target) -> Result<Connected> {
@@ -39,7 +44,7 @@ pub fn connect(target: &Target) -> Result<Connected> {
                 bail!("--sim needs at least one node");
             }
             let (chain, r, w) = Chain::start(cfg, READ_POLL);
-            Ok(Connected { conn: Connection::new(Box::new(r), Box::new(w), Box::new(chain)), instructions_per_tick: None })
+            Ok(Connected { conn: Connection::new(Box::new(r), Box::new(w), Box::new(chain)), instructions_per_second: None, qemu: None })
         }
         Target::Serial { path, baud } => {
             let port = serialport::new(path, *baud)
@@ -47,7 +52,13 @@ pub fn connect(target: &Target) -> Result<Connected> {
                 .open()
                 .with_context(|| format!("opening serial port {path} at {baud} baud"))?;
             let writer = port.try_clone().with_context(|| format!("cloning serial port {path}"))?;
-            Ok(Connected { conn: Connection::new(Box::new(port), Box::new(writer), Box::new(())), instructions_per_tick: None })
+            Ok(Connected { conn: Connection::new(Box::new(port), Box::new(writer), Box::new(())), instructions_per_second: None, qemu: None })
+        }
+        Target::Qemu(cfg) => {
+            let (chain, stream) = qemu::QemuChain::start(cfg)?;
+            stream.set_read_timeout(Some(READ_POLL))?;
+            let writer = stream.try_clone()?;
+            Ok(Connected { conn: Connection::new(Box::new(stream), Box::new(writer), Box::new(())), instructions_per_second: Some(1e9), qemu: Some(chain) })
         }
     }
 }
@@ -134,7 +145,7 @@ fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, 
     for r in &outcome.records {
         per_node.entry(r.node).or_default().push(r);
     }
-    let nodes = chain
+    let nodes: Vec<NodeFigures> = chain
         .iter()
         .map(|info| {
             let mut recs = per_node.remove(&info.id).unwrap_or_default();
@@ -143,17 +154,19 @@ fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, 
             let ticks: u64 = recs.iter().map(|r| r.ticks as u64).sum();
             let pixels: u64 = recs.iter().map(|r| r.pixels as u64).sum();
             let span = match (recs.first(), recs.last()) {
-                (Some(a), Some(b)) => (b.start + b.ticks as u64).saturating_sub(a.start),
+                (Some(a), Some(b)) => (b.start + b.elapsed as u64).saturating_sub(a.start),
                 _ => 0,
             };
+            let ns = node_stats.iter().find(|s| s.node == info.id);
             NodeFigures {
                 id: info.id,
                 board: info.board.to_string(),
                 patches: recs.len() as u32,
                 pixels,
-                busy: if wall_s > 0.0 { (ticks as f64 / hz / wall_s).min(1.0) } else { 0.0 },
+                // In the node's own clock: QEMU's virtual time is not wall time.
+                busy: ns.filter(|s| s.elapsed_ticks > 0).map_or(0.0, |s| (s.busy_ticks as f64 / s.elapsed_ticks as f64).min(1.0)),
                 idle: if span > 0 { 1.0 - (ticks as f64 / span as f64).min(1.0) } else { 0.0 },
-                instructions: c.instructions_per_tick.filter(|_| pixels > 0).map(|k| ticks as f64 * k / pixels as f64),
+                instructions: c.instructions_per_second.filter(|_| pixels > 0).map(|ips| ticks as f64 / hz * ips / pixels as f64),
             }
         })
         .collect();
@@ -175,7 +188,12 @@ fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, 
         });
     }
     let pixels = outcome.records.iter().map(|r| r.pixels as u64).sum();
+    let instructions_per_pixel = c.instructions_per_second.filter(|_| pixels > 0).map(|ips| {
+        let hz = |node: u16| chain.iter().find(|n| n.id == node).map_or(1.0, |n| n.tick_hz.max(1) as f64);
+        outcome.records.iter().map(|r| r.ticks as f64 / hz(r.node) * ips).sum::<f64>() / pixels as f64
+    });
     Stats {
+        instructions_per_pixel,
         wall_s,
         pixels,
         pixels_per_s: if wall_s > 0.0 { pixels as f64 / wall_s } else { 0.0 },

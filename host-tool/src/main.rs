@@ -5,6 +5,7 @@ use board_sim::ChainConfig;
 use clap::{Args, Parser, Subcommand};
 use host_tool::control::Order;
 use host_tool::output::{write_png, Preview};
+use host_tool::qemu::{Machine, QemuConfig};
 use host_tool::scene::Scene;
 use host_tool::{connect, run_render, RenderSettings, Target};
 use std::io::IsTerminal;
@@ -32,8 +33,20 @@ struct ChainArgs {
     #[arg(long, value_name = "N", conflicts_with = "port")]
     sim: Option<usize>,
     /// Serial port of the first board, e.g. /dev/ttyACM0.
-    #[arg(long, value_name = "DEV")]
+    #[arg(long, value_name = "DEV", conflicts_with = "qemu")]
     port: Option<String>,
+    /// Run the real firmware on N emulated MPS2 boards in QEMU.
+    #[arg(long, value_name = "N", conflicts_with = "sim")]
+    qemu: Option<usize>,
+    /// The QEMU board: an385 (Cortex-M3, thumbv6m build) or an386 (Cortex-M4F, hard float).
+    #[arg(long, value_enum, default_value_t = Machine::An385)]
+    qemu_machine: Machine,
+    /// The firmware build to run on QEMU, e.g. thumbv7m-none-eabi; by default the machine's own.
+    #[arg(long, value_name = "TRIPLE")]
+    qemu_target: Option<String>,
+    /// A firmware ELF to run on QEMU instead of building the bundled one.
+    #[arg(long, value_name = "ELF")]
+    firmware: Option<PathBuf>,
     /// Link rate: of the serial port, or of every simulated link.
     #[arg(long, default_value_t = 1_000_000)]
     baud: u32,
@@ -48,6 +61,14 @@ struct ChainArgs {
 
 impl ChainArgs {
     fn target(&self) -> Target {
+        if let Some(nodes) = self.qemu {
+            let mut cfg = QemuConfig::new(nodes, self.qemu_machine);
+            if let Some(t) = &self.qemu_target {
+                cfg.target = t.clone();
+            }
+            cfg.firmware = self.firmware.clone();
+            return Target::Qemu(cfg);
+        }
         match &self.port {
             Some(path) => Target::Serial { path: path.clone(), baud: self.baud },
             None => {

@@ -122,7 +122,7 @@ pub struct NodeFigures {
     pub board: String,
     pub patches: u32,
     pub pixels: u64,
-    /// Share of the render's wall time spent rendering.
+    /// Share of the render, in the node's own clock, spent computing pixels.
     pub busy: f64,
     /// Share of the node's own span (first patch start to last patch end)
     /// in which it had no pixel to compute.
@@ -148,6 +148,10 @@ pub struct Stats {
     pub pixels_per_s: f64,
     pub patches: usize,
     pub duplicates_dropped: u32,
+    /// Instructions per pixel over the whole image, where nodes count
+    /// instructions: the same whichever node rendered which patch.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub instructions_per_pixel: Option<f64>,
     pub nodes: Vec<NodeFigures>,
     pub links: Vec<LinkFigures>,
 }
@@ -155,6 +159,9 @@ pub struct Stats {
 impl Stats {
     pub fn print_table(&self, out: &mut impl Write) -> std::io::Result<()> {
         writeln!(out, "rendered {} pixels in {:.2} s ({:.0} pixels/s)", self.pixels, self.wall_s, self.pixels_per_s)?;
+        if let Some(i) = self.instructions_per_pixel {
+            writeln!(out, "{i:.0} instructions per pixel over the image")?;
+        }
         let with_instr = self.nodes.iter().any(|n| n.instructions.is_some());
         write!(out, "{:>5} {:>12} {:>8} {:>9} {:>6} {:>6}", "node", "board", "patches", "pixels", "busy", "idle")?;
         writeln!(out, "{}", if with_instr { format!(" {:>12}", "instr/pixel") } else { String::new() })?;

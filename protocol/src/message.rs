@@ -109,7 +109,11 @@ pub struct Pixels {
     pub encoding: PixelEncoding,
     /// Node clock when rendering began, in [`NodeInfo::tick_hz`] ticks.
     pub start: u64,
-    /// Ticks spent rendering (under QEMU `-icount` a fixed number of instructions each).
+    /// Ticks from the first pixel until the result was queued: includes
+    /// routing in between and any wait for room on the upstream link.
+    pub elapsed: u32,
+    /// Ticks spent computing pixels alone. Under QEMU `-icount` each tick
+    /// is a fixed number of instructions, so this is the patch's cost.
     pub ticks: u32,
     pub data: Vec<u8, MAX_PIXEL_BYTES>,
 }
@@ -146,6 +150,8 @@ pub struct NodeStats {
     pub up: LinkCounters,
     pub down: LinkCounters,
     pub patches: u32,
-    /// Ticks spent in render.
+    /// Ticks spent computing pixels since the scene was loaded.
     pub busy_ticks: u64,
+    /// Ticks since the first render request of the scene reached this node.
+    pub elapsed_ticks: u64,
 }

@@ -1,0 +1,138 @@
+//! A raychain node on a QEMU MPS2 board.
+//!
+//! What this board decides: UART1 is the upstream link (towards the host),
+//! UART2 the downstream link, UART0 the log console (defmt frames). The
+//! clock is SysTick on the 25 MHz core clock; under QEMU `-icount shift=0`
+//! one tick is exactly 40 instructions.
+#![no_std]
+#![no_main]
+
+mod console;
+
+use cmsdk_uart::{rx_queue, BufferedUart, Registers, RxQueue};
+use core::sync::atomic::{AtomicU32, Ordering};
+use cortex_m::peripheral::syst::SystClkSource;
+use cortex_m_rt::{entry, exception, ExceptionFrame};
+use cortex_m_semihosting::debug;
+use firmware::node::{Clock, Config, Node};
+use firmware::Activity;
+
+const SYSCLK_HZ: u32 = 25_000_000;
+/// SysTick wraps every millisecond, which also wakes WFI for the timers.
+const SYSTICK_RELOAD: u32 = SYSCLK_HZ / 1000 - 1;
+const UART0: usize = 0x4000_4000;
+const UART1: usize = 0x4000_5000;
+const UART2: usize = 0x4000_6000;
+/// QEMU ignores the rate; 16 is the smallest divisor it accepts quietly.
+const BAUDDIV: u32 = 16;
+/// RX interrupts: UART n receive is IRQ 2n.
+const IRQ_UART1_RX: i16 = 2;
+const IRQ_UART2_RX: i16 = 4;
+const RX_QUEUE: usize = 2048;
+
+static UP_RX: RxQueue<RX_QUEUE> = rx_queue();
+static DOWN_RX: RxQueue<RX_QUEUE> = rx_queue();
+static MILLIS: AtomicU32 = AtomicU32::new(0);
+
+struct SysTickClock;
+
+impl Clock for SysTickClock {
+    fn now(&self) -> u64 {
+        // Re-read the millisecond count until it is stable around the
+        // counter read, so a wrap in between is never half seen.
+        loop {
+            let ms = MILLIS.load(Ordering::Acquire);
+            let val = cortex_m::peripheral::SYST::get_current();
+            if MILLIS.load(Ordering::Acquire) == ms {
+                return ms as u64 * (SYSTICK_RELOAD as u64 + 1) + (SYSTICK_RELOAD - val) as u64;
+            }
+        }
+    }
+}
+
+#[entry]
+fn main() -> ! {
+    let mut cp = cortex_m::Peripherals::take().unwrap_or_else(|| fail());
+    cp.SYST.set_clock_source(SystClkSource::Core);
+    cp.SYST.set_reload(SYSTICK_RELOAD);
+    cp.SYST.clear_current();
+    cp.SYST.enable_interrupt();
+    cp.SYST.enable_counter();
+
+    // SAFETY: the three UART addresses are this board's, each driven only here.
+    console::init(unsafe { Registers::new(UART0) }, BAUDDIV);
+    let mut up = BufferedUart::new(unsafe { Registers::new(UART1) }, &UP_RX, BAUDDIV);
+    let mut down = BufferedUart::new(unsafe { Registers::new(UART2) }, &DOWN_RX, BAUDDIV);
+    // SAFETY: the handlers below only touch their own UART and queue.
+    unsafe {
+        cp.NVIC.set_priority(Irq(IRQ_UART1_RX as u16), 0);
+        cp.NVIC.set_priority(Irq(IRQ_UART2_RX as u16), 0);
+        cortex_m::peripheral::NVIC::unmask(Irq(IRQ_UART1_RX as u16));
+        cortex_m::peripheral::NVIC::unmask(Irq(IRQ_UART2_RX as u16));
+    }
+
+    let config = Config {
+        board: env!("RAYCHAIN_BOARD"),
+        buffered: !cfg!(feature = "no-buffer"),
+        tick_hz: SYSCLK_HZ,
+        neighbour_timeout: SYSCLK_HZ as u64 / 20,
+    };
+    defmt::info!("raychain node on {=str}", config.board);
+    let mut node = Node::new(config);
+    let clock = SysTickClock;
+    loop {
+        if node.poll(&mut up, &mut down, &clock) == Activity::Idle {
+            // Sleep unless a byte came in since the poll; a pending
+            // interrupt wakes WFI even with interrupts masked.
+            cortex_m::interrupt::free(|_| {
+                if !up.rx_pending() && !down.rx_pending() {
+                    cortex_m::asm::wfi();
+                }
+            });
+        }
+    }
+}
+
+#[derive(Clone, Copy)]
+struct Irq(u16);
+
+// SAFETY: the numbers are valid MPS2 interrupt lines.
+unsafe impl cortex_m::interrupt::InterruptNumber for Irq {
+    fn number(self) -> u16 {
+        self.0
+    }
+}
+
+#[exception]
+fn SysTick() {
+    MILLIS.store(MILLIS.load(Ordering::Relaxed).wrapping_add(1), Ordering::Release);
+}
+
+/// Without a device crate every interrupt lands here; dispatch by number.
+#[exception]
+unsafe fn DefaultHandler(irqn: i16) {
+    match irqn {
+        // SAFETY: only the RX path of each UART is touched from here.
+        IRQ_UART1_RX => BufferedUart::on_rx_interrupt(&unsafe { Registers::new(UART1) }, &UP_RX),
+        IRQ_UART2_RX => BufferedUart::on_rx_interrupt(&unsafe { Registers::new(UART2) }, &DOWN_RX),
+        _ => {}
+    }
+}
+
+#[exception]
+unsafe fn HardFault(_frame: &ExceptionFrame) -> ! {
+    fail()
+}
+
+#[panic_handler]
+fn panic(_info: &core::panic::PanicInfo) -> ! {
+    fail()
+}
+
+/// Ends the QEMU run with a failure code through semihosting.
+fn fail() -> ! {
+    debug::exit(debug::EXIT_FAILURE);
+    loop {
+        cortex_m::asm::wfi();
+    }
+}

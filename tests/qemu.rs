@@ -1,0 +1,78 @@
+//! The real firmware on QEMU's MPS2 boards, chained over their UARTs.
+//!
+//! These skip, saying why, when qemu-system-arm or a thumb target is
+//! missing; with RAYCHAIN_REQUIRE_QEMU set (as .ci/run does) that is a failure.
+
+use host_tool::control::Order;
+use host_tool::qemu::{missing_tools, Machine, QemuConfig};
+use host_tool::{connect, run_render, RenderSettings, Rendered, Target};
+use system_tests::*;
+
+fn available(target: &str) -> bool {
+    match missing_tools(target) {
+        None => true,
+        Some(why) if std::env::var_os("RAYCHAIN_REQUIRE_QEMU").is_some() => panic!("RAYCHAIN_REQUIRE_QEMU is set but {why}"),
+        Some(why) => {
+            eprintln!("skipping QEMU test: {why}");
+            false
+        }
+    }
+}
+
+fn render_qemu(scene: &host_tool::scene::Scene, cfg: QemuConfig) -> Rendered {
+    let mut c = connect(&Target::Qemu(cfg)).expect("QEMU chain starts");
+    run_render(&mut c, scene, &RenderSettings::default(), |_, _, _| {}).expect("render completes")
+}
+
+#[test]
+fn whitted_through_three_soft_float_boards_matches_the_sim() {
+    if !available("thumbv6m-none-eabi") {
+        return;
+    }
+    let scene = load_scene("whitted.toml", Some((64, 64)));
+    let q = render_qemu(&scene, QemuConfig::new(3, Machine::An385));
+    assert_eq!(q.chain.len(), 3);
+    assert!(q.chain.iter().all(|n| n.board.as_str() == "an385-m0"));
+    let sim = render_sim(&scene, sim(1), Order::Random);
+    assert!(png_bytes(&q) == png_bytes(&sim), "thumbv6m soft float on QEMU differs from x86 f32");
+    // Every node that rendered reports its cost in instructions.
+    for n in q.stats.nodes.iter().filter(|n| n.pixels > 0) {
+        assert!(n.instructions.is_some_and(|i| i > 1000.0), "node {}: {:?}", n.id, n.instructions);
+    }
+}
+
+#[test]
+fn whitted_through_two_hard_float_boards_matches_the_sim() {
+    if !available("thumbv7em-none-eabihf") {
+        return;
+    }
+    let scene = load_scene("whitted.toml", Some((64, 64)));
+    let q = render_qemu(&scene, QemuConfig::new(2, Machine::An386));
+    assert!(q.chain.iter().all(|n| n.board.as_str() == "an386-m4f"));
+    let sim = render_sim(&scene, sim(1), Order::Random);
+    assert!(png_bytes(&q) == png_bytes(&sim), "thumbv7em-hf on QEMU differs from x86 f32");
+}
+
+#[test]
+fn instruction_counts_do_not_depend_on_the_chain() {
+    if !available("thumbv6m-none-eabi") || !available("thumbv7em-none-eabihf") {
+        return;
+    }
+    let scene = load_scene("whitted.toml", Some((32, 32)));
+    let per_pixel = |cfg| render_qemu(&scene, cfg).stats.instructions_per_pixel.expect("instructions counted");
+    let one = per_pixel(QemuConfig::new(1, Machine::An385));
+    let three = per_pixel(QemuConfig::new(3, Machine::An385));
+    // The same pixels cost the same instructions whichever board computed
+    // them; interrupts landing mid-pixel and SysTick's 40-instruction
+    // granularity are all that may differ.
+    assert!((one - three).abs() / one < 0.005, "1 board: {one:.0}, 3 boards: {three:.0} instructions per pixel");
+    let hard = per_pixel(QemuConfig::new(1, Machine::An386));
+    assert!(hard * 3.0 < one, "hard float {hard:.0} should be far cheaper than soft float {one:.0}");
+}
+
+#[test]
+fn a_hard_float_build_is_refused_on_the_fpu_less_board() {
+    let cfg = QemuConfig { target: "thumbv7em-none-eabihf".into(), ..QemuConfig::new(1, Machine::An385) };
+    let err = connect(&Target::Qemu(cfg)).err().expect("refused").to_string();
+    assert!(err.contains("no FPU"), "{err}");
+}
