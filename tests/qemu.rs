@@ -76,3 +76,16 @@ fn a_hard_float_build_is_refused_on_the_fpu_less_board() {
     let err = connect(&Target::Qemu(cfg)).err().expect("refused").to_string();
     assert!(err.contains("no FPU"), "{err}");
 }
+
+#[test]
+fn every_build_fits_an_rp2040() {
+    for target in ["thumbv6m-none-eabi", "thumbv7m-none-eabi", "thumbv7em-none-eabihf"] {
+        if !available(target) {
+            return;
+        }
+        let elf = host_tool::qemu::firmware_elf(target).expect("firmware builds");
+        let fp = host_tool::sizes::footprint(&elf).unwrap();
+        assert!(fp.flash > 8 * 1024 && fp.ram > 8 * 1024, "{target}: implausible {fp:?}");
+        assert!(fp.flash < 2 * 1024 * 1024 && fp.ram < 200 * 1024, "{target}: {fp:?} leaves no room on an RP2040");
+    }
+}

@@ -32,7 +32,7 @@ pub trait Clock {
     fn measure(&self, pixel: impl FnOnce() -> [u8; 3]) -> ([u8; 3], u64) {
         let before = self.now();
         let rgb = pixel();
-        (rgb, self.now().wrapping_sub(before))
+        (rgb, self.now().saturating_sub(before))
     }
     /// False while a simulated board is still "computing" its last pixel;
     /// routing goes on meanwhile.

@@ -8,6 +8,7 @@ pub mod link;
 pub mod output;
 pub mod qemu;
 pub mod scene;
+pub mod sizes;
 
 use anyhow::{bail, Context, Result};
 use board_sim::{Chain, ChainConfig};

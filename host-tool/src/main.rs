@@ -25,6 +25,8 @@ enum Command {
     Render(RenderArgs),
     /// Count the chain and list its nodes.
     Scan(ChainArgs),
+    /// Build the board firmware for every target and print its flash and RAM use.
+    Sizes,
 }
 
 #[derive(Args)]
@@ -130,6 +132,7 @@ fn main() {
     let result = match cli.command {
         Command::Render(args) => render(args),
         Command::Scan(args) => scan(args),
+        Command::Sizes => sizes(),
     };
     if let Err(e) = result {
         eprintln!("raychain: {e:#}");
@@ -200,6 +203,26 @@ fn scan(args: ChainArgs) -> Result<()> {
             c.spheres,
             c.planes,
             c.lights
+        );
+    }
+    Ok(())
+}
+
+/// Builds every firmware target and prints its footprint against the RP2040's.
+fn sizes() -> Result<()> {
+    const RP2040_FLASH: u64 = 2 * 1024 * 1024;
+    const RP2040_RAM: u64 = 264 * 1024;
+    println!("{:<28} {:>12} {:>12}   (RP2040: 2048 KiB flash, 264 KiB RAM)", "build", "flash", "static RAM");
+    for target in ["thumbv6m-none-eabi", "thumbv7m-none-eabi", "thumbv7em-none-eabihf"] {
+        let elf = host_tool::qemu::firmware_elf(target)?;
+        let fp = host_tool::sizes::footprint(&elf)?;
+        println!(
+            "{:<28} {:>8.1} KiB {:>8.1} KiB   {:.1}% / {:.1}%",
+            format!("mps2 {target}"),
+            fp.flash as f64 / 1024.0,
+            fp.ram as f64 / 1024.0,
+            fp.flash as f64 * 100.0 / RP2040_FLASH as f64,
+            fp.ram as f64 * 100.0 / RP2040_RAM as f64
         );
     }
     Ok(())

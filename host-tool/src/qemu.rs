@@ -83,6 +83,9 @@ pub fn firmware_elf(target: &str) -> Result<PathBuf> {
         }
         bail!("no MPS2 firmware: {} holds no board crate; pass --firmware ELF", dir.display());
     }
+    if !elf.exists() {
+        eprintln!("building the MPS2 firmware for {target} (cargo build --release in {}); later runs reuse it", dir.display());
+    }
     let mut cargo = Command::new(std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into()));
     cargo.current_dir(&dir).args(["build", "--release", "--quiet", "--target", target]);
     // Settings of an enclosing cargo run (such as `cargo test`) must not leak

@@ -38,13 +38,18 @@ struct SysTickClock;
 
 impl Clock for SysTickClock {
     fn now(&self) -> u64 {
-        // Re-read the millisecond count until it is stable around the
-        // counter read, so a wrap in between is never half seen.
+        // The counter may wrap before its exception is taken (QEMU takes
+        // interrupts between translation blocks), so a pending SysTick with
+        // a freshly reloaded counter means one more millisecond. Retry if the
+        // handler ran in between.
         loop {
             let ms = MILLIS.load(Ordering::Acquire);
             let val = cortex_m::peripheral::SYST::get_current();
+            let pending = cortex_m::peripheral::SCB::is_pendst_pending();
             if MILLIS.load(Ordering::Acquire) == ms {
-                return ms as u64 * (SYSTICK_RELOAD as u64 + 1) + (SYSTICK_RELOAD - val) as u64;
+                let wrapped = pending && val > SYSTICK_RELOAD / 2;
+                let ms = ms as u64 + wrapped as u64;
+                return ms * (SYSTICK_RELOAD as u64 + 1) + (SYSTICK_RELOAD - val) as u64;
             }
         }
     }
@@ -78,7 +83,8 @@ fn main() -> ! {
         neighbour_timeout: SYSCLK_HZ as u64 / 20,
     };
     defmt::info!("raychain node on {=str}", config.board);
-    let mut node = Node::new(config);
+    // In a static, so the node's buffers show in the RAM figures of `raychain sizes`.
+    let node: &'static mut Node = cortex_m::singleton!(: Node = Node::new(config)).unwrap_or_else(|| fail());
     let clock = SysTickClock;
     loop {
         if node.poll(&mut up, &mut down, &clock) == Activity::Idle {
