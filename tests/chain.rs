@@ -8,6 +8,7 @@ use system_tests::*;
 
 #[test]
 fn scan_counts_five_nodes() {
+    let _serial = one_chain_at_a_time();
     let mut c = connect(&Target::Sim(sim(5))).unwrap();
     let nodes = control::enumerate(&mut c.conn, host_tool::Timeouts::default().enumerate).unwrap();
     let ids: Vec<u16> = nodes.iter().map(|n| n.id).collect();
@@ -26,6 +27,7 @@ fn scan_counts_five_nodes() {
 
 #[test]
 fn picture_is_identical_for_any_chain_and_order() {
+    let _serial = one_chain_at_a_time();
     let scene = load_scene("whitted.toml", Some((160, 120)));
     let reference = png_bytes(&render_sim(&scene, sim(1), Order::Raster));
     for nodes in [1, 3, 8] {
@@ -43,6 +45,7 @@ fn picture_is_identical_for_any_chain_and_order() {
 
 #[test]
 fn credits_fill_every_slot_and_never_overflow() {
+    let _serial = one_chain_at_a_time();
     let scene = load_scene("whitted.toml", Some((64, 48)));
     for (buffered, per_node) in [(true, 2), (false, 1)] {
         let chain = board_sim::ChainConfig { buffered, ..sim(3) };
@@ -55,10 +58,11 @@ fn credits_fill_every_slot_and_never_overflow() {
 
 #[test]
 fn eight_nodes_share_a_uniform_scene_evenly_and_never_starve() {
-    // Sim boards render 20x slower than the host, so eight of them are not
+    let _serial = one_chain_at_a_time();
+    // Sim boards render 40x slower than the host, so eight of them are not
     // held back by two host cores and the chain is compute-bound at 1 Mbaud.
     let scene = load_scene("uniform.toml", None);
-    let chain = board_sim::ChainConfig { slowdown: 20.0, ..sim(8) };
+    let chain = board_sim::ChainConfig { slowdown: 40.0, ..sim(8) };
     assert_eq!(chain.baud, 1_000_000);
     let r = render_sim(&scene, chain, Order::Random);
     let s = &r.stats;
@@ -74,6 +78,7 @@ fn eight_nodes_share_a_uniform_scene_evenly_and_never_starve() {
 
 #[test]
 fn over_capacity_scene_is_refused_before_anything_is_sent() {
+    let _serial = one_chain_at_a_time();
     let mut text = std::fs::read_to_string(scene_path("whitted.toml")).unwrap();
     for i in 0..40 {
         text += &format!("\n[[sphere]]\ncenter = [{i}.0, 5.0, 9.0]\nradius = 0.2\nmaterial = \"mirror\"\n");
@@ -91,6 +96,7 @@ fn over_capacity_scene_is_refused_before_anything_is_sent() {
 
 #[test]
 fn stats_account_for_every_pixel_and_link() {
+    let _serial = one_chain_at_a_time();
     let scene = load_scene("whitted.toml", Some((64, 64)));
     let r = render_sim(&scene, sim(3), Order::Random);
     let s = &r.stats;

@@ -26,6 +26,7 @@ fn render_qemu(scene: &host_tool::scene::Scene, cfg: QemuConfig) -> Rendered {
 
 #[test]
 fn whitted_through_three_soft_float_boards_matches_the_sim() {
+    let _serial = one_chain_at_a_time();
     if !available("thumbv6m-none-eabi") {
         return;
     }
@@ -43,6 +44,7 @@ fn whitted_through_three_soft_float_boards_matches_the_sim() {
 
 #[test]
 fn whitted_through_two_hard_float_boards_matches_the_sim() {
+    let _serial = one_chain_at_a_time();
     if !available("thumbv7em-none-eabihf") {
         return;
     }
@@ -55,6 +57,7 @@ fn whitted_through_two_hard_float_boards_matches_the_sim() {
 
 #[test]
 fn instruction_counts_do_not_depend_on_the_chain() {
+    let _serial = one_chain_at_a_time();
     if !available("thumbv6m-none-eabi") || !available("thumbv7em-none-eabihf") {
         return;
     }
@@ -72,6 +75,7 @@ fn instruction_counts_do_not_depend_on_the_chain() {
 
 #[test]
 fn a_hard_float_build_is_refused_on_the_fpu_less_board() {
+    let _serial = one_chain_at_a_time();
     let cfg = QemuConfig { target: "thumbv7em-none-eabihf".into(), ..QemuConfig::new(1, Machine::An385) };
     let err = connect(&Target::Qemu(cfg)).err().expect("refused").to_string();
     assert!(err.contains("no FPU"), "{err}");

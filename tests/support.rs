@@ -6,6 +6,13 @@ use host_tool::scene::Scene;
 use host_tool::{connect, run_render, RenderSettings, Rendered, Target};
 use std::path::{Path, PathBuf};
 
+/// Held by every test that runs a chain, so chains in one test binary do
+/// not compete for the host's cores: load balance is judged on its own.
+pub fn one_chain_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// A bundled scene, by name.
 pub fn scene_path(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes").join(name)

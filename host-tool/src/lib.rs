@@ -158,6 +158,8 @@ fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, 
                 (Some(a), Some(b)) => (b.start + b.elapsed as u64).saturating_sub(a.start),
                 _ => 0,
             };
+            // Starved time: from queuing one result to starting the next patch.
+            let gaps: u64 = recs.windows(2).map(|w| w[1].start.saturating_sub(w[0].start + w[0].elapsed as u64)).sum();
             let ns = node_stats.iter().find(|s| s.node == info.id);
             NodeFigures {
                 id: info.id,
@@ -166,7 +168,7 @@ fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, 
                 pixels,
                 // In the node's own clock: QEMU's virtual time is not wall time.
                 busy: ns.filter(|s| s.elapsed_ticks > 0).map_or(0.0, |s| (s.busy_ticks as f64 / s.elapsed_ticks as f64).min(1.0)),
-                idle: if span > 0 { 1.0 - (ticks as f64 / span as f64).min(1.0) } else { 0.0 },
+                idle: if span > 0 { (gaps as f64 / span as f64).min(1.0) } else { 0.0 },
                 instructions: c.instructions_per_second.filter(|_| pixels > 0).map(|ips| ticks as f64 / hz * ips / pixels as f64),
             }
         })

@@ -124,8 +124,8 @@ pub struct NodeFigures {
     pub pixels: u64,
     /// Share of the render, in the node's own clock, spent computing pixels.
     pub busy: f64,
-    /// Share of the node's own span (first patch start to last patch end)
-    /// in which it had no pixel to compute.
+    /// Share of the node's own span (first patch start to last result)
+    /// in which it had no patch to work on.
     pub idle: f64,
     /// Instructions per pixel, where the node's clock counts instructions (QEMU -icount).
     #[serde(skip_serializing_if = "Option::is_none")]
