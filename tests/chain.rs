@@ -10,7 +10,7 @@ use system_tests::*;
 fn scan_counts_five_nodes() {
     let _serial = one_chain_at_a_time();
     let mut c = connect(&Target::Sim(sim(5))).unwrap();
-    let nodes = control::enumerate(&mut c.conn, host_tool::Timeouts::default().enumerate).unwrap();
+    let nodes = control::enumerate(&mut c.conn, c.timing, host_tool::Timeouts::default().enumerate).unwrap();
     let ids: Vec<u16> = nodes.iter().map(|n| n.id).collect();
     assert_eq!(ids, [0, 1, 2, 3, 4]);
     for n in &nodes {
@@ -21,7 +21,7 @@ fn scan_counts_five_nodes() {
         assert_ne!(n.formats & protocol::NumberFormat::F32.bit(), 0);
     }
     // A second count over the same chain gives the same answer.
-    let again = control::enumerate(&mut c.conn, host_tool::Timeouts::default().enumerate).unwrap();
+    let again = control::enumerate(&mut c.conn, c.timing, host_tool::Timeouts::default().enumerate).unwrap();
     assert_eq!(again.len(), 5);
 }
 
@@ -90,8 +90,15 @@ fn over_capacity_scene_is_refused_before_anything_is_sent() {
     assert!(msg.contains("42 spheres") && msg.contains("at most 32") && msg.contains("node 0"), "{msg}");
     // Only the enumeration request went down the link.
     let mut frame = [0u8; protocol::MAX_FRAME];
-    let enumerate = protocol::encode(&protocol::Message::Enumerate { next_id: 0, protocol: protocol::PROTOCOL_VERSION }, &mut frame).unwrap();
-    assert_eq!(c.conn.counters.bytes_tx.load(Ordering::Relaxed), enumerate as u64);
+    let t = c.timing;
+    let ms = |d: std::time::Duration| d.as_millis() as u16;
+    let enumerate = protocol::Message::Enumerate { next_id: 0, protocol: protocol::PROTOCOL_VERSION, heartbeat_ms: ms(t.heartbeat), timeout_ms: ms(t.timeout) };
+    let enumerate = protocol::encode(&enumerate, &mut frame).unwrap();
+    // Heartbeats are all that may follow it: each is a frame of its own.
+    let mut hb = [0u8; 16];
+    let hb = protocol::encode(&protocol::Message::Heartbeat, &mut hb).unwrap() as u64;
+    let sent = c.conn.counters().bytes_tx.load(Ordering::Relaxed) - enumerate as u64;
+    assert_eq!(sent % hb, 0, "{sent} bytes beyond the enumeration");
 }
 
 #[test]

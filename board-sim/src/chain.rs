@@ -1,11 +1,14 @@
-//! A chain of simulated boards, each a thread running the firmware core.
+//! A chain of simulated boards, each a thread running the firmware core,
+//! with the faults a real chain suffers, on demand.
 
-use crate::uart::{Doorbell, HostReader, HostWriter, Uart};
+use crate::uart::{Doorbell, HostReader, HostWriter, Uart, Wire};
 use firmware::node::{Clock, Config, Node};
 use firmware::Activity;
 use std::cell::Cell;
+use std::fmt;
+use std::str::FromStr;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -15,23 +18,130 @@ pub struct ChainConfig {
     pub baud: u32,
     /// The throughput buffer (the paper's second patch per node).
     pub buffered: bool,
+    /// How long a node waits for the next one to answer enumeration.
     pub neighbour_timeout: Duration,
     /// Each pixel takes this many times the CPU time it cost the host, so a
     /// sim board renders at the speed of a slower board and a chain of them
     /// is not held back by the host's few cores. 1 renders at host speed.
     pub slowdown: f64,
+    /// Wire the paper's spare links: every node (and the host) also to the
+    /// node after next, so a failed node can be bypassed.
+    pub bypass: bool,
+    pub faults: Vec<Fault>,
 }
 
 impl Default for ChainConfig {
     fn default() -> Self {
-        ChainConfig { nodes: 1, baud: 1_000_000, buffered: true, neighbour_timeout: Duration::from_millis(50), slowdown: 1.0 }
+        ChainConfig { nodes: 1, baud: 1_000_000, buffered: true, neighbour_timeout: Duration::from_millis(50), slowdown: 1.0, bypass: false, faults: Vec::new() }
     }
+}
+
+/// When a fault strikes: seconds after the render starts, or once this
+/// share of all patches has come back.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum When {
+    Seconds(f64),
+    Share(f64),
+}
+
+/// A fault to inject, as written on the command line.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Fault {
+    /// `kill:K@T`: node K dies.
+    Kill { node: usize, at: When },
+    /// `cut:A-B@T`: the link between nodes A and B stops carrying bytes.
+    Cut { a: usize, b: usize, at: When },
+    /// `noise:P`: every byte on every link is flipped or lost with probability P.
+    Noise { p: f64 },
+    /// `stall:K@T+D`: node K freezes for D seconds.
+    Stall { node: usize, at: When, secs: f64 },
+}
+
+impl fmt::Display for When {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            When::Seconds(s) => write!(f, "{s}"),
+            When::Share(s) => write!(f, "{}%", s * 100.0),
+        }
+    }
+}
+
+impl FromStr for When {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("bad time {s:?}: give seconds (1.5) or a share of patches returned (40%)");
+        match s.strip_suffix('%') {
+            Some(p) => p.parse::<f64>().ok().filter(|v| (0.0..=100.0).contains(v)).map(|v| When::Share(v / 100.0)).ok_or_else(bad),
+            None => s.parse::<f64>().ok().filter(|v| *v >= 0.0).map(When::Seconds).ok_or_else(bad),
+        }
+    }
+}
+
+impl FromStr for Fault {
+    type Err = String;
+    fn from_str(spec: &str) -> Result<Self, String> {
+        let node = |s: &str| s.parse::<usize>().map_err(|_| format!("bad node {s:?} in fault {spec:?}"));
+        let (kind, rest) = spec.split_once(':').ok_or_else(|| format!("fault {spec:?}: expected kill:K@T, cut:A-B@T, noise:P or stall:K@T+D"))?;
+        fn at<'a>(spec: &str, s: &'a str) -> Result<(&'a str, &'a str), String> {
+            s.split_once('@').ok_or_else(|| format!("fault {spec:?} needs @TIME"))
+        }
+        match kind {
+            "kill" => {
+                let (k, t) = at(spec, rest)?;
+                Ok(Fault::Kill { node: node(k)?, at: t.parse()? })
+            }
+            "cut" => {
+                let (ab, t) = at(spec, rest)?;
+                let (a, b) = ab.split_once('-').ok_or_else(|| format!("fault {spec:?}: expected cut:A-B@T"))?;
+                let (a, b) = (node(a)?, node(b)?);
+                if a.abs_diff(b) != 1 {
+                    return Err(format!("fault {spec:?}: nodes {a} and {b} are not neighbours"));
+                }
+                Ok(Fault::Cut { a: a.min(b), b: a.max(b), at: t.parse()? })
+            }
+            "noise" => {
+                let p: f64 = rest.parse().map_err(|_| format!("fault {spec:?}: bad probability"))?;
+                if !(0.0..=1.0).contains(&p) {
+                    return Err(format!("fault {spec:?}: probability must be 0 to 1"));
+                }
+                Ok(Fault::Noise { p })
+            }
+            "stall" => {
+                let (k, t) = at(spec, rest)?;
+                let (t, d) = t.split_once('+').ok_or_else(|| format!("fault {spec:?}: expected stall:K@T+D"))?;
+                let secs: f64 = d.parse().ok().filter(|v: &f64| *v >= 0.0).ok_or_else(|| format!("fault {spec:?}: bad duration {d:?}"))?;
+                Ok(Fault::Stall { node: node(k)?, at: t.parse()?, secs })
+            }
+            other => Err(format!("unknown fault kind {other:?} in {spec:?}")),
+        }
+    }
+}
+
+/// What the chain's owner can do to one node thread.
+#[derive(Default)]
+struct NodeControl {
+    killed: AtomicBool,
+    stalled_until: Mutex<Option<Instant>>,
+    /// Wires into this node: severed when it dies.
+    inbound: Mutex<Vec<Arc<Wire>>>,
+}
+
+/// The host's ends: the link to node 0, and with bypass wiring the spare to node 1.
+pub struct HostLinks {
+    pub primary: (HostReader, HostWriter),
+    pub spare: Option<(HostReader, HostWriter)>,
 }
 
 /// A running chain; dropping it stops every node thread.
 pub struct Chain {
     stop: Arc<AtomicBool>,
     threads: Vec<JoinHandle<()>>,
+    control: Vec<Arc<NodeControl>>,
+    /// Both wires of each primary link, keyed by (upstream node, downstream node).
+    links: Vec<((usize, usize), [Arc<Wire>; 2])>,
+    all_wires: Vec<Arc<Wire>>,
+    waiting: Mutex<Vec<Fault>>,
+    fired: Arc<Mutex<Vec<(Fault, Instant)>>>,
 }
 
 /// Microseconds since the chain started: the sim boards' clock. It also
@@ -74,55 +184,220 @@ fn thread_cpu_time() -> Duration {
 
 pub const SIM_TICK_HZ: u32 = 1_000_000;
 
+/// One node's four links while the chain is being wired.
+#[derive(Default)]
+struct Wiring {
+    up: Option<Uart>,
+    down: Option<Uart>,
+    up_spare: Option<Uart>,
+    down_spare: Option<Uart>,
+}
+
 impl Chain {
-    /// Starts `config.nodes` nodes and returns the host's end of node 0's upstream link.
-    pub fn start(config: &ChainConfig, host_read_timeout: Duration) -> (Chain, HostReader, HostWriter) {
+    /// Starts `config.nodes` nodes and returns the host's ends.
+    pub fn start(config: &ChainConfig, host_read_timeout: Duration) -> (Chain, HostLinks) {
+        let n = config.nodes;
         let stop = Arc::new(AtomicBool::new(false));
         let epoch = Instant::now();
-        let bells: Vec<Arc<Doorbell>> = (0..config.nodes).map(|_| Arc::new(Doorbell::default())).collect();
-        let host_bell = Arc::new(Doorbell::default());
+        let bells: Vec<Arc<Doorbell>> = (0..n).map(|_| Arc::new(Doorbell::default())).collect();
+        let control: Vec<Arc<NodeControl>> = (0..n).map(|_| Arc::new(NodeControl::default())).collect();
+        let mut wiring: Vec<Wiring> = (0..n).map(|_| Wiring::default()).collect();
+        let mut links = Vec::new();
+        let mut all_wires = Vec::new();
+        let mut seed = 0;
         // With no nodes the host's link leads nowhere, like an unplugged cable.
-        let first_bell = bells.first().cloned().unwrap_or_default();
-        let (host_end, mut upstream) = Uart::pair(config.baud, host_bell.clone(), first_bell);
+        let bell = |i: usize| bells.get(i).cloned().unwrap_or_default();
+        let mut host_link = |skip: usize| {
+            let host_bell = Arc::new(Doorbell::default());
+            seed += 1;
+            let (host, node) = Uart::pair(config.baud, host_bell.clone(), bell(skip), seed);
+            (host.into_host(host_bell, host_read_timeout), node)
+        };
+        let (primary, node0) = host_link(0);
+        let spare_link = (config.bypass && n > 1).then(|| host_link(1));
+        let record = |u: &Uart, to: usize, all: &mut Vec<Arc<Wire>>| {
+            let (rx, tx) = u.wires();
+            if let Some(tx) = tx {
+                control[to].inbound.lock().unwrap().push(tx.clone());
+                all.push(tx);
+            }
+            rx
+        };
+        if let Some(w) = wiring.first_mut() {
+            record(&node0, 0, &mut all_wires);
+            w.up = Some(node0);
+        }
+        let spare = spare_link.map(|(host, node1)| {
+            record(&node1, 1, &mut all_wires);
+            wiring[1].up_spare = Some(node1);
+            host
+        });
+        for i in 0..n {
+            for (skip, spare) in [(1, false), (2, true)] {
+                let j = i + skip;
+                if j >= n || (spare && !config.bypass) {
+                    continue;
+                }
+                seed += 1;
+                let (mine, theirs) = Uart::pair(config.baud, bells[i].clone(), bells[j].clone(), seed);
+                let into_j = record(&mine, j, &mut all_wires);
+                let into_i = record(&theirs, i, &mut all_wires);
+                if !spare {
+                    if let (Some(a), Some(b)) = (into_i, into_j) {
+                        links.push(((i, j), [a, b]));
+                    }
+                    wiring[i].down = Some(mine);
+                    wiring[j].up = Some(theirs);
+                } else {
+                    wiring[i].down_spare = Some(mine);
+                    wiring[j].up_spare = Some(theirs);
+                }
+            }
+        }
         let mut threads = Vec::new();
-        for i in 0..config.nodes {
-            let (down, next_up) = if i + 1 < config.nodes {
-                Uart::pair(config.baud, bells[i].clone(), bells[i + 1].clone())
-            } else {
-                (Uart::unconnected(), Uart::unconnected())
-            };
-            let up = std::mem::replace(&mut upstream, next_up);
+        for (i, w) in wiring.into_iter().enumerate() {
             let node_config = Config {
                 board: "board-sim",
                 buffered: config.buffered,
                 tick_hz: SIM_TICK_HZ,
                 neighbour_timeout: config.neighbour_timeout.as_micros() as u64,
             };
-            let bell = bells[i].clone();
-            let stop = stop.clone();
             let clock = SimClock { epoch, slowdown: config.slowdown, pixel_done_at: Cell::new(epoch) };
+            let (bell, stop, ctl) = (bells[i].clone(), stop.clone(), control[i].clone());
+            let links = [w.up, w.down, w.up_spare, w.down_spare].map(|l| l.unwrap_or_else(Uart::unconnected));
             threads.push(
                 std::thread::Builder::new()
                     .name(format!("node{i}"))
-                    .spawn(move || run_node(Node::new(node_config), up, down, clock, bell, stop))
+                    .spawn(move || run_node(Node::new(node_config), links, clock, bell, stop, ctl))
                     .expect("spawn node thread"),
             );
         }
-        let (r, w) = host_end.into_host(host_bell, host_read_timeout);
-        (Chain { stop, threads }, r, w)
+        let chain = Chain {
+            stop,
+            threads,
+            control,
+            links,
+            all_wires,
+            waiting: Mutex::new(Vec::new()),
+            fired: Arc::new(Mutex::new(Vec::new())),
+        };
+        for f in &config.faults {
+            chain.schedule(*f);
+        }
+        (chain, HostLinks { primary, spare })
+    }
+
+    fn schedule(&self, f: Fault) {
+        match f {
+            Fault::Noise { .. } => self.strike(f),
+            _ => self.waiting.lock().unwrap().push(f),
+        }
+    }
+
+    /// Starts the clock of time-triggered faults: call when the render begins.
+    pub fn arm(self: &Arc<Self>) {
+        let timed: Vec<(f64, Fault)> = self
+            .waiting
+            .lock()
+            .unwrap()
+            .iter()
+            .filter_map(|f| match f {
+                Fault::Kill { at: When::Seconds(s), .. } | Fault::Cut { at: When::Seconds(s), .. } | Fault::Stall { at: When::Seconds(s), .. } => Some((*s, *f)),
+                _ => None,
+            })
+            .collect();
+        let start = Instant::now();
+        for (secs, f) in timed {
+            let me = Arc::downgrade(self);
+            std::thread::spawn(move || {
+                std::thread::sleep((start + Duration::from_secs_f64(secs)).saturating_duration_since(Instant::now()));
+                if let Some(chain) = me.upgrade() {
+                    chain.fire(f);
+                }
+            });
+        }
+    }
+
+    /// Tells the chain what share of the patches has come back, for
+    /// share-triggered faults.
+    pub fn progress(&self, share: f64) {
+        let due: Vec<Fault> = self
+            .waiting
+            .lock()
+            .unwrap()
+            .iter()
+            .filter(|f| matches!(f, Fault::Kill { at: When::Share(s), .. } | Fault::Cut { at: When::Share(s), .. } | Fault::Stall { at: When::Share(s), .. } if share >= *s))
+            .copied()
+            .collect();
+        for f in due {
+            self.fire(f);
+        }
+    }
+
+    fn fire(&self, f: Fault) {
+        let mut waiting = self.waiting.lock().unwrap();
+        let Some(at) = waiting.iter().position(|w| *w == f) else { return };
+        waiting.remove(at);
+        drop(waiting);
+        self.strike(f);
+    }
+
+    fn strike(&self, f: Fault) {
+        match f {
+            Fault::Kill { node, .. } => {
+                if let Some(c) = self.control.get(node) {
+                    c.killed.store(true, Ordering::Relaxed);
+                    // A dead board's UARTs take bytes and do nothing with them.
+                    for w in c.inbound.lock().unwrap().iter() {
+                        w.faults.severed.store(true, Ordering::Relaxed);
+                    }
+                }
+            }
+            Fault::Cut { a, b, .. } => {
+                for ((x, y), wires) in &self.links {
+                    if (*x, *y) == (a, b) {
+                        for w in wires {
+                            w.faults.severed.store(true, Ordering::Relaxed);
+                        }
+                    }
+                }
+            }
+            Fault::Noise { p } => {
+                for w in &self.all_wires {
+                    w.faults.noise.store(p.to_bits(), Ordering::Relaxed);
+                }
+            }
+            Fault::Stall { node, secs, .. } => {
+                if let Some(c) = self.control.get(node) {
+                    *c.stalled_until.lock().unwrap() = Some(Instant::now() + Duration::from_secs_f64(secs));
+                }
+            }
+        }
+        self.fired.lock().unwrap().push((f, Instant::now()));
+    }
+
+    /// The faults that have struck, and when.
+    pub fn fired(&self) -> Vec<(Fault, Instant)> {
+        self.fired.lock().unwrap().clone()
     }
 }
 
-fn run_node(mut node: Node, mut up: Uart, mut down: Uart, clock: SimClock, bell: Arc<Doorbell>, stop: Arc<AtomicBool>) {
-    while !stop.load(Ordering::Relaxed) {
-        let activity = node.poll(&mut up, &mut down, &clock);
+fn run_node(mut node: Node, links: [Uart; 4], clock: SimClock, bell: Arc<Doorbell>, stop: Arc<AtomicBool>, ctl: Arc<NodeControl>) {
+    let [mut up, mut down, mut up2, mut down2] = links;
+    while !stop.load(Ordering::Relaxed) && !ctl.killed.load(Ordering::Relaxed) {
+        let stalled = *ctl.stalled_until.lock().unwrap();
+        if let Some(until) = stalled.filter(|u| *u > Instant::now()) {
+            std::thread::sleep(until.saturating_duration_since(Instant::now()).min(Duration::from_millis(5)));
+            continue;
+        }
+        let activity = node.poll_spares(&mut up, &mut down, &mut up2, &mut down2, &clock);
         let pacing = !clock.render_ready();
         if activity == Activity::Idle || pacing {
             // Like WFI: sleep until a byte lands or the paced pixel is done,
             // with a tick for timers.
             let now = Instant::now();
             let paced = pacing.then(|| clock.pixel_done_at.get());
-            let next = [up.next_arrival(), down.next_arrival(), paced].into_iter().flatten().min();
+            let next = [up.next_arrival(), down.next_arrival(), up2.next_arrival(), down2.next_arrival(), paced].into_iter().flatten().min();
             let wait = next.map_or(Duration::from_millis(1), |t| t.saturating_duration_since(now).min(Duration::from_millis(1)));
             bell.wait(wait.max(Duration::from_micros(5)));
         }
@@ -134,6 +409,23 @@ impl Drop for Chain {
         self.stop.store(true, Ordering::Relaxed);
         for t in self.threads.drain(..) {
             let _ = t.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fault_specs_parse() {
+        assert_eq!("kill:3@1.5".parse(), Ok(Fault::Kill { node: 3, at: When::Seconds(1.5) }));
+        assert_eq!("kill:0@40%".parse(), Ok(Fault::Kill { node: 0, at: When::Share(0.4) }));
+        assert_eq!("cut:2-1@10%".parse(), Ok(Fault::Cut { a: 1, b: 2, at: When::Share(0.1) }));
+        assert_eq!("noise:1e-4".parse(), Ok(Fault::Noise { p: 1e-4 }));
+        assert_eq!("stall:2@0.5+0.1".parse(), Ok(Fault::Stall { node: 2, at: When::Seconds(0.5), secs: 0.1 }));
+        for bad in ["kill:3", "kill:x@1", "cut:1-3@1", "noise:2", "stall:1@1", "zap:1@1", "kill:1@150%"] {
+            assert!(bad.parse::<Fault>().is_err(), "{bad}");
         }
     }
 }

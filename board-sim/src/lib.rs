@@ -7,5 +7,5 @@
 pub mod chain;
 pub mod uart;
 
-pub use chain::{Chain, ChainConfig};
+pub use chain::{Chain, ChainConfig, Fault, HostLinks, When};
 pub use uart::{HostReader, HostWriter, Uart};

@@ -8,6 +8,7 @@
 
 use std::collections::VecDeque;
 use std::io;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
@@ -43,6 +44,17 @@ struct WireState {
     /// Bytes with the instant each finishes arriving.
     bytes: VecDeque<(Instant, u8)>,
     line_free_at: Instant,
+    /// xorshift state for noise; fixed per wire, so runs repeat.
+    rng: u64,
+}
+
+/// Faults a wire can suffer.
+#[derive(Default)]
+pub struct WireFaults {
+    /// Cut, or the receiving board is dead: bytes go nowhere, at once.
+    pub severed: AtomicBool,
+    /// Each byte is flipped or dropped with this probability (f64 bits).
+    pub noise: AtomicU64,
 }
 
 /// One direction of a link.
@@ -50,16 +62,22 @@ pub struct Wire {
     state: Mutex<WireState>,
     byte_time: Duration,
     reader: Arc<Doorbell>,
+    pub faults: WireFaults,
 }
 
 impl Wire {
-    fn new(baud: u32, reader: Arc<Doorbell>) -> Arc<Self> {
+    fn new(baud: u32, reader: Arc<Doorbell>, seed: u64) -> Arc<Self> {
         let byte_time = Duration::from_nanos(10_000_000_000 / baud.max(1) as u64);
-        Arc::new(Wire { state: Mutex::new(WireState { bytes: VecDeque::new(), line_free_at: Instant::now() }), byte_time, reader })
+        let state = WireState { bytes: VecDeque::new(), line_free_at: Instant::now(), rng: seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1 };
+        Arc::new(Wire { state: Mutex::new(state), byte_time, reader, faults: WireFaults::default() })
     }
 
     /// Bytes the line accepts now, at most `buf.len()`.
     fn try_write(&self, buf: &[u8]) -> usize {
+        if self.faults.severed.load(Ordering::Relaxed) {
+            return buf.len();
+        }
+        let noise = f64::from_bits(self.faults.noise.load(Ordering::Relaxed));
         let now = Instant::now();
         let mut s = self.state.lock().unwrap();
         let mut written = 0;
@@ -71,8 +89,20 @@ impl Wire {
             }
             let done = start + self.byte_time;
             s.line_free_at = done;
-            s.bytes.push_back((done, b));
             written += 1;
+            let mut b = b;
+            if noise > 0.0 {
+                let r = next_random(&mut s.rng);
+                if ((r >> 11) as f64 / (1u64 << 53) as f64) < noise {
+                    // Half the hits flip a bit, half lose the byte.
+                    if r & 1 == 0 {
+                        b ^= 1 << ((r >> 1) % 8);
+                    } else {
+                        continue;
+                    }
+                }
+            }
+            s.bytes.push_back((done, b));
         }
         drop(s);
         if written > 0 {
@@ -117,6 +147,13 @@ impl Wire {
     }
 }
 
+fn next_random(s: &mut u64) -> u64 {
+    *s ^= *s << 13;
+    *s ^= *s >> 7;
+    *s ^= *s << 17;
+    *s
+}
+
 /// One end of a link, or an unconnected UART (reads nothing, sends into the void).
 pub struct Uart {
     rx: Option<Arc<Wire>>,
@@ -124,10 +161,11 @@ pub struct Uart {
 }
 
 impl Uart {
-    /// A link at `baud` between two ends; each end's reader is woken by its doorbell.
-    pub fn pair(baud: u32, a_bell: Arc<Doorbell>, b_bell: Arc<Doorbell>) -> (Uart, Uart) {
-        let a_to_b = Wire::new(baud, b_bell);
-        let b_to_a = Wire::new(baud, a_bell);
+    /// A link at `baud` between two ends; each end's reader is woken by
+    /// its doorbell. `seed` fixes the link's noise pattern.
+    pub fn pair(baud: u32, a_bell: Arc<Doorbell>, b_bell: Arc<Doorbell>, seed: u64) -> (Uart, Uart) {
+        let a_to_b = Wire::new(baud, b_bell, 2 * seed + 1);
+        let b_to_a = Wire::new(baud, a_bell, 2 * seed + 2);
         (Uart { rx: Some(b_to_a.clone()), tx: Some(a_to_b.clone()) }, Uart { rx: Some(a_to_b), tx: Some(b_to_a) })
     }
 
@@ -137,6 +175,11 @@ impl Uart {
 
     pub fn next_arrival(&self) -> Option<Instant> {
         self.rx.as_ref().and_then(|w| w.next_arrival())
+    }
+
+    /// The wire this end receives on and the one it sends on.
+    pub fn wires(&self) -> (Option<Arc<Wire>>, Option<Arc<Wire>>) {
+        (self.rx.clone(), self.tx.clone())
     }
 
     /// Splits a host-side end into blocking std::io halves; `bell` must be
@@ -240,7 +283,7 @@ mod tests {
     fn bytes_take_their_bit_times() {
         // 100 kbaud: 100 µs a byte, so 500 bytes need at least 50 ms.
         let (hb, nb) = (Arc::new(Doorbell::default()), Arc::new(Doorbell::default()));
-        let (host, node) = Uart::pair(100_000, hb.clone(), nb.clone());
+        let (host, node) = Uart::pair(100_000, hb.clone(), nb.clone(), 0);
         let (_r, mut w) = host.into_host(hb, Duration::from_secs(1));
         let (mut r, _w) = node.into_host(nb, Duration::from_secs(1));
         let t0 = Instant::now();
@@ -256,7 +299,7 @@ mod tests {
     #[test]
     fn read_times_out_on_silence() {
         let hb = Arc::new(Doorbell::default());
-        let (host, _node) = Uart::pair(1_000_000, hb.clone(), Arc::new(Doorbell::default()));
+        let (host, _node) = Uart::pair(1_000_000, hb.clone(), Arc::new(Doorbell::default()), 0);
         let (mut r, _w) = host.into_host(hb, Duration::from_millis(20));
         let err = r.read(&mut [0u8; 4]).unwrap_err();
         assert_eq!(err.kind(), io::ErrorKind::TimedOut);

@@ -8,9 +8,16 @@
 //! The node is sans-IO apart from the embedded-io traits: it never blocks.
 //! It reads only when it is sure it can queue what the frame will produce,
 //! so a full link pushes back instead of dropping frames.
+//!
+//! Robustness (the paper's section 5.2, taken further): every link carries
+//! heartbeats when it is quiet, and a neighbour silent for the timeout is
+//! lost for the rest of the job. Nothing waits on a lost link: what was
+//! queued for it is dropped, the node switches to its spare link to the node
+//! after next where one is wired, and reports the loss to the host, which
+//! audits who holds what and hands out the patches that were lost.
 
 use crate::trace::Tracer;
-use embedded_io::{Read, ReadReady, Write, WriteReady};
+use embedded_io::{ErrorType, Read, ReadReady, Write, WriteReady};
 use heapless::{Deque, String, Vec};
 use protocol::{
     checksum, encode, Decoder, ErrorCode, Event, LinkCounters, Message, NodeId, NodeInfo, NodeStats, NumberFormat,
@@ -45,6 +52,36 @@ pub trait Clock {
 pub trait Link: Read + ReadReady + Write + WriteReady {}
 impl<T: Read + ReadReady + Write + WriteReady> Link for T {}
 
+/// A spare link that is not wired: reads nothing, swallows writes.
+pub struct NoLink;
+
+impl ErrorType for NoLink {
+    type Error = core::convert::Infallible;
+}
+impl ReadReady for NoLink {
+    fn read_ready(&mut self) -> Result<bool, Self::Error> {
+        Ok(false)
+    }
+}
+impl Read for NoLink {
+    fn read(&mut self, _: &mut [u8]) -> Result<usize, Self::Error> {
+        Ok(0)
+    }
+}
+impl WriteReady for NoLink {
+    fn write_ready(&mut self) -> Result<bool, Self::Error> {
+        Ok(true)
+    }
+}
+impl Write for NoLink {
+    fn write(&mut self, buf: &[u8]) -> Result<usize, Self::Error> {
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> Result<(), Self::Error> {
+        Ok(())
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct Config {
     pub board: &'static str,
@@ -52,7 +89,8 @@ pub struct Config {
     /// buffer). Off reproduces the paper's unbuffered figures.
     pub buffered: bool,
     pub tick_hz: u32,
-    /// How long a neighbour may stay silent before it is taken as absent.
+    /// How long the next node may take to answer enumeration before this
+    /// node takes itself as the last.
     pub neighbour_timeout: u64,
 }
 
@@ -71,6 +109,16 @@ enum Downstream {
     Absent,
 }
 
+/// The node's links: to the previous and next node, and the spares to the
+/// node before the previous and after the next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Side {
+    Up = 0,
+    Down = 1,
+    UpSpare = 2,
+    DownSpare = 3,
+}
+
 struct Port {
     decoder: Decoder,
     chunk: [u8; RX_CHUNK],
@@ -78,20 +126,43 @@ struct Port {
     chunk_pos: usize,
     tx: Deque<u8, TX_QUEUE>,
     counters: LinkCounters,
+    /// When a frame last arrived, once one has.
+    heard: Option<u64>,
+    /// When a frame was last queued.
+    sent: u64,
+    /// Silent past the timeout; nothing more is sent here this job.
+    lost: bool,
 }
 
 impl Port {
     const fn new() -> Self {
-        Port { decoder: Decoder::new(), chunk: [0; RX_CHUNK], chunk_len: 0, chunk_pos: 0, tx: Deque::new(), counters: LinkCounters { bytes_rx: 0, bytes_tx: 0, frames_dropped: 0 } }
+        Port {
+            decoder: Decoder::new(),
+            chunk: [0; RX_CHUNK],
+            chunk_len: 0,
+            chunk_pos: 0,
+            tx: Deque::new(),
+            counters: LinkCounters { bytes_rx: 0, bytes_tx: 0, frames_dropped: 0 },
+            heard: None,
+            sent: 0,
+            lost: false,
+        }
     }
 
     fn has_room(&self) -> bool {
         TX_QUEUE - self.tx.len() >= MAX_FRAME
     }
 
+    fn alive(&self) -> bool {
+        self.heard.is_some() && !self.lost
+    }
+
     /// Queues `msg` as one frame. Callers check [`Port::has_room`] first, so
     /// a `false` here only means a message that could never be encoded.
-    fn send(&mut self, msg: &Message) -> bool {
+    fn send(&mut self, msg: &Message, now: u64) -> bool {
+        if self.lost {
+            return false;
+        }
         let mut frame = [0u8; MAX_FRAME];
         let Ok(n) = encode(msg, &mut frame) else { return false };
         if TX_QUEUE - self.tx.len() < n {
@@ -100,11 +171,18 @@ impl Port {
         for &b in &frame[..n] {
             let _ = self.tx.push_back(b);
         }
+        self.sent = now;
         true
     }
 
+    /// Marks the neighbour lost and forgets what was queued for it.
+    fn lose(&mut self) {
+        self.lost = true;
+        self.tx.clear();
+    }
+
     /// Next received frame, if one completes from bytes the link has ready.
-    fn receive<L: Link>(&mut self, link: &mut L) -> Option<Message> {
+    fn receive<L: Link>(&mut self, link: &mut L, now: u64) -> Option<Message> {
         loop {
             if self.chunk_pos == self.chunk_len {
                 if !link.read_ready().unwrap_or(false) {
@@ -128,7 +206,10 @@ impl Port {
             let byte = self.chunk[self.chunk_pos];
             self.chunk_pos += 1;
             match self.decoder.push(byte) {
-                Some(Event::Message(m)) => return Some(m),
+                Some(Event::Message(m)) => {
+                    self.heard = Some(now);
+                    return Some(m);
+                }
                 Some(Event::Dropped { .. }) => {
                     self.counters.frames_dropped = self.counters.frames_dropped.wrapping_add(1);
                 }
@@ -179,13 +260,22 @@ impl Work {
     }
 }
 
+/// Heartbeat period and neighbour timeout before the host sets them.
+const DEFAULT_HEARTBEAT_MS: u16 = 25;
+const DEFAULT_TIMEOUT_MS: u16 = 250;
+
 pub struct Node {
     config: Config,
     id: NodeId,
     host_protocol: u16,
-    up: Port,
-    down: Port,
+    ports: [Port; 4],
+    /// Where the host's requests come from, and so where answers go.
+    active_up: Side,
+    /// Where requests go on to.
+    active_down: Side,
     downstream: Downstream,
+    heartbeat: u64,
+    timeout: u64,
     store: SceneStore,
     scene: Option<(u16, Tracer<f32>)>,
     rendering: Option<Work>,
@@ -198,13 +288,17 @@ pub struct Node {
 
 impl Node {
     pub fn new(config: Config) -> Self {
+        let hz = config.tick_hz as u64;
         Node {
             config,
             id: 0,
             host_protocol: PROTOCOL_VERSION,
-            up: Port::new(),
-            down: Port::new(),
+            ports: [Port::new(), Port::new(), Port::new(), Port::new()],
+            active_up: Side::Up,
+            active_down: Side::Down,
             downstream: Downstream::Unknown,
+            heartbeat: hz * DEFAULT_HEARTBEAT_MS as u64 / 1000,
+            timeout: hz * DEFAULT_TIMEOUT_MS as u64 / 1000,
             store: SceneStore { job: 0, len: 0, checksum: 0, received: 0, failed: true, bytes: [0; MAX_WORLD_BYTES] },
             scene: None,
             rendering: None,
@@ -230,30 +324,79 @@ impl Node {
         }
     }
 
-    /// Does everything that can be done now without waiting: routing first,
-    /// then at most one pixel of rendering.
+    /// [`Node::poll_spares`] for a board with no spare links.
     pub fn poll<U: Link, D: Link, C: Clock>(&mut self, up: &mut U, down: &mut D, clock: &C) -> Activity {
-        self.up.transmit(up);
-        self.down.transmit(down);
+        self.poll_spares(up, down, &mut NoLink, &mut NoLink, clock)
+    }
+
+    /// Does everything that can be done now without waiting: routing first,
+    /// then at most one pixel of rendering. `up_spare` and `down_spare` are
+    /// the bypass links to the node before the previous and after the next.
+    pub fn poll_spares<U: Link, D: Link, U2: Link, D2: Link, C: Clock>(
+        &mut self,
+        up: &mut U,
+        down: &mut D,
+        up_spare: &mut U2,
+        down_spare: &mut D2,
+        clock: &C,
+    ) -> Activity {
+        self.transmit_all(up, down, up_spare, down_spare);
         self.feedback_local(clock);
-        // throughput and feedback: everything both links have ready.
-        while self.up.has_room() && self.down.has_room() {
-            let Some(msg) = self.up.receive(up) else { break };
-            self.from_upstream(msg, clock.now());
-        }
-        while self.up.has_room() {
-            let Some(msg) = self.down.receive(down) else { break };
-            self.from_downstream(msg);
-        }
-        self.check_downstream(clock.now());
-        self.up.transmit(up);
-        self.down.transmit(down);
+        // throughput and feedback: everything the links have ready.
+        let now = clock.now();
+        self.receive_from(Side::Up, up, now);
+        self.receive_from(Side::UpSpare, up_spare, now);
+        self.receive_from(Side::Down, down, now);
+        self.receive_from(Side::DownSpare, down_spare, now);
+        self.check_links(clock.now());
+        self.transmit_all(up, down, up_spare, down_spare);
         // render, at low priority: one pixel.
         self.render_pixel(clock);
-        if self.rendering.is_some() || !self.up.tx.is_empty() || !self.down.tx.is_empty() {
+        let queued = self.ports.iter().any(|p| !p.tx.is_empty());
+        if self.rendering.is_some() || queued {
             Activity::Busy
         } else {
             Activity::Idle
+        }
+    }
+
+    fn transmit_all<U: Link, D: Link, U2: Link, D2: Link>(&mut self, up: &mut U, down: &mut D, up2: &mut U2, down2: &mut D2) {
+        self.ports[Side::Up as usize].transmit(up);
+        self.ports[Side::Down as usize].transmit(down);
+        self.ports[Side::UpSpare as usize].transmit(up2);
+        self.ports[Side::DownSpare as usize].transmit(down2);
+    }
+
+    fn port(&mut self, side: Side) -> &mut Port {
+        &mut self.ports[side as usize]
+    }
+
+    fn up(&mut self) -> &mut Port {
+        let s = self.active_up;
+        self.port(s)
+    }
+
+    fn down(&mut self) -> &mut Port {
+        let s = self.active_down;
+        self.port(s)
+    }
+
+    /// Room for whatever one incoming frame can make the node send.
+    fn room_for(&self, from: Side) -> bool {
+        let up = self.ports[self.active_up as usize].has_room();
+        match from {
+            Side::Up | Side::UpSpare => up && self.ports[self.active_down as usize].has_room(),
+            Side::Down | Side::DownSpare => up,
+        }
+    }
+
+    fn receive_from<L: Link>(&mut self, side: Side, link: &mut L, now: u64) {
+        while self.room_for(side) {
+            let Some(msg) = self.ports[side as usize].receive(link, now) else { break };
+            match side {
+                Side::Up | Side::UpSpare => self.from_upstream(side, msg, now),
+                Side::Down | Side::DownSpare => self.from_downstream(side, msg, now),
+            }
         }
     }
 
@@ -276,27 +419,43 @@ impl Node {
         }
     }
 
-    fn error(&mut self, code: ErrorCode) {
+    fn error(&mut self, code: ErrorCode, now: u64) {
         warn!("node error");
         let node = self.id;
-        self.up.send(&Message::Error { node, code });
+        self.up().send(&Message::Error { node, code }, now);
     }
 
-    fn from_upstream(&mut self, msg: Message, now: u64) {
+    fn from_upstream(&mut self, side: Side, msg: Message, now: u64) {
+        if msg == Message::Heartbeat {
+            return;
+        }
+        // Answer the way the host's requests come: after an upstream node
+        // fails, they arrive over the spare link.
+        if !matches!(msg, Message::Enumerate { .. }) || side == Side::Up {
+            self.active_up = side;
+        }
         match msg {
-            Message::Enumerate { next_id, protocol } => {
+            Message::Enumerate { next_id, protocol, heartbeat_ms, timeout_ms } => {
                 self.id = next_id;
                 self.host_protocol = protocol;
+                let hz = self.config.tick_hz as u64;
+                self.heartbeat = hz * heartbeat_ms.max(1) as u64 / 1000;
+                self.timeout = hz * timeout_ms.max(1) as u64 / 1000;
+                for p in &mut self.ports {
+                    p.lost = false;
+                }
+                (self.active_up, self.active_down) = (Side::Up, Side::Down);
                 info!("enumerated as node {}", next_id);
                 let me = Message::NodeInfo(self.info());
-                self.up.send(&me);
-                self.down.send(&Message::Enumerate { next_id: next_id.wrapping_add(1), protocol });
+                self.up().send(&me, now);
+                let next = Message::Enumerate { next_id: next_id.wrapping_add(1), protocol, heartbeat_ms, timeout_ms };
+                self.down().send(&next, now);
                 self.downstream = Downstream::Probing { deadline: now.saturating_add(self.config.neighbour_timeout) };
             }
             Message::SceneBegin { job, len, checksum } => {
-                self.down.send(&msg);
+                self.down().send(&msg, now);
                 if self.host_protocol != PROTOCOL_VERSION {
-                    return self.error(ErrorCode::ProtocolMismatch);
+                    return self.error(ErrorCode::ProtocolMismatch, now);
                 }
                 let fits = (len as usize) <= MAX_WORLD_BYTES;
                 let s = &mut self.store;
@@ -306,35 +465,44 @@ impl Node {
                 self.buffered = None;
                 (self.patches, self.busy_ticks, self.render_since) = (0, 0, None);
                 if !fits {
-                    self.error(ErrorCode::SceneInvalid);
+                    self.error(ErrorCode::SceneInvalid, now);
                 }
             }
             Message::SceneSegment { job, offset, ref data } => {
-                self.down.send(&msg);
-                self.store_segment(job, offset as usize, data);
+                self.down().send(&msg, now);
+                self.store_segment(job, offset as usize, data, now);
             }
             Message::Render(patch) => {
                 self.render_since.get_or_insert(now);
-                self.throughput(patch)
+                self.throughput(patch, now)
             }
             Message::Report => {
                 let stats = NodeStats {
                     node: self.id,
-                    up: self.up.counters,
-                    down: self.down.counters,
+                    up: self.ports[self.active_up as usize].counters,
+                    down: self.ports[self.active_down as usize].counters,
                     patches: self.patches,
                     busy_ticks: self.busy_ticks,
                     elapsed_ticks: self.render_since.map_or(0, |t| now.wrapping_sub(t)),
                 };
-                self.up.send(&Message::NodeStats(stats));
-                self.down.send(&Message::Report);
+                self.up().send(&Message::NodeStats(stats), now);
+                self.down().send(&Message::Report, now);
+            }
+            Message::Audit { seq } => {
+                let mut patches = Vec::new();
+                for p in self.rendering.as_ref().map(|w| w.patch.patch).into_iter().chain(self.buffered.map(|p| p.patch)) {
+                    let _ = patches.push(p);
+                }
+                let node = self.id;
+                self.up().send(&Message::Holding { node, seq, patches }, now);
+                self.down().send(&msg, now);
             }
             // Upstream-bound kinds arriving from upstream are nonsense; drop them.
             _ => {}
         }
     }
 
-    fn store_segment(&mut self, job: u16, offset: usize, data: &[u8]) {
+    fn store_segment(&mut self, job: u16, offset: usize, data: &[u8], now: u64) {
         let s = &mut self.store;
         if s.failed || job != s.job {
             return;
@@ -343,7 +511,7 @@ impl Node {
         let end = offset + data.len();
         if offset != s.received || end > s.len {
             s.failed = true;
-            return self.error(ErrorCode::SceneInvalid);
+            return self.error(ErrorCode::SceneInvalid, now);
         }
         s.bytes[offset..end].copy_from_slice(data);
         s.received = end;
@@ -353,35 +521,35 @@ impl Node {
         let got = checksum(&s.bytes[..s.len]);
         if got != s.checksum {
             s.failed = true;
-            return self.error(ErrorCode::SceneChecksum);
+            return self.error(ErrorCode::SceneChecksum, now);
         }
         let world = match World::from_bytes(&s.bytes[..s.len]) {
             Ok(w) => w,
-            Err(_) => return self.error(ErrorCode::SceneInvalid),
+            Err(_) => return self.error(ErrorCode::SceneInvalid, now),
         };
         if world.number != NumberFormat::F32 {
-            return self.error(ErrorCode::FormatUnsupported);
+            return self.error(ErrorCode::FormatUnsupported, now);
         }
         match Tracer::new(&world) {
             Ok(t) => {
                 self.scene = Some((job, t));
                 let node = self.id;
-                self.up.send(&Message::SceneAck { node, job, checksum: got });
+                self.up().send(&Message::SceneAck { node, job, checksum: got }, now);
             }
-            Err(_) => self.error(ErrorCode::SceneInvalid),
+            Err(_) => self.error(ErrorCode::SceneInvalid, now),
         }
     }
 
     /// The paper's throughput: keep one patch rendering and one buffered,
     /// pass the rest on.
-    fn throughput(&mut self, patch: Patch) {
+    fn throughput(&mut self, patch: Patch, now: u64) {
         if self.rendering.is_none() || (self.config.buffered && self.buffered.is_none()) {
             if self.host_protocol != PROTOCOL_VERSION {
-                return self.error(ErrorCode::ProtocolMismatch);
+                return self.error(ErrorCode::ProtocolMismatch, now);
             }
-            let Some((job, tracer)) = &self.scene else { return self.error(ErrorCode::NoScene) };
+            let Some((job, tracer)) = &self.scene else { return self.error(ErrorCode::NoScene, now) };
             if *job != patch.job {
-                return self.error(ErrorCode::NoScene);
+                return self.error(ErrorCode::NoScene, now);
             }
             let fits = patch.w > 0
                 && patch.h > 0
@@ -390,7 +558,7 @@ impl Node {
                 && patch.x as u32 + patch.w as u32 <= tracer.width() as u32
                 && patch.y as u32 + patch.h as u32 <= tracer.height() as u32;
             if !fits {
-                return self.error(ErrorCode::BadPatch);
+                return self.error(ErrorCode::BadPatch, now);
             }
             if self.rendering.is_none() {
                 self.rendering = Some(Work { patch, start: 0, ticks: 0, pixels: Vec::new() });
@@ -398,23 +566,27 @@ impl Node {
                 self.buffered = Some(patch);
             }
         } else if self.downstream == Downstream::Absent {
-            self.error(ErrorCode::NoRoom { patch: patch.patch });
+            self.error(ErrorCode::NoRoom { patch: patch.patch }, now);
         } else {
-            self.down.send(&Message::Render(patch));
+            self.down().send(&Message::Render(patch), now);
         }
     }
 
     /// The paper's feedback for results from further down: pass them up.
-    fn from_downstream(&mut self, msg: Message) {
-        self.downstream = Downstream::Present;
+    fn from_downstream(&mut self, side: Side, msg: Message, now: u64) {
+        if side == Side::Down && self.downstream != Downstream::Absent {
+            self.downstream = Downstream::Present;
+        }
         match msg {
             Message::NodeInfo(_)
             | Message::EnumerateEnd { .. }
             | Message::SceneAck { .. }
             | Message::Pixels(_)
             | Message::Error { .. }
-            | Message::NodeStats(_) => {
-                self.up.send(&msg);
+            | Message::NodeStats(_)
+            | Message::NodeLost { .. }
+            | Message::Holding { .. } => {
+                self.up().send(&msg, now);
             }
             _ => {}
         }
@@ -423,11 +595,12 @@ impl Node {
     /// The paper's feedback for the local result, then the next patch.
     fn feedback_local<C: Clock>(&mut self, clock: &C) {
         let Some(work) = &self.rendering else { return };
-        if !work.done() || !self.up.has_room() || !clock.render_ready() {
+        if !work.done() || !self.ports[self.active_up as usize].has_room() || !clock.render_ready() {
             return;
         }
         let Some(work) = self.rendering.take() else { return };
-        let elapsed = clock.now().wrapping_sub(work.start);
+        let now = clock.now();
+        let elapsed = now.wrapping_sub(work.start);
         let msg = Message::Pixels(Pixels {
             job: work.patch.job,
             patch: work.patch.patch,
@@ -438,7 +611,7 @@ impl Node {
             ticks: work.ticks.min(u32::MAX as u64) as u32,
             data: work.pixels,
         });
-        self.up.send(&msg);
+        self.up().send(&msg, now);
         self.patches = self.patches.wrapping_add(1);
         self.busy_ticks = self.busy_ticks.wrapping_add(work.ticks);
         if let Some(next) = self.buffered.take() {
@@ -446,7 +619,8 @@ impl Node {
         }
     }
 
-    fn check_downstream(&mut self, now: u64) {
+    /// Enumeration's end of chain, heartbeats, and neighbours gone silent.
+    fn check_links(&mut self, now: u64) {
         if let Downstream::Probing { deadline } = self.downstream {
             if now >= deadline {
                 // Nobody answered below: this node is the end of the chain
@@ -454,7 +628,38 @@ impl Node {
                 self.downstream = Downstream::Absent;
                 let nodes = self.id.wrapping_add(1);
                 info!("last node; chain of {}", nodes);
-                self.up.send(&Message::EnumerateEnd { nodes });
+                self.up().send(&Message::EnumerateEnd { nodes }, now);
+            }
+        }
+        let silent = |p: &Port, timeout: u64| p.heard.is_some_and(|t| now.saturating_sub(t) > timeout) && !p.lost;
+        // The upstream neighbour: switch to the spare if that one lives.
+        if silent(&self.ports[self.active_up as usize], self.timeout) {
+            let s = self.active_up;
+            self.port(s).lose();
+            let other = if s == Side::Up { Side::UpSpare } else { Side::Up };
+            if self.ports[other as usize].alive() {
+                self.active_up = other;
+            }
+        }
+        // The downstream neighbour: report it, bypass it if the spare lives.
+        if self.downstream == Downstream::Present && silent(&self.ports[self.active_down as usize], self.timeout) {
+            let s = self.active_down;
+            self.port(s).lose();
+            let lost = self.id.wrapping_add(if s == Side::Down { 1 } else { 2 });
+            let bypassed = s == Side::Down && self.ports[Side::DownSpare as usize].alive();
+            if bypassed {
+                self.active_down = Side::DownSpare;
+            } else {
+                self.downstream = Downstream::Absent;
+            }
+            warn!("lost downstream node {}", lost);
+            let reporter = self.id;
+            self.up().send(&Message::NodeLost { reporter, node: lost, bypassed }, now);
+        }
+        // Keep quiet links alive.
+        for p in &mut self.ports {
+            if p.tx.is_empty() && now.saturating_sub(p.sent) >= self.heartbeat {
+                p.send(&Message::Heartbeat, now);
             }
         }
     }
@@ -605,9 +810,9 @@ mod tests {
     #[test]
     fn last_node_turns_the_count_around() {
         let mut r = Rig::new(true);
-        r.up.push(&Message::Enumerate { next_id: 3, protocol: PROTOCOL_VERSION });
+        r.up.push(&Message::Enumerate { next_id: 3, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250 });
         r.poll();
-        assert_eq!(r.down.take(), [Message::Enumerate { next_id: 4, protocol: PROTOCOL_VERSION }]);
+        assert_eq!(r.down.take(), [Message::Enumerate { next_id: 4, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250 }]);
         let up = r.up.take();
         assert!(matches!(&up[..], [Message::NodeInfo(i)] if i.id == 3 && i.slots == 2 && i.protocol == PROTOCOL_VERSION));
         // Silence from below until the timeout: this node is the last.
@@ -622,7 +827,7 @@ mod tests {
     #[test]
     fn a_node_that_hears_from_below_is_not_last() {
         let mut r = Rig::new(true);
-        r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION });
+        r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250 });
         r.poll();
         r.up.take();
         r.down.push(&Message::EnumerateEnd { nodes: 2 });
@@ -686,7 +891,7 @@ mod tests {
     #[test]
     fn last_node_refuses_what_it_cannot_hold() {
         let mut r = Rig::new(false);
-        r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION });
+        r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250 });
         r.poll();
         r.clock.0.set(2000);
         r.poll();
@@ -739,7 +944,7 @@ mod tests {
             r.up.take();
             // A delimiter ends whatever partial frame the garbage left.
             r.up.rx.push_back(0);
-            r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION });
+            r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250 });
             r.poll();
             let answered = r.up.take().iter().any(|m| matches!(m, Message::NodeInfo(_)));
             proptest::prop_assert!(answered);

@@ -1,18 +1,51 @@
 //! The paper's control/display transputer, on the PC: count the nodes, send
 //! the world model, then `sendPatches` and `loadBalance` under the credit
-//! scheme while the picture is assembled.
+//! scheme while the picture is assembled, regenerating whatever a failed
+//! node or a damaged frame lost.
 
 use crate::link::{Connection, Incoming};
 use anyhow::{anyhow, bail, Context, Result};
-use protocol::{ErrorCode, Message, NodeInfo, NodeStats, Patch, PixelEncoding, Pixels, PROTOCOL_VERSION, SEGMENT_BYTES};
-use std::collections::VecDeque;
+use firmware::trace::Tracer;
+use protocol::{ErrorCode, Message, NodeInfo, NodeStats, Patch, PixelEncoding, Pixels, World, PROTOCOL_VERSION, SEGMENT_BYTES};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::time::{Duration, Instant};
 
+/// Link timing for a run: heartbeats on quiet links, and how long a silent
+/// neighbour is given before it is taken as failed.
+#[derive(Debug, Clone, Copy)]
+pub struct LinkTiming {
+    pub heartbeat: Duration,
+    pub timeout: Duration,
+}
+
 /// Counts the chain: the paper's count, incremented by every node and
-/// turned around by the last.
-pub fn enumerate(conn: &mut Connection, timeout: Duration) -> Result<Vec<NodeInfo>> {
+/// turned around by the last. Tries again if the count comes back garbled.
+pub fn enumerate(conn: &mut Connection, timing: LinkTiming, timeout: Duration) -> Result<Vec<NodeInfo>> {
+    let mut last = anyhow!("no attempt");
+    for _ in 0..4 {
+        match enumerate_once(conn, timing, timeout) {
+            Ok(nodes) => return Ok(nodes),
+            Err(e) if e.downcast_ref::<Refusal>().is_some() => return Err(e),
+            Err(e) => last = e,
+        }
+    }
+    Err(last)
+}
+
+/// An answer that asking again will not change.
+#[derive(Debug)]
+struct Refusal(String);
+impl std::fmt::Display for Refusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+impl std::error::Error for Refusal {}
+
+fn enumerate_once(conn: &mut Connection, timing: LinkTiming, timeout: Duration) -> Result<Vec<NodeInfo>> {
     conn.drain();
-    conn.send(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION })?;
+    let ms = |d: Duration| d.as_millis().clamp(1, u16::MAX as u128) as u16;
+    conn.send(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: ms(timing.heartbeat), timeout_ms: ms(timing.timeout) })?;
     let deadline = Instant::now() + timeout;
     let mut nodes: Vec<NodeInfo> = Vec::new();
     let mut foreign = Vec::new();
@@ -28,14 +61,15 @@ pub fn enumerate(conn: &mut Connection, timeout: Duration) -> Result<Vec<NodeInf
             Some(Incoming::Message(Message::NodeInfo(info))) => nodes.push(info),
             Some(Incoming::Message(Message::EnumerateEnd { nodes: n })) => break n as usize,
             Some(Incoming::ForeignNode { id, protocol }) => foreign.push((id, protocol)),
-            Some(Incoming::Closed(why)) => bail!("during enumeration: {why}"),
+            Some(Incoming::Closed(why)) => return Err(Refusal(format!("during enumeration: {why}")).into()),
             Some(Incoming::Message(_)) => {}
         }
     };
     if let Some((id, protocol)) = foreign.first() {
-        bail!("node {id} speaks protocol version {protocol}, this host speaks version {PROTOCOL_VERSION}: reflash it with this firmware");
+        return Err(Refusal(format!("node {id} speaks protocol version {protocol}, this host speaks version {PROTOCOL_VERSION}: reflash it with this firmware")).into());
     }
     nodes.sort_by_key(|n| n.id);
+    nodes.dedup_by_key(|n| n.id);
     let ids: Vec<u16> = nodes.iter().map(|n| n.id).collect();
     if ids != (0..total as u16).collect::<Vec<_>>() {
         bail!("the count says {total} node(s) but these answered: {ids:?}");
@@ -44,11 +78,12 @@ pub fn enumerate(conn: &mut Connection, timeout: Duration) -> Result<Vec<NodeInf
 }
 
 /// Sends the world model as segments and waits until every node has
-/// acknowledged it with the right checksum. Retries a few times.
+/// acknowledged it with the right checksum. A damaged segment makes a node
+/// refuse the model, so it is sent again, a few times at most.
 pub fn load_scene(conn: &mut Connection, nodes: usize, job: u16, world: &[u8], timeout: Duration) -> Result<()> {
     let checksum = protocol::checksum(world);
     let mut last_err = anyhow!("no attempt");
-    for _attempt in 0..3 {
+    for _attempt in 0..8 {
         conn.drain();
         conn.send(&Message::SceneBegin { job, len: world.len() as u32, checksum })?;
         for (i, chunk) in world.chunks(SEGMENT_BYTES).enumerate() {
@@ -75,7 +110,6 @@ pub fn load_scene(conn: &mut Connection, nodes: usize, job: u16, world: &[u8], t
                     }
                 }
                 Some(Incoming::Message(Message::Error { node, code })) => match code {
-                    // A damaged segment: send the whole model again.
                     ErrorCode::SceneChecksum | ErrorCode::SceneInvalid => break anyhow!("node {node} rejected the scene: {code:?}"),
                     other => bail!("node {node} refused the scene: {other:?}"),
                 },
@@ -87,24 +121,23 @@ pub fn load_scene(conn: &mut Connection, nodes: usize, job: u16, world: &[u8], t
     Err(last_err)
 }
 
-/// Asks every node for its counters.
-pub fn report(conn: &mut Connection, nodes: usize, timeout: Duration) -> Result<Vec<NodeStats>> {
+/// Asks every reachable node for its counters; those that do not answer
+/// within `timeout` are left out.
+pub fn report(conn: &mut Connection, reachable: &[u16], timeout: Duration) -> Result<Vec<NodeStats>> {
     conn.send(&Message::Report)?;
     let deadline = Instant::now() + timeout;
-    let mut stats: Vec<Option<NodeStats>> = vec![None; nodes];
-    while stats.iter().any(Option::is_none) {
+    let mut stats: BTreeMap<u16, NodeStats> = BTreeMap::new();
+    while stats.len() < reachable.len() {
         match conn.recv_until(deadline) {
-            None => bail!("not every node reported its counters within {timeout:?}"),
-            Some(Incoming::Message(Message::NodeStats(s))) => {
-                if let Some(slot) = stats.get_mut(s.node as usize) {
-                    *slot = Some(s);
-                }
+            None => break,
+            Some(Incoming::Message(Message::NodeStats(s))) if reachable.contains(&s.node) => {
+                stats.insert(s.node, s);
             }
-            Some(Incoming::Closed(why)) => bail!("while collecting counters: {why}"),
+            Some(Incoming::Closed(_)) => break,
             Some(_) => {}
         }
     }
-    Ok(stats.into_iter().flatten().collect())
+    Ok(stats.into_values().collect())
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -141,90 +174,306 @@ pub fn patches(width: u16, height: u16, edge: u8, order: Order, seed: u64) -> Ve
 #[derive(Debug, Clone)]
 pub struct PatchRecord {
     pub patch: u32,
-    pub node: u16,
+    /// `None` when the host rendered it itself, having no node left.
+    pub node: Option<u16>,
     pub pixels: u32,
     pub start: u64,
     pub elapsed: u32,
     pub ticks: u32,
 }
 
+/// What failures the render met and what they cost.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct FaultFigures {
+    /// Nodes found failed (by a neighbour, or by the host for node 0).
+    pub detected: u32,
+    /// Patches handed out again because no live node held them.
+    pub patches_reissued: u32,
+    /// Results that came twice; the second is dropped by patch id.
+    pub duplicates_dropped: u32,
+    /// Frames dropped on every link for a bad CRC or framing.
+    pub frames_dropped: u64,
+    /// Worst time from a fault striking to its detection, where the fault
+    /// time is known (injected faults).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub detect_ms: Option<f64>,
+    /// Audits run: asking every node what it holds.
+    pub audits: u32,
+    /// Patches the host rendered itself because no node was left.
+    pub rendered_by_host: u32,
+    /// Nodes lost, in the order found.
+    pub lost: Vec<u16>,
+    #[serde(skip)]
+    pub detections: Vec<(u16, Instant)>,
+}
+
 pub struct RenderOutcome {
     pub rgb: Vec<u8>,
     pub records: Vec<PatchRecord>,
     pub wall: Duration,
-    pub duplicates: u32,
     /// Most patches out at once: never more than the credits.
     pub max_outstanding: usize,
     /// Requests bounced with `NoRoom` (none while the credits are right).
     pub refused: u32,
+    pub faults: FaultFigures,
+    /// Nodes still reachable at the end.
+    pub reachable: Vec<u16>,
 }
 
-pub struct RenderJob {
+pub struct RenderJob<'a> {
     pub job: u16,
-    pub width: u16,
-    pub height: u16,
+    pub world: &'a World,
     pub patch: u8,
     pub order: Order,
     pub seed: u64,
-    /// Give up when nothing comes back for this long.
+    pub timing: LinkTiming,
+    /// A patch out longer than this (or 4x the slowest seen) triggers an audit.
+    pub patch_deadline: Duration,
+    /// Give up when nothing at all comes back for this long.
     pub stall_timeout: Duration,
+}
+
+/// The render's bookkeeping: the paper's loadBalance plus regeneration.
+struct Balance<'a> {
+    list: Vec<(u16, u16, u8, u8)>,
+    width: usize,
+    rgb: Vec<u8>,
+    done: Vec<bool>,
+    pending: VecDeque<usize>,
+    /// Patches out, with when each was (last) sent or confirmed held.
+    outstanding: BTreeMap<usize, Instant>,
+    slots: Vec<usize>,
+    reachable: Vec<bool>,
+    records: Vec<PatchRecord>,
+    slowest: Duration,
+    max_outstanding: usize,
+    refused: u32,
+    faults: FaultFigures,
+    audit_seq: u16,
+    on_patch: Box<dyn FnMut(&[u8], usize, usize) + 'a>,
+}
+
+impl Balance<'_> {
+    /// Credits: one per slot of every node still reachable.
+    fn capacity(&self) -> usize {
+        self.slots.iter().zip(&self.reachable).filter(|(_, &r)| r).map(|(s, _)| *s).sum()
+    }
+
+    fn finished(&self) -> bool {
+        self.records.len() == self.list.len()
+    }
+
+    /// `sendPatches`: fill the free credits.
+    fn send_patches(&mut self, conn: &mut Connection, job: u16) -> Result<()> {
+        while self.outstanding.len() < self.capacity() {
+            let Some(i) = self.pending.pop_front() else { break };
+            if self.done[i] {
+                continue;
+            }
+            let (x, y, w, h) = self.list[i];
+            conn.send(&Message::Render(Patch { job, patch: i as u32, x, y, w, h }))?;
+            self.outstanding.insert(i, Instant::now());
+            self.max_outstanding = self.max_outstanding.max(self.outstanding.len());
+        }
+        Ok(())
+    }
+
+    fn accept(&mut self, px: &Pixels) -> Result<()> {
+        let i = px.patch as usize;
+        let Some(&(x, y, w, h)) = self.list.get(i) else { bail!("node {} returned unknown patch {i}", px.node) };
+        if let Some(sent) = self.outstanding.remove(&i) {
+            self.slowest = self.slowest.max(sent.elapsed());
+        }
+        if self.done[i] {
+            self.faults.duplicates_dropped += 1;
+            return Ok(());
+        }
+        place(&mut self.rgb, self.width, px, (x, y, w, h)).with_context(|| format!("patch {i} from node {}", px.node))?;
+        self.done[i] = true;
+        self.records.push(PatchRecord { patch: px.patch, node: Some(px.node), pixels: w as u32 * h as u32, start: px.start, elapsed: px.elapsed, ticks: px.ticks });
+        (self.on_patch)(&self.rgb, self.records.len(), self.list.len());
+        Ok(())
+    }
+
+    fn lose(&mut self, node: u16, bypassed: bool) {
+        let n = node as usize;
+        if n >= self.reachable.len() || !self.reachable[n] {
+            return;
+        }
+        self.faults.detected += 1;
+        self.faults.lost.push(node);
+        self.faults.detections.push((node, Instant::now()));
+        // Without a bypass, everything beyond the failure is cut off too.
+        let end = if bypassed { n + 1 } else { self.reachable.len() };
+        for r in &mut self.reachable[n..end] {
+            *r = false;
+        }
+    }
+
+    /// Handles one incoming item; says whether something was lost.
+    fn handle(&mut self, item: Incoming, job: u16) -> Result<bool> {
+        match item {
+            Incoming::Message(Message::Pixels(px)) if px.job == job => self.accept(&px)?,
+            Incoming::Message(Message::Error { code: ErrorCode::NoRoom { patch }, .. }) => {
+                self.refused += 1;
+                let i = patch as usize;
+                if self.outstanding.remove(&i).is_some() && !self.done[i] {
+                    self.pending.push_front(i);
+                }
+            }
+            Incoming::Message(Message::NodeLost { node, bypassed, .. }) => {
+                self.lose(node, bypassed);
+                return Ok(true);
+            }
+            // A node rebooted mid-render has no scene: it is out of this render.
+            Incoming::Message(Message::Error { node, code: ErrorCode::NoScene }) => {
+                self.lose(node, true);
+                return Ok(true);
+            }
+            Incoming::Message(Message::Error { node, code }) => bail!("node {node} reported {code:?} during the render"),
+            Incoming::Closed(why) => {
+                // The port itself is gone: as if node 0 failed.
+                if self.reachable.first() == Some(&true) {
+                    self.lose(0, false);
+                }
+                let _ = why;
+                return Ok(true);
+            }
+            _ => {}
+        }
+        Ok(false)
+    }
+
+    /// Asks every reachable node which patches it holds, and hands out again
+    /// every outstanding patch that nobody holds and that did not come back.
+    /// Requests travel ahead of the audit on the same links, so each answer
+    /// accounts for every patch sent before it.
+    fn audit(&mut self, conn: &mut Connection, job: u16, timing: LinkTiming) -> Result<()> {
+        self.faults.audits += 1;
+        self.audit_seq = self.audit_seq.wrapping_add(1);
+        let seq = self.audit_seq;
+        let asked: BTreeSet<usize> = self.outstanding.keys().copied().collect();
+        conn.send(&Message::Audit { seq })?;
+        let mut held = BTreeSet::new();
+        let mut answered = BTreeSet::new();
+        let deadline = Instant::now() + timing.timeout * 2 + self.slowest.min(Duration::from_secs(5));
+        loop {
+            let expected: BTreeSet<u16> = (0..self.reachable.len() as u16).filter(|&n| self.reachable[n as usize]).collect();
+            if expected.is_subset(&answered) {
+                break;
+            }
+            let Some(item) = conn.recv_until(deadline) else { break };
+            match item {
+                Incoming::Message(Message::Holding { node, seq: s, patches }) if s == seq => {
+                    answered.insert(node);
+                    held.extend(patches.iter().map(|&p| p as usize));
+                }
+                other => {
+                    self.handle(other, job)?;
+                }
+            }
+        }
+        let now = Instant::now();
+        for i in asked {
+            if held.contains(&i) {
+                // Alive and well: restart its deadline.
+                if let Some(t) = self.outstanding.get_mut(&i) {
+                    *t = now;
+                }
+            } else if self.outstanding.remove(&i).is_some() && !self.done[i] {
+                self.pending.push_front(i);
+                self.faults.patches_reissued += 1;
+            }
+        }
+        Ok(())
+    }
+
+    /// The paper's control transputer calculates too: with no node left,
+    /// the host renders the rest itself, with the nodes' own code.
+    fn render_locally(&mut self, world: &World) -> Result<()> {
+        let tracer = Tracer::<f32>::new(world).map_err(|e| anyhow!("the world model is unusable: {e:?}"))?;
+        for i in 0..self.list.len() {
+            if self.done[i] {
+                continue;
+            }
+            let (x, y, w, h) = self.list[i];
+            let mut data = heapless::Vec::new();
+            for py in y..y + h as u16 {
+                for px in x..x + w as u16 {
+                    let _ = data.extend_from_slice(&tracer.pixel(px, py));
+                }
+            }
+            let pixels = Pixels { job: 0, patch: i as u32, node: u16::MAX, encoding: PixelEncoding::Rgb888, start: 0, elapsed: 0, ticks: 0, data };
+            place(&mut self.rgb, self.width, &pixels, (x, y, w, h))?;
+            self.done[i] = true;
+            self.outstanding.remove(&i);
+            self.faults.rendered_by_host += 1;
+            self.records.push(PatchRecord { patch: i as u32, node: None, pixels: w as u32 * h as u32, start: 0, elapsed: 0, ticks: 0 });
+            (self.on_patch)(&self.rgb, self.records.len(), self.list.len());
+        }
+        Ok(())
+    }
 }
 
 /// `sendPatches` + `loadBalance`: every node's slots are filled at first
 /// (2 per node with the throughput buffer), then one patch goes out for
-/// each one that comes back. `on_patch` sees the picture as it grows.
-pub fn render(conn: &mut Connection, chain: &[NodeInfo], job: &RenderJob, mut on_patch: impl FnMut(&[u8], usize, usize)) -> Result<RenderOutcome> {
-    let list = patches(job.width, job.height, job.patch, job.order, job.seed);
-    let (w, h) = (job.width as usize, job.height as usize);
-    let mut rgb = vec![0u8; w * h * 3];
-    let mut done = vec![false; list.len()];
-    let mut pending: VecDeque<usize> = (0..list.len()).collect();
-    let mut credits: usize = chain.iter().map(|n| n.slots.max(1) as usize).sum();
-    let mut records = Vec::with_capacity(list.len());
-    let mut duplicates = 0;
-    let (mut outstanding, mut max_outstanding, mut refused) = (0usize, 0usize, 0u32);
+/// each one that comes back. When a node is lost, or a patch is overdue (a
+/// frame was damaged), an audit finds what was lost and it is sent again;
+/// results are deduplicated by patch id, so the picture is the same.
+pub fn render<'a>(conn: &mut Connection, chain: &[NodeInfo], job: &RenderJob, on_patch: impl FnMut(&[u8], usize, usize) + 'a) -> Result<RenderOutcome> {
+    let (width, height) = (job.world.width, job.world.height);
+    let list = patches(width, height, job.patch, job.order, job.seed);
+    let mut b = Balance {
+        width: width as usize,
+        rgb: vec![0u8; width as usize * height as usize * 3],
+        done: vec![false; list.len()],
+        pending: (0..list.len()).collect(),
+        outstanding: BTreeMap::new(),
+        slots: chain.iter().map(|n| n.slots.max(1) as usize).collect(),
+        reachable: vec![true; chain.len()],
+        records: Vec::with_capacity(list.len()),
+        slowest: Duration::ZERO,
+        max_outstanding: 0,
+        refused: 0,
+        faults: FaultFigures::default(),
+        audit_seq: 0,
+        on_patch: Box::new(on_patch),
+        list,
+    };
     let started = Instant::now();
-    while records.len() < list.len() {
-        while credits > 0 {
-            let Some(i) = pending.pop_front() else { break };
-            let (x, y, pw, ph) = list[i];
-            conn.send(&Message::Render(Patch { job: job.job, patch: i as u32, x, y, w: pw, h: ph }))?;
-            credits -= 1;
-            outstanding += 1;
-            max_outstanding = max_outstanding.max(outstanding);
+    let mut last_heard = Instant::now();
+    let mut last_audit = Instant::now();
+    while !b.finished() {
+        if b.capacity() == 0 {
+            b.render_locally(job.world)?;
+            break;
         }
-        let item = conn.recv_until(Instant::now() + job.stall_timeout).ok_or_else(|| {
-            anyhow!("no result for {:?} with {} patch(es) outstanding: the chain has stopped answering", job.stall_timeout, list.len() - records.len() - pending.len())
-        })?;
-        match item {
-            Incoming::Message(Message::Pixels(px)) if px.job == job.job => {
-                let i = px.patch as usize;
-                let Some(&(x, y, pw, ph)) = list.get(i) else { bail!("node {} returned unknown patch {i}", px.node) };
-                credits += 1;
-                outstanding = outstanding.saturating_sub(1);
-                if done[i] {
-                    duplicates += 1;
-                    continue;
-                }
-                place(&mut rgb, w, &px, (x, y, pw, ph)).with_context(|| format!("patch {i} from node {}", px.node))?;
-                done[i] = true;
-                records.push(PatchRecord { patch: px.patch, node: px.node, pixels: pw as u32 * ph as u32, start: px.start, elapsed: px.elapsed, ticks: px.ticks });
-                on_patch(&rgb, records.len(), list.len());
-            }
-            Incoming::Message(Message::Error { code: ErrorCode::NoRoom { patch }, .. }) => {
-                credits += 1;
-                outstanding = outstanding.saturating_sub(1);
-                refused += 1;
-                if !done.get(patch as usize).copied().unwrap_or(true) {
-                    pending.push_front(patch as usize);
-                }
-            }
-            Incoming::Message(Message::Error { node, code }) => bail!("node {node} reported {code:?} during the render"),
-            Incoming::Closed(why) => bail!("during the render: {why}"),
-            _ => {}
+        b.send_patches(conn, job.job)?;
+        let tick = Instant::now() + job.timing.heartbeat;
+        let mut suspect = false;
+        if let Some(item) = conn.recv_until(tick) {
+            last_heard = Instant::now();
+            suspect = b.handle(item, job.job)?;
+        }
+        // The host's own neighbour: node 0, or node 1 over the spare link.
+        if conn.silence() > job.timing.timeout && b.capacity() > 0 {
+            let first = if conn.on_spare() { 1 } else { 0 };
+            let bypassed = !conn.on_spare() && conn.switch_to_spare(job.timing.timeout);
+            b.lose(first, bypassed);
+            suspect = true;
+        }
+        let deadline = job.patch_deadline.max(b.slowest * 4);
+        let overdue = b.outstanding.values().any(|t| t.elapsed() > deadline);
+        if suspect || (overdue && last_audit.elapsed() > job.timing.timeout) {
+            b.audit(conn, job.job, job.timing)?;
+            last_audit = Instant::now();
+        }
+        if last_heard.elapsed() > job.stall_timeout {
+            bail!("no result for {:?} with {} patch(es) outstanding: the chain has stopped answering", job.stall_timeout, b.outstanding.len());
         }
     }
-    Ok(RenderOutcome { rgb, records, wall: started.elapsed(), duplicates, max_outstanding, refused })
+    let reachable = (0..chain.len() as u16).filter(|&n| b.reachable[n as usize]).collect();
+    Ok(RenderOutcome { rgb: b.rgb, records: b.records, wall: started.elapsed(), max_outstanding: b.max_outstanding, refused: b.refused, faults: b.faults, reachable })
 }
 
 fn place(rgb: &mut [u8], width: usize, px: &Pixels, (x, y, w, h): (u16, u16, u8, u8)) -> Result<()> {
@@ -246,9 +495,11 @@ mod tests {
     use protocol::{encode, NodeInfo, SceneCapacity, MAX_FRAME};
 
     /// A connection whose far end replays `frames` and then closes.
+    const TIMING: LinkTiming = LinkTiming { heartbeat: Duration::from_millis(25), timeout: Duration::from_millis(250) };
+
     fn replay(frames: &[Vec<u8>]) -> Connection {
         let bytes: Vec<u8> = frames.concat();
-        Connection::new(Box::new(std::io::Cursor::new(bytes)), Box::new(std::io::sink()), Box::new(()))
+        Connection::new((Box::new(std::io::Cursor::new(bytes)), Box::new(std::io::sink())), None, Box::new(()))
     }
 
     fn frame(m: &Message) -> Vec<u8> {
@@ -265,14 +516,14 @@ mod tests {
     #[test]
     fn enumeration_collects_the_count() {
         let mut c = replay(&[frame(&info(1, PROTOCOL_VERSION)), frame(&info(0, PROTOCOL_VERSION)), frame(&Message::EnumerateEnd { nodes: 2 })]);
-        let nodes = enumerate(&mut c, Duration::from_secs(2)).unwrap();
+        let nodes = enumerate(&mut c, TIMING, Duration::from_secs(2)).unwrap();
         assert_eq!(nodes.iter().map(|n| n.id).collect::<Vec<_>>(), [0, 1]);
     }
 
     #[test]
     fn enumeration_names_a_node_of_another_protocol_version() {
         let mut c = replay(&[frame(&info(0, PROTOCOL_VERSION)), frame(&info(1, PROTOCOL_VERSION + 1)), frame(&Message::EnumerateEnd { nodes: 2 })]);
-        let e = enumerate(&mut c, Duration::from_secs(2)).unwrap_err().to_string();
+        let e = enumerate(&mut c, TIMING, Duration::from_secs(2)).unwrap_err().to_string();
         assert!(e.contains(&format!("node 1 speaks protocol version {}", PROTOCOL_VERSION + 1)), "{e}");
     }
 
@@ -289,15 +540,16 @@ mod tests {
         cobs[1..=raw.len()].copy_from_slice(&raw);
         cobs[raw.len() + 1] = 0;
         let mut c = replay(&[frame(&info(0, PROTOCOL_VERSION)), cobs, frame(&Message::EnumerateEnd { nodes: 2 })]);
-        let e = enumerate(&mut c, Duration::from_secs(2)).unwrap_err().to_string();
+        let e = enumerate(&mut c, TIMING, Duration::from_secs(2)).unwrap_err().to_string();
         assert!(e.contains("node 4 speaks protocol version 9"), "{e}");
     }
 
     #[test]
     fn enumeration_of_a_silent_port_times_out_clearly() {
-        let (_chain, r, w) = board_sim::Chain::start(&board_sim::ChainConfig { nodes: 0, ..Default::default() }, crate::link::READ_POLL);
-        let mut c = Connection::new(Box::new(r), Box::new(w), Box::new(()));
-        let e = enumerate(&mut c, Duration::from_millis(200)).unwrap_err().to_string();
+        let (_chain, links) = board_sim::Chain::start(&board_sim::ChainConfig { nodes: 0, ..Default::default() }, crate::link::READ_POLL);
+        let (r, w) = links.primary;
+        let mut c = Connection::new((Box::new(r), Box::new(w)), None, Box::new(()));
+        let e = enumerate(&mut c, TIMING, Duration::from_millis(200)).unwrap_err().to_string();
         assert!(e.contains("no node answered"), "{e}");
     }
 

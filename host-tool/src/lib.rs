@@ -1,7 +1,8 @@
 //! raychain's host side: the paper's control/display role on a PC.
 //!
-//! [`connect`] opens a chain (simulated, or real boards on a serial port),
-//! [`run_render`] drives one render end to end and gathers its figures.
+//! [`connect`] opens a chain (simulated, emulated in QEMU, or real boards on
+//! a serial port), [`run_render`] drives one render end to end and gathers
+//! its figures.
 
 pub mod control;
 pub mod link;
@@ -12,12 +13,13 @@ pub mod sizes;
 
 use anyhow::{bail, Context, Result};
 use board_sim::{Chain, ChainConfig};
-use control::{Order, RenderJob};
+use control::{LinkTiming, Order, RenderJob};
 use link::{Connection, READ_POLL};
 use output::{LinkFigures, NodeFigures, Stats};
 use protocol::{NodeInfo, NumberFormat, MAX_PATCH_EDGE, MAX_WORLD_BYTES};
 use scene::Scene;
 use std::collections::BTreeMap;
+use std::sync::Arc;
 use std::time::Duration;
 
 /// Where the chain is.
@@ -34,18 +36,25 @@ pub struct Connected {
     /// Set where the nodes' clocks count instructions: under QEMU
     /// `-icount shift=0` a virtual second is 1e9 instructions.
     pub instructions_per_second: Option<f64>,
+    /// The simulated chain, for injecting faults (dropped after `conn`).
+    pub sim: Option<Arc<Chain>>,
     /// The QEMU boards, when the chain is emulated (dropped after `conn`).
     pub qemu: Option<qemu::QemuChain>,
+    /// Link timing that suits this kind of chain.
+    pub timing: LinkTiming,
 }
 
 pub fn connect(target: &Target) -> Result<Connected> {
+    let sim_timing = LinkTiming { heartbeat: Duration::from_millis(25), timeout: Duration::from_millis(250) };
     match target {
         Target::Sim(cfg) => {
             if cfg.nodes == 0 {
                 bail!("--sim needs at least one node");
             }
-            let (chain, r, w) = Chain::start(cfg, READ_POLL);
-            Ok(Connected { conn: Connection::new(Box::new(r), Box::new(w), Box::new(chain)), instructions_per_second: None, qemu: None })
+            let (chain, links) = Chain::start(cfg, READ_POLL);
+            let halves = |(r, w): (board_sim::HostReader, board_sim::HostWriter)| -> link::Halves { (Box::new(r), Box::new(w)) };
+            let conn = Connection::new(halves(links.primary), links.spare.map(halves), Box::new(()));
+            Ok(Connected { conn, instructions_per_second: None, sim: Some(Arc::new(chain)), qemu: None, timing: sim_timing })
         }
         Target::Serial { path, baud } => {
             let port = serialport::new(path, *baud)
@@ -53,13 +62,19 @@ pub fn connect(target: &Target) -> Result<Connected> {
                 .open()
                 .with_context(|| format!("opening serial port {path} at {baud} baud"))?;
             let writer = port.try_clone().with_context(|| format!("cloning serial port {path}"))?;
-            Ok(Connected { conn: Connection::new(Box::new(port), Box::new(writer), Box::new(())), instructions_per_second: None, qemu: None })
+            let conn = Connection::new((Box::new(port), Box::new(writer)), None, Box::new(()));
+            // Real boards may spend long on one pixel of a heavy scene.
+            let timing = LinkTiming { heartbeat: Duration::from_millis(100), timeout: Duration::from_secs(2) };
+            Ok(Connected { conn, instructions_per_second: None, sim: None, qemu: None, timing })
         }
         Target::Qemu(cfg) => {
             let (chain, stream) = qemu::QemuChain::start(cfg)?;
             stream.set_read_timeout(Some(READ_POLL))?;
             let writer = stream.try_clone()?;
-            Ok(Connected { conn: Connection::new(Box::new(stream), Box::new(writer), Box::new(())), instructions_per_second: Some(1e9), qemu: Some(chain) })
+            let conn = Connection::new((Box::new(stream), Box::new(writer)), None, Box::new(()));
+            // Board clocks run in virtual time, slower than real time when busy.
+            let timing = LinkTiming { heartbeat: Duration::from_millis(50), timeout: Duration::from_secs(2) };
+            Ok(Connected { conn, instructions_per_second: Some(1e9), sim: None, qemu: Some(chain), timing })
         }
     }
 }
@@ -69,12 +84,15 @@ pub fn connect(target: &Target) -> Result<Connected> {
 pub struct Timeouts {
     pub enumerate: Duration,
     pub scene: Duration,
+    /// Give up when nothing at all comes back for this long.
     pub stall: Duration,
+    /// An outstanding patch older than this (or 4x the slowest seen) is audited.
+    pub patch: Duration,
 }
 
 impl Default for Timeouts {
     fn default() -> Self {
-        Timeouts { enumerate: Duration::from_secs(3), scene: Duration::from_secs(5), stall: Duration::from_secs(20) }
+        Timeouts { enumerate: Duration::from_secs(3), scene: Duration::from_secs(5), stall: Duration::from_secs(20), patch: Duration::from_secs(1) }
     }
 }
 
@@ -83,11 +101,13 @@ pub struct RenderSettings {
     pub order: Order,
     pub seed: u64,
     pub timeouts: Timeouts,
+    /// Overrides the chain kind's heartbeat period and neighbour timeout.
+    pub timing: Option<LinkTiming>,
 }
 
 impl Default for RenderSettings {
     fn default() -> Self {
-        RenderSettings { patch: 8, order: Order::Random, seed: 0x5eed, timeouts: Timeouts::default() }
+        RenderSettings { patch: 8, order: Order::Random, seed: 0x5eed, timeouts: Timeouts::default(), timing: None }
     }
 }
 
@@ -103,11 +123,13 @@ pub struct Rendered {
 
 /// Enumerates, checks the scene against the nodes' capacity, sends it and
 /// renders it. `on_patch` is given the growing picture after every patch.
-pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, on_patch: impl FnMut(&[u8], usize, usize)) -> Result<Rendered> {
+pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, mut on_patch: impl FnMut(&[u8], usize, usize)) -> Result<Rendered> {
     if settings.patch == 0 || settings.patch > MAX_PATCH_EDGE {
         bail!("--patch must be 1 to {MAX_PATCH_EDGE}, got {}", settings.patch);
     }
-    let chain = control::enumerate(&mut c.conn, settings.timeouts.enumerate)?;
+    let timing = settings.timing.unwrap_or(c.timing);
+    c.conn.keep_alive(timing.heartbeat);
+    let chain = control::enumerate(&mut c.conn, timing, settings.timeouts.enumerate)?;
     let number = NumberFormat::F32;
     for n in &chain {
         if n.formats & number.bit() == 0 {
@@ -126,17 +148,27 @@ pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, o
     control::load_scene(&mut c.conn, chain.len(), job, bytes, settings.timeouts.scene)?;
     let render_job = RenderJob {
         job,
-        width: scene.width(),
-        height: scene.height(),
+        world: &world,
         patch: settings.patch,
         order: settings.order,
         seed: settings.seed,
+        timing,
+        patch_deadline: settings.timeouts.patch,
         stall_timeout: settings.timeouts.stall,
     };
-    let outcome = control::render(&mut c.conn, &chain, &render_job, on_patch)?;
-    let node_stats = control::report(&mut c.conn, chain.len(), settings.timeouts.scene)?;
+    let sim = c.sim.clone();
+    if let Some(s) = &sim {
+        s.arm();
+    }
+    let outcome = control::render(&mut c.conn, &chain, &render_job, |rgb, done, total| {
+        on_patch(rgb, done, total);
+        if let Some(s) = &sim {
+            s.progress(done as f64 / total as f64);
+        }
+    })?;
+    let node_stats = control::report(&mut c.conn, &outcome.reachable, settings.timeouts.scene.min(timing.timeout * 4))?;
     let stats = figures(c, &chain, &outcome, &node_stats);
-    Ok(Rendered { max_outstanding: outcome.max_outstanding, refused: outcome.refused, rgb: outcome.rgb, width: scene.width(), height: scene.height(), chain, stats })
+    Ok(Rendered { max_outstanding: outcome.max_outstanding, refused: outcome.refused, rgb: outcome.rgb, width: world.width, height: world.height, chain, stats })
 }
 
 fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, node_stats: &[protocol::NodeStats]) -> Stats {
@@ -144,7 +176,9 @@ fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, 
     let wall_s = outcome.wall.as_secs_f64();
     let mut per_node: BTreeMap<u16, Vec<&control::PatchRecord>> = BTreeMap::new();
     for r in &outcome.records {
-        per_node.entry(r.node).or_default().push(r);
+        if let Some(n) = r.node {
+            per_node.entry(n).or_default().push(r);
+        }
     }
     let nodes: Vec<NodeFigures> = chain
         .iter()
@@ -170,18 +204,19 @@ fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, 
                 busy: ns.filter(|s| s.elapsed_ticks > 0).map_or(0.0, |s| (s.busy_ticks as f64 / s.elapsed_ticks as f64).min(1.0)),
                 idle: if span > 0 { (gaps as f64 / span as f64).min(1.0) } else { 0.0 },
                 instructions: c.instructions_per_second.filter(|_| pixels > 0).map(|ips| ticks as f64 / hz * ips / pixels as f64),
+                lost: !outcome.reachable.contains(&info.id),
             }
         })
         .collect();
-    let host = &c.conn.counters;
+    let host = c.conn.counters();
     let mut links = vec![LinkFigures {
         from: "host".into(),
         to: "node0".into(),
         bytes_down: host.bytes_tx.load(Relaxed),
         bytes_up: host.bytes_rx.load(Relaxed),
-        frames_dropped: host.frames_dropped.load(Relaxed) + node_stats.first().map_or(0, |s| s.up.frames_dropped as u64),
+        frames_dropped: host.frames_dropped.load(Relaxed) + node_stats.iter().find(|s| s.node == 0).map_or(0, |s| s.up.frames_dropped as u64),
     }];
-    for pair in node_stats.windows(2) {
+    for pair in node_stats.windows(2).filter(|p| p[1].node == p[0].node + 1) {
         links.push(LinkFigures {
             from: format!("node{}", pair[0].node),
             to: format!("node{}", pair[1].node),
@@ -193,16 +228,44 @@ fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, 
     let pixels = outcome.records.iter().map(|r| r.pixels as u64).sum();
     let instructions_per_pixel = c.instructions_per_second.filter(|_| pixels > 0).map(|ips| {
         let hz = |node: u16| chain.iter().find(|n| n.id == node).map_or(1.0, |n| n.tick_hz.max(1) as f64);
-        outcome.records.iter().map(|r| r.ticks as f64 / hz(r.node) * ips).sum::<f64>() / pixels as f64
+        outcome.records.iter().filter_map(|r| r.node.map(|n| r.ticks as f64 / hz(n) * ips)).sum::<f64>() / pixels as f64
     });
+    let mut faults = outcome.faults.clone();
+    faults.frames_dropped = c.conn.frames_dropped() + node_stats.iter().map(|s| (s.up.frames_dropped + s.down.frames_dropped) as u64).sum::<u64>();
+    if let Some(sim) = &c.sim {
+        faults.detect_ms = detect_ms(&sim.fired(), &faults.detections);
+    }
     Stats {
-        instructions_per_pixel,
         wall_s,
         pixels,
         pixels_per_s: if wall_s > 0.0 { pixels as f64 / wall_s } else { 0.0 },
         patches: outcome.records.len(),
-        duplicates_dropped: outcome.duplicates,
+        instructions_per_pixel,
         nodes,
         links,
+        faults,
     }
+}
+
+/// Worst delay from an injected fault to the detection of a node it took out.
+fn detect_ms(fired: &[(board_sim::Fault, std::time::Instant)], detections: &[(u16, std::time::Instant)]) -> Option<f64> {
+    use board_sim::Fault;
+    detections
+        .iter()
+        .filter_map(|&(node, found)| {
+            let n = node as usize;
+            fired
+                .iter()
+                .filter(|(f, at)| {
+                    *at <= found
+                        && match *f {
+                            Fault::Kill { node, .. } | Fault::Stall { node, .. } => node == n,
+                            Fault::Cut { a, b, .. } => a == n || b == n,
+                            Fault::Noise { .. } => false,
+                        }
+                })
+                .map(|(_, at)| found.duration_since(*at).as_secs_f64() * 1000.0)
+                .reduce(f64::min)
+        })
+        .reduce(f64::max)
 }

@@ -1,21 +1,23 @@
 //! The host's end of the chain: any byte stream (serial port, board-sim,
-//! QEMU socket), with a reader thread that turns bytes into messages.
+//! QEMU socket), with a reader thread per port that turns bytes into
+//! messages, heartbeats on quiet ports, and a record of when each port was
+//! last heard. With bypass wiring the host has a spare port to node 1.
 
 use protocol::{encode, Decoder, DropReason, Event, Message, MAX_FRAME};
 use std::io::{ErrorKind, Read, Write};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-/// What the reader thread hands over.
+/// What the reader threads hand over.
 #[derive(Debug)]
 pub enum Incoming {
     Message(Message),
     /// A node answered enumeration in a protocol version we do not speak.
     ForeignNode { id: u16, protocol: u16 },
-    /// The port closed or failed.
+    /// A port closed or failed.
     Closed(String),
 }
 
@@ -26,38 +28,88 @@ pub struct HostCounters {
     pub frames_dropped: AtomicU64,
 }
 
-/// A connection to node 0.
+/// A byte stream to a node, split for the reader thread and the senders.
+pub type Halves = (Box<dyn Read + Send>, Box<dyn Write + Send>);
+
+const NEVER: u64 = u64::MAX;
+
+struct Port {
+    writer: Mutex<Box<dyn Write + Send>>,
+    counters: HostCounters,
+    /// Milliseconds since the connection's epoch.
+    heard_ms: AtomicU64,
+    sent_ms: AtomicU64,
+}
+
+impl Port {
+    fn write_frame(&self, msg: &Message, epoch: Instant) -> std::io::Result<()> {
+        let mut frame = [0u8; MAX_FRAME];
+        let n = encode(msg, &mut frame).map_err(|e| std::io::Error::other(format!("cannot encode {msg:?}: {e:?}")))?;
+        let mut w = self.writer.lock().unwrap_or_else(|e| e.into_inner());
+        w.write_all(&frame[..n])?;
+        w.flush()?;
+        self.counters.bytes_tx.fetch_add(n as u64, Ordering::Relaxed);
+        self.sent_ms.store(epoch.elapsed().as_millis() as u64, Ordering::Relaxed);
+        Ok(())
+    }
+}
+
+/// A connection to node 0 (and, with bypass wiring, to node 1).
 pub struct Connection {
-    writer: Box<dyn Write + Send>,
+    ports: Vec<Arc<Port>>,
+    active: usize,
     rx: Receiver<Incoming>,
-    pub counters: Arc<HostCounters>,
+    epoch: Instant,
     stop: Arc<AtomicBool>,
-    reader: Option<JoinHandle<()>>,
+    threads: Vec<JoinHandle<()>>,
     /// Keeps whatever owns the other end alive (a sim chain, QEMU processes).
     _backing: Box<dyn Send>,
 }
 
 impl Connection {
-    /// `reader` should time out now and then so the thread can notice a stop.
-    pub fn new(reader: Box<dyn Read + Send>, writer: Box<dyn Write + Send>, backing: Box<dyn Send>) -> Connection {
+    /// `reader`s should time out now and then so their threads can notice a stop.
+    pub fn new(primary: Halves, spare: Option<Halves>, backing: Box<dyn Send>) -> Connection {
         let (tx, rx) = mpsc::channel();
-        let counters = Arc::new(HostCounters::default());
         let stop = Arc::new(AtomicBool::new(false));
-        let (c, s) = (counters.clone(), stop.clone());
-        let reader = std::thread::Builder::new()
-            .name("port-reader".into())
-            .spawn(move || read_loop(reader, tx, c, s))
-            .expect("spawn port reader");
-        Connection { writer, rx, counters, stop, reader: Some(reader), _backing: backing }
+        let epoch = Instant::now();
+        let mut ports = Vec::new();
+        let mut threads = Vec::new();
+        for (i, (reader, writer)) in std::iter::once(primary).chain(spare).enumerate() {
+            let port = Arc::new(Port { writer: Mutex::new(writer), counters: HostCounters::default(), heard_ms: AtomicU64::new(NEVER), sent_ms: AtomicU64::new(0) });
+            let (p, t, s) = (port.clone(), tx.clone(), stop.clone());
+            threads.push(
+                std::thread::Builder::new().name(format!("port{i}-reader")).spawn(move || read_loop(reader, t, p, s, epoch)).expect("spawn port reader"),
+            );
+            ports.push(port);
+        }
+        Connection { ports, active: 0, rx, epoch, stop, threads, _backing: backing }
+    }
+
+    /// Sends a heartbeat on each port that has been quiet for `period`, so
+    /// node 0 (and node 1 on the spare) never take the host for dead.
+    pub fn keep_alive(&mut self, period: Duration) {
+        let (ports, stop, epoch) = (self.ports.clone(), self.stop.clone(), self.epoch);
+        let ms = period.as_millis().max(1) as u64;
+        self.threads.push(
+            std::thread::Builder::new()
+                .name("heartbeat".into())
+                .spawn(move || {
+                    while !stop.load(Ordering::Relaxed) {
+                        let now = epoch.elapsed().as_millis() as u64;
+                        for p in &ports {
+                            if now.saturating_sub(p.sent_ms.load(Ordering::Relaxed)) >= ms {
+                                let _ = p.write_frame(&Message::Heartbeat, epoch);
+                            }
+                        }
+                        std::thread::sleep(Duration::from_millis((ms / 2).max(1)));
+                    }
+                })
+                .expect("spawn heartbeat"),
+        );
     }
 
     pub fn send(&mut self, msg: &Message) -> anyhow::Result<()> {
-        let mut frame = [0u8; MAX_FRAME];
-        let n = encode(msg, &mut frame).map_err(|e| anyhow::anyhow!("cannot encode {msg:?}: {e:?}"))?;
-        self.writer.write_all(&frame[..n]).map_err(|e| anyhow::anyhow!("writing to the chain: {e}"))?;
-        self.writer.flush()?;
-        self.counters.bytes_tx.fetch_add(n as u64, Ordering::Relaxed);
-        Ok(())
+        self.ports[self.active].write_frame(msg, self.epoch).map_err(|e| anyhow::anyhow!("writing to the chain: {e}"))
     }
 
     /// The next incoming item, or `None` if nothing came before `deadline`.
@@ -74,20 +126,59 @@ impl Connection {
     pub fn drain(&self) {
         while self.rx.try_recv().is_ok() {}
     }
+
+    /// How long the port in use has been silent (since connecting, if never heard).
+    pub fn silence(&self) -> Duration {
+        self.silence_of(self.active)
+    }
+
+    fn silence_of(&self, port: usize) -> Duration {
+        let now = self.epoch.elapsed().as_millis() as u64;
+        let heard = self.ports[port].heard_ms.load(Ordering::Relaxed);
+        Duration::from_millis(now.saturating_sub(if heard == NEVER { 0 } else { heard }))
+    }
+
+    /// Moves to the spare port if there is one and it was heard within
+    /// `timeout`; says whether it did.
+    pub fn switch_to_spare(&mut self, timeout: Duration) -> bool {
+        let spare = self.active + 1;
+        let heard = self.ports.get(spare).is_some_and(|p| p.heard_ms.load(Ordering::Relaxed) != NEVER);
+        if heard && self.silence_of(spare) <= timeout {
+            self.active = spare;
+            return true;
+        }
+        false
+    }
+
+    /// Whether the spare port is in use (node 0 is bypassed).
+    pub fn on_spare(&self) -> bool {
+        self.active > 0
+    }
+
+    /// Counters of the link to node 0.
+    pub fn counters(&self) -> &HostCounters {
+        &self.ports[0].counters
+    }
+
+    /// Frames dropped on all host ports.
+    pub fn frames_dropped(&self) -> u64 {
+        self.ports.iter().map(|p| p.counters.frames_dropped.load(Ordering::Relaxed)).sum()
+    }
 }
 
 impl Drop for Connection {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
-        if let Some(r) = self.reader.take() {
-            let _ = r.join();
+        for t in self.threads.drain(..) {
+            let _ = t.join();
         }
     }
 }
 
-fn read_loop(mut port: Box<dyn Read + Send>, tx: mpsc::Sender<Incoming>, counters: Arc<HostCounters>, stop: Arc<AtomicBool>) {
+fn read_loop(mut port: Box<dyn Read + Send>, tx: mpsc::Sender<Incoming>, shared: Arc<Port>, stop: Arc<AtomicBool>, epoch: Instant) {
     let mut decoder = Decoder::new();
     let mut buf = [0u8; 4096];
+    let counters = &shared.counters;
     while !stop.load(Ordering::Relaxed) {
         let n = match port.read(&mut buf) {
             Ok(0) => {
@@ -104,7 +195,13 @@ fn read_loop(mut port: Box<dyn Read + Send>, tx: mpsc::Sender<Incoming>, counter
         counters.bytes_rx.fetch_add(n as u64, Ordering::Relaxed);
         for &b in &buf[..n] {
             let item = match decoder.push(b) {
-                Some(Event::Message(m)) => Incoming::Message(m),
+                Some(Event::Message(m)) => {
+                    shared.heard_ms.store(epoch.elapsed().as_millis() as u64, Ordering::Relaxed);
+                    if m == Message::Heartbeat {
+                        continue;
+                    }
+                    Incoming::Message(m)
+                }
                 Some(Event::Dropped { reason: DropReason::Undecodable, payload }) => {
                     counters.frames_dropped.fetch_add(1, Ordering::Relaxed);
                     match foreign_node_info(payload) {

@@ -3,7 +3,7 @@
 use anyhow::{bail, Context, Result};
 use board_sim::ChainConfig;
 use clap::{Args, Parser, Subcommand};
-use host_tool::control::Order;
+use host_tool::control::{LinkTiming, Order};
 use host_tool::output::{write_png, Preview};
 use host_tool::qemu::{Machine, QemuConfig};
 use host_tool::scene::Scene;
@@ -49,6 +49,21 @@ struct ChainArgs {
     /// A firmware ELF to run on QEMU instead of building the bundled one.
     #[arg(long, value_name = "ELF")]
     firmware: Option<PathBuf>,
+    /// Inject a fault into the simulated chain (repeatable): kill:K@T,
+    /// cut:A-B@T, noise:P or stall:K@T+D; T in seconds (1.5) or a share of
+    /// patches returned (40%).
+    #[arg(long, value_name = "SPEC", requires = "sim")]
+    fault: Vec<board_sim::Fault>,
+    /// Wire the spare links of the simulated chain (each node, and the
+    /// host, also to the node after next) so a failed node is bypassed.
+    #[arg(long, requires = "sim")]
+    bypass: bool,
+    /// Heartbeat period on quiet links, in milliseconds.
+    #[arg(long, value_name = "MS")]
+    heartbeat_ms: Option<u64>,
+    /// A neighbour silent this long (ms) is taken as failed.
+    #[arg(long, value_name = "MS")]
+    timeout_ms: Option<u64>,
     /// Link rate: of the serial port, or of every simulated link.
     #[arg(long, default_value_t = 1_000_000)]
     baud: u32,
@@ -62,6 +77,14 @@ struct ChainArgs {
 }
 
 impl ChainArgs {
+    fn timing(&self) -> Option<LinkTiming> {
+        let d = |ms: Option<u64>, default: Duration| ms.map_or(default, Duration::from_millis);
+        (self.heartbeat_ms.is_some() || self.timeout_ms.is_some()).then(|| {
+            let base = LinkTiming { heartbeat: Duration::from_millis(25), timeout: Duration::from_millis(250) };
+            LinkTiming { heartbeat: d(self.heartbeat_ms, base.heartbeat), timeout: d(self.timeout_ms, base.timeout) }
+        })
+    }
+
     fn target(&self) -> Target {
         if let Some(nodes) = self.qemu {
             let mut cfg = QemuConfig::new(nodes, self.qemu_machine);
@@ -78,7 +101,12 @@ impl ChainArgs {
                     eprintln!("no --port given: using 4 simulated boards");
                     4
                 });
-                Target::Sim(ChainConfig { nodes, baud: self.baud, buffered: !self.no_buffer, slowdown: self.sim_slowdown.max(1.0), ..ChainConfig::default() })
+                Target::Sim(ChainConfig { nodes, baud: self.baud, buffered: !self.no_buffer,
+                    slowdown: self.sim_slowdown.max(1.0),
+                    bypass: self.bypass,
+                    faults: self.fault.clone(),
+                    ..ChainConfig::default()
+                })
             }
         }
     }
@@ -151,7 +179,7 @@ fn render(args: RenderArgs) -> Result<()> {
     if output.extension().is_none_or(|e| !e.eq_ignore_ascii_case("png")) {
         bail!("output {} must end in .png", output.display());
     }
-    let mut settings = RenderSettings { patch: args.patch, order: args.order, seed: args.seed, ..RenderSettings::default() };
+    let mut settings = RenderSettings { patch: args.patch, order: args.order, seed: args.seed, timing: args.chain.timing(), ..RenderSettings::default() };
     settings.timeouts.stall = Duration::from_secs_f64(args.stall_timeout.max(0.1));
     let mut connected = connect(&args.chain.target())?;
     let live = !args.no_preview && std::io::stderr().is_terminal();
@@ -185,7 +213,8 @@ fn render(args: RenderArgs) -> Result<()> {
 
 fn scan(args: ChainArgs) -> Result<()> {
     let mut connected = connect(&args.target())?;
-    let nodes = host_tool::control::enumerate(&mut connected.conn, host_tool::Timeouts::default().enumerate)?;
+    let timing = args.timing().unwrap_or(connected.timing);
+    let nodes = host_tool::control::enumerate(&mut connected.conn, timing, host_tool::Timeouts::default().enumerate)?;
     println!("{} node(s)", nodes.len());
     println!("{:>4} {:>12} {:>8} {:>8} {:>5} {:>9}  {}", "id", "board", "firmware", "protocol", "slots", "tick Hz", "capacity");
     for n in &nodes {

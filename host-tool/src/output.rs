@@ -130,6 +130,8 @@ pub struct NodeFigures {
     /// Instructions per pixel, where the node's clock counts instructions (QEMU -icount).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub instructions: Option<f64>,
+    /// Found failed, or cut off, during the render.
+    pub lost: bool,
 }
 
 #[derive(Debug, Serialize, Clone)]
@@ -147,13 +149,13 @@ pub struct Stats {
     pub pixels: u64,
     pub pixels_per_s: f64,
     pub patches: usize,
-    pub duplicates_dropped: u32,
     /// Instructions per pixel over the whole image, where nodes count
     /// instructions: the same whichever node rendered which patch.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub instructions_per_pixel: Option<f64>,
     pub nodes: Vec<NodeFigures>,
     pub links: Vec<LinkFigures>,
+    pub faults: crate::control::FaultFigures,
 }
 
 impl Stats {
@@ -166,12 +168,23 @@ impl Stats {
         write!(out, "{:>5} {:>12} {:>8} {:>9} {:>6} {:>6}", "node", "board", "patches", "pixels", "busy", "idle")?;
         writeln!(out, "{}", if with_instr { format!(" {:>12}", "instr/pixel") } else { String::new() })?;
         for n in &self.nodes {
-            write!(out, "{:>5} {:>12} {:>8} {:>9} {:>5.1}% {:>5.1}%", n.id, n.board, n.patches, n.pixels, n.busy * 100.0, n.idle * 100.0)?;
+            write!(out, "{:>5} {:>12} {:>8} {:>9} {:>5.1}% {:>5.1}%", format!("{}{}", n.id, if n.lost { "x" } else { "" }), n.board, n.patches, n.pixels, n.busy * 100.0, n.idle * 100.0)?;
             writeln!(out, "{}", n.instructions.map_or(String::new(), |i| format!(" {i:>12.0}")))?;
         }
         writeln!(out, "{:>6} {:>6} {:>12} {:>12} {:>8}", "from", "to", "bytes down", "bytes up", "dropped")?;
         for l in &self.links {
             writeln!(out, "{:>6} {:>6} {:>12} {:>12} {:>8}", l.from, l.to, l.bytes_down, l.bytes_up, l.frames_dropped)?;
+        }
+        let f = &self.faults;
+        if f.detected + f.patches_reissued + f.duplicates_dropped + f.rendered_by_host > 0 || f.frames_dropped > 0 {
+            write!(out, "faults: {} node(s) lost {:?}, {} patch(es) reissued, {} duplicate(s) dropped, {} frame(s) dropped", f.detected, f.lost, f.patches_reissued, f.duplicates_dropped, f.frames_dropped)?;
+            if let Some(ms) = f.detect_ms {
+                write!(out, ", detected within {ms:.0} ms")?;
+            }
+            if f.rendered_by_host > 0 {
+                write!(out, ", {} patch(es) rendered by the host", f.rendered_by_host)?;
+            }
+            writeln!(out)?;
         }
         Ok(())
     }

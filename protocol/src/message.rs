@@ -30,8 +30,10 @@ pub type NodeId = u16;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Message {
     /// Down. The paper's count: each node takes `next_id` as its id and
-    /// passes `next_id + 1` on.
-    Enumerate { next_id: NodeId, protocol: u16 },
+    /// passes `next_id + 1` on. It also sets every node's link timing:
+    /// a heartbeat goes out on a link quiet for `heartbeat_ms`, and a
+    /// neighbour silent for `timeout_ms` is taken as failed.
+    Enumerate { next_id: NodeId, protocol: u16, heartbeat_ms: u16, timeout_ms: u16 },
     /// Up. One node describing itself.
     NodeInfo(NodeInfo),
     /// Up. From the last node: the chain holds `nodes` nodes.
@@ -52,6 +54,16 @@ pub enum Message {
     Report,
     /// Up.
     NodeStats(NodeStats),
+    /// Either way, between neighbours only: "I am alive". Never forwarded.
+    Heartbeat,
+    /// Up. `reporter` stopped hearing its downstream neighbour `node`.
+    /// With `bypassed` it now reaches the node after `node` over its spare
+    /// link; without, every node beyond `reporter` is cut off.
+    NodeLost { reporter: NodeId, node: NodeId, bypassed: bool },
+    /// Down. Every node answers with [`Message::Holding`].
+    Audit { seq: u16 },
+    /// Up. The patches `node` holds (rendering and buffered) for audit `seq`.
+    Holding { node: NodeId, seq: u16, patches: Vec<u32, 2> },
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
