@@ -93,3 +93,27 @@ fn every_build_fits_an_rp2040() {
         assert!(fp.flash < 2 * 1024 * 1024 && fp.ram < 200 * 1024, "{target}: {fp:?} leaves no room on an RP2040");
     }
 }
+
+#[test]
+fn killing_a_board_mid_render_still_completes_the_picture() {
+    let _serial = one_chain_at_a_time();
+    if !available("thumbv6m-none-eabi") {
+        return;
+    }
+    let scene = load_scene("whitted.toml", Some((64, 64)));
+    let mut c = connect(&Target::Qemu(QemuConfig::new(3, Machine::An385))).expect("QEMU chain starts");
+    let victim = c.qemu.as_ref().and_then(|q| q.pid(1)).expect("board 1 runs");
+    let mut killed = false;
+    let r = run_render(&mut c, &scene, &RenderSettings::default(), |_, done, total| {
+        if !killed && done * 4 >= total {
+            // SAFETY: kill(2) on a QEMU process this test started.
+            unsafe { libc::kill(victim as i32, libc::SIGKILL) };
+            killed = true;
+        }
+    })
+    .expect("render completes");
+    assert!(killed);
+    let sim = render_sim(&scene, sim(1), Order::Random);
+    assert!(png_bytes(&r) == png_bytes(&sim), "picture differs after a board died");
+    assert_eq!(r.stats.faults.lost.first(), Some(&1), "{:?}", r.stats.faults);
+}

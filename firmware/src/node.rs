@@ -931,8 +931,68 @@ mod tests {
         assert_eq!(r.up.take(), [Message::Error { node: 0, code: ErrorCode::SceneChecksum }]);
     }
 
+    /// Random messages that decode: random bytes postcard happens to accept,
+    /// so every variant and field value gets tried, not only garbage.
+    fn random_frames(seeds: &[StdVec<u8>]) -> StdVec<u8> {
+        let mut out = StdVec::new();
+        for bytes in seeds {
+            if let Ok(m) = postcard::from_bytes::<Message>(bytes) {
+                let mut f = [0u8; MAX_FRAME];
+                if let Ok(n) = encode(&m, &mut f) {
+                    out.extend_from_slice(&f[..n]);
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn random_frames_cover_most_message_kinds() {
+        let mut s = 12345u64;
+        let seeds: StdVec<StdVec<u8>> = (0..2000)
+            .map(|_| {
+                (0..24)
+                    .map(|_| {
+                        s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                        ((s >> 33) % 16) as u8
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut d = Decoder::new();
+        let mut kinds = std::collections::HashSet::new();
+        for b in random_frames(&seeds) {
+            if let Some(Event::Message(m)) = d.push(b) {
+                kinds.insert(core::mem::discriminant(&m));
+            }
+        }
+        assert!(kinds.len() >= 10, "only {} kinds of message generated", kinds.len());
+    }
+
     proptest::proptest! {
         #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+        #[test]
+        fn any_valid_message_sequence_never_wedges(
+            up in proptest::collection::vec(proptest::collection::vec(0u8..16, 1..40), 0..200),
+            down in proptest::collection::vec(proptest::collection::vec(0u8..20, 1..40), 0..200),
+            ticks in proptest::collection::vec(0u64..400_000, 1..20),
+        ) {
+            let mut r = Rig::new(true);
+            r.load(1);
+            r.up.rx.extend(random_frames(&up));
+            r.down.rx.extend(random_frames(&down));
+            for t in ticks {
+                r.clock.0.set(r.clock.0.get() + t);
+                r.poll();
+                r.up.take();
+                r.down.take();
+            }
+            r.up.push(&Message::Enumerate { next_id: 7, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250 });
+            r.poll();
+            let answered = r.up.take().iter().any(|m| matches!(m, Message::NodeInfo(i) if i.id == 7));
+            proptest::prop_assert!(answered);
+        }
+
         #[test]
         fn garbage_on_either_link_never_wedges(up in proptest::collection::vec(proptest::num::u8::ANY, 0..4000),
                                                 down in proptest::collection::vec(proptest::num::u8::ANY, 0..4000)) {

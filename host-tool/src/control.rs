@@ -180,6 +180,8 @@ pub struct PatchRecord {
     pub start: u64,
     pub elapsed: u32,
     pub ticks: u32,
+    /// When the host had it.
+    pub received: Instant,
 }
 
 /// What failures the render met and what they cost.
@@ -290,7 +292,7 @@ impl Balance<'_> {
         }
         place(&mut self.rgb, self.width, px, (x, y, w, h)).with_context(|| format!("patch {i} from node {}", px.node))?;
         self.done[i] = true;
-        self.records.push(PatchRecord { patch: px.patch, node: Some(px.node), pixels: w as u32 * h as u32, start: px.start, elapsed: px.elapsed, ticks: px.ticks });
+        self.records.push(PatchRecord { patch: px.patch, node: Some(px.node), pixels: w as u32 * h as u32, start: px.start, elapsed: px.elapsed, ticks: px.ticks, received: Instant::now() });
         (self.on_patch)(&self.rgb, self.records.len(), self.list.len());
         Ok(())
     }
@@ -408,7 +410,7 @@ impl Balance<'_> {
             self.done[i] = true;
             self.outstanding.remove(&i);
             self.faults.rendered_by_host += 1;
-            self.records.push(PatchRecord { patch: i as u32, node: None, pixels: w as u32 * h as u32, start: 0, elapsed: 0, ticks: 0 });
+            self.records.push(PatchRecord { patch: i as u32, node: None, pixels: w as u32 * h as u32, start: 0, elapsed: 0, ticks: 0, received: Instant::now() });
             (self.on_patch)(&self.rgb, self.records.len(), self.list.len());
         }
         Ok(())
@@ -497,9 +499,33 @@ mod tests {
     /// A connection whose far end replays `frames` and then closes.
     const TIMING: LinkTiming = LinkTiming { heartbeat: Duration::from_millis(25), timeout: Duration::from_millis(250) };
 
+    /// A peer that answers with recorded `frames` once the host has spoken, then hangs up.
     fn replay(frames: &[Vec<u8>]) -> Connection {
-        let bytes: Vec<u8> = frames.concat();
-        Connection::new((Box::new(std::io::Cursor::new(bytes)), Box::new(std::io::sink())), None, Box::new(()))
+        use std::sync::atomic::{AtomicBool, Ordering};
+        use std::sync::Arc;
+        struct Answer(std::io::Cursor<Vec<u8>>, Arc<AtomicBool>);
+        impl std::io::Read for Answer {
+            fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+                if !self.1.load(Ordering::Relaxed) {
+                    std::thread::sleep(Duration::from_millis(1));
+                    return Err(std::io::ErrorKind::TimedOut.into());
+                }
+                self.0.read(buf)
+            }
+        }
+        struct Ear(Arc<AtomicBool>);
+        impl std::io::Write for Ear {
+            fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+                self.0.store(true, Ordering::Relaxed);
+                Ok(buf.len())
+            }
+            fn flush(&mut self) -> std::io::Result<()> {
+                Ok(())
+            }
+        }
+        let spoken = Arc::new(AtomicBool::new(false));
+        let answer = Answer(std::io::Cursor::new(frames.concat()), spoken.clone());
+        Connection::new((Box::new(answer), Box::new(Ear(spoken))), None, Box::new(()))
     }
 
     fn frame(m: &Message) -> Vec<u8> {
@@ -542,6 +568,21 @@ mod tests {
         let mut c = replay(&[frame(&info(0, PROTOCOL_VERSION)), cobs, frame(&Message::EnumerateEnd { nodes: 2 })]);
         let e = enumerate(&mut c, TIMING, Duration::from_secs(2)).unwrap_err().to_string();
         assert!(e.contains("node 4 speaks protocol version 9"), "{e}");
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(32))]
+        /// Garbage from the port, even garbage with real frames inside, gives
+        /// an answer or an error, never a crash.
+        #[test]
+        fn garbage_from_the_port_is_survived(junk in proptest::collection::vec(proptest::num::u8::ANY, 0..5000), split in 0usize..5000) {
+            let at = split.min(junk.len());
+            let frames = [junk[..at].to_vec(), frame(&info(0, PROTOCOL_VERSION)), junk[at..].to_vec(), vec![0], frame(&Message::EnumerateEnd { nodes: 1 })];
+            let mut c = replay(&frames);
+            if let Ok(nodes) = enumerate(&mut c, TIMING, Duration::from_millis(300)) {
+                proptest::prop_assert_eq!(nodes.len(), 1);
+            }
+        }
     }
 
     #[test]

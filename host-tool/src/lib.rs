@@ -86,13 +86,14 @@ pub struct Timeouts {
     pub scene: Duration,
     /// Give up when nothing at all comes back for this long.
     pub stall: Duration,
-    /// An outstanding patch older than this (or 4x the slowest seen) is audited.
-    pub patch: Duration,
+    /// An outstanding patch older than this (or 4x the slowest seen) is
+    /// audited; `None` takes twice the neighbour timeout.
+    pub patch: Option<Duration>,
 }
 
 impl Default for Timeouts {
     fn default() -> Self {
-        Timeouts { enumerate: Duration::from_secs(3), scene: Duration::from_secs(5), stall: Duration::from_secs(20), patch: Duration::from_secs(1) }
+        Timeouts { enumerate: Duration::from_secs(3), scene: Duration::from_secs(5), stall: Duration::from_secs(20), patch: None }
     }
 }
 
@@ -113,6 +114,8 @@ impl Default for RenderSettings {
 
 pub struct Rendered {
     pub rgb: Vec<u8>,
+    /// Every patch as it came back, in order.
+    pub records: Vec<control::PatchRecord>,
     pub max_outstanding: usize,
     pub refused: u32,
     pub width: u16,
@@ -153,7 +156,7 @@ pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, m
         order: settings.order,
         seed: settings.seed,
         timing,
-        patch_deadline: settings.timeouts.patch,
+        patch_deadline: settings.timeouts.patch.unwrap_or(timing.timeout * 2),
         stall_timeout: settings.timeouts.stall,
     };
     let sim = c.sim.clone();
@@ -168,7 +171,7 @@ pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, m
     })?;
     let node_stats = control::report(&mut c.conn, &outcome.reachable, settings.timeouts.scene.min(timing.timeout * 4))?;
     let stats = figures(c, &chain, &outcome, &node_stats);
-    Ok(Rendered { max_outstanding: outcome.max_outstanding, refused: outcome.refused, rgb: outcome.rgb, width: world.width, height: world.height, chain, stats })
+    Ok(Rendered { records: outcome.records.clone(), max_outstanding: outcome.max_outstanding, refused: outcome.refused, rgb: outcome.rgb, width: world.width, height: world.height, chain, stats })
 }
 
 fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, node_stats: &[protocol::NodeStats]) -> Stats {

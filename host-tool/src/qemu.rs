@@ -243,13 +243,11 @@ impl QemuChain {
         None
     }
 
-    /// Kills board `i` (numbered from the host), as a failing board would stop.
-    pub fn kill(&mut self, i: usize) -> Result<()> {
+    /// The process id of board `i` (numbered from the host), for killing it
+    /// as a failing board would stop.
+    pub fn pid(&self, i: usize) -> Option<u32> {
         let n = self.children.len();
-        let child = self.children.get_mut(n.checked_sub(1 + i).context("no such board")?).context("no such board")?;
-        child.kill()?;
-        child.wait()?;
-        Ok(())
+        self.children.get(n.checked_sub(1 + i)?).map(|c| c.id())
     }
 }
 
