@@ -208,7 +208,7 @@ impl embedded_io::Read for Uart {
 
 impl embedded_io::WriteReady for Uart {
     fn write_ready(&mut self) -> Result<bool, Self::Error> {
-        Ok(self.tx.as_ref().map_or(true, |w| w.write_ready()))
+        Ok(self.tx.as_ref().is_none_or(|w| w.write_ready()))
     }
 }
 

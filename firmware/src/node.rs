@@ -394,8 +394,8 @@ impl Node {
         while self.room_for(side) {
             let Some(msg) = self.ports[side as usize].receive(link, now) else { break };
             match side {
-                Side::Up | Side::UpSpare => self.from_upstream(side, msg, now),
-                Side::Down | Side::DownSpare => self.from_downstream(side, msg, now),
+                Side::Up | Side::UpSpare => self.on_upstream(side, msg, now),
+                Side::Down | Side::DownSpare => self.on_downstream(side, msg, now),
             }
         }
     }
@@ -425,7 +425,7 @@ impl Node {
         self.up().send(&Message::Error { node, code }, now);
     }
 
-    fn from_upstream(&mut self, side: Side, msg: Message, now: u64) {
+    fn on_upstream(&mut self, side: Side, msg: Message, now: u64) {
         if msg == Message::Heartbeat {
             return;
         }
@@ -573,7 +573,7 @@ impl Node {
     }
 
     /// The paper's feedback for results from further down: pass them up.
-    fn from_downstream(&mut self, side: Side, msg: Message, now: u64) {
+    fn on_downstream(&mut self, side: Side, msg: Message, now: u64) {
         if side == Side::Down && self.downstream != Downstream::Absent {
             self.downstream = Downstream::Present;
         }

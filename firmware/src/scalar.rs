@@ -37,43 +37,31 @@ pub trait Scalar:
     fn to_u8(self) -> u8;
 }
 
-impl Scalar for f32 {
-    const ZERO: Self = 0.0;
-    const ONE: Self = 1.0;
-    fn from_f32(v: f32) -> Self {
-        v
-    }
-    fn from_i32(v: i32) -> Self {
-        v as f32
-    }
-    fn sqrt(self) -> Self {
-        libm::sqrtf(self)
-    }
-    fn floor_i32(self) -> i32 {
-        libm::floorf(self) as i32
-    }
-    fn to_u8(self) -> u8 {
-        // `as` saturates and maps NaN to 0 on every target.
-        (self.clamp(0.0, 1.0) * 255.0 + 0.5) as u8
-    }
+/// The IEEE types differ only in their libm functions.
+macro_rules! ieee_scalar {
+    ($t:ty, $sqrt:path, $floor:path) => {
+        impl Scalar for $t {
+            const ZERO: Self = 0.0;
+            const ONE: Self = 1.0;
+            fn from_f32(v: f32) -> Self {
+                v as $t
+            }
+            fn from_i32(v: i32) -> Self {
+                v as $t
+            }
+            fn sqrt(self) -> Self {
+                $sqrt(self)
+            }
+            fn floor_i32(self) -> i32 {
+                $floor(self) as i32
+            }
+            fn to_u8(self) -> u8 {
+                // `as` saturates and maps NaN to 0 on every target.
+                (self.clamp(0.0, 1.0) * 255.0 + 0.5) as u8
+            }
+        }
+    };
 }
 
-impl Scalar for f64 {
-    const ZERO: Self = 0.0;
-    const ONE: Self = 1.0;
-    fn from_f32(v: f32) -> Self {
-        v as f64
-    }
-    fn from_i32(v: i32) -> Self {
-        v as f64
-    }
-    fn sqrt(self) -> Self {
-        libm::sqrt(self)
-    }
-    fn floor_i32(self) -> i32 {
-        libm::floor(self) as i32
-    }
-    fn to_u8(self) -> u8 {
-        (self.clamp(0.0, 1.0) * 255.0 + 0.5) as u8
-    }
-}
+ieee_scalar!(f32, libm::sqrtf, libm::floorf);
+ieee_scalar!(f64, libm::sqrt, libm::floor);

@@ -212,7 +212,7 @@ impl<S: Scalar> Tracer<S> {
     fn nearest(&self, o: V3<S>, d: V3<S>) -> Option<Hit<S>> {
         let mut best: Option<Hit<S>> = None;
         let mut consider = |t: S, object| {
-            if t > self.epsilon && best.as_ref().map_or(true, |b| t < b.t) {
+            if t > self.epsilon && best.as_ref().is_none_or(|b| t < b.t) {
                 best = Some(Hit { t, object });
             }
         };

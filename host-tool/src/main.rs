@@ -216,7 +216,7 @@ fn scan(args: ChainArgs) -> Result<()> {
     let timing = args.timing().unwrap_or(connected.timing);
     let nodes = host_tool::control::enumerate(&mut connected.conn, timing, host_tool::Timeouts::default().enumerate)?;
     println!("{} node(s)", nodes.len());
-    println!("{:>4} {:>12} {:>8} {:>8} {:>5} {:>9}  {}", "id", "board", "firmware", "protocol", "slots", "tick Hz", "capacity");
+    println!("{:>4} {:>12} {:>8} {:>8} {:>5} {:>9}  capacity", "id", "board", "firmware", "protocol", "slots", "tick Hz");
     for n in &nodes {
         let c = &n.capacity;
         println!(

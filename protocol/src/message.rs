@@ -27,6 +27,9 @@ pub type NodeId = u16;
 /// Variant order is part of the protocol. `NodeInfo` stays variant 1 and
 /// starts with the protocol version in every version, so that a host can name
 /// the version of a node it cannot otherwise understand.
+// Pixels dwarfs the rest, by design: no_std without alloc cannot box it,
+// and a node holds at most a few messages at a time.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Message {
     /// Down. The paper's count: each node takes `next_id` as its id and
