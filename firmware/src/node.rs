@@ -16,6 +16,7 @@
 //! after next where one is wired, and reports the loss to the host, which
 //! audits who holds what and hands out the patches that were lost.
 
+use crate::scalar::Q16;
 use crate::trace::Tracer;
 use embedded_io::{ErrorType, Read, ReadReady, Write, WriteReady};
 use heapless::{Deque, String, Vec};
@@ -260,6 +261,45 @@ impl Work {
     }
 }
 
+/// The loaded world, ready to trace in the number format the host chose.
+pub enum Scene {
+    F32(Tracer<f32>),
+    Fixed16(Tracer<Q16>),
+}
+
+impl Scene {
+    pub fn new(world: &World) -> Result<Scene, crate::trace::WorldError> {
+        Ok(match world.number {
+            NumberFormat::F32 => Scene::F32(Tracer::new(world)?),
+            NumberFormat::Fixed16 => Scene::Fixed16(Tracer::new(world)?),
+        })
+    }
+
+    pub fn pixel(&self, px: u16, py: u16) -> [u8; 3] {
+        match self {
+            Scene::F32(t) => t.pixel(px, py),
+            Scene::Fixed16(t) => t.pixel(px, py),
+        }
+    }
+
+    pub fn first_hit(&self, px: u16, py: u16) -> u8 {
+        match self {
+            Scene::F32(t) => t.first_hit(px, py),
+            Scene::Fixed16(t) => t.first_hit(px, py),
+        }
+    }
+
+    fn size(&self) -> (u16, u16) {
+        match self {
+            Scene::F32(t) => (t.width(), t.height()),
+            Scene::Fixed16(t) => (t.width(), t.height()),
+        }
+    }
+}
+
+/// The number formats every node renders.
+pub const FORMATS: u8 = NumberFormat::F32.bit() | NumberFormat::Fixed16.bit();
+
 /// Heartbeat period and neighbour timeout before the host sets them.
 const DEFAULT_HEARTBEAT_MS: u16 = 25;
 const DEFAULT_TIMEOUT_MS: u16 = 250;
@@ -277,7 +317,7 @@ pub struct Node {
     heartbeat: u64,
     timeout: u64,
     store: SceneStore,
-    scene: Option<(u16, Tracer<f32>)>,
+    scene: Option<(u16, Scene)>,
     rendering: Option<Work>,
     buffered: Option<Patch>,
     patches: u32,
@@ -413,7 +453,7 @@ impl Node {
             firmware: crate::FIRMWARE_VERSION,
             board,
             capacity: Self::capacity(),
-            formats: NumberFormat::F32.bit(),
+            formats: FORMATS,
             slots: if self.config.buffered { 2 } else { 1 },
             tick_hz: self.config.tick_hz,
         }
@@ -527,10 +567,7 @@ impl Node {
             Ok(w) => w,
             Err(_) => return self.error(ErrorCode::SceneInvalid, now),
         };
-        if world.number != NumberFormat::F32 {
-            return self.error(ErrorCode::FormatUnsupported, now);
-        }
-        match Tracer::new(&world) {
+        match Scene::new(&world) {
             Ok(t) => {
                 self.scene = Some((job, t));
                 let node = self.id;
@@ -547,16 +584,17 @@ impl Node {
             if self.host_protocol != PROTOCOL_VERSION {
                 return self.error(ErrorCode::ProtocolMismatch, now);
             }
-            let Some((job, tracer)) = &self.scene else { return self.error(ErrorCode::NoScene, now) };
+            let Some((job, scene)) = &self.scene else { return self.error(ErrorCode::NoScene, now) };
             if *job != patch.job {
                 return self.error(ErrorCode::NoScene, now);
             }
+            let (width, height) = scene.size();
             let fits = patch.w > 0
                 && patch.h > 0
                 && patch.w <= MAX_PATCH_EDGE
                 && patch.h <= MAX_PATCH_EDGE
-                && patch.x as u32 + patch.w as u32 <= tracer.width() as u32
-                && patch.y as u32 + patch.h as u32 <= tracer.height() as u32;
+                && patch.x as u32 + patch.w as u32 <= width as u32
+                && patch.y as u32 + patch.h as u32 <= height as u32;
             if !fits {
                 return self.error(ErrorCode::BadPatch, now);
             }
@@ -665,7 +703,7 @@ impl Node {
     }
 
     fn render_pixel<C: Clock>(&mut self, clock: &C) {
-        let (Some(work), Some((_, tracer))) = (&mut self.rendering, &self.scene) else { return };
+        let (Some(work), Some((_, scene))) = (&mut self.rendering, &self.scene) else { return };
         if work.done() || !clock.render_ready() {
             return;
         }
@@ -676,7 +714,7 @@ impl Node {
             work.start = clock.now();
         }
         // Only the pixel is counted, so the cost does not depend on traffic.
-        let (rgb, ticks) = clock.measure(|| tracer.pixel(px, py));
+        let (rgb, ticks) = clock.measure(|| scene.pixel(px, py));
         work.ticks = work.ticks.wrapping_add(ticks);
         let _ = work.pixels.extend_from_slice(&rgb);
     }
@@ -763,6 +801,7 @@ mod tests {
             samples: 1,
             max_depth: 6,
             epsilon: 1e-4,
+            epsilon_rel: 0.0,
             background: [0.0, 0.0, 0.5],
             ambient: [0.1; 3],
             materials: Vec::new(),

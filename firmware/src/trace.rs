@@ -38,6 +38,8 @@ impl<S: Scalar> V3<S> {
     fn sub(self, o: Self) -> Self {
         V3(self.0 - o.0, self.1 - o.1, self.2 - o.2)
     }
+    /// Exactly rounded in every format: ray directions must be unit for
+    /// the sphere test and for refraction to stay right.
     fn normalize(self) -> Self {
         let len = self.dot(self).sqrt();
         if len > S::ZERO {
@@ -61,12 +63,15 @@ struct Material<S> {
     reflect: S,
     transmit: S,
     ior: S,
+    /// The other colour and 1/size.
     checker: Option<(V3<S>, S)>,
 }
 
 struct Sphere<S> {
     center: V3<S>,
     radius2: S,
+    /// The normal at p is (p − c)/r: a multiply, not a square root.
+    inv_radius: S,
     material: u8,
 }
 
@@ -110,6 +115,10 @@ pub struct Tracer<S> {
     samples: u8,
     max_depth: u8,
     epsilon: S,
+    epsilon_rel: S,
+    /// Ray Tracing Gems ch. 7's robust sphere test; off only to show, in
+    /// the stability suite, what it saves.
+    robust: bool,
     eye: V3<S>,
     forward: V3<S>,
     right: V3<S>,
@@ -138,6 +147,8 @@ impl<S: Scalar> Tracer<S> {
             samples: w.samples,
             max_depth: w.max_depth,
             epsilon: S::from_f32(w.epsilon),
+            epsilon_rel: S::from_f32(w.epsilon_rel),
+            robust: true,
             eye: V3::from(w.camera.eye),
             forward: V3::from(w.camera.forward),
             right: V3::from(w.camera.right),
@@ -159,12 +170,12 @@ impl<S: Scalar> Tracer<S> {
                 reflect: S::from_f32(m.reflect),
                 transmit: S::from_f32(m.transmit),
                 ior: S::from_f32(m.ior),
-                checker: m.checker.map(|c| (V3::from(c.color), S::from_f32(c.size))),
+                checker: m.checker.map(|c| (V3::from(c.color), S::ONE / S::from_f32(c.size))),
             });
         }
         for s in &w.spheres {
             let r = S::from_f32(s.radius);
-            let _ = t.spheres.push(Sphere { center: V3::from(s.center), radius2: r * r, material: s.material });
+            let _ = t.spheres.push(Sphere { center: V3::from(s.center), radius2: r * r, inv_radius: S::ONE / r, material: s.material });
         }
         for p in &w.planes {
             let n = V3::<S>::from(p.normal).normalize();
@@ -179,6 +190,12 @@ impl<S: Scalar> Tracer<S> {
         Ok(t)
     }
 
+    /// The textbook sphere test instead of the robust one (for comparison).
+    pub fn naive(mut self) -> Self {
+        self.robust = false;
+        self
+    }
+
     pub fn width(&self) -> u16 {
         self.width
     }
@@ -190,24 +207,39 @@ impl<S: Scalar> Tracer<S> {
     /// The colour of image pixel (`px`, `py`), averaged over its samples.
     pub fn pixel(&self, px: u16, py: u16) -> [u8; 3] {
         let n = self.samples as i32;
-        let two = S::from_i32(2);
-        let w = S::from_i32(self.width as i32);
-        let h = S::from_i32(self.height as i32);
         let mut sum = V3::splat(S::ZERO);
         for sy in 0..n {
             for sx in 0..n {
-                // Sample centres on an n×n grid inside the pixel.
-                let fx = S::from_i32(px as i32) + S::from_i32(2 * sx + 1) / S::from_i32(2 * n);
-                let fy = S::from_i32(py as i32) + S::from_i32(2 * sy + 1) / S::from_i32(2 * n);
-                let u = two * fx / w - S::ONE;
-                let v = S::ONE - two * fy / h;
-                let dir = self.forward.add(self.right.scale(u)).add(self.up.scale(v)).normalize();
-                sum = sum.add(self.trace(self.eye, dir, 0));
+                sum = sum.add(self.trace(self.eye, self.primary(px, py, sx, sy), 0));
             }
         }
         let c = sum.scale(S::ONE / S::from_i32(n * n));
         [c.0.to_u8(), c.1.to_u8(), c.2.to_u8()]
     }
+
+    /// Direction of sample (`sx`, `sy`) of pixel (`px`, `py`): sample
+    /// centres lie on an n×n grid inside the pixel.
+    fn primary(&self, px: u16, py: u16, sx: i32, sy: i32) -> V3<S> {
+        // Image coordinates in half-sample units, so only integers are divided.
+        let n = self.samples as i32;
+        let fx = S::from_i32((2 * px as i32 * n + 2 * sx + 1) as i32) / S::from_i32(n * self.width as i32);
+        let fy = S::from_i32((2 * py as i32 * n + 2 * sy + 1) as i32) / S::from_i32(n * self.height as i32);
+        let (u, v) = (fx - S::ONE, S::ONE - fy);
+        self.forward.add(self.right.scale(u)).add(self.up.scale(v)).normalize()
+    }
+
+    /// What the central sample of a pixel sees first: a sphere's index, the
+    /// number of spheres plus a plane's index, or [`Tracer::BACKGROUND`].
+    pub fn first_hit(&self, px: u16, py: u16) -> u8 {
+        let c = self.samples as i32 / 2;
+        match self.nearest(self.eye, self.primary(px, py, c, c)).map(|h| h.object) {
+            Some(Object::Sphere(i)) => i,
+            Some(Object::Plane(i)) => self.spheres.len() as u8 + i,
+            None => Self::BACKGROUND,
+        }
+    }
+
+    pub const BACKGROUND: u8 = 255;
 
     fn nearest(&self, o: V3<S>, d: V3<S>) -> Option<Hit<S>> {
         let mut best: Option<Hit<S>> = None;
@@ -229,6 +261,13 @@ impl<S: Scalar> Tracer<S> {
         best
     }
 
+    /// Whether anything lies on the ray within distance √`dist2`: the
+    /// shadow test, which may stop at the first blocker.
+    fn occluded(&self, o: V3<S>, d: V3<S>, dist2: S) -> bool {
+        let blocks = |t: S| t > self.epsilon && t * t < dist2;
+        self.spheres.iter().any(|s| self.hit_sphere(s, o, d).is_some_and(blocks)) || self.planes.iter().any(|p| hit_plane(p, o, d).is_some_and(blocks))
+    }
+
     /// Nearest root beyond epsilon of |o + t·d − c|² = r² for unit `d`,
     /// using the Hearn–Baker discriminant and the Press et al. stable
     /// quadratic (Ray Tracing Gems, ch. 7), which keep far or small spheres
@@ -236,15 +275,30 @@ impl<S: Scalar> Tracer<S> {
     fn hit_sphere(&self, s: &Sphere<S>, o: V3<S>, d: V3<S>) -> Option<S> {
         let f = o.sub(s.center);
         let b = f.dot(d);
-        let l = f.sub(d.scale(b));
-        let disc = s.radius2 - l.dot(l);
-        if disc < S::ZERO {
-            return None;
-        }
         let c = f.dot(f) - s.radius2;
-        let root = disc.sqrt();
-        let q = if b > S::ZERO { -(b + root) } else { root - b };
-        let (t0, t1) = if q == S::ZERO { (S::ZERO, S::ZERO) } else { (c / q, q) };
+        let (t0, t1) = if self.robust {
+            let l = f.sub(d.scale(b));
+            let disc = s.radius2 - l.dot(l);
+            if disc < S::ZERO {
+                return None;
+            }
+            let root = disc.sqrt();
+            let q = if b > S::ZERO { -(b + root) } else { root - b };
+            if q == S::ZERO {
+                (S::ZERO, S::ZERO)
+            } else {
+                (c / q, q)
+            }
+        } else {
+            // The textbook form: b² − c cancels catastrophically when the
+            // sphere is small or far, and −b ± √ cancels for the near root.
+            let disc = b * b - c;
+            if disc < S::ZERO {
+                return None;
+            }
+            let root = disc.sqrt();
+            (-b - root, -b + root)
+        };
         let (near, far) = if t0 < t1 { (t0, t1) } else { (t1, t0) };
         if near > self.epsilon {
             Some(near)
@@ -263,7 +317,7 @@ impl<S: Scalar> Tracer<S> {
         let (outward, material) = match hit.object {
             Object::Sphere(i) => {
                 let s = &self.spheres[i as usize];
-                (p.sub(s.center).normalize(), s.material)
+                (p.sub(s.center).scale(s.inv_radius), s.material)
             }
             Object::Plane(i) => {
                 let pl = &self.planes[i as usize];
@@ -274,11 +328,11 @@ impl<S: Scalar> Tracer<S> {
         let inside = outward.dot(d) > S::ZERO;
         let n = if inside { outward.scale(-S::ONE) } else { outward };
         let base = match (m.checker, hit.object) {
-            (Some((other, size)), Object::Plane(i)) => {
+            (Some((other, inv_size)), Object::Plane(i)) => {
                 let pl = &self.planes[i as usize];
                 let rel = p.sub(pl.point);
-                let cu = (rel.dot(pl.u) / size).floor_i32();
-                let cv = (rel.dot(pl.v) / size).floor_i32();
+                let cu = (rel.dot(pl.u) * inv_size).floor_i32();
+                let cv = (rel.dot(pl.v) * inv_size).floor_i32();
                 if (cu.wrapping_add(cv)) & 1 == 0 {
                     m.color
                 } else {
@@ -289,20 +343,20 @@ impl<S: Scalar> Tracer<S> {
         };
 
         let mut color = self.ambient.mul(base);
-        let lifted = p.add(n.scale(self.epsilon));
+        let offset = self.epsilon + self.epsilon_rel * p.0.abs().max(p.1.abs()).max(p.2.abs());
+        let lifted = p.add(n.scale(offset));
         for light in &self.lights {
             let to_light = light.position.sub(lifted);
             let dist2 = to_light.dot(to_light);
-            let l = to_light.normalize();
-            let lambert = n.dot(l);
-            if lambert <= S::ZERO {
+            if dist2 <= S::ZERO {
                 continue;
             }
+            // Shading and the shadow test tolerate the fast reciprocal root.
+            let l = to_light.scale(dist2.rsqrt());
+            let lambert = n.dot(l);
             // Hard shadow: anything between the point and the light blocks it.
-            if let Some(block) = self.nearest(lifted, l) {
-                if block.t * block.t < dist2 {
-                    continue;
-                }
+            if lambert <= S::ZERO || self.occluded(lifted, l, dist2) {
+                continue;
             }
             color = color.add(base.mul(light.color).scale(m.diffuse * lambert));
             if m.specular > S::ZERO {
@@ -317,7 +371,8 @@ impl<S: Scalar> Tracer<S> {
         if depth >= self.max_depth {
             return color;
         }
-        let reflected = d.reflect(n).normalize();
+        // A unit vector mirrored about a unit normal stays unit.
+        let reflected = d.reflect(n);
         if m.reflect > S::ZERO {
             color = color.add(self.trace(lifted, reflected, depth + 1).scale(m.reflect));
         }
@@ -331,7 +386,7 @@ impl<S: Scalar> Tracer<S> {
                 self.trace(lifted, reflected, depth + 1)
             } else {
                 let t = d.scale(eta).add(n.scale(eta * cos_i - k.sqrt())).normalize();
-                self.trace(p.sub(n.scale(self.epsilon)), t, depth + 1)
+                self.trace(p.sub(n.scale(offset)), t, depth + 1)
             };
             color = color.add(bent.scale(m.transmit));
         }
@@ -341,15 +396,12 @@ impl<S: Scalar> Tracer<S> {
 
 fn hit_plane<S: Scalar>(p: &Plane<S>, o: V3<S>, d: V3<S>) -> Option<S> {
     let denom = p.normal.dot(d);
-    if denom == S::ZERO {
+    let num = p.point.sub(o).dot(p.normal);
+    // t = num/denom is positive only if the signs agree: test before dividing.
+    if denom == S::ZERO || num == S::ZERO || (num > S::ZERO) != (denom > S::ZERO) {
         return None;
     }
-    let t = p.point.sub(o).dot(p.normal) / denom;
-    if t > S::ZERO {
-        Some(t)
-    } else {
-        None
-    }
+    Some(num / denom)
 }
 
 /// `x^n` by repeated squaring: cheap in every number format.

@@ -5,9 +5,11 @@
 //! its figures.
 
 pub mod control;
+pub mod fit;
 pub mod link;
 pub mod output;
 pub mod qemu;
+pub mod quality;
 pub mod scene;
 pub mod sizes;
 
@@ -104,16 +106,22 @@ pub struct RenderSettings {
     pub timeouts: Timeouts,
     /// Overrides the chain kind's heartbeat period and neighbour timeout.
     pub timing: Option<LinkTiming>,
+    /// The arithmetic; `None` picks the cheapest that meets `target`.
+    pub number: Option<NumberFormat>,
+    /// Largest predicted error, as a share of the scene's smallest feature.
+    pub target: f64,
 }
 
 impl Default for RenderSettings {
     fn default() -> Self {
-        RenderSettings { patch: 8, order: Order::Random, seed: 0x5eed, timeouts: Timeouts::default(), timing: None }
+        RenderSettings { patch: 8, order: Order::Random, seed: 0x5eed, timeouts: Timeouts::default(), timing: None, number: Some(NumberFormat::F32), target: fit::DEFAULT_TARGET }
     }
 }
 
 pub struct Rendered {
     pub rgb: Vec<u8>,
+    /// The world model as sent, fitted to `number`.
+    pub world: protocol::World,
     /// Every patch as it came back, in order.
     pub records: Vec<control::PatchRecord>,
     pub max_outstanding: usize,
@@ -130,10 +138,10 @@ pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, m
     if settings.patch == 0 || settings.patch > MAX_PATCH_EDGE {
         bail!("--patch must be 1 to {MAX_PATCH_EDGE}, got {}", settings.patch);
     }
+    let number = scene.number_format(settings.number, settings.target)?;
     let timing = settings.timing.unwrap_or(c.timing);
     c.conn.keep_alive(timing.heartbeat);
     let chain = control::enumerate(&mut c.conn, timing, settings.timeouts.enumerate)?;
-    let number = NumberFormat::F32;
     for n in &chain {
         if n.formats & number.bit() == 0 {
             bail!("node {} ({}) cannot render {number:?}", n.id, n.board);
@@ -171,7 +179,7 @@ pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, m
     })?;
     let node_stats = control::report(&mut c.conn, &outcome.reachable, settings.timeouts.scene.min(timing.timeout * 4))?;
     let stats = figures(c, &chain, &outcome, &node_stats);
-    Ok(Rendered { records: outcome.records.clone(), max_outstanding: outcome.max_outstanding, refused: outcome.refused, rgb: outcome.rgb, width: world.width, height: world.height, chain, stats })
+    Ok(Rendered { world: world.clone(), records: outcome.records.clone(), max_outstanding: outcome.max_outstanding, refused: outcome.refused, rgb: outcome.rgb, width: world.width, height: world.height, chain, stats })
 }
 
 fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, node_stats: &[protocol::NodeStats]) -> Stats {

@@ -27,6 +27,43 @@ enum Command {
     Scan(ChainArgs),
     /// Build the board firmware for every target and print its flash and RAM use.
     Sizes,
+    /// Render a scene on the host in f64, with no chain: the reference.
+    Reference(ReferenceArgs),
+    /// Compare a picture with a reference.
+    Compare(CompareArgs),
+}
+
+#[derive(Args)]
+struct ReferenceArgs {
+    scene: PathBuf,
+    #[arg(short, long)]
+    output: PathBuf,
+    #[arg(long, value_name = "WxH", value_parser = parse_size)]
+    size: Option<(u16, u16)>,
+    /// Also write what each pixel's central ray hits first, as OUTPUT.ids.png.
+    #[arg(long)]
+    object_ids: bool,
+}
+
+#[derive(Args)]
+struct CompareArgs {
+    /// The reference picture.
+    reference: PathBuf,
+    /// The picture to judge.
+    other: PathBuf,
+    /// Also write the figures as JSON.
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+}
+
+/// `--number`: the arithmetic the nodes render with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Number {
+    F32,
+    /// Q16.16 fixed point.
+    Fixed,
+    /// The cheapest format whose predicted error meets the target.
+    Auto,
 }
 
 #[derive(Args)]
@@ -143,6 +180,15 @@ struct RenderArgs {
     /// Give up when no result arrives for this many seconds.
     #[arg(long, default_value_t = 20.0)]
     stall_timeout: f64,
+    /// The arithmetic the nodes render with.
+    #[arg(long, value_enum, default_value_t = Number::F32)]
+    number: Number,
+    /// Largest predicted error a format may have, as a share of the scene's smallest feature.
+    #[arg(long, default_value_t = host_tool::fit::DEFAULT_TARGET)]
+    target: f64,
+    /// Also write what each pixel's central ray hits first, as OUTPUT.ids.png.
+    #[arg(long)]
+    object_ids: bool,
 }
 
 fn parse_size(s: &str) -> Result<(u16, u16), String> {
@@ -161,6 +207,8 @@ fn main() {
         Command::Render(args) => render(args),
         Command::Scan(args) => scan(args),
         Command::Sizes => sizes(),
+        Command::Reference(args) => reference(args),
+        Command::Compare(args) => compare(args),
     };
     if let Err(e) = result {
         eprintln!("raychain: {e:#}");
@@ -179,7 +227,12 @@ fn render(args: RenderArgs) -> Result<()> {
     if output.extension().is_none_or(|e| !e.eq_ignore_ascii_case("png")) {
         bail!("output {} must end in .png", output.display());
     }
-    let mut settings = RenderSettings { patch: args.patch, order: args.order, seed: args.seed, timing: args.chain.timing(), ..RenderSettings::default() };
+    let number = match args.number {
+        Number::F32 => Some(protocol::NumberFormat::F32),
+        Number::Fixed => Some(protocol::NumberFormat::Fixed16),
+        Number::Auto => None,
+    };
+    let mut settings = RenderSettings { patch: args.patch, order: args.order, seed: args.seed, timing: args.chain.timing(), number, target: args.target, ..RenderSettings::default() };
     settings.timeouts.stall = Duration::from_secs_f64(args.stall_timeout.max(0.1));
     let mut connected = connect(&args.chain.target())?;
     let live = !args.no_preview && std::io::stderr().is_terminal();
@@ -202,8 +255,13 @@ fn render(args: RenderArgs) -> Result<()> {
         return Err(e.context("--progressive-png"));
     }
     write_png(&output, rendered.width, rendered.height, &rendered.rgb)?;
+    if args.object_ids {
+        // The nodes' own tracer and number format, run on the host: the same ids they saw.
+        let ids = host_tool::quality::object_ids(&rendered.world, false)?;
+        host_tool::output::write_gray_png(&host_tool::quality::ids_path(&output), rendered.width, rendered.height, &ids)?;
+    }
     rendered.stats.print_table(&mut std::io::stdout().lock())?;
-    println!("wrote {}", output.display());
+    println!("rendered in {:?}; wrote {}", rendered.world.number, output.display());
     if let Some(path) = &args.stats_json {
         let json = serde_json::to_string_pretty(&rendered.stats)?;
         std::fs::write(path, json + "\n").with_context(|| format!("writing {}", path.display()))?;
@@ -253,6 +311,47 @@ fn sizes() -> Result<()> {
             fp.flash as f64 * 100.0 / RP2040_FLASH as f64,
             fp.ram as f64 * 100.0 / RP2040_RAM as f64
         );
+    }
+    Ok(())
+}
+
+fn reference(args: ReferenceArgs) -> Result<()> {
+    let mut scene = Scene::load(&args.scene)?;
+    if let Some((w, h)) = args.size {
+        scene.set_size(w, h);
+    }
+    // The f32 world (placed as written, with its epsilons) traced in f64:
+    // against it, a method's figures measure its arithmetic alone.
+    let world = scene.world(protocol::NumberFormat::F32)?;
+    let rgb = host_tool::quality::reference(&world)?;
+    write_png(&args.output, world.width, world.height, &rgb)?;
+    if args.object_ids {
+        let ids = host_tool::quality::object_ids(&world, true)?;
+        host_tool::output::write_gray_png(&host_tool::quality::ids_path(&args.output), world.width, world.height, &ids)?;
+    }
+    println!("wrote the f64 reference {}", args.output.display());
+    Ok(())
+}
+
+fn compare(args: CompareArgs) -> Result<()> {
+    let (w1, h1, a) = host_tool::output::read_png(&args.reference)?;
+    let (w2, h2, b) = host_tool::output::read_png(&args.other)?;
+    if (w1, h1) != (w2, h2) {
+        bail!("{} is {w1}x{h1} but {} is {w2}x{h2}", args.reference.display(), args.other.display());
+    }
+    let (ia, ib) = (host_tool::quality::ids_path(&args.reference), host_tool::quality::ids_path(&args.other));
+    let ids = match (ia.exists(), ib.exists()) {
+        (true, true) => Some((host_tool::output::read_gray_png(&ia)?, host_tool::output::read_gray_png(&ib)?)),
+        _ => None,
+    };
+    let c = host_tool::quality::compare(&a, &b, ids.as_ref().map(|(x, y)| (x.as_slice(), y.as_slice())))?;
+    println!("PSNR {:.2} dB, max abs {}, mean abs {:.4}, {:.3}% of pixels off by more than 2", c.psnr_db, c.max_abs, c.mean_abs, c.off_by_more_than_2 * 100.0);
+    match c.wrong_object {
+        Some(w) => println!("{:.3}% of pixels see another object first", w * 100.0),
+        None => println!("wrong object: unknown (render both with --object-ids)"),
+    }
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_string_pretty(&c)? + "\n").with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }

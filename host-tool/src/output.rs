@@ -189,3 +189,28 @@ impl Stats {
         Ok(())
     }
 }
+
+/// Writes one byte per pixel (object ids) as an 8-bit greyscale PNG.
+pub fn write_gray_png(path: &Path, width: u16, height: u16, bytes: &[u8]) -> Result<()> {
+    let file = std::fs::File::create(path).with_context(|| format!("writing {}", path.display()))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), width as u32, height as u32);
+    enc.set_color(png::ColorType::Grayscale);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut w = enc.write_header()?;
+    w.write_image_data(bytes)?;
+    w.finish()?;
+    Ok(())
+}
+
+/// Reads an 8-bit greyscale PNG (object ids).
+pub fn read_gray_png(path: &Path) -> Result<Vec<u8>> {
+    let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let mut reader = png::Decoder::new(std::io::BufReader::new(file)).read_info().with_context(|| format!("{}: not a PNG", path.display()))?;
+    let mut buf = vec![0; reader.output_buffer_size().context("image too large")?];
+    let info = reader.next_frame(&mut buf)?;
+    if info.color_type != png::ColorType::Grayscale {
+        anyhow::bail!("{}: expected a greyscale object-id image", path.display());
+    }
+    buf.truncate(info.buffer_size());
+    Ok(buf)
+}

@@ -293,8 +293,69 @@ impl Scene {
         names
     }
 
-    /// The world model for the nodes. Call [`Scene::check_capacity`] first.
+    /// The format to render in: `wanted`, if it meets `target`, or else
+    /// (with `None`) the cheapest that does; a scene no format can render
+    /// within the target is refused, saying why.
+    pub fn number_format(&self, wanted: Option<NumberFormat>, target: f64) -> anyhow::Result<NumberFormat> {
+        let (bounds, feature) = (self.fit_box(), self.smallest_feature());
+        let checked = match wanted {
+            Some(n) => crate::fit::check(n, &bounds, feature, target).map(|_| n),
+            None => crate::fit::choose(&bounds, feature, target),
+        };
+        checked.map_err(|e| anyhow::anyhow!("{}: {e}", self.path.display()))
+    }
+
+    /// The world model for the nodes, fitted to `number`. Call
+    /// [`Scene::check_capacity`] first.
     pub fn world(&self, number: NumberFormat) -> anyhow::Result<World> {
+        let mut w = self.world_as_written(number)?;
+        crate::fit::fit(&mut w, self.fit_box());
+        Ok(w)
+    }
+
+    /// The box the fitting maps onto the format's range: everything placed
+    /// in the scene (planes by their point).
+    fn fit_box(&self) -> crate::fit::Bounds {
+        let f = &self.file;
+        let mut b = crate::fit::Bounds::new(f.camera.eye);
+        for s in &f.sphere {
+            let r = *s.radius.get_ref() as f64;
+            b.add(s.center.map(|c| c as f64 - r));
+            b.add(s.center.map(|c| c as f64 + r));
+        }
+        for l in &f.light {
+            b.add(l.position.map(f64::from));
+        }
+        for p in &f.plane {
+            b.add(p.point.map(f64::from));
+        }
+        b
+    }
+
+    /// The smallest length the picture depends on: a radius, a checker
+    /// square, or the camera's clearance from a sphere's surface.
+    pub fn smallest_feature(&self) -> f64 {
+        let f = &self.file;
+        let mut m = f64::INFINITY;
+        for s in &f.sphere {
+            let r = *s.radius.get_ref() as f64;
+            m = m.min(r);
+            let d = norm(sub(f.camera.eye, s.center.map(f64::from)));
+            m = m.min((d - r).abs().max(1e-12));
+        }
+        for c in f.materials.values().filter_map(|m| m.checker.as_ref()) {
+            m = m.min(*c.size.get_ref() as f64);
+        }
+        for p in &f.plane {
+            let n = p.normal.get_ref().map(f64::from);
+            let h = sub(f.camera.eye, p.point.map(f64::from));
+            m = m.min((h[0] * n[0] + h[1] * n[1] + h[2] * n[2]).abs() / norm(n));
+        }
+        m
+    }
+
+    /// The world model exactly as the file gives it, for the f64 reference.
+    pub fn world_as_written(&self, number: NumberFormat) -> anyhow::Result<World> {
         let f = &self.file;
         let full = |what: &str| anyhow::anyhow!("{}: too many {what} for the wire format", self.path.display());
         let used = self.used_materials();
@@ -337,6 +398,7 @@ impl Scene {
             samples: *f.image.samples.get_ref(),
             max_depth: f.image.max_depth,
             epsilon: (self.extent() * 1e-4) as f32,
+            epsilon_rel: 0.0,
             background: f.image.background,
             ambient: f.image.ambient,
             materials,
@@ -375,7 +437,7 @@ impl Scene {
     }
 }
 
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+pub(crate) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
@@ -384,7 +446,7 @@ fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
 fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
-fn norm(a: [f64; 3]) -> f64 {
+pub(crate) fn norm(a: [f64; 3]) -> f64 {
     (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
 }
 fn normalize(a: [f64; 3]) -> [f64; 3] {

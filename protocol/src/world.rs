@@ -22,7 +22,10 @@ pub type Vec3 = [f32; 3];
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[repr(u8)]
 pub enum NumberFormat {
+    /// IEEE single precision: soft float on an M0+, hardware on an M4F.
     F32 = 0,
+    /// Q16.16 fixed point: integer arithmetic, for boards without an FPU.
+    Fixed16 = 1,
 }
 
 impl NumberFormat {
@@ -40,8 +43,12 @@ pub struct World {
     /// Supersampling: `samples × samples` rays a pixel.
     pub samples: u8,
     pub max_depth: u8,
-    /// Offset along the normal for secondary rays, in world units.
+    /// Offset along the normal for secondary rays, in world units, and the
+    /// part of it that grows with the hit point's magnitude (scale-aware,
+    /// after Wächter and Binder, Ray Tracing Gems ch. 6): the offset is
+    /// `epsilon + epsilon_rel * max(|p.x|, |p.y|, |p.z|)`.
     pub epsilon: f32,
+    pub epsilon_rel: f32,
     pub background: Vec3,
     pub ambient: Vec3,
     pub materials: Vec<Material, MAX_MATERIALS>,

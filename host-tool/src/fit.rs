@@ -1,0 +1,133 @@
+//! Model no more than a scene needs: fit the world to the number format,
+//! choose epsilons from the format's resolution, and pick the cheapest
+//! format whose predicted error meets the target.
+//!
+//! Ray tracing without light falloff is invariant under uniform scale and
+//! translation, so a scene can be moved and shrunk until its box fills the
+//! comfortable part of the format's range, and the picture is the same.
+
+use anyhow::{bail, Result};
+use firmware::scalar::Q16;
+use protocol::{NumberFormat, World};
+
+/// Half the side of the box a Q16.16 scene is fitted into. Squared lengths
+/// of up to 22 times this stay inside ±32768, so shading far beyond the box
+/// (a floor to the horizon) still does not overflow.
+pub const FIXED_HALF_EXTENT: f64 = 8.0;
+/// f32 keeps 24 significant bits.
+const F32_EPSILON: f64 = 1.0 / 16_777_216.0;
+/// Largest predicted error, as a share of the smallest feature, that a
+/// format may have and still be chosen.
+pub const DEFAULT_TARGET: f64 = 1.0 / 1024.0;
+
+/// An axis-aligned box.
+#[derive(Debug, Clone, Copy)]
+pub struct Bounds {
+    lo: [f64; 3],
+    hi: [f64; 3],
+}
+
+impl Bounds {
+    pub fn new(p: [f64; 3]) -> Self {
+        Bounds { lo: p, hi: p }
+    }
+    pub fn add(&mut self, p: [f64; 3]) {
+        for i in 0..3 {
+            self.lo[i] = self.lo[i].min(p[i]);
+            self.hi[i] = self.hi[i].max(p[i]);
+        }
+    }
+    pub fn center(&self) -> [f64; 3] {
+        [0, 1, 2].map(|i| (self.lo[i] + self.hi[i]) / 2.0)
+    }
+    pub fn half_extent(&self) -> f64 {
+        (0..3).map(|i| (self.hi[i] - self.lo[i]) / 2.0).fold(1e-12, f64::max)
+    }
+    /// Largest coordinate magnitude inside the box.
+    pub fn reach(&self) -> f64 {
+        (0..3).map(|i| self.lo[i].abs().max(self.hi[i].abs())).fold(1e-12, f64::max)
+    }
+}
+
+/// The smallest length a format tells apart in a scene placed in `bounds`.
+pub fn resolution(number: NumberFormat, bounds: &Bounds) -> f64 {
+    match number {
+        NumberFormat::F32 => bounds.reach() * F32_EPSILON,
+        NumberFormat::Fixed16 => Q16::RESOLUTION * bounds.half_extent() / FIXED_HALF_EXTENT,
+    }
+}
+
+/// Predicted error of `number` as a share of the scene's smallest feature.
+pub fn predicted_error(number: NumberFormat, bounds: &Bounds, smallest_feature: f64) -> f64 {
+    resolution(number, bounds) / smallest_feature.max(1e-300)
+}
+
+/// The cheapest format that meets `target`, or why none does.
+pub fn choose(bounds: &Bounds, smallest_feature: f64, target: f64) -> Result<NumberFormat> {
+    // Cheapest first: integer arithmetic beats soft float by far on an M0+.
+    for number in [NumberFormat::Fixed16, NumberFormat::F32] {
+        if predicted_error(number, bounds, smallest_feature) <= target {
+            return Ok(number);
+        }
+    }
+    refuse(bounds, smallest_feature, target)
+}
+
+/// Checks that `number` can render the scene within `target`.
+pub fn check(number: NumberFormat, bounds: &Bounds, smallest_feature: f64, target: f64) -> Result<()> {
+    if predicted_error(number, bounds, smallest_feature) <= target {
+        return Ok(());
+    }
+    refuse(bounds, smallest_feature, target).map(|_| ())
+}
+
+fn refuse(bounds: &Bounds, smallest_feature: f64, target: f64) -> Result<NumberFormat> {
+    let each = [NumberFormat::Fixed16, NumberFormat::F32].map(|n| format!("{n:?} resolves {:.2e} ({:.1e} of it)", resolution(n, bounds), predicted_error(n, bounds, smallest_feature)));
+    bail!(
+        "no number format can render this scene within {target:.1e} of its smallest feature ({smallest_feature:.3e} in a scene reaching {:.3e}): {}",
+        bounds.reach(),
+        each.join("; ")
+    )
+}
+
+/// Moves and scales `w` for its number format and sets its epsilons.
+/// f32 keeps the scene as written (its range is ample) and offsets rays in
+/// proportion to the hit point's magnitude; Q16.16 gets the scene centred
+/// and scaled into ±[`FIXED_HALF_EXTENT`] and an offset of a fixed number of
+/// steps of its resolution.
+pub fn fit(w: &mut World, bounds: Bounds) {
+    match w.number {
+        NumberFormat::F32 => {
+            w.epsilon = (bounds.half_extent() * 1e-4) as f32;
+            // A few hundred ulps of the hit point, whatever the scale.
+            w.epsilon_rel = (F32_EPSILON * 256.0) as f32;
+        }
+        NumberFormat::Fixed16 => {
+            let c = bounds.center();
+            let s = FIXED_HALF_EXTENT / bounds.half_extent();
+            let place = |p: &mut [f32; 3]| {
+                for i in 0..3 {
+                    p[i] = ((p[i] as f64 - c[i]) * s) as f32;
+                }
+            };
+            place(&mut w.camera.eye);
+            for sp in &mut w.spheres {
+                place(&mut sp.center);
+                sp.radius = (sp.radius as f64 * s) as f32;
+            }
+            for p in &mut w.planes {
+                place(&mut p.point);
+            }
+            for l in &mut w.lights {
+                place(&mut l.position);
+            }
+            for m in &mut w.materials {
+                if let Some(ch) = &mut m.checker {
+                    ch.size = (ch.size as f64 * s) as f32;
+                }
+            }
+            w.epsilon = (Q16::RESOLUTION * 64.0) as f32;
+            w.epsilon_rel = 0.0;
+        }
+    }
+}
