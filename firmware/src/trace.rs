@@ -206,6 +206,12 @@ impl<S: Scalar> Tracer<S> {
 
     /// The colour of image pixel (`px`, `py`), averaged over its samples.
     pub fn pixel(&self, px: u16, py: u16) -> [u8; 3] {
+        let [r, g, b] = self.radiance(px, py);
+        [r.to_u8(), g.to_u8(), b.to_u8()]
+    }
+
+    /// The pixel's colour before it is clamped and quantised.
+    pub fn radiance(&self, px: u16, py: u16) -> [S; 3] {
         let n = self.samples as i32;
         let mut sum = V3::splat(S::ZERO);
         for sy in 0..n {
@@ -214,7 +220,7 @@ impl<S: Scalar> Tracer<S> {
             }
         }
         let c = sum.scale(S::ONE / S::from_i32(n * n));
-        [c.0.to_u8(), c.1.to_u8(), c.2.to_u8()]
+        [c.0, c.1, c.2]
     }
 
     /// Direction of sample (`sx`, `sy`) of pixel (`px`, `py`): sample

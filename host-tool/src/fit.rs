@@ -16,9 +16,21 @@ use protocol::{NumberFormat, World};
 pub const FIXED_HALF_EXTENT: f64 = 8.0;
 /// f32 keeps 24 significant bits.
 const F32_EPSILON: f64 = 1.0 / 16_777_216.0;
-/// Largest predicted error, as a share of the smallest feature, that a
-/// format may have and still be chosen.
-pub const DEFAULT_TARGET: f64 = 1.0 / 1024.0;
+/// Largest predicted error, as a share of the feature it lands on, that a
+/// format may have and still be chosen. Set from the stability suite: the
+/// cases accepted under it meet 50 dB (f32) and 40 dB (Q16.16).
+pub const DEFAULT_TARGET: f64 = 1.0 / 256.0;
+
+/// What the error prediction needs to know of a scene.
+#[derive(Debug, Clone, Copy)]
+pub struct Metrics {
+    pub bounds: Bounds,
+    /// The smallest length the picture depends on.
+    pub smallest_feature: f64,
+    /// The largest distance-to-size ratio of a feature seen from the eye: a
+    /// direction error of δ radians moves a hit by δ times the distance.
+    pub angular_ratio: f64,
+}
 
 /// An axis-aligned box.
 #[derive(Debug, Clone, Copy)]
@@ -57,35 +69,47 @@ pub fn resolution(number: NumberFormat, bounds: &Bounds) -> f64 {
     }
 }
 
-/// Predicted error of `number` as a share of the scene's smallest feature.
-pub fn predicted_error(number: NumberFormat, bounds: &Bounds, smallest_feature: f64) -> f64 {
-    resolution(number, bounds) / smallest_feature.max(1e-300)
+/// The angle a unit direction in a format can be off by, in radians.
+fn direction_error(number: NumberFormat) -> f64 {
+    match number {
+        NumberFormat::F32 => F32_EPSILON,
+        NumberFormat::Fixed16 => Q16::RESOLUTION,
+    }
+}
+
+/// Predicted error of `number` as a share of the feature it lands on: the
+/// position error of the format's resolution on the smallest feature, plus
+/// the direction error carried out to the farthest feature for its size.
+pub fn predicted_error(number: NumberFormat, m: &Metrics) -> f64 {
+    resolution(number, &m.bounds) / m.smallest_feature.max(1e-300) + direction_error(number) * m.angular_ratio
 }
 
 /// The cheapest format that meets `target`, or why none does.
-pub fn choose(bounds: &Bounds, smallest_feature: f64, target: f64) -> Result<NumberFormat> {
+pub fn choose(m: &Metrics, target: f64) -> Result<NumberFormat> {
     // Cheapest first: integer arithmetic beats soft float by far on an M0+.
     for number in [NumberFormat::Fixed16, NumberFormat::F32] {
-        if predicted_error(number, bounds, smallest_feature) <= target {
+        if predicted_error(number, m) <= target {
             return Ok(number);
         }
     }
-    refuse(bounds, smallest_feature, target)
+    refuse(m, target)
 }
 
 /// Checks that `number` can render the scene within `target`.
-pub fn check(number: NumberFormat, bounds: &Bounds, smallest_feature: f64, target: f64) -> Result<()> {
-    if predicted_error(number, bounds, smallest_feature) <= target {
+pub fn check(number: NumberFormat, m: &Metrics, target: f64) -> Result<()> {
+    if predicted_error(number, m) <= target {
         return Ok(());
     }
-    refuse(bounds, smallest_feature, target).map(|_| ())
+    refuse(m, target).map(|_| ())
 }
 
-fn refuse(bounds: &Bounds, smallest_feature: f64, target: f64) -> Result<NumberFormat> {
-    let each = [NumberFormat::Fixed16, NumberFormat::F32].map(|n| format!("{n:?} resolves {:.2e} ({:.1e} of it)", resolution(n, bounds), predicted_error(n, bounds, smallest_feature)));
+fn refuse(m: &Metrics, target: f64) -> Result<NumberFormat> {
+    let each = [NumberFormat::Fixed16, NumberFormat::F32].map(|n| format!("{n:?} is predicted {:.1e} off", predicted_error(n, m)));
     bail!(
-        "no number format can render this scene within {target:.1e} of its smallest feature ({smallest_feature:.3e} in a scene reaching {:.3e}): {}",
-        bounds.reach(),
+        "no number format can render this scene within {target:.1e} of its smallest feature ({:.3e} in a scene reaching {:.3e}, seen at up to {:.3e} times its size): {}",
+        m.smallest_feature,
+        m.bounds.reach(),
+        m.angular_ratio,
         each.join("; ")
     )
 }

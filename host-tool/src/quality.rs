@@ -20,6 +20,19 @@ pub fn host_render(world: &World) -> Result<Vec<u8>> {
     Ok(render_with(world, |x, y| t.pixel(x, y)))
 }
 
+/// Renders `world` in f32 on the host with the textbook sphere test instead
+/// of the robust one, to show what the robust one is for.
+pub fn naive_f32_render(world: &World) -> Result<Vec<u8>> {
+    let t = Tracer::<f32>::new(world).map_err(|e| anyhow::anyhow!("the world model is unusable: {e:?}"))?.naive();
+    Ok(render_with(world, |x, y| t.pixel(x, y)))
+}
+
+/// Whether every f32 radiance of the picture is a finite number.
+pub fn f32_radiance_is_finite(world: &World) -> Result<bool> {
+    let t = Tracer::<f32>::new(world).map_err(|e| anyhow::anyhow!("the world model is unusable: {e:?}"))?;
+    Ok((0..world.height).all(|y| (0..world.width).all(|x| t.radiance(x, y).iter().all(|c| c.is_finite()))))
+}
+
 /// What the central ray of each pixel hits first, in `world`'s own number
 /// format (see [`Tracer::first_hit`]); `f64` for the reference.
 pub fn object_ids(world: &World, f64_reference: bool) -> Result<Vec<u8>> {

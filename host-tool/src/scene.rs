@@ -258,6 +258,31 @@ impl Scene {
         *self.file.image.height.get_ref()
     }
 
+    /// Scales the whole scene by `k` about the origin: in exact arithmetic
+    /// the picture does not change, which the stability suite relies on.
+    pub fn scale(&mut self, k: f64) {
+        let f = &mut self.file;
+        let s3 = |v: &mut [f32; 3]| v.iter_mut().for_each(|c| *c = (*c as f64 * k) as f32);
+        f.camera.eye = f.camera.eye.map(|c| c * k);
+        let look = f.camera.look_at.get_ref().map(|c| c * k);
+        f.camera.look_at = Spanned::new(0..0, look);
+        for s in &mut f.sphere {
+            s3(&mut s.center);
+            s.radius = Spanned::new(0..0, (*s.radius.get_ref() as f64 * k) as f32);
+        }
+        for p in &mut f.plane {
+            s3(&mut p.point);
+        }
+        for l in &mut f.light {
+            s3(&mut l.position);
+        }
+        for m in f.materials.values_mut() {
+            if let Some(c) = &mut m.checker {
+                c.size = Spanned::new(0..0, (*c.size.get_ref() as f64 * k) as f32);
+            }
+        }
+    }
+
     /// Overrides the image size (the CLI's `--size`).
     pub fn set_size(&mut self, width: u16, height: u16) {
         self.file.image.width = Spanned::new(0..0, width);
@@ -297,10 +322,10 @@ impl Scene {
     /// (with `None`) the cheapest that does; a scene no format can render
     /// within the target is refused, saying why.
     pub fn number_format(&self, wanted: Option<NumberFormat>, target: f64) -> anyhow::Result<NumberFormat> {
-        let (bounds, feature) = (self.fit_box(), self.smallest_feature());
+        let m = self.metrics();
         let checked = match wanted {
-            Some(n) => crate::fit::check(n, &bounds, feature, target).map(|_| n),
-            None => crate::fit::choose(&bounds, feature, target),
+            Some(n) => crate::fit::check(n, &m, target).map(|_| n),
+            None => crate::fit::choose(&m, target),
         };
         checked.map_err(|e| anyhow::anyhow!("{}: {e}", self.path.display()))
     }
@@ -330,6 +355,23 @@ impl Scene {
             b.add(p.point.map(f64::from));
         }
         b
+    }
+
+    /// What the error prediction needs: the box, the smallest feature and
+    /// how far away features are for their size.
+    pub fn metrics(&self) -> crate::fit::Metrics {
+        let f = &self.file;
+        let mut angular = 0.0f64;
+        for s in &f.sphere {
+            angular = angular.max(norm(sub(f.camera.eye, s.center.map(f64::from))) / *s.radius.get_ref() as f64);
+        }
+        for p in &f.plane {
+            let Some(size) = f.materials.get(p.material.get_ref()).and_then(|m| m.checker.as_ref()).map(|c| *c.size.get_ref() as f64) else { continue };
+            let n = p.normal.get_ref().map(f64::from);
+            let h = sub(f.camera.eye, p.point.map(f64::from));
+            angular = angular.max((h[0] * n[0] + h[1] * n[1] + h[2] * n[2]).abs() / norm(n) / size);
+        }
+        crate::fit::Metrics { bounds: self.fit_box(), smallest_feature: self.smallest_feature(), angular_ratio: angular }
     }
 
     /// The smallest length the picture depends on: a radius, a checker
