@@ -117,3 +117,23 @@ fn killing_a_board_mid_render_still_completes_the_picture() {
     assert!(png_bytes(&r) == png_bytes(&sim), "picture differs after a board died");
     assert_eq!(r.stats.faults.lost.first(), Some(&1), "{:?}", r.stats.faults);
 }
+
+#[test]
+fn fixed_point_on_qemu_matches_the_sim_and_auto_follows_the_fpu() {
+    let _serial = one_chain_at_a_time();
+    if !available("thumbv6m-none-eabi") || !available("thumbv7em-none-eabihf") {
+        return;
+    }
+    let scene = load_scene("whitted.toml", Some((32, 32)));
+    let auto = RenderSettings { number: None, ..RenderSettings::default() };
+    let mut c = connect(&Target::Qemu(QemuConfig::new(2, Machine::An385))).unwrap();
+    let soft = run_render(&mut c, &scene, &auto, |_, _, _| {}).unwrap();
+    assert_eq!(soft.world.number, protocol::NumberFormat::Fixed16, "no FPU: fixed point is cheapest");
+    let fixed = RenderSettings { number: Some(protocol::NumberFormat::Fixed16), ..RenderSettings::default() };
+    let mut s = connect(&Target::Sim(sim(1))).unwrap();
+    let on_sim = run_render(&mut s, &scene, &fixed, |_, _, _| {}).unwrap();
+    assert!(png_bytes(&soft) == png_bytes(&on_sim), "Q16.16 on thumbv6m differs from Q16.16 on x86");
+    let mut c = connect(&Target::Qemu(QemuConfig::new(1, Machine::An386))).unwrap();
+    let hard = run_render(&mut c, &scene, &auto, |_, _, _| {}).unwrap();
+    assert_eq!(hard.world.number, protocol::NumberFormat::F32, "with an FPU f32 is cheapest");
+}

@@ -26,7 +26,7 @@ enum Verdict {
 /// Judges every format on `scene`; panics if one is accepted and misses its bound.
 fn judge(case: &str, scene: &Scene) -> [Verdict; 2] {
     let truth = reference(&scene.world(NumberFormat::F32).unwrap()).unwrap();
-    let v = [NumberFormat::F32, NumberFormat::Fixed16].map(|n| match scene.number_format(Some(n), DEFAULT_TARGET) {
+    let v = [NumberFormat::F32, NumberFormat::Fixed16].map(|n| match scene.number_format(Some(n), DEFAULT_TARGET, false) {
         Err(e) => {
             let why = e.to_string();
             assert!(why.contains("smallest feature") && why.contains("Fixed16") && why.contains("F32"), "{case}: refusal says too little: {why}");
@@ -192,9 +192,12 @@ fn recursion_at_the_depth_limit() {
 #[test]
 fn auto_picks_the_cheapest_that_meets_the_target() {
     let whitted = load_scene("whitted.toml", None);
-    assert_eq!(whitted.number_format(None, DEFAULT_TARGET).unwrap(), NumberFormat::Fixed16);
-    assert_eq!(parse(&far_sphere(1e4)).number_format(None, DEFAULT_TARGET).unwrap(), NumberFormat::F32);
+    // Without an FPU, fixed point is cheapest where it is accurate enough.
+    assert_eq!(whitted.number_format(None, DEFAULT_TARGET, false).unwrap(), NumberFormat::Fixed16);
+    assert_eq!(parse(&far_sphere(1e4)).number_format(None, DEFAULT_TARGET, false).unwrap(), NumberFormat::F32);
+    // With one, f32 is.
+    assert_eq!(whitted.number_format(None, DEFAULT_TARGET, true).unwrap(), NumberFormat::F32);
     // A speck a billionth of the scene: nothing resolves it, and the refusal says why.
-    let err = parse(&far_sphere(1e9)).number_format(None, DEFAULT_TARGET).unwrap_err().to_string();
+    let err = parse(&far_sphere(1e9)).number_format(None, DEFAULT_TARGET, false).unwrap_err().to_string();
     assert!(err.contains("no number format can render this scene"), "{err}");
 }

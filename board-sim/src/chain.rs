@@ -260,6 +260,7 @@ impl Chain {
                 board: "board-sim",
                 buffered: config.buffered,
                 tick_hz: SIM_TICK_HZ,
+                hard_float: true,
                 neighbour_timeout: config.neighbour_timeout.as_micros() as u64,
             };
             let clock = SimClock { epoch, slowdown: config.slowdown, pixel_done_at: Cell::new(epoch) };

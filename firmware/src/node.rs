@@ -90,6 +90,8 @@ pub struct Config {
     /// buffer). Off reproduces the paper's unbuffered figures.
     pub buffered: bool,
     pub tick_hz: u32,
+    /// f32 runs on an FPU (reported so the host can pick the cheaper format).
+    pub hard_float: bool,
     /// How long the next node may take to answer enumeration before this
     /// node takes itself as the last.
     pub neighbour_timeout: u64,
@@ -455,6 +457,7 @@ impl Node {
             capacity: Self::capacity(),
             formats: FORMATS,
             slots: if self.config.buffered { 2 } else { 1 },
+            hard_float: self.config.hard_float,
             tick_hz: self.config.tick_hz,
         }
     }
@@ -823,7 +826,7 @@ mod tests {
 
     impl Rig {
         fn new(buffered: bool) -> Rig {
-            let config = Config { board: "test", buffered, tick_hz: 1_000_000, neighbour_timeout: 1000 };
+            let config = Config { board: "test", buffered, tick_hz: 1_000_000, hard_float: true, neighbour_timeout: 1000 };
             Rig { node: Node::new(config), up: Pipe::default(), down: Pipe::default(), clock: TestClock(Cell::new(0)) }
         }
         fn poll(&mut self) {

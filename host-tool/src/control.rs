@@ -536,7 +536,7 @@ mod tests {
 
     fn info(id: u16, protocol: u16) -> Message {
         let capacity = SceneCapacity { bytes: 1, materials: 1, spheres: 1, planes: 1, lights: 1 };
-        Message::NodeInfo(NodeInfo { protocol, id, firmware: [0; 3], board: "x".try_into().unwrap(), capacity, formats: 1, slots: 2, tick_hz: 1 })
+        Message::NodeInfo(NodeInfo { protocol, id, firmware: [0; 3], board: "x".try_into().unwrap(), capacity, formats: 1, slots: 2, tick_hz: 1, hard_float: false })
     }
 
     #[test]

@@ -84,10 +84,19 @@ pub fn predicted_error(number: NumberFormat, m: &Metrics) -> f64 {
     resolution(number, &m.bounds) / m.smallest_feature.max(1e-300) + direction_error(number) * m.angular_ratio
 }
 
+/// Formats from cheapest to dearest: on an FPU f32 wins, elsewhere integer
+/// arithmetic beats soft float by far (see the chart in the README).
+pub fn cheapest_first(hard_float: bool) -> [NumberFormat; 2] {
+    if hard_float {
+        [NumberFormat::F32, NumberFormat::Fixed16]
+    } else {
+        [NumberFormat::Fixed16, NumberFormat::F32]
+    }
+}
+
 /// The cheapest format that meets `target`, or why none does.
-pub fn choose(m: &Metrics, target: f64) -> Result<NumberFormat> {
-    // Cheapest first: integer arithmetic beats soft float by far on an M0+.
-    for number in [NumberFormat::Fixed16, NumberFormat::F32] {
+pub fn choose(m: &Metrics, target: f64, hard_float: bool) -> Result<NumberFormat> {
+    for number in cheapest_first(hard_float) {
         if predicted_error(number, m) <= target {
             return Ok(number);
         }

@@ -4,6 +4,7 @@
 //! a serial port), [`run_render`] drives one render end to end and gathers
 //! its figures.
 
+pub mod chart;
 pub mod control;
 pub mod fit;
 pub mod link;
@@ -138,10 +139,13 @@ pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, m
     if settings.patch == 0 || settings.patch > MAX_PATCH_EDGE {
         bail!("--patch must be 1 to {MAX_PATCH_EDGE}, got {}", settings.patch);
     }
-    let number = scene.number_format(settings.number, settings.target)?;
+    // Refuse an unrenderable scene before touching the chain.
+    scene.number_format(settings.number, settings.target, false)?;
     let timing = settings.timing.unwrap_or(c.timing);
     c.conn.keep_alive(timing.heartbeat);
     let chain = control::enumerate(&mut c.conn, timing, settings.timeouts.enumerate)?;
+    // The cheapest format is the slowest node's: f32 only if every node has an FPU.
+    let number = scene.number_format(settings.number, settings.target, chain.iter().all(|n| n.hard_float))?;
     for n in &chain {
         if n.formats & number.bit() == 0 {
             bail!("node {} ({}) cannot render {number:?}", n.id, n.board);

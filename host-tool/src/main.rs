@@ -31,6 +31,24 @@ enum Command {
     Reference(ReferenceArgs),
     /// Compare a picture with a reference.
     Compare(CompareArgs),
+    /// Chart accuracy (PSNR against f64) against cost (instructions per
+    /// pixel under QEMU) for every method, scene and target.
+    Chart(ChartArgs),
+}
+
+#[derive(Args)]
+struct ChartArgs {
+    /// Scenes to chart; every bundled scene when none is given.
+    scenes: Vec<PathBuf>,
+    /// The chart, as SVG; a PNG is written beside it.
+    #[arg(short, long, default_value = "chart.svg")]
+    output: PathBuf,
+    /// Image size of every run.
+    #[arg(long, value_name = "WxH", value_parser = parse_size, default_value = "32x32")]
+    size: (u16, u16),
+    /// Also write the points as JSON.
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -209,6 +227,7 @@ fn main() {
         Command::Sizes => sizes(),
         Command::Reference(args) => reference(args),
         Command::Compare(args) => compare(args),
+        Command::Chart(args) => chart(args),
     };
     if let Err(e) = result {
         eprintln!("raychain: {e:#}");
@@ -352,6 +371,56 @@ fn compare(args: CompareArgs) -> Result<()> {
     }
     if let Some(path) = &args.json {
         std::fs::write(path, serde_json::to_string_pretty(&c)? + "\n").with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn chart(args: ChartArgs) -> Result<()> {
+    use host_tool::chart::Point;
+    use protocol::NumberFormat;
+    host_tool::chart::load_font()?;
+    let mut scenes = args.scenes.clone();
+    if scenes.is_empty() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes");
+        let mut found: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .with_context(|| format!("listing the bundled scenes in {}", dir.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+            .collect();
+        found.sort();
+        scenes = found;
+    }
+    let mut points = Vec::new();
+    println!("{:<14} {:<8} {:<22} {:>14} {:>9}", "scene", "method", "target", "instr/pixel", "PSNR dB");
+    for path in &scenes {
+        let mut scene = Scene::load(path)?;
+        scene.set_size(args.size.0, args.size.1);
+        let name = path.file_stem().map_or(String::new(), |s| s.to_string_lossy().into_owned());
+        let truth = host_tool::quality::reference(&scene.world(NumberFormat::F32)?)?;
+        for (number, method) in [(NumberFormat::F32, "f32"), (NumberFormat::Fixed16, "fixed")] {
+            if let Err(e) = scene.number_format(Some(number), host_tool::fit::DEFAULT_TARGET, false) {
+                println!("{name:<14} {method:<8} refused: {e:#}");
+                continue;
+            }
+            for machine in [Machine::An385, Machine::An386] {
+                let cfg = QemuConfig::new(1, machine);
+                let target = format!("{} ({})", cfg.target, machine.qemu_name());
+                let mut c = connect(&Target::Qemu(cfg.clone()))?;
+                let settings = RenderSettings { number: Some(number), ..RenderSettings::default() };
+                let r = run_render(&mut c, &scene, &settings, |_, _, _| {})?;
+                let ipp = r.stats.instructions_per_pixel.context("QEMU reported no instruction counts")?;
+                let psnr = host_tool::quality::compare(&truth, &r.rgb, None)?.psnr_db;
+                let psnr_db = psnr.is_finite().then_some(psnr);
+                println!("{name:<14} {method:<8} {target:<22} {ipp:>14.0} {:>9}", psnr_db.map_or("identical".into(), |p| format!("{p:.2}")));
+                let short = if cfg.target.starts_with("thumbv6m") { "thumbv6m (M0+, no FPU)" } else { "thumbv7em-hf (M4F)" };
+                points.push(Point { scene: name.clone(), method: method.into(), target: short.into(), instructions_per_pixel: ipp, psnr_db });
+            }
+        }
+    }
+    let png = host_tool::chart::draw(&points, &args.output)?;
+    println!("wrote {} and {}", args.output.display(), png.display());
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_string_pretty(&points)? + "\n").with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }

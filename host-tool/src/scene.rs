@@ -321,11 +321,12 @@ impl Scene {
     /// The format to render in: `wanted`, if it meets `target`, or else
     /// (with `None`) the cheapest that does; a scene no format can render
     /// within the target is refused, saying why.
-    pub fn number_format(&self, wanted: Option<NumberFormat>, target: f64) -> anyhow::Result<NumberFormat> {
+    /// `hard_float` says whether f32 is the cheaper format on the chain.
+    pub fn number_format(&self, wanted: Option<NumberFormat>, target: f64, hard_float: bool) -> anyhow::Result<NumberFormat> {
         let m = self.metrics();
         let checked = match wanted {
             Some(n) => crate::fit::check(n, &m, target).map(|_| n),
-            None => crate::fit::choose(&m, target),
+            None => crate::fit::choose(&m, target, hard_float),
         };
         checked.map_err(|e| anyhow::anyhow!("{}: {e}", self.path.display()))
     }

@@ -80,6 +80,8 @@ pub struct NodeInfo {
     pub formats: u8,
     /// Patches the node accepts at once: 2 with the throughput buffer, 1 without.
     pub slots: u8,
+    /// f32 runs in hardware here; without, fixed point is the cheaper format.
+    pub hard_float: bool,
     /// Rate of the clock behind [`Pixels::start`] and [`Pixels::ticks`].
     pub tick_hz: u32,
 }

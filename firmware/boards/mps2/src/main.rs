@@ -80,6 +80,7 @@ fn main() -> ! {
         board: env!("RAYCHAIN_BOARD"),
         buffered: !cfg!(feature = "no-buffer"),
         tick_hz: SYSCLK_HZ,
+        hard_float: cfg!(target_abi = "eabihf"),
         neighbour_timeout: SYSCLK_HZ as u64 / 20,
     };
     defmt::info!("raychain node on {=str}", config.board);
