@@ -5,6 +5,7 @@
 //! the link's baud rate, so link cost is real time, as on hardware.
 
 pub mod chain;
+pub mod pty;
 pub mod uart;
 
 pub use chain::{Chain, ChainConfig, Fault, HostLinks, When};

@@ -27,6 +27,9 @@ enum Command {
     Scan(ChainArgs),
     /// Build the board firmware for every target and print its flash and RAM use.
     Sizes,
+    /// Serve a simulated chain on a pseudo-terminal, to try the serial path:
+    /// then `raychain render SCENE --port <printed path>` from another shell.
+    Serve(ServeArgs),
     /// Render a scene on the host in f64, with no chain: the reference.
     Reference(ReferenceArgs),
     /// Compare a picture with a reference.
@@ -49,6 +52,16 @@ struct ChartArgs {
     /// Also write the points as JSON.
     #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct ServeArgs {
+    /// Simulated boards behind the port.
+    #[arg(long, default_value_t = 4)]
+    sim: usize,
+    /// Rate of every simulated link.
+    #[arg(long, default_value_t = 1_000_000)]
+    baud: u32,
 }
 
 #[derive(Args)]
@@ -225,6 +238,7 @@ fn main() {
         Command::Render(args) => render(args),
         Command::Scan(args) => scan(args),
         Command::Sizes => sizes(),
+        Command::Serve(args) => serve(args),
         Command::Reference(args) => reference(args),
         Command::Compare(args) => compare(args),
         Command::Chart(args) => chart(args),
@@ -423,4 +437,19 @@ fn chart(args: ChartArgs) -> Result<()> {
         std::fs::write(path, serde_json::to_string_pretty(&points)? + "\n").with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
+}
+
+fn serve(args: ServeArgs) -> Result<()> {
+    if args.sim == 0 {
+        bail!("--sim needs at least one node");
+    }
+    let cfg = ChainConfig { nodes: args.sim, baud: args.baud, ..ChainConfig::default() };
+    let served = board_sim::pty::serve_pty(&cfg).context("opening a pseudo-terminal")?;
+    println!("{}", served.path());
+    eprintln!("serving {} simulated board(s) on {}; Ctrl-C stops", args.sim, served.path());
+    use std::io::Write as _;
+    std::io::stdout().flush()?;
+    loop {
+        std::thread::sleep(Duration::from_secs(3600));
+    }
 }

@@ -85,3 +85,27 @@ fn progressive_png_leaves_a_complete_file() {
     assert!(plain.status.success());
     assert_eq!(std::fs::read(dir.path().join("p.png")).unwrap(), std::fs::read(dir.path().join("q.png")).unwrap());
 }
+
+#[test]
+fn serve_then_render_over_the_port() {
+    use std::io::BufRead;
+    let mut server = Command::new(env!("CARGO_BIN_EXE_raychain"))
+        .args(["serve", "--sim", "2"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut path = String::new();
+    std::io::BufReader::new(server.stdout.take().unwrap()).read_line(&mut path).unwrap();
+    let path = path.trim().to_owned();
+    let dir = tempfile::tempdir().unwrap();
+    let scan = raychain(&["scan", "--port", &path], dir.path());
+    let scene = scenes().join("whitted.toml");
+    let render = raychain(&["render", scene.to_str().unwrap(), "--port", &path, "--size", "32x24", "-o", "p.png"], dir.path());
+    let _ = server.kill();
+    let _ = server.wait();
+    assert!(scan.status.success(), "{}", text(&scan.stderr));
+    assert!(text(&scan.stdout).starts_with("2 node(s)"), "{}", text(&scan.stdout));
+    assert!(render.status.success(), "{}", text(&render.stderr));
+    assert!(dir.path().join("p.png").exists());
+}
