@@ -83,14 +83,14 @@ fn a_hard_float_build_is_refused_on_the_fpu_less_board() {
 
 #[test]
 fn every_build_fits_an_rp2040() {
-    for target in ["thumbv6m-none-eabi", "thumbv7m-none-eabi", "thumbv7em-none-eabihf"] {
+    for (board, target) in host_tool::boards::BUILDS {
         if !available(target) {
             return;
         }
-        let elf = host_tool::qemu::firmware_elf(target).expect("firmware builds");
+        let elf = host_tool::boards::firmware(board, target).expect("firmware builds");
         let fp = host_tool::sizes::footprint(&elf).unwrap();
-        assert!(fp.flash > 8 * 1024 && fp.ram > 8 * 1024, "{target}: implausible {fp:?}");
-        assert!(fp.flash < 2 * 1024 * 1024 && fp.ram < 200 * 1024, "{target}: {fp:?} leaves no room on an RP2040");
+        assert!(fp.flash > 8 * 1024 && fp.ram > 8 * 1024, "{board} {target}: implausible {fp:?}");
+        assert!(fp.flash < 2 * 1024 * 1024 && fp.ram < 200 * 1024, "{board} {target}: {fp:?} leaves no room on an RP2040");
     }
 }
 

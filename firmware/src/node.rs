@@ -97,6 +97,15 @@ pub struct Config {
     pub neighbour_timeout: u64,
 }
 
+/// What a status LED shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Status {
+    Idle,
+    Rendering,
+    /// A neighbour was lost during this job.
+    Fault,
+}
+
 /// What the node has left to do after a poll; a board may sleep when idle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Activity {
@@ -353,6 +362,16 @@ impl Node {
 
     pub fn id(&self) -> NodeId {
         self.id
+    }
+
+    pub fn status(&self) -> Status {
+        if self.ports.iter().any(|p| p.lost) {
+            Status::Fault
+        } else if self.rendering.is_some() {
+            Status::Rendering
+        } else {
+            Status::Idle
+        }
     }
 
     /// The capacities reported at enumeration.

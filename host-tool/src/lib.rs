@@ -4,6 +4,7 @@
 //! a serial port), [`run_render`] drives one render end to end and gathers
 //! its figures.
 
+pub mod boards;
 pub mod chart;
 pub mod control;
 pub mod fit;

@@ -328,22 +328,26 @@ fn scan(args: ChainArgs) -> Result<()> {
     Ok(())
 }
 
-/// Builds every firmware target and prints its footprint against the RP2040's.
+/// Builds every board for its targets and prints flash and RAM use against
+/// the RP2040's, the smallest chip targeted.
 fn sizes() -> Result<()> {
     const RP2040_FLASH: u64 = 2 * 1024 * 1024;
     const RP2040_RAM: u64 = 264 * 1024;
-    println!("{:<28} {:>12} {:>12}   (RP2040: 2048 KiB flash, 264 KiB RAM)", "build", "flash", "static RAM");
-    for target in ["thumbv6m-none-eabi", "thumbv7m-none-eabi", "thumbv7em-none-eabihf"] {
-        let elf = host_tool::qemu::firmware_elf(target)?;
+    println!("{:<30} {:>12} {:>12}   (RP2040: 2048 KiB flash, 264 KiB RAM)", "build", "flash", "static RAM");
+    for (board, target) in host_tool::boards::BUILDS {
+        let elf = host_tool::boards::firmware(board, target)?;
         let fp = host_tool::sizes::footprint(&elf)?;
         println!(
-            "{:<28} {:>8.1} KiB {:>8.1} KiB   {:.1}% / {:.1}%",
-            format!("mps2 {target}"),
+            "{:<30} {:>8.1} KiB {:>8.1} KiB   {:.1}% / {:.1}%",
+            format!("{board} {target}"),
             fp.flash as f64 / 1024.0,
             fp.ram as f64 / 1024.0,
             fp.flash as f64 * 100.0 / RP2040_FLASH as f64,
             fp.ram as f64 * 100.0 / RP2040_RAM as f64
         );
+        if fp.flash > RP2040_FLASH || fp.ram > RP2040_RAM {
+            bail!("{board} {target} does not fit an RP2040");
+        }
     }
     Ok(())
 }

@@ -54,57 +54,17 @@ impl QemuConfig {
     }
 }
 
-/// The MPS2 board crate, for building its firmware on demand.
-pub fn board_dir() -> PathBuf {
-    std::env::var_os("RAYCHAIN_MPS2_DIR").map(PathBuf::from).unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../firmware/boards/mps2"))
-}
-
 /// Is everything there to run QEMU boards of this target? Says what is missing.
 pub fn missing_tools(target: &str) -> Option<String> {
     if Command::new("qemu-system-arm").arg("--version").stdout(Stdio::null()).stderr(Stdio::null()).status().is_err() {
         return Some("qemu-system-arm is not installed (apt-get install qemu-system-arm)".into());
     }
-    let installed = Command::new("rustup").args(["target", "list", "--installed"]).output();
-    match installed {
-        Ok(out) if String::from_utf8_lossy(&out.stdout).lines().any(|l| l.trim() == target) => None,
-        Ok(_) => Some(format!("the Rust target {target} is not installed (rustup target add {target})")),
-        Err(_) => Some("rustup is not available to check the thumb targets".into()),
-    }
+    crate::boards::missing_target(target)
 }
 
-/// The firmware ELF for `target`: built (or brought up to date) from the
-/// board crate by cargo, which is quick when nothing changed.
+/// The MPS2 firmware ELF for `target`, built on demand.
 pub fn firmware_elf(target: &str) -> Result<PathBuf> {
-    let dir = board_dir();
-    let elf = dir.join("target").join(target).join("release").join("raychain-mps2");
-    if !dir.join("Cargo.toml").exists() {
-        if elf.exists() {
-            return Ok(elf);
-        }
-        bail!("no MPS2 firmware: {} holds no board crate; pass --firmware ELF", dir.display());
-    }
-    if !elf.exists() {
-        eprintln!("building the MPS2 firmware for {target} (cargo build --release in {}); later runs reuse it", dir.display());
-    }
-    let mut cargo = Command::new(std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into()));
-    cargo.current_dir(&dir).args(["build", "--release", "--quiet", "--target", target]);
-    // Settings of an enclosing cargo run (such as `cargo test`) must not leak
-    // into the firmware build.
-    for (k, _) in std::env::vars_os() {
-        let k = k.to_string_lossy();
-        if (k.starts_with("CARGO_") && k != "CARGO_HOME") || k.starts_with("RUSTFLAGS") || k == "CARGO_ENCODED_RUSTFLAGS" || k.starts_with("RUSTC_") {
-            cargo.env_remove(k.as_ref());
-        }
-    }
-    let out = cargo.output().context("running cargo to build the MPS2 firmware")?;
-    if !out.status.success() {
-        bail!(
-            "building the MPS2 firmware for {target} failed (in {}):\n{}",
-            dir.display(),
-            String::from_utf8_lossy(&out.stderr).trim_end()
-        );
-    }
-    Ok(elf)
+    crate::boards::firmware("mps2", target)
 }
 
 /// PIDs and folders to clean up if raychain is interrupted.

@@ -1,0 +1,138 @@
+//! A UART link whose receive side is filled by an interrupt handler: the
+//! portable half of every board's UART glue. A board's RX interrupt calls
+//! [`RxQueue::fill`] with its UART's read; the main loop hands the node a
+//! [`QueuedLink`] made of the queue and the UART's transmit half.
+
+use core::cell::RefCell;
+use critical_section::Mutex;
+use embedded_io::{ErrorType, Read, ReadReady, Write, WriteReady};
+use heapless::Deque;
+
+/// Received bytes, shared between an interrupt handler and the main loop.
+pub struct RxQueue<const N: usize> {
+    bytes: Mutex<RefCell<Deque<u8, N>>>,
+    overruns: Mutex<RefCell<u32>>,
+}
+
+impl<const N: usize> Default for RxQueue<N> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<const N: usize> RxQueue<N> {
+    pub const fn new() -> Self {
+        RxQueue { bytes: Mutex::new(RefCell::new(Deque::new())), overruns: Mutex::new(RefCell::new(0)) }
+    }
+
+    /// From the RX interrupt: moves bytes from `read` (which returns how
+    /// many it put in the buffer, 0 when the UART is empty) into the queue.
+    /// Bytes that find the queue full are counted and dropped; the frame
+    /// they belonged to then fails its CRC and is recovered like any other.
+    pub fn fill(&self, mut read: impl FnMut(&mut [u8]) -> usize) {
+        let mut buf = [0u8; 32];
+        loop {
+            let n = read(&mut buf);
+            if n == 0 {
+                return;
+            }
+            critical_section::with(|cs| {
+                let mut q = self.bytes.borrow_ref_mut(cs);
+                for &b in &buf[..n.min(buf.len())] {
+                    if q.push_back(b).is_err() {
+                        *self.overruns.borrow_ref_mut(cs) += 1;
+                    }
+                }
+            });
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        critical_section::with(|cs| self.bytes.borrow_ref(cs).is_empty())
+    }
+
+    /// Bytes lost to a full queue since start.
+    pub fn overruns(&self) -> u32 {
+        critical_section::with(|cs| *self.overruns.borrow_ref(cs))
+    }
+
+    fn take(&self, out: &mut [u8]) -> usize {
+        critical_section::with(|cs| {
+            let mut q = self.bytes.borrow_ref_mut(cs);
+            let mut n = 0;
+            while n < out.len() {
+                let Some(b) = q.pop_front() else { break };
+                out[n] = b;
+                n += 1;
+            }
+            n
+        })
+    }
+}
+
+/// A link made of an interrupt-fed [`RxQueue`] and a UART's transmit side.
+pub struct QueuedLink<W, const N: usize> {
+    pub tx: W,
+    pub rx: &'static RxQueue<N>,
+}
+
+impl<W: ErrorType, const N: usize> ErrorType for QueuedLink<W, N> {
+    type Error = W::Error;
+}
+
+impl<W: ErrorType, const N: usize> ReadReady for QueuedLink<W, N> {
+    fn read_ready(&mut self) -> Result<bool, Self::Error> {
+        Ok(!self.rx.is_empty())
+    }
+}
+
+impl<W: ErrorType, const N: usize> Read for QueuedLink<W, N> {
+    /// Never waits: the node reads only after `read_ready`.
+    fn read(&mut self, buf: &mut [u8]) -> Result<usize, Self::Error> {
+        Ok(self.rx.take(buf))
+    }
+}
+
+impl<W: WriteReady, const N: usize> WriteReady for QueuedLink<W, N> {
+    fn write_ready(&mut self) -> Result<bool, Self::Error> {
+        self.tx.write_ready()
+    }
+}
+
+impl<W: Write, const N: usize> Write for QueuedLink<W, N> {
+    fn write(&mut self, buf: &[u8]) -> Result<usize, Self::Error> {
+        self.tx.write(buf)
+    }
+    fn flush(&mut self) -> Result<(), Self::Error> {
+        self.tx.flush()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fills_in_order_and_counts_overruns() {
+        static Q: RxQueue<8> = RxQueue::new();
+        let mut src = (0u8..12).collect::<heapless::Vec<u8, 16>>().into_iter();
+        Q.fill(|buf| {
+            let mut n = 0;
+            for slot in buf.iter_mut().take(5) {
+                match src.next() {
+                    Some(b) => {
+                        *slot = b;
+                        n += 1;
+                    }
+                    None => break,
+                }
+            }
+            n
+        });
+        let mut out = [0u8; 16];
+        assert_eq!(Q.take(&mut out), 8);
+        assert_eq!(&out[..8], &[0, 1, 2, 3, 4, 5, 6, 7]);
+        assert_eq!(Q.overruns(), 4);
+        assert!(Q.is_empty());
+    }
+}
