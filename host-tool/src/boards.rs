@@ -5,11 +5,12 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 /// Every board crate and the targets it is built for.
-pub const BUILDS: [(&str, &str); 4] = [
+pub const BUILDS: [(&str, &str); 5] = [
     ("mps2", "thumbv6m-none-eabi"),
     ("mps2", "thumbv7m-none-eabi"),
     ("mps2", "thumbv7em-none-eabihf"),
     ("rp2040", "thumbv6m-none-eabi"),
+    ("rp2350", "thumbv8m.main-none-eabihf"),
 ];
 
 /// Where board `name`'s crate is (RAYCHAIN_BOARDS_DIR overrides the tree's).
