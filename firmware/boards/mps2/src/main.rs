@@ -9,11 +9,12 @@
 
 mod console;
 
-use cmsdk_uart::{rx_queue, BufferedUart, Registers, RxQueue};
+use cmsdk_uart::{Registers, Tx};
 use core::sync::atomic::{AtomicU32, Ordering};
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::debug;
+use firmware::irq_link::{QueuedLink, RxQueue};
 use firmware::node::{Clock, Config, Node};
 use firmware::Activity;
 
@@ -30,8 +31,8 @@ const IRQ_UART1_RX: i16 = 2;
 const IRQ_UART2_RX: i16 = 4;
 const RX_QUEUE: usize = 2048;
 
-static UP_RX: RxQueue<RX_QUEUE> = rx_queue();
-static DOWN_RX: RxQueue<RX_QUEUE> = rx_queue();
+static UP_RX: RxQueue<RX_QUEUE> = RxQueue::new();
+static DOWN_RX: RxQueue<RX_QUEUE> = RxQueue::new();
 static MILLIS: AtomicU32 = AtomicU32::new(0);
 
 struct SysTickClock;
@@ -66,8 +67,11 @@ fn main() -> ! {
 
     // SAFETY: the three UART addresses are this board's, each driven only here.
     console::init(unsafe { Registers::new(UART0) }, BAUDDIV);
-    let mut up = BufferedUart::new(unsafe { Registers::new(UART1) }, &UP_RX, BAUDDIV);
-    let mut down = BufferedUart::new(unsafe { Registers::new(UART2) }, &DOWN_RX, BAUDDIV);
+    let (up_regs, down_regs) = unsafe { (Registers::new(UART1), Registers::new(UART2)) };
+    up_regs.enable(BAUDDIV);
+    down_regs.enable(BAUDDIV);
+    let mut up = QueuedLink { tx: Tx(up_regs), rx: &UP_RX };
+    let mut down = QueuedLink { tx: Tx(down_regs), rx: &DOWN_RX };
     // SAFETY: the handlers below only touch their own UART and queue.
     unsafe {
         cp.NVIC.set_priority(Irq(IRQ_UART1_RX as u16), 0);
@@ -92,7 +96,7 @@ fn main() -> ! {
             // Sleep unless a byte came in since the poll; a pending
             // interrupt wakes WFI even with interrupts masked.
             cortex_m::interrupt::free(|_| {
-                if !up.rx_pending() && !down.rx_pending() {
+                if UP_RX.is_empty() && DOWN_RX.is_empty() {
                     cortex_m::asm::wfi();
                 }
             });
@@ -120,8 +124,14 @@ fn SysTick() {
 unsafe fn DefaultHandler(irqn: i16) {
     match irqn {
         // SAFETY: only the RX path of each UART is touched from here.
-        IRQ_UART1_RX => BufferedUart::on_rx_interrupt(&unsafe { Registers::new(UART1) }, &UP_RX),
-        IRQ_UART2_RX => BufferedUart::on_rx_interrupt(&unsafe { Registers::new(UART2) }, &DOWN_RX),
+        IRQ_UART1_RX => {
+            let regs = unsafe { Registers::new(UART1) };
+            UP_RX.fill(|buf| regs.read_into(buf));
+        }
+        IRQ_UART2_RX => {
+            let regs = unsafe { Registers::new(UART2) };
+            DOWN_RX.fill(|buf| regs.read_into(buf));
+        }
         _ => {}
     }
 }

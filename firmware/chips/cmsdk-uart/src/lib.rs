@@ -1,15 +1,11 @@
 //! The Arm CMSDK APB UART, the chip side of an MPS2 board: it provides the
 //! UART, the board decides what each one is for.
 //!
-//! [`BufferedUart`] receives by interrupt into a fixed queue, so a board can
-//! sleep with WFI and still lose no byte, and implements the embedded-io
-//! traits the node core is written against.
+//! [`Tx`] is the transmit half as an embedded-io writer; the receive half is
+//! read by the board's RX interrupt ([`Registers::read_into`]) into a queue.
 #![no_std]
 
-use core::cell::RefCell;
 use core::convert::Infallible;
-use critical_section::Mutex;
-use heapless::Deque;
 
 const DATA: usize = 0x0;
 const STATE: usize = 0x4;
@@ -66,6 +62,25 @@ impl Registers {
         (self.read(STATE) & STATE_RX_FULL != 0).then(|| self.read(DATA) as u8)
     }
 
+    /// From the RX interrupt: the bytes waiting, into `buf`; clears the
+    /// interrupt once the receiver is empty.
+    pub fn read_into(&self, buf: &mut [u8]) -> usize {
+        let mut n = 0;
+        while n < buf.len() {
+            match self.try_read() {
+                Some(b) => {
+                    buf[n] = b;
+                    n += 1;
+                }
+                None => break,
+            }
+        }
+        if n < buf.len() {
+            self.clear_rx_interrupt();
+        }
+        n
+    }
+
     pub fn tx_ready(&self) -> bool {
         self.read(STATE) & STATE_TX_FULL == 0
     }
@@ -79,119 +94,39 @@ impl Registers {
     }
 }
 
-/// Bytes received and not yet read, shared between the RX interrupt and
-/// the main loop.
-pub type RxQueue<const N: usize> = Mutex<RefCell<Deque<u8, N>>>;
+/// The transmit half, for the node's link (its receive half is an
+/// interrupt-fed queue the board keeps).
+pub struct Tx(pub Registers);
 
-/// Makes an empty [`RxQueue`], for a `static`.
-pub const fn rx_queue<const N: usize>() -> RxQueue<N> {
-    Mutex::new(RefCell::new(Deque::new()))
-}
-
-/// A UART whose receive side is drained by interrupt into `rx`.
-pub struct BufferedUart<const N: usize> {
-    regs: Registers,
-    rx: &'static RxQueue<N>,
-}
-
-impl<const N: usize> BufferedUart<N> {
-    pub fn new(regs: Registers, rx: &'static RxQueue<N>, bauddiv: u32) -> Self {
-        regs.enable(bauddiv);
-        BufferedUart { regs, rx }
-    }
-
-    /// The RX interrupt: moves every waiting byte into the queue. On a real
-    /// UART a full queue would overrun; QEMU holds the byte until read, so
-    /// leaving it in the register loses nothing.
-    pub fn on_rx_interrupt(regs: &Registers, rx: &'static RxQueue<N>) {
-        critical_section::with(|cs| {
-            let mut q = rx.borrow_ref_mut(cs);
-            while !q.is_full() {
-                match regs.try_read() {
-                    Some(b) => {
-                        let _ = q.push_back(b);
-                    }
-                    None => break,
-                }
-            }
-        });
-        regs.clear_rx_interrupt();
-    }
-
-    pub fn rx_pending(&self) -> bool {
-        critical_section::with(|cs| !self.rx.borrow_ref(cs).is_empty())
-    }
-
-    /// Refills the queue from the register, for bytes held back while it was full.
-    fn refill(&self) {
-        Self::on_rx_interrupt(&self.regs, self.rx);
-    }
-}
-
-impl<const N: usize> embedded_io::ErrorType for BufferedUart<N> {
+impl embedded_io::ErrorType for Tx {
     type Error = Infallible;
 }
 
-impl<const N: usize> embedded_io::ReadReady for BufferedUart<N> {
-    fn read_ready(&mut self) -> Result<bool, Infallible> {
-        if !self.rx_pending() {
-            self.refill();
-        }
-        Ok(self.rx_pending())
-    }
-}
-
-impl<const N: usize> embedded_io::Read for BufferedUart<N> {
-    /// Waits (boundedly) for at least one byte, as embedded-io asks.
-    fn read(&mut self, buf: &mut [u8]) -> Result<usize, Infallible> {
-        if buf.is_empty() || !spin_until(|| { if !self.rx_pending() { self.refill(); } self.rx_pending() }) {
-            return Ok(0);
-        }
-        {
-            let n = critical_section::with(|cs| {
-                let mut q = self.rx.borrow_ref_mut(cs);
-                let mut n = 0;
-                while n < buf.len() {
-                    match q.pop_front() {
-                        Some(b) => {
-                            buf[n] = b;
-                            n += 1;
-                        }
-                        None => break,
-                    }
-                }
-                n
-            });
-            Ok(n)
-        }
-    }
-}
-
-impl<const N: usize> embedded_io::WriteReady for BufferedUart<N> {
+impl embedded_io::WriteReady for Tx {
     fn write_ready(&mut self) -> Result<bool, Infallible> {
-        Ok(self.regs.tx_ready())
+        Ok(self.0.tx_ready())
     }
 }
 
-impl<const N: usize> embedded_io::Write for BufferedUart<N> {
+impl embedded_io::Write for Tx {
     /// Writes what the transmitter takes now, waiting (boundedly) only for the first byte.
     fn write(&mut self, buf: &[u8]) -> Result<usize, Infallible> {
-        if buf.is_empty() || !spin_until(|| self.regs.tx_ready()) {
+        if buf.is_empty() || !spin_until(|| self.0.tx_ready()) {
             return Ok(0);
         }
         let mut n = 0;
         for &b in buf {
-            if n > 0 && !self.regs.tx_ready() {
+            if n > 0 && !self.0.tx_ready() {
                 break;
             }
-            self.regs.write_byte(b);
+            self.0.write_byte(b);
             n += 1;
         }
         Ok(n)
     }
 
     fn flush(&mut self) -> Result<(), Infallible> {
-        spin_until(|| self.regs.tx_ready());
+        spin_until(|| self.0.tx_ready());
         Ok(())
     }
 }
