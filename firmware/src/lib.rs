@@ -11,6 +11,7 @@
 
 #[macro_use]
 mod fmt;
+pub mod board;
 pub mod irq_link;
 pub mod node;
 pub mod scalar;

@@ -16,7 +16,6 @@ use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::debug;
 use firmware::irq_link::{QueuedLink, RxQueue};
 use firmware::node::{Clock, Config, Node};
-use firmware::Activity;
 
 const SYSCLK_HZ: u32 = 25_000_000;
 /// SysTick wraps every millisecond, which also wakes WFI for the timers.
@@ -91,17 +90,16 @@ fn main() -> ! {
     // In a static, so the node's buffers show in the RAM figures of `raychain sizes`.
     let node: &'static mut Node = cortex_m::singleton!(: Node = Node::new(config)).unwrap_or_else(|| fail());
     let clock = SysTickClock;
-    loop {
-        if node.poll(&mut up, &mut down, &clock) == Activity::Idle {
-            // Sleep unless a byte came in since the poll; a pending
-            // interrupt wakes WFI even with interrupts masked.
-            cortex_m::interrupt::free(|_| {
-                if UP_RX.is_empty() && DOWN_RX.is_empty() {
-                    cortex_m::asm::wfi();
-                }
-            });
-        }
-    }
+    // No LED on an emulated board: its state shows in the host's figures.
+    firmware::board::run(node, &mut up, &mut down, &clock, SYSCLK_HZ as u64 / 1000, |_| {}, || {
+        // Sleep unless a byte came in since the poll; a pending interrupt
+        // wakes WFI even with interrupts masked.
+        cortex_m::interrupt::free(|_| {
+            if UP_RX.is_empty() && DOWN_RX.is_empty() {
+                cortex_m::asm::wfi();
+            }
+        })
+    })
 }
 
 #[derive(Clone, Copy)]

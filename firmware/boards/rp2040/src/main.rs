@@ -19,8 +19,7 @@ use critical_section::Mutex;
 use defmt_rtt as _;
 use embedded_hal::digital::OutputPin;
 use firmware::irq_link::{QueuedLink, RxQueue};
-use firmware::node::{Clock, Config, Node, Status};
-use firmware::Activity;
+use firmware::node::{Clock, Config, Node};
 use fugit::RateExtU32;
 use panic_probe as _;
 use rp2040_hal::{
@@ -123,25 +122,18 @@ fn main() -> ! {
     let node: &'static mut Node = cortex_m::singleton!(: Node = Node::new(config)).unwrap();
     let mut up = QueuedLink { tx: up_writer, rx: &UP_RX };
     let mut down = QueuedLink { tx: down_writer, rx: &DOWN_RX };
-    loop {
-        let activity = node.poll(&mut up, &mut down, &clock);
-        let t = clock.now() / 1000;
-        let lit = match node.status() {
-            Status::Rendering => true,
-            Status::Idle => (t / 500) % 2 == 0,
-            Status::Fault => (t / 100) % 2 == 0,
-        };
+    let show = |lit: bool| {
         let _ = if lit { led.set_high() } else { led.set_low() };
-        if activity == Activity::Idle {
-            // Sleep unless a byte came in since the poll; a pending
-            // interrupt wakes WFI even with interrupts masked.
-            cortex_m::interrupt::free(|_| {
-                if UP_RX.is_empty() && DOWN_RX.is_empty() {
-                    cortex_m::asm::wfi();
-                }
-            });
-        }
-    }
+    };
+    firmware::board::run(node, &mut up, &mut down, &clock, 1000, show, || {
+        // Sleep unless a byte came in since the poll; a pending interrupt
+        // wakes WFI even with interrupts masked.
+        cortex_m::interrupt::free(|_| {
+            if UP_RX.is_empty() && DOWN_RX.is_empty() {
+                cortex_m::asm::wfi();
+            }
+        })
+    })
 }
 
 #[interrupt]
