@@ -139,3 +139,18 @@ fn detection_takes_about_the_timeout() {
     // the death; the check runs every heartbeat.
     assert!(ms >= (t - p) * 0.9 && ms < t * 3.0, "detected after {ms:.0} ms with a {t:.0} ms timeout");
 }
+
+#[test]
+fn a_rebooted_node_is_excluded_and_the_nodes_beyond_keep_working() {
+    let _serial = one_chain_at_a_time();
+    let heavy = load_scene("uniform.toml", Some((64, 64)));
+    let want = png_bytes(&render_sim(&heavy, sim(1), Order::Random));
+    let r = render_scene(&heavy, chain(4, vec![Fault::Reboot { node: 1, at: When::Share(0.3) }]));
+    assert!(png_bytes(&r) == want, "reboot: picture differs");
+    let f = &r.stats.faults;
+    assert_eq!(f.lost, [1], "the rebooted node is excluded: {f:?}");
+    let found = f.detections[0].1;
+    for n in [0u16, 2, 3] {
+        assert!(r.records.iter().any(|p| p.node == Some(n) && p.received > found), "node {n} kept rendering after the reboot");
+    }
+}

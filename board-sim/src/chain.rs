@@ -55,6 +55,8 @@ pub enum Fault {
     Noise { p: f64 },
     /// `stall:K@T+D`: node K freezes for D seconds.
     Stall { node: usize, at: When, secs: f64 },
+    /// `reboot:K@T`: node K restarts, forgetting its id and its scene.
+    Reboot { node: usize, at: When },
 }
 
 impl fmt::Display for When {
@@ -81,7 +83,7 @@ impl FromStr for Fault {
     type Err = String;
     fn from_str(spec: &str) -> Result<Self, String> {
         let node = |s: &str| s.parse::<usize>().map_err(|_| format!("bad node {s:?} in fault {spec:?}"));
-        let (kind, rest) = spec.split_once(':').ok_or_else(|| format!("fault {spec:?}: expected kill:K@T, cut:A-B@T, noise:P or stall:K@T+D"))?;
+        let (kind, rest) = spec.split_once(':').ok_or_else(|| format!("fault {spec:?}: expected kill:K@T, cut:A-B@T, noise:P, stall:K@T+D or reboot:K@T"))?;
         fn at<'a>(spec: &str, s: &'a str) -> Result<(&'a str, &'a str), String> {
             s.split_once('@').ok_or_else(|| format!("fault {spec:?} needs @TIME"))
         }
@@ -89,6 +91,10 @@ impl FromStr for Fault {
             "kill" => {
                 let (k, t) = at(spec, rest)?;
                 Ok(Fault::Kill { node: node(k)?, at: t.parse()? })
+            }
+            "reboot" => {
+                let (k, t) = at(spec, rest)?;
+                Ok(Fault::Reboot { node: node(k)?, at: t.parse()? })
             }
             "cut" => {
                 let (ab, t) = at(spec, rest)?;
@@ -121,6 +127,7 @@ impl FromStr for Fault {
 #[derive(Default)]
 struct NodeControl {
     killed: AtomicBool,
+    reboot: AtomicBool,
     stalled_until: Mutex<Option<Instant>>,
     /// Wires into this node: severed when it dies.
     inbound: Mutex<Vec<Arc<Wire>>>,
@@ -269,7 +276,7 @@ impl Chain {
             threads.push(
                 std::thread::Builder::new()
                     .name(format!("node{i}"))
-                    .spawn(move || run_node(Node::new(node_config), links, clock, bell, stop, ctl))
+                    .spawn(move || run_node(node_config, links, clock, bell, stop, ctl))
                     .expect("spawn node thread"),
             );
         }
@@ -303,7 +310,10 @@ impl Chain {
             .unwrap()
             .iter()
             .filter_map(|f| match f {
-                Fault::Kill { at: When::Seconds(s), .. } | Fault::Cut { at: When::Seconds(s), .. } | Fault::Stall { at: When::Seconds(s), .. } => Some((*s, *f)),
+                Fault::Kill { at: When::Seconds(s), .. }
+                | Fault::Cut { at: When::Seconds(s), .. }
+                | Fault::Stall { at: When::Seconds(s), .. }
+                | Fault::Reboot { at: When::Seconds(s), .. } => Some((*s, *f)),
                 _ => None,
             })
             .collect();
@@ -327,7 +337,9 @@ impl Chain {
             .lock()
             .unwrap()
             .iter()
-            .filter(|f| matches!(f, Fault::Kill { at: When::Share(s), .. } | Fault::Cut { at: When::Share(s), .. } | Fault::Stall { at: When::Share(s), .. } if share >= *s))
+            .filter(|f| {
+                matches!(f, Fault::Kill { at: When::Share(s), .. } | Fault::Cut { at: When::Share(s), .. } | Fault::Stall { at: When::Share(s), .. } | Fault::Reboot { at: When::Share(s), .. } if share >= *s)
+            })
             .copied()
             .collect();
         for f in due {
@@ -368,6 +380,11 @@ impl Chain {
                     w.faults.noise.store(p.to_bits(), Ordering::Relaxed);
                 }
             }
+            Fault::Reboot { node, .. } => {
+                if let Some(c) = self.control.get(node) {
+                    c.reboot.store(true, Ordering::Relaxed);
+                }
+            }
             Fault::Stall { node, secs, .. } => {
                 if let Some(c) = self.control.get(node) {
                     *c.stalled_until.lock().unwrap() = Some(Instant::now() + Duration::from_secs_f64(secs));
@@ -383,9 +400,13 @@ impl Chain {
     }
 }
 
-fn run_node(mut node: Node, links: [Uart; 4], clock: SimClock, bell: Arc<Doorbell>, stop: Arc<AtomicBool>, ctl: Arc<NodeControl>) {
+fn run_node(config: Config, links: [Uart; 4], clock: SimClock, bell: Arc<Doorbell>, stop: Arc<AtomicBool>, ctl: Arc<NodeControl>) {
     let [mut up, mut down, mut up2, mut down2] = links;
+    let mut node = Node::new(config.clone());
     while !stop.load(Ordering::Relaxed) && !ctl.killed.load(Ordering::Relaxed) {
+        if ctl.reboot.swap(false, Ordering::Relaxed) {
+            node = Node::new(config.clone());
+        }
         let stalled = *ctl.stalled_until.lock().unwrap();
         if let Some(until) = stalled.filter(|u| *u > Instant::now()) {
             std::thread::sleep(until.saturating_duration_since(Instant::now()).min(Duration::from_millis(5)));
@@ -425,6 +446,7 @@ mod tests {
         assert_eq!("cut:2-1@10%".parse(), Ok(Fault::Cut { a: 1, b: 2, at: When::Share(0.1) }));
         assert_eq!("noise:1e-4".parse(), Ok(Fault::Noise { p: 1e-4 }));
         assert_eq!("stall:2@0.5+0.1".parse(), Ok(Fault::Stall { node: 2, at: When::Seconds(0.5), secs: 0.1 }));
+        assert_eq!("reboot:1@20%".parse(), Ok(Fault::Reboot { node: 1, at: When::Share(0.2) }));
         for bad in ["kill:3", "kill:x@1", "cut:1-3@1", "noise:2", "stall:1@1", "zap:1@1", "kill:1@150%"] {
             assert!(bad.parse::<Fault>().is_err(), "{bad}");
         }

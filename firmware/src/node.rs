@@ -335,6 +335,8 @@ pub struct Node {
     busy_ticks: u64,
     /// Clock when the first render request of the scene arrived.
     render_since: Option<u64>,
+    /// The job whose requests this node, lacking its scene, has reported.
+    reported_no_scene: Option<u16>,
 }
 
 impl Node {
@@ -342,7 +344,7 @@ impl Node {
         let hz = config.tick_hz as u64;
         Node {
             config,
-            id: 0,
+            id: protocol::UNCOUNTED,
             host_protocol: PROTOCOL_VERSION,
             ports: [Port::new(), Port::new(), Port::new(), Port::new()],
             active_up: Side::Up,
@@ -357,6 +359,7 @@ impl Node {
             patches: 0,
             busy_ticks: 0,
             render_since: None,
+            reported_no_scene: None,
         }
     }
 
@@ -606,10 +609,10 @@ impl Node {
             if self.host_protocol != PROTOCOL_VERSION {
                 return self.error(ErrorCode::ProtocolMismatch, now);
             }
-            let Some((job, scene)) = &self.scene else { return self.error(ErrorCode::NoScene, now) };
-            if *job != patch.job {
-                return self.error(ErrorCode::NoScene, now);
-            }
+            let Some((job, scene)) = self.scene.as_ref().filter(|(job, _)| *job == patch.job) else {
+                return self.pass_on_without_scene(patch, now);
+            };
+            let _ = job;
             let (width, height) = scene.size();
             let fits = patch.w > 0
                 && patch.h > 0
@@ -632,10 +635,31 @@ impl Node {
         }
     }
 
+    /// A node without the job's scene (say, rebooted mid-render) routes on:
+    /// it says so once, so the host stops counting its slots, and passes
+    /// the request to the nodes beyond, which still hold the scene.
+    fn pass_on_without_scene(&mut self, patch: Patch, now: u64) {
+        if self.reported_no_scene != Some(patch.job) {
+            self.reported_no_scene = Some(patch.job);
+            self.error(ErrorCode::NoScene, now);
+        }
+        if self.downstream == Downstream::Absent {
+            self.error(ErrorCode::NoRoom { patch: patch.patch }, now);
+        } else {
+            self.down().send(&Message::Render(patch), now);
+        }
+    }
+
     /// The paper's feedback for results from further down: pass them up.
-    fn on_downstream(&mut self, side: Side, msg: Message, now: u64) {
+    fn on_downstream(&mut self, side: Side, mut msg: Message, now: u64) {
         if side == Side::Down && self.downstream != Downstream::Absent {
             self.downstream = Downstream::Present;
+        }
+        // A neighbour that has forgotten its id is still the one below.
+        if let Message::Error { node, .. } = &mut msg {
+            if *node == protocol::UNCOUNTED {
+                *node = self.id.wrapping_add(if side == Side::Down { 1 } else { 2 });
+            }
         }
         match msg {
             Message::NodeInfo(_)
@@ -968,14 +992,17 @@ mod tests {
     fn bad_requests_get_errors_not_panics() {
         let mut r = Rig::new(true);
         r.up.push(&render(1, 0));
+        r.up.push(&render(1, 1));
         r.poll();
-        assert_eq!(r.up.take(), [Message::Error { node: 0, code: ErrorCode::NoScene }]);
+        // Said once, and the requests go on to nodes that may hold the scene.
+        assert_eq!(r.up.take(), [Message::Error { node: protocol::UNCOUNTED, code: ErrorCode::NoScene }]);
+        assert_eq!(r.down.take(), [render(1, 0), render(1, 1)]);
         r.load(1);
         r.up.take();
         for bad in [Patch { job: 1, patch: 0, x: 30, y: 0, w: 4, h: 4 }, Patch { job: 1, patch: 0, x: 0, y: 0, w: 0, h: 4 }, Patch { job: 1, patch: 0, x: 0, y: 0, w: 17, h: 1 }] {
             r.up.push(&Message::Render(bad));
             r.poll();
-            assert_eq!(r.up.take(), [Message::Error { node: 0, code: ErrorCode::BadPatch }], "{bad:?}");
+            assert_eq!(r.up.take(), [Message::Error { node: protocol::UNCOUNTED, code: ErrorCode::BadPatch }], "{bad:?}");
         }
     }
 
@@ -989,7 +1016,7 @@ mod tests {
             r.up.push(&Message::SceneSegment { job: 1, offset: (i * protocol::SEGMENT_BYTES) as u32, data: Vec::from_slice(c).unwrap() });
         }
         r.poll();
-        assert_eq!(r.up.take(), [Message::Error { node: 0, code: ErrorCode::SceneChecksum }]);
+        assert_eq!(r.up.take(), [Message::Error { node: protocol::UNCOUNTED, code: ErrorCode::SceneChecksum }]);
     }
 
     /// Random messages that decode: random bytes postcard happens to accept,

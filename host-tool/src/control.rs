@@ -327,8 +327,10 @@ impl Balance<'_> {
                 self.lose(node, bypassed);
                 return Ok(true);
             }
-            // A node rebooted mid-render has no scene: it is out of this render.
+            // A node rebooted mid-render has no scene: it is out of this
+            // render. Uncounted, it can only be the host's own neighbour.
             Incoming::Message(Message::Error { node, code: ErrorCode::NoScene }) => {
+                let node = if node == protocol::UNCOUNTED { self.reachable.iter().position(|&r| r).unwrap_or(0) as u16 } else { node };
                 self.lose(node, true);
                 return Ok(true);
             }

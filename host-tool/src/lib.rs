@@ -277,6 +277,7 @@ fn detect_ms(fired: &[(board_sim::Fault, std::time::Instant)], detections: &[(u1
                         && match *f {
                             Fault::Kill { node, .. } | Fault::Stall { node, .. } => node == n,
                             Fault::Cut { a, b, .. } => a == n || b == n,
+                            Fault::Reboot { node, .. } => node == n,
                             Fault::Noise { .. } => false,
                         }
                 })

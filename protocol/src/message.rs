@@ -22,6 +22,10 @@ pub const BOARD_NAME_LEN: usize = 16;
 /// Node id. The host is not a node; node 0 is the one wired to the host.
 pub type NodeId = u16;
 
+/// The id of a node not yet counted (just rebooted, say). Its upstream
+/// neighbour, which knows who is below it, puts the real id in.
+pub const UNCOUNTED: NodeId = NodeId::MAX;
+
 /// Everything on the wire.
 ///
 /// Variant order is part of the protocol. `NodeInfo` stays variant 1 and
