@@ -201,3 +201,16 @@ fn auto_picks_the_cheapest_that_meets_the_target() {
     let err = parse(&far_sphere(1e9)).number_format(None, DEFAULT_TARGET, false).unwrap_err().to_string();
     assert!(err.contains("no number format can render this scene"), "{err}");
 }
+
+#[test]
+fn fixed_point_is_refused_where_it_cannot_place_the_rays() {
+    // 2048 pixels a side at 16×16 samples: sample positions beyond ±32768.
+    let mut s = load_scene("whitted.toml", None);
+    s.set_size(2048, 16);
+    assert!(s.number_format(Some(NumberFormat::Fixed16), DEFAULT_TARGET, false).is_ok(), "one sample a pixel still fits");
+    let text = std::fs::read_to_string(scene_path("whitted.toml")).unwrap().replace("max_depth = 6", "max_depth = 6\nsamples = 16");
+    let mut s = parse(&text);
+    s.set_size(2048, 16);
+    assert!(s.number_format(Some(NumberFormat::Fixed16), DEFAULT_TARGET, false).is_err());
+    assert_eq!(s.number_format(None, DEFAULT_TARGET, false).unwrap(), NumberFormat::F32, "auto falls back to f32");
+}

@@ -10,8 +10,8 @@ use crate::Activity;
 pub fn led_lit(status: Status, ms: u64) -> bool {
     match status {
         Status::Rendering => true,
-        Status::Idle => (ms / 500) % 2 == 0,
-        Status::Fault => (ms / 100) % 2 == 0,
+        Status::Idle => (ms / 500).is_multiple_of(2),
+        Status::Fault => (ms / 100).is_multiple_of(2),
     }
 }
 

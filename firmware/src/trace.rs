@@ -228,8 +228,10 @@ impl<S: Scalar> Tracer<S> {
     fn primary(&self, px: u16, py: u16, sx: i32, sy: i32) -> V3<S> {
         // Image coordinates in half-sample units, so only integers are divided.
         let n = self.samples as i32;
-        let fx = S::from_i32((2 * px as i32 * n + 2 * sx + 1) as i32) / S::from_i32(n * self.width as i32);
-        let fy = S::from_i32((2 * py as i32 * n + 2 * sy + 1) as i32) / S::from_i32(n * self.height as i32);
+        // (The host refuses fixed point for images where 2·size·samples
+        // would leave its integer range.)
+        let fx = S::from_i32(2 * px as i32 * n + 2 * sx + 1) / S::from_i32(n * self.width as i32);
+        let fy = S::from_i32(2 * py as i32 * n + 2 * sy + 1) / S::from_i32(n * self.height as i32);
         let (u, v) = (fx - S::ONE, S::ONE - fy);
         self.forward.add(self.right.scale(u)).add(self.up.scale(v)).normalize()
     }

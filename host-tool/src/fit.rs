@@ -30,6 +30,15 @@ pub struct Metrics {
     /// The largest distance-to-size ratio of a feature seen from the eye: a
     /// direction error of δ radians moves a hit by δ times the distance.
     pub angular_ratio: f64,
+    /// The largest image edge times the samples per pixel edge: primary
+    /// rays are placed with integers up to twice this.
+    pub sample_span: u32,
+}
+
+/// Whether `number` can place every primary ray: Q16.16 holds integers
+/// below 32 768 only.
+fn places_rays(number: NumberFormat, m: &Metrics) -> bool {
+    number != NumberFormat::Fixed16 || 2 * m.sample_span as u64 + 1 < 32_768
 }
 
 /// An axis-aligned box.
@@ -81,6 +90,9 @@ fn direction_error(number: NumberFormat) -> f64 {
 /// position error of the format's resolution on the smallest feature, plus
 /// the direction error carried out to the farthest feature for its size.
 pub fn predicted_error(number: NumberFormat, m: &Metrics) -> f64 {
+    if !places_rays(number, m) {
+        return f64::INFINITY;
+    }
     resolution(number, &m.bounds) / m.smallest_feature.max(1e-300) + direction_error(number) * m.angular_ratio
 }
 
@@ -113,7 +125,13 @@ pub fn check(number: NumberFormat, m: &Metrics, target: f64) -> Result<()> {
 }
 
 fn refuse(m: &Metrics, target: f64) -> Result<NumberFormat> {
-    let each = [NumberFormat::Fixed16, NumberFormat::F32].map(|n| format!("{n:?} is predicted {:.1e} off", predicted_error(n, m)));
+    let each = [NumberFormat::Fixed16, NumberFormat::F32].map(|n| {
+        if places_rays(n, m) {
+            format!("{n:?} is predicted {:.1e} off", predicted_error(n, m))
+        } else {
+            format!("{n:?} cannot place {} sample positions across the image (at most 16 383)", m.sample_span)
+        }
+    });
     bail!(
         "no number format can render this scene within {target:.1e} of its smallest feature ({:.3e} in a scene reaching {:.3e}, seen at up to {:.3e} times its size): {}",
         m.smallest_feature,

@@ -86,7 +86,7 @@ pub struct Comparison {
 }
 
 pub fn compare(reference: &[u8], other: &[u8], ids: Option<(&[u8], &[u8])>) -> Result<Comparison> {
-    if reference.len() != other.len() || reference.len() % 3 != 0 {
+    if reference.len() != other.len() || !reference.len().is_multiple_of(3) {
         bail!("the pictures differ in size ({} and {} bytes)", reference.len(), other.len());
     }
     let n = reference.len();

@@ -372,7 +372,8 @@ impl Scene {
             let h = sub(f.camera.eye, p.point.map(f64::from));
             angular = angular.max((h[0] * n[0] + h[1] * n[1] + h[2] * n[2]).abs() / norm(n) / size);
         }
-        crate::fit::Metrics { bounds: self.fit_box(), smallest_feature: self.smallest_feature(), angular_ratio: angular }
+        let sample_span = self.width().max(self.height()) as u32 * *f.image.samples.get_ref() as u32;
+        crate::fit::Metrics { bounds: self.fit_box(), smallest_feature: self.smallest_feature(), angular_ratio: angular, sample_span }
     }
 
     /// The smallest length the picture depends on: a radius, a checker
