@@ -29,7 +29,8 @@ fn judge(case: &str, scene: &Scene) -> [Verdict; 2] {
     let v = [NumberFormat::F32, NumberFormat::Fixed16].map(|n| match scene.number_format(Some(n), DEFAULT_TARGET, false) {
         Err(e) => {
             let why = e.to_string();
-            assert!(why.contains("smallest feature") && why.contains("Fixed16") && why.contains("F32"), "{case}: refusal says too little: {why}");
+            // It names the format, and says by how much it misses or why it cannot.
+            assert!(why.contains(&format!("{n:?}")) && (why.contains("predicted") || why.contains("cannot place")), "{case}: refusal says too little: {why}");
             Verdict::Refused
         }
         Ok(_) => {

@@ -121,17 +121,23 @@ pub fn check(number: NumberFormat, m: &Metrics, target: f64) -> Result<()> {
     if predicted_error(number, m) <= target {
         return Ok(());
     }
-    refuse(m, target).map(|_| ())
+    let why = verdict(number, m);
+    match [NumberFormat::Fixed16, NumberFormat::F32].into_iter().find(|&n| predicted_error(n, m) <= target) {
+        Some(other) => bail!("{number:?} cannot render this scene within {target:.1e}: {why}; {other:?} can (--number auto picks it)"),
+        None => refuse(m, target).map(|_| ()),
+    }
+}
+
+fn verdict(n: NumberFormat, m: &Metrics) -> String {
+    if places_rays(n, m) {
+        format!("{n:?} is predicted {:.1e} off", predicted_error(n, m))
+    } else {
+        format!("{n:?} cannot place {} sample positions across the image (at most 16 383)", m.sample_span)
+    }
 }
 
 fn refuse(m: &Metrics, target: f64) -> Result<NumberFormat> {
-    let each = [NumberFormat::Fixed16, NumberFormat::F32].map(|n| {
-        if places_rays(n, m) {
-            format!("{n:?} is predicted {:.1e} off", predicted_error(n, m))
-        } else {
-            format!("{n:?} cannot place {} sample positions across the image (at most 16 383)", m.sample_span)
-        }
-    });
+    let each = [NumberFormat::Fixed16, NumberFormat::F32].map(|n| verdict(n, m));
     bail!(
         "no number format can render this scene within {target:.1e} of its smallest feature ({:.3e} in a scene reaching {:.3e}, seen at up to {:.3e} times its size): {}",
         m.smallest_feature,
