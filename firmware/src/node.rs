@@ -609,10 +609,9 @@ impl Node {
             if self.host_protocol != PROTOCOL_VERSION {
                 return self.error(ErrorCode::ProtocolMismatch, now);
             }
-            let Some((job, scene)) = self.scene.as_ref().filter(|(job, _)| *job == patch.job) else {
+            let Some((_, scene)) = self.scene.as_ref().filter(|(job, _)| *job == patch.job) else {
                 return self.pass_on_without_scene(patch, now);
             };
-            let _ = job;
             let (width, height) = scene.size();
             let fits = patch.w > 0
                 && patch.h > 0
