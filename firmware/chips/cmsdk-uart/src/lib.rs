@@ -62,9 +62,12 @@ impl Registers {
         (self.read(STATE) & STATE_RX_FULL != 0).then(|| self.read(DATA) as u8)
     }
 
-    /// From the RX interrupt: the bytes waiting, into `buf`; clears the
-    /// interrupt once the receiver is empty.
+    /// From the RX interrupt: the bytes waiting, into `buf`. The interrupt
+    /// is cleared first, so a byte landing after the last read raises it
+    /// again; cleared after, it would be lost, and QEMU, holding that byte
+    /// until it is read, would stall the link.
     pub fn read_into(&self, buf: &mut [u8]) -> usize {
+        self.clear_rx_interrupt();
         let mut n = 0;
         while n < buf.len() {
             match self.try_read() {
@@ -74,9 +77,6 @@ impl Registers {
                 }
                 None => break,
             }
-        }
-        if n < buf.len() {
-            self.clear_rx_interrupt();
         }
         n
     }
