@@ -335,12 +335,11 @@ impl Balance<'_> {
                 return Ok(true);
             }
             Incoming::Message(Message::Error { node, code }) => bail!("node {node} reported {code:?} during the render"),
-            Incoming::Closed(why) => {
+            Incoming::Closed(_) => {
                 // The port itself is gone: as if node 0 failed.
                 if self.reachable.first() == Some(&true) {
                     self.lose(0, false);
                 }
-                let _ = why;
                 return Ok(true);
             }
             _ => {}

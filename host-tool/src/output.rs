@@ -10,16 +10,25 @@ use std::time::{Duration, Instant};
 /// Writes an RGB image as PNG via a temporary file and a rename, so a
 /// reader never sees half a file, even while `--progressive-png` rewrites it.
 pub fn write_png(path: &Path, width: u16, height: u16, rgb: &[u8]) -> Result<()> {
+    write_image(path, width, height, rgb, png::ColorType::Rgb)
+}
+
+/// Writes one byte per pixel (object ids) as an 8-bit greyscale PNG, the same way.
+pub fn write_gray_png(path: &Path, width: u16, height: u16, bytes: &[u8]) -> Result<()> {
+    write_image(path, width, height, bytes, png::ColorType::Grayscale)
+}
+
+fn write_image(path: &Path, width: u16, height: u16, bytes: &[u8], color: png::ColorType) -> Result<()> {
     let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = path.file_name().context("output path has no file name")?.to_string_lossy();
     let tmp = dir.join(format!(".{name}.partial"));
     let result = (|| -> Result<()> {
         let file = std::fs::File::create(&tmp)?;
         let mut enc = png::Encoder::new(std::io::BufWriter::new(file), width as u32, height as u32);
-        enc.set_color(png::ColorType::Rgb);
+        enc.set_color(color);
         enc.set_depth(png::BitDepth::Eight);
         let mut w = enc.write_header()?;
-        w.write_image_data(rgb)?;
+        w.write_image_data(bytes)?;
         w.finish()?;
         std::fs::rename(&tmp, path)?;
         Ok(())
@@ -190,17 +199,6 @@ impl Stats {
     }
 }
 
-/// Writes one byte per pixel (object ids) as an 8-bit greyscale PNG.
-pub fn write_gray_png(path: &Path, width: u16, height: u16, bytes: &[u8]) -> Result<()> {
-    let file = std::fs::File::create(path).with_context(|| format!("writing {}", path.display()))?;
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), width as u32, height as u32);
-    enc.set_color(png::ColorType::Grayscale);
-    enc.set_depth(png::BitDepth::Eight);
-    let mut w = enc.write_header()?;
-    w.write_image_data(bytes)?;
-    w.finish()?;
-    Ok(())
-}
 
 /// Reads an 8-bit greyscale PNG (object ids).
 pub fn read_gray_png(path: &Path) -> Result<Vec<u8>> {

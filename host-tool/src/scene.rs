@@ -441,7 +441,7 @@ impl Scene {
             camera: self.camera(),
             samples: *f.image.samples.get_ref(),
             max_depth: f.image.max_depth,
-            epsilon: (self.extent() * 1e-4) as f32,
+            epsilon: (self.fit_box().half_extent() * 1e-4) as f32,
             epsilon_rel: 0.0,
             background: f.image.background,
             ambient: f.image.ambient,
@@ -464,21 +464,6 @@ impl Scene {
         Camera { eye: f32s(c.eye), forward: f32s(forward), right: f32s(scale(right, half_w)), up: f32s(scale(up, half_h)) }
     }
 
-    /// Largest coordinate magnitude the scene reaches.
-    pub fn extent(&self) -> f64 {
-        let f = &self.file;
-        let mut e = f.camera.eye.iter().fold(0.0f64, |a, &c| a.max(c.abs()));
-        for s in &f.sphere {
-            e = e.max(s.center.iter().map(|c| c.abs() + s.radius.get_ref()).fold(0.0, f32::max) as f64);
-        }
-        for l in &f.light {
-            e = e.max(l.position.iter().map(|c| c.abs()).fold(0.0, f32::max) as f64);
-        }
-        for p in &f.plane {
-            e = e.max(p.point.iter().map(|c| c.abs()).fold(0.0, f32::max) as f64);
-        }
-        e.max(1e-6)
-    }
 }
 
 pub(crate) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
