@@ -10,7 +10,7 @@ use system_tests::*;
 fn scan_counts_five_nodes() {
     let _serial = one_chain_at_a_time();
     let mut c = connect(&Target::Sim(sim(5))).unwrap();
-    let nodes = control::enumerate(&mut c.conn, c.timing, host_tool::Timeouts::default().enumerate).unwrap();
+    let nodes = control::enumerate(&mut c.conn, c.timing, 2, host_tool::Timeouts::default().enumerate).unwrap();
     let ids: Vec<u16> = nodes.iter().map(|n| n.id).collect();
     assert_eq!(ids, [0, 1, 2, 3, 4]);
     for n in &nodes {
@@ -21,7 +21,7 @@ fn scan_counts_five_nodes() {
         assert_ne!(n.formats & protocol::NumberFormat::F32.bit(), 0);
     }
     // A second count over the same chain gives the same answer.
-    let again = control::enumerate(&mut c.conn, c.timing, host_tool::Timeouts::default().enumerate).unwrap();
+    let again = control::enumerate(&mut c.conn, c.timing, 2, host_tool::Timeouts::default().enumerate).unwrap();
     assert_eq!(again.len(), 5);
 }
 
@@ -47,13 +47,32 @@ fn picture_is_identical_for_any_chain_and_order() {
 fn credits_fill_every_slot_and_never_overflow() {
     let _serial = one_chain_at_a_time();
     let scene = load_scene("whitted.toml", Some((64, 48)));
-    for (buffered, per_node) in [(true, 2), (false, 1)] {
-        let chain = board_sim::ChainConfig { buffered, ..sim(3) };
-        let r = render_sim(&scene, chain, Order::Random);
-        assert_eq!(r.max_outstanding, 3 * per_node, "buffered={buffered}");
+    for slots in [1, 2, 5] {
+        let r = render_sim_with(&scene, sim(3), &RenderSettings { slots, ..RenderSettings::default() });
+        assert_eq!(r.max_outstanding, 3 * slots as usize, "slots={slots}");
+        assert!(r.chain.iter().all(|n| n.slots == slots));
         assert_eq!(r.refused, 0, "no request bounced: the credits match the slots");
         assert_eq!(r.stats.patches, 48);
     }
+}
+
+#[test]
+fn smaller_encodings_and_a_shrunk_tail_keep_the_picture() {
+    use protocol::PixelEncoding::*;
+    let _serial = one_chain_at_a_time();
+    let scene = load_scene("whitted.toml", Some((64, 48)));
+    let run = |encoding, shrink_tail| render_sim_with(&scene, sim(3), &RenderSettings { encoding, shrink_tail, ..RenderSettings::default() });
+    let exact = run(Rgb888, false);
+    let tail = run(Rgb888, true);
+    assert_eq!(tail.rgb, exact.rgb, "smaller tail patches, same picture");
+    assert!(tail.stats.patches > exact.stats.patches);
+    let (flat, rle) = (run(Rgb565, false), run(Rgb565Rle, false));
+    assert_eq!(flat.rgb, rle.rgb, "run-length coding loses nothing of RGB565");
+    assert_ne!(flat.rgb, exact.rgb);
+    // Within the 5:6:5 quantisation of the exact picture.
+    assert!(flat.rgb.iter().zip(&exact.rgb).all(|(a, b)| a.abs_diff(*b) <= 8));
+    let up = |r: &host_tool::Rendered| r.stats.links[0].bytes_up;
+    assert!(up(&rle) < up(&flat) && up(&flat) < up(&exact), "{} {} {}", up(&rle), up(&flat), up(&exact));
 }
 
 #[test]
@@ -93,8 +112,7 @@ fn over_capacity_scene_is_refused_before_anything_is_sent() {
     // Only the enumeration request went down the link.
     let mut frame = [0u8; protocol::MAX_FRAME];
     let t = c.timing;
-    let ms = |d: std::time::Duration| d.as_millis() as u16;
-    let enumerate = protocol::Message::Enumerate { next_id: 0, protocol: protocol::PROTOCOL_VERSION, heartbeat_ms: ms(t.heartbeat), timeout_ms: ms(t.timeout) };
+    let enumerate = host_tool::control::enumeration(t, RenderSettings::default().slots);
     let enumerate = protocol::encode(&enumerate, &mut frame).unwrap();
     // Heartbeats are all that may follow it: each is a frame of its own.
     let mut hb = [0u8; 16];

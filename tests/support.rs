@@ -32,9 +32,12 @@ pub fn sim(nodes: usize) -> ChainConfig {
 
 /// Renders `scene` on a simulated chain.
 pub fn render_sim(scene: &Scene, chain: ChainConfig, order: Order) -> Rendered {
+    render_sim_with(scene, chain, &RenderSettings { order, ..RenderSettings::default() })
+}
+
+pub fn render_sim_with(scene: &Scene, chain: ChainConfig, settings: &RenderSettings) -> Rendered {
     let mut c = connect(&Target::Sim(chain)).expect("sim chain starts");
-    let settings = RenderSettings { order, ..RenderSettings::default() };
-    run_render(&mut c, scene, &settings, |_, _, _| {}).expect("render completes")
+    run_render(&mut c, scene, settings, |_, _, _| {}).expect("render completes")
 }
 
 /// The PNG bytes the CLI would write for this render.

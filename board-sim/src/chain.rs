@@ -16,8 +16,6 @@ use std::time::{Duration, Instant};
 pub struct ChainConfig {
     pub nodes: usize,
     pub baud: u32,
-    /// The throughput buffer (the paper's second patch per node).
-    pub buffered: bool,
     /// How long a node waits for the next one to answer enumeration.
     pub neighbour_timeout: Duration,
     /// Each pixel takes this many times the CPU time it cost the host, so a
@@ -32,7 +30,7 @@ pub struct ChainConfig {
 
 impl Default for ChainConfig {
     fn default() -> Self {
-        ChainConfig { nodes: 1, baud: 1_000_000, buffered: true, neighbour_timeout: Duration::from_millis(50), slowdown: 1.0, bypass: false, faults: Vec::new() }
+        ChainConfig { nodes: 1, baud: 1_000_000, neighbour_timeout: Duration::from_millis(50), slowdown: 1.0, bypass: false, faults: Vec::new() }
     }
 }
 
@@ -165,7 +163,7 @@ impl Clock for SimClock {
         self.epoch.elapsed().as_micros() as u64
     }
 
-    fn measure(&self, pixel: impl FnOnce() -> [u8; 3]) -> ([u8; 3], u64) {
+    fn measure(&self, _at: (u16, u16), pixel: impl FnOnce() -> [u8; 3]) -> ([u8; 3], u64) {
         // Thread CPU time, not wall time, so that sharing the host's cores
         // with other nodes does not count as rendering.
         let cpu = thread_cpu_time();
@@ -265,7 +263,6 @@ impl Chain {
         for (i, w) in wiring.into_iter().enumerate() {
             let node_config = Config {
                 board: "board-sim",
-                buffered: config.buffered,
                 tick_hz: SIM_TICK_HZ,
                 hard_float: true,
                 neighbour_timeout: config.neighbour_timeout.as_micros() as u64,

@@ -23,7 +23,7 @@ use heapless::{Deque, String, Vec};
 use protocol::{
     checksum, encode, Decoder, ErrorCode, Event, LinkCounters, Message, NodeId, NodeInfo, NodeStats, NumberFormat,
     Patch, PixelEncoding, Pixels, SceneCapacity, World, MAX_FRAME, MAX_LIGHTS, MAX_MATERIALS, MAX_PATCH_EDGE,
-    MAX_PLANES, MAX_SPHERES, MAX_WORLD_BYTES, PROTOCOL_VERSION,
+    MAX_PLANES, MAX_SLOTS, MAX_SPHERES, MAX_WORLD_BYTES, PROTOCOL_VERSION,
 };
 
 /// Output queue per link: room for a frame being sent plus two waiting.
@@ -34,10 +34,10 @@ const RX_CHUNK: usize = 32;
 /// The board's clock, in ticks of [`Config::tick_hz`].
 pub trait Clock {
     fn now(&self) -> u64;
-    /// Computes one pixel with `pixel` and says what it cost in ticks. A
-    /// simulated board stretches the cost to the speed of the board it
-    /// stands for and is not [`Clock::render_ready`] until that has passed.
-    fn measure(&self, pixel: impl FnOnce() -> [u8; 3]) -> ([u8; 3], u64) {
+    /// Computes image pixel `at` with `pixel` and says what it cost in
+    /// ticks. A simulated board charges the cost of the board it stands for
+    /// and is not [`Clock::render_ready`] until that has passed.
+    fn measure(&self, _at: (u16, u16), pixel: impl FnOnce() -> [u8; 3]) -> ([u8; 3], u64) {
         let before = self.now();
         let rgb = pixel();
         (rgb, self.now().saturating_sub(before))
@@ -86,9 +86,6 @@ impl Write for NoLink {
 #[derive(Debug, Clone)]
 pub struct Config {
     pub board: &'static str,
-    /// Keep a second patch waiting behind the one rendering (the paper's
-    /// buffer). Off reproduces the paper's unbuffered figures.
-    pub buffered: bool,
     pub tick_hz: u32,
     /// f32 runs on an FPU (reported so the host can pick the cheaper format).
     pub hard_float: bool,
@@ -329,8 +326,13 @@ pub struct Node {
     timeout: u64,
     store: SceneStore,
     scene: Option<(u16, Scene)>,
+    /// How the loaded job's pixels go back.
+    encoding: PixelEncoding,
     rendering: Option<Work>,
-    buffered: Option<Patch>,
+    /// Patches accepted behind the one rendering: the paper's buffer, as
+    /// deep as the host asked (`slots - 1`).
+    waiting: Deque<Patch, { MAX_SLOTS - 1 }>,
+    slots: u8,
     patches: u32,
     busy_ticks: u64,
     /// Clock when the first render request of the scene arrived.
@@ -354,8 +356,10 @@ impl Node {
             timeout: hz * DEFAULT_TIMEOUT_MS as u64 / 1000,
             store: SceneStore { job: 0, len: 0, checksum: 0, received: 0, failed: true, bytes: [0; MAX_WORLD_BYTES] },
             scene: None,
+            encoding: PixelEncoding::Rgb888,
             rendering: None,
-            buffered: None,
+            waiting: Deque::new(),
+            slots: 2,
             patches: 0,
             busy_ticks: 0,
             render_since: None,
@@ -478,7 +482,7 @@ impl Node {
             board,
             capacity: Self::capacity(),
             formats: FORMATS,
-            slots: if self.config.buffered { 2 } else { 1 },
+            slots: self.slots,
             hard_float: self.config.hard_float,
             tick_hz: self.config.tick_hz,
         }
@@ -500,8 +504,9 @@ impl Node {
             self.active_up = side;
         }
         match msg {
-            Message::Enumerate { next_id, protocol, heartbeat_ms, timeout_ms } => {
+            Message::Enumerate { next_id, protocol, heartbeat_ms, timeout_ms, slots } => {
                 self.id = next_id;
+                self.slots = slots.clamp(1, MAX_SLOTS as u8);
                 self.host_protocol = protocol;
                 let hz = self.config.tick_hz as u64;
                 self.heartbeat = hz * heartbeat_ms.max(1) as u64 / 1000;
@@ -513,11 +518,11 @@ impl Node {
                 info!("enumerated as node {}", next_id);
                 let me = Message::NodeInfo(self.info());
                 self.up().send(&me, now);
-                let next = Message::Enumerate { next_id: next_id.wrapping_add(1), protocol, heartbeat_ms, timeout_ms };
+                let next = Message::Enumerate { next_id: next_id.wrapping_add(1), protocol, heartbeat_ms, timeout_ms, slots };
                 self.down().send(&next, now);
                 self.downstream = Downstream::Probing { deadline: now.saturating_add(self.config.neighbour_timeout) };
             }
-            Message::SceneBegin { job, len, checksum } => {
+            Message::SceneBegin { job, len, checksum, encoding } => {
                 self.down().send(&msg, now);
                 if self.host_protocol != PROTOCOL_VERSION {
                     return self.error(ErrorCode::ProtocolMismatch, now);
@@ -526,8 +531,9 @@ impl Node {
                 let s = &mut self.store;
                 (s.job, s.len, s.checksum, s.received, s.failed) = (job, len as usize, checksum, 0, !fits);
                 self.scene = None;
+                self.encoding = encoding;
                 self.rendering = None;
-                self.buffered = None;
+                self.waiting.clear();
                 (self.patches, self.busy_ticks, self.render_since) = (0, 0, None);
                 if !fits {
                     self.error(ErrorCode::SceneInvalid, now);
@@ -555,7 +561,7 @@ impl Node {
             }
             Message::Audit { seq } => {
                 let mut patches = Vec::new();
-                for p in self.rendering.as_ref().map(|w| w.patch.patch).into_iter().chain(self.buffered.map(|p| p.patch)) {
+                for p in self.rendering.as_ref().map(|w| w.patch.patch).into_iter().chain(self.waiting.iter().map(|p| p.patch)) {
                     let _ = patches.push(p);
                 }
                 let node = self.id;
@@ -602,10 +608,11 @@ impl Node {
         }
     }
 
-    /// The paper's throughput: keep one patch rendering and one buffered,
-    /// pass the rest on.
+    /// The paper's throughput: keep one patch rendering and `slots - 1`
+    /// waiting, pass the rest on.
     fn throughput(&mut self, patch: Patch, now: u64) {
-        if self.rendering.is_none() || (self.config.buffered && self.buffered.is_none()) {
+        let held = self.rendering.is_some() as usize + self.waiting.len();
+        if held < self.slots as usize {
             if self.host_protocol != PROTOCOL_VERSION {
                 return self.error(ErrorCode::ProtocolMismatch, now);
             }
@@ -625,7 +632,7 @@ impl Node {
             if self.rendering.is_none() {
                 self.rendering = Some(Work { patch, start: 0, ticks: 0, pixels: Vec::new() });
             } else {
-                self.buffered = Some(patch);
+                let _ = self.waiting.push_back(patch);
             }
         } else if self.downstream == Downstream::Absent {
             self.error(ErrorCode::NoRoom { patch: patch.patch }, now);
@@ -684,20 +691,22 @@ impl Node {
         let Some(work) = self.rendering.take() else { return };
         let now = clock.now();
         let elapsed = now.wrapping_sub(work.start);
+        let mut data = Vec::new();
+        protocol::pixels::encode(&work.pixels, self.encoding, &mut data);
         let msg = Message::Pixels(Pixels {
             job: work.patch.job,
             patch: work.patch.patch,
             node: self.id,
-            encoding: PixelEncoding::Rgb888,
+            encoding: self.encoding,
             start: work.start,
             elapsed: elapsed.min(u32::MAX as u64) as u32,
             ticks: work.ticks.min(u32::MAX as u64) as u32,
-            data: work.pixels,
+            data,
         });
         self.up().send(&msg, now);
         self.patches = self.patches.wrapping_add(1);
         self.busy_ticks = self.busy_ticks.wrapping_add(work.ticks);
-        if let Some(next) = self.buffered.take() {
+        if let Some(next) = self.waiting.pop_front() {
             self.rendering = Some(Work { patch: next, start: 0, ticks: 0, pixels: Vec::new() });
         }
     }
@@ -759,7 +768,7 @@ impl Node {
             work.start = clock.now();
         }
         // Only the pixel is counted, so the cost does not depend on traffic.
-        let (rgb, ticks) = clock.measure(|| scene.pixel(px, py));
+        let (rgb, ticks) = clock.measure((px, py), || scene.pixel(px, py));
         work.ticks = work.ticks.wrapping_add(ticks);
         let _ = work.pixels.extend_from_slice(&rgb);
     }
@@ -867,9 +876,18 @@ mod tests {
     }
 
     impl Rig {
-        fn new(buffered: bool) -> Rig {
-            let config = Config { board: "test", buffered, tick_hz: 1_000_000, hard_float: true, neighbour_timeout: 1000 };
+        fn new() -> Rig {
+            let config = Config { board: "test", tick_hz: 1_000_000, hard_float: true, neighbour_timeout: 1000 };
             Rig { node: Node::new(config), up: Pipe::default(), down: Pipe::default(), clock: TestClock(Cell::new(0)) }
+        }
+        /// Counted as node 0 with `slots` slots; the count goes on below.
+        fn with_slots(slots: u8) -> Rig {
+            let mut r = Rig::new();
+            r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250, slots });
+            r.poll();
+            r.up.take();
+            r.down.take();
+            r
         }
         fn poll(&mut self) {
             for _ in 0..4 {
@@ -879,7 +897,7 @@ mod tests {
         fn load(&mut self, job: u16) {
             let mut buf = [0u8; MAX_WORLD_BYTES];
             let bytes = world().to_bytes(&mut buf).unwrap().to_vec();
-            self.up.push(&Message::SceneBegin { job, len: bytes.len() as u32, checksum: checksum(&bytes) });
+            self.up.push(&Message::SceneBegin { job, len: bytes.len() as u32, checksum: checksum(&bytes), encoding: PixelEncoding::Rgb888 });
             for (i, c) in bytes.chunks(protocol::SEGMENT_BYTES).enumerate() {
                 self.up.push(&Message::SceneSegment { job, offset: (i * protocol::SEGMENT_BYTES) as u32, data: Vec::from_slice(c).unwrap() });
             }
@@ -893,10 +911,10 @@ mod tests {
 
     #[test]
     fn last_node_turns_the_count_around() {
-        let mut r = Rig::new(true);
-        r.up.push(&Message::Enumerate { next_id: 3, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250 });
+        let mut r = Rig::new();
+        r.up.push(&Message::Enumerate { next_id: 3, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250, slots: 2 });
         r.poll();
-        assert_eq!(r.down.take(), [Message::Enumerate { next_id: 4, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250 }]);
+        assert_eq!(r.down.take(), [Message::Enumerate { next_id: 4, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250, slots: 2 }]);
         let up = r.up.take();
         assert!(matches!(&up[..], [Message::NodeInfo(i)] if i.id == 3 && i.slots == 2 && i.protocol == PROTOCOL_VERSION));
         // Silence from below until the timeout: this node is the last.
@@ -910,8 +928,8 @@ mod tests {
 
     #[test]
     fn a_node_that_hears_from_below_is_not_last() {
-        let mut r = Rig::new(true);
-        r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250 });
+        let mut r = Rig::new();
+        r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250, slots: 2 });
         r.poll();
         r.up.take();
         r.down.push(&Message::EnumerateEnd { nodes: 2 });
@@ -922,7 +940,7 @@ mod tests {
 
     #[test]
     fn scene_is_stored_forwarded_and_acknowledged() {
-        let mut r = Rig::new(true);
+        let mut r = Rig::new();
         r.load(9);
         let up = r.up.take();
         assert!(matches!(&up[..], [Message::SceneAck { job: 9, .. }]), "{up:?}");
@@ -931,20 +949,20 @@ mod tests {
     }
 
     #[test]
-    fn throughput_keeps_two_and_forwards_the_rest() {
-        for (buffered, kept) in [(true, 2), (false, 1)] {
-            let mut r = Rig::new(buffered);
+    fn throughput_keeps_its_slots_and_forwards_the_rest() {
+        for kept in [1, 2, 5] {
+            let mut r = Rig::with_slots(kept as u8);
             r.load(1);
             r.up.take();
             r.down.take();
-            for p in 0..4 {
+            for p in 0..6 {
                 r.up.push(&render(1, p));
             }
             r.node.poll(&mut r.up, &mut r.down, &r.clock);
             let forwarded: StdVec<u32> = r.down.take().iter().filter_map(|m| if let Message::Render(p) = m { Some(p.patch) } else { None }).collect();
-            assert_eq!(forwarded, (kept..4).collect::<StdVec<_>>(), "buffered={buffered}");
-            // Both kept patches come back, in order, from this node.
-            for _ in 0..200 {
+            assert_eq!(forwarded, (kept..6).collect::<StdVec<_>>(), "slots={kept}");
+            // The kept patches come back, in order, from this node.
+            for _ in 0..600 {
                 r.node.poll(&mut r.up, &mut r.down, &r.clock);
             }
             let done: StdVec<u32> = r.up.take().iter().filter_map(|m| if let Message::Pixels(p) = m { Some(p.patch) } else { None }).collect();
@@ -954,7 +972,7 @@ mod tests {
 
     #[test]
     fn routing_does_not_wait_for_a_patch_in_progress() {
-        let mut r = Rig::new(true);
+        let mut r = Rig::new();
         r.load(1);
         r.up.take();
         r.down.take();
@@ -974,8 +992,8 @@ mod tests {
 
     #[test]
     fn last_node_refuses_what_it_cannot_hold() {
-        let mut r = Rig::new(false);
-        r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250 });
+        let mut r = Rig::new();
+        r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250, slots: 1 });
         r.poll();
         r.clock.0.set(2000);
         r.poll();
@@ -989,7 +1007,7 @@ mod tests {
 
     #[test]
     fn bad_requests_get_errors_not_panics() {
-        let mut r = Rig::new(true);
+        let mut r = Rig::new();
         r.up.push(&render(1, 0));
         r.up.push(&render(1, 1));
         r.poll();
@@ -1007,10 +1025,10 @@ mod tests {
 
     #[test]
     fn wrong_checksum_is_reported() {
-        let mut r = Rig::new(true);
+        let mut r = Rig::new();
         let mut buf = [0u8; MAX_WORLD_BYTES];
         let bytes = world().to_bytes(&mut buf).unwrap().to_vec();
-        r.up.push(&Message::SceneBegin { job: 1, len: bytes.len() as u32, checksum: checksum(&bytes) ^ 1 });
+        r.up.push(&Message::SceneBegin { job: 1, len: bytes.len() as u32, checksum: checksum(&bytes) ^ 1, encoding: PixelEncoding::Rgb888 });
         for (i, c) in bytes.chunks(protocol::SEGMENT_BYTES).enumerate() {
             r.up.push(&Message::SceneSegment { job: 1, offset: (i * protocol::SEGMENT_BYTES) as u32, data: Vec::from_slice(c).unwrap() });
         }
@@ -1064,7 +1082,7 @@ mod tests {
             down in proptest::collection::vec(proptest::collection::vec(0u8..20, 1..40), 0..200),
             ticks in proptest::collection::vec(0u64..400_000, 1..20),
         ) {
-            let mut r = Rig::new(true);
+            let mut r = Rig::new();
             r.load(1);
             r.up.rx.extend(random_frames(&up));
             r.down.rx.extend(random_frames(&down));
@@ -1074,7 +1092,7 @@ mod tests {
                 r.up.take();
                 r.down.take();
             }
-            r.up.push(&Message::Enumerate { next_id: 7, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250 });
+            r.up.push(&Message::Enumerate { next_id: 7, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250, slots: 2 });
             r.poll();
             let answered = r.up.take().iter().any(|m| matches!(m, Message::NodeInfo(i) if i.id == 7));
             proptest::prop_assert!(answered);
@@ -1083,7 +1101,7 @@ mod tests {
         #[test]
         fn garbage_on_either_link_never_wedges(up in proptest::collection::vec(proptest::num::u8::ANY, 0..4000),
                                                 down in proptest::collection::vec(proptest::num::u8::ANY, 0..4000)) {
-            let mut r = Rig::new(true);
+            let mut r = Rig::new();
             r.load(1);
             r.up.rx.extend(&up);
             r.down.rx.extend(&down);
@@ -1091,7 +1109,7 @@ mod tests {
             r.up.take();
             // A delimiter ends whatever partial frame the garbage left.
             r.up.rx.push_back(0);
-            r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250 });
+            r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250, slots: 2 });
             r.poll();
             let answered = r.up.take().iter().any(|m| matches!(m, Message::NodeInfo(_)));
             proptest::prop_assert!(answered);

@@ -20,10 +20,10 @@ pub struct LinkTiming {
 
 /// Counts the chain: the paper's count, incremented by every node and
 /// turned around by the last. Tries again if the count comes back garbled.
-pub fn enumerate(conn: &mut Connection, timing: LinkTiming, timeout: Duration) -> Result<Vec<NodeInfo>> {
+pub fn enumerate(conn: &mut Connection, timing: LinkTiming, slots: u8, timeout: Duration) -> Result<Vec<NodeInfo>> {
     let mut last = anyhow!("no attempt");
     for _ in 0..4 {
-        match enumerate_once(conn, timing, timeout) {
+        match enumerate_once(conn, timing, slots, timeout) {
             Ok(nodes) => return Ok(nodes),
             Err(e) if e.downcast_ref::<Refusal>().is_some() => return Err(e),
             Err(e) => last = e,
@@ -42,10 +42,15 @@ impl std::fmt::Display for Refusal {
 }
 impl std::error::Error for Refusal {}
 
-fn enumerate_once(conn: &mut Connection, timing: LinkTiming, timeout: Duration) -> Result<Vec<NodeInfo>> {
-    conn.drain();
+/// The count as sent: node 0 first, asking every node for `slots` slots.
+pub fn enumeration(timing: LinkTiming, slots: u8) -> Message {
     let ms = |d: Duration| d.as_millis().clamp(1, u16::MAX as u128) as u16;
-    conn.send(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: ms(timing.heartbeat), timeout_ms: ms(timing.timeout) })?;
+    Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: ms(timing.heartbeat), timeout_ms: ms(timing.timeout), slots }
+}
+
+fn enumerate_once(conn: &mut Connection, timing: LinkTiming, slots: u8, timeout: Duration) -> Result<Vec<NodeInfo>> {
+    conn.drain();
+    conn.send(&enumeration(timing, slots))?;
     let deadline = Instant::now() + timeout;
     let mut nodes: Vec<NodeInfo> = Vec::new();
     let mut foreign = Vec::new();
@@ -80,15 +85,13 @@ fn enumerate_once(conn: &mut Connection, timing: LinkTiming, timeout: Duration) 
 /// Sends the world model as segments and waits until every node has
 /// acknowledged it with the right checksum. A damaged segment makes a node
 /// refuse the model, so it is sent again, a few times at most.
-pub fn load_scene(conn: &mut Connection, nodes: usize, job: u16, world: &[u8], timeout: Duration) -> Result<()> {
+pub fn load_scene(conn: &mut Connection, nodes: usize, job: u16, world: &[u8], encoding: PixelEncoding, timeout: Duration) -> Result<()> {
     let checksum = protocol::checksum(world);
     let mut last_err = anyhow!("no attempt");
     for _attempt in 0..8 {
         conn.drain();
-        conn.send(&Message::SceneBegin { job, len: world.len() as u32, checksum })?;
-        for (i, chunk) in world.chunks(SEGMENT_BYTES).enumerate() {
-            let data = heapless::Vec::from_slice(chunk).map_err(|_| anyhow!("segment too large"))?;
-            conn.send(&Message::SceneSegment { job, offset: (i * SEGMENT_BYTES) as u32, data })?;
+        for m in scene_messages(job, world, encoding) {
+            conn.send(&m)?;
         }
         let deadline = Instant::now() + timeout;
         let mut acked = vec![false; nodes];
@@ -119,6 +122,17 @@ pub fn load_scene(conn: &mut Connection, nodes: usize, job: u16, world: &[u8], t
         };
     }
     Err(last_err)
+}
+
+/// The world model as sent: its announcement, then its segments.
+pub fn scene_messages(job: u16, world: &[u8], encoding: PixelEncoding) -> Vec<Message> {
+    let begin = Message::SceneBegin { job, len: world.len() as u32, checksum: protocol::checksum(world), encoding };
+    let segments = world.chunks(SEGMENT_BYTES).enumerate().map(|(i, chunk)| Message::SceneSegment {
+        job,
+        offset: (i * SEGMENT_BYTES) as u32,
+        data: heapless::Vec::from_slice(chunk).unwrap_or_default(),
+    });
+    std::iter::once(begin).chain(segments).collect()
 }
 
 /// Asks every reachable node for its counters; those that do not answer
@@ -180,8 +194,8 @@ pub struct PatchRecord {
     pub start: u64,
     pub elapsed: u32,
     pub ticks: u32,
-    /// When the host had it.
-    pub received: Instant,
+    /// When the host had it, since the render started.
+    pub received: Duration,
 }
 
 /// What failures the render met and what they cost.
@@ -206,11 +220,13 @@ pub struct FaultFigures {
     /// Nodes lost, in the order found.
     pub lost: Vec<u16>,
     #[serde(skip)]
-    pub detections: Vec<(u16, Instant)>,
+    /// Who was found failed, and when, since the render started.
+    pub detections: Vec<(u16, Duration)>,
 }
 
 pub struct RenderOutcome {
     pub rgb: Vec<u8>,
+    pub started: Instant,
     pub records: Vec<PatchRecord>,
     pub wall: Duration,
     /// Most patches out at once: never more than the credits.
@@ -228,6 +244,8 @@ pub struct RenderJob<'a> {
     pub patch: u8,
     pub order: Order,
     pub seed: u64,
+    /// Fight the tail: hand out the last patches smaller (see [`shrink_tail`]).
+    pub shrink_tail: bool,
     pub timing: LinkTiming,
     /// A patch out longer than this (or 4x the slowest seen) triggers an audit.
     pub patch_deadline: Duration,
@@ -235,56 +253,110 @@ pub struct RenderJob<'a> {
     pub stall_timeout: Duration,
 }
 
-/// The render's bookkeeping: the paper's loadBalance plus regeneration.
-struct Balance<'a> {
-    list: Vec<(u16, u16, u8, u8)>,
+/// Cuts the last patches of `list` into quarters, and the last of those
+/// again, down to edge 2: as the picture nears completion every node gets
+/// shorter work, so none holds up the end with a big patch while the rest
+/// wait. `credits` patches are out at any time, so that many are cut at
+/// each level.
+pub fn shrink_tail(list: Vec<(u16, u16, u8, u8)>, credits: usize) -> Vec<(u16, u16, u8, u8)> {
+    let mut list = list;
+    let mut tail_at = list.len().saturating_sub(credits);
+    loop {
+        let tail = list.split_off(tail_at);
+        if tail.iter().all(|p| p.2 <= 2 && p.3 <= 2) {
+            list.extend(tail);
+            return list;
+        }
+        let half = |e: u8| if e > 2 { e.div_ceil(2) } else { e };
+        let mut pieces = Vec::new();
+        for (x, y, w, h) in tail {
+            let (hw, hh) = (half(w), half(h));
+            for (dy, ph) in [(0, hh), (hh, h - hh)] {
+                for (dx, pw) in [(0, hw), (hw, w - hw)] {
+                    if pw > 0 && ph > 0 {
+                        pieces.push((x + dx as u16, y + dy as u16, pw, ph));
+                    }
+                }
+            }
+        }
+        // The next level cuts the last of the pieces just made.
+        tail_at = list.len() + pieces.len().saturating_sub(credits);
+        list.extend(pieces);
+    }
+}
+
+/// The render's bookkeeping, sans-IO: the paper's loadBalance plus
+/// regeneration. Times are since the render started, so the same code runs
+/// against real links and in virtual time.
+pub struct Balance<'a> {
+    pub list: Vec<(u16, u16, u8, u8)>,
     width: usize,
-    rgb: Vec<u8>,
+    pub rgb: Vec<u8>,
     done: Vec<bool>,
     pending: VecDeque<usize>,
     /// Patches out, with when each was (last) sent or confirmed held.
-    outstanding: BTreeMap<usize, Instant>,
+    outstanding: BTreeMap<usize, Duration>,
     slots: Vec<usize>,
     reachable: Vec<bool>,
-    records: Vec<PatchRecord>,
+    pub records: Vec<PatchRecord>,
     slowest: Duration,
-    max_outstanding: usize,
-    refused: u32,
-    faults: FaultFigures,
+    pub max_outstanding: usize,
+    pub refused: u32,
+    pub faults: FaultFigures,
     audit_seq: u16,
     on_patch: Box<dyn FnMut(&[u8], usize, usize) + 'a>,
 }
 
-impl Balance<'_> {
+impl<'a> Balance<'a> {
+    pub fn new(list: Vec<(u16, u16, u8, u8)>, width: u16, height: u16, chain: &[NodeInfo], on_patch: impl FnMut(&[u8], usize, usize) + 'a) -> Self {
+        Balance {
+            width: width as usize,
+            rgb: vec![0u8; width as usize * height as usize * 3],
+            done: vec![false; list.len()],
+            pending: (0..list.len()).collect(),
+            outstanding: BTreeMap::new(),
+            slots: chain.iter().map(|n| n.slots.max(1) as usize).collect(),
+            reachable: vec![true; chain.len()],
+            records: Vec::with_capacity(list.len()),
+            slowest: Duration::ZERO,
+            max_outstanding: 0,
+            refused: 0,
+            faults: FaultFigures::default(),
+            audit_seq: 0,
+            on_patch: Box::new(on_patch),
+            list,
+        }
+    }
+
     /// Credits: one per slot of every node still reachable.
-    fn capacity(&self) -> usize {
+    pub fn capacity(&self) -> usize {
         self.slots.iter().zip(&self.reachable).filter(|(_, &r)| r).map(|(s, _)| *s).sum()
     }
 
-    fn finished(&self) -> bool {
+    pub fn finished(&self) -> bool {
         self.records.len() == self.list.len()
     }
 
     /// `sendPatches`: fill the free credits.
-    fn send_patches(&mut self, conn: &mut Connection, job: u16) -> Result<()> {
+    pub fn send_patches(&mut self, job: u16, now: Duration, send: &mut dyn FnMut(&Message) -> Result<()>) -> Result<()> {
         while self.outstanding.len() < self.capacity() {
             let Some(i) = self.pending.pop_front() else { break };
             if self.done[i] {
                 continue;
             }
             let (x, y, w, h) = self.list[i];
-            conn.send(&Message::Render(Patch { job, patch: i as u32, x, y, w, h }))?;
-            self.outstanding.insert(i, Instant::now());
+            send(&Message::Render(Patch { job, patch: i as u32, x, y, w, h }))?;
+            self.outstanding.insert(i, now);
             self.max_outstanding = self.max_outstanding.max(self.outstanding.len());
         }
         Ok(())
     }
 
-    fn accept(&mut self, px: &Pixels) -> Result<()> {
+    fn accept(&mut self, px: &Pixels, now: Duration) -> Result<()> {
         let i = px.patch as usize;
         let Some(&(x, y, w, h)) = self.list.get(i) else { bail!("node {} returned unknown patch {i}", px.node) };
         if let Some(sent) = self.outstanding.remove(&i) {
-            self.slowest = self.slowest.max(sent.elapsed());
+            self.slowest = self.slowest.max(now.saturating_sub(sent));
         }
         if self.done[i] {
             self.faults.duplicates_dropped += 1;
@@ -292,19 +364,19 @@ impl Balance<'_> {
         }
         place(&mut self.rgb, self.width, px, (x, y, w, h)).with_context(|| format!("patch {i} from node {}", px.node))?;
         self.done[i] = true;
-        self.records.push(PatchRecord { patch: px.patch, node: Some(px.node), pixels: w as u32 * h as u32, start: px.start, elapsed: px.elapsed, ticks: px.ticks, received: Instant::now() });
+        self.records.push(PatchRecord { patch: px.patch, node: Some(px.node), pixels: w as u32 * h as u32, start: px.start, elapsed: px.elapsed, ticks: px.ticks, received: now });
         (self.on_patch)(&self.rgb, self.records.len(), self.list.len());
         Ok(())
     }
 
-    fn lose(&mut self, node: u16, bypassed: bool) {
+    fn lose(&mut self, node: u16, bypassed: bool, now: Duration) {
         let n = node as usize;
         if n >= self.reachable.len() || !self.reachable[n] {
             return;
         }
         self.faults.detected += 1;
         self.faults.lost.push(node);
-        self.faults.detections.push((node, Instant::now()));
+        self.faults.detections.push((node, now));
         // Without a bypass, everything beyond the failure is cut off too.
         let end = if bypassed { n + 1 } else { self.reachable.len() };
         for r in &mut self.reachable[n..end] {
@@ -313,9 +385,9 @@ impl Balance<'_> {
     }
 
     /// Handles one incoming item; says whether something was lost.
-    fn handle(&mut self, item: Incoming, job: u16) -> Result<bool> {
+    pub fn handle(&mut self, item: Incoming, job: u16, now: Duration) -> Result<bool> {
         match item {
-            Incoming::Message(Message::Pixels(px)) if px.job == job => self.accept(&px)?,
+            Incoming::Message(Message::Pixels(px)) if px.job == job => self.accept(&px, now)?,
             Incoming::Message(Message::Error { code: ErrorCode::NoRoom { patch }, .. }) => {
                 self.refused += 1;
                 let i = patch as usize;
@@ -324,21 +396,21 @@ impl Balance<'_> {
                 }
             }
             Incoming::Message(Message::NodeLost { node, bypassed, .. }) => {
-                self.lose(node, bypassed);
+                self.lose(node, bypassed, now);
                 return Ok(true);
             }
             // A node rebooted mid-render has no scene: it is out of this
             // render. Uncounted, it can only be the host's own neighbour.
             Incoming::Message(Message::Error { node, code: ErrorCode::NoScene }) => {
                 let node = if node == protocol::UNCOUNTED { self.reachable.iter().position(|&r| r).unwrap_or(0) as u16 } else { node };
-                self.lose(node, true);
+                self.lose(node, true, now);
                 return Ok(true);
             }
             Incoming::Message(Message::Error { node, code }) => bail!("node {node} reported {code:?} during the render"),
             Incoming::Closed(_) => {
                 // The port itself is gone: as if node 0 failed.
                 if self.reachable.first() == Some(&true) {
-                    self.lose(0, false);
+                    self.lose(0, false, now);
                 }
                 return Ok(true);
             }
@@ -351,7 +423,7 @@ impl Balance<'_> {
     /// every outstanding patch that nobody holds and that did not come back.
     /// Requests travel ahead of the audit on the same links, so each answer
     /// accounts for every patch sent before it.
-    fn audit(&mut self, conn: &mut Connection, job: u16, timing: LinkTiming) -> Result<()> {
+    fn audit(&mut self, conn: &mut Connection, job: u16, timing: LinkTiming, started: Instant) -> Result<()> {
         self.faults.audits += 1;
         self.audit_seq = self.audit_seq.wrapping_add(1);
         let seq = self.audit_seq;
@@ -372,11 +444,11 @@ impl Balance<'_> {
                     held.extend(patches.iter().map(|&p| p as usize));
                 }
                 other => {
-                    self.handle(other, job)?;
+                    self.handle(other, job, started.elapsed())?;
                 }
             }
         }
-        let now = Instant::now();
+        let now = started.elapsed();
         for i in asked {
             if held.contains(&i) {
                 // Alive and well: restart its deadline.
@@ -393,7 +465,7 @@ impl Balance<'_> {
 
     /// The paper's control transputer calculates too: with no node left,
     /// the host renders the rest itself, with the nodes' own code.
-    fn render_locally(&mut self, world: &World) -> Result<()> {
+    fn render_locally(&mut self, world: &World, now: Duration) -> Result<()> {
         let tracer = Tracer::<f32>::new(world).map_err(|e| anyhow!("the world model is unusable: {e:?}"))?;
         for i in 0..self.list.len() {
             if self.done[i] {
@@ -411,10 +483,20 @@ impl Balance<'_> {
             self.done[i] = true;
             self.outstanding.remove(&i);
             self.faults.rendered_by_host += 1;
-            self.records.push(PatchRecord { patch: i as u32, node: None, pixels: w as u32 * h as u32, start: 0, elapsed: 0, ticks: 0, received: Instant::now() });
+            self.records.push(PatchRecord { patch: i as u32, node: None, pixels: w as u32 * h as u32, start: 0, elapsed: 0, ticks: 0, received: now });
             (self.on_patch)(&self.rgb, self.records.len(), self.list.len());
         }
         Ok(())
+    }
+}
+
+/// The patches of a job in the order they go out.
+pub fn job_patches(job: &RenderJob, credits: usize) -> Vec<(u16, u16, u8, u8)> {
+    let list = patches(job.world.width, job.world.height, job.patch, job.order, job.seed);
+    if job.shrink_tail {
+        shrink_tail(list, credits)
+    } else {
+        list
     }
 }
 
@@ -424,51 +506,35 @@ impl Balance<'_> {
 /// frame was damaged), an audit finds what was lost and it is sent again;
 /// results are deduplicated by patch id, so the picture is the same.
 pub fn render<'a>(conn: &mut Connection, chain: &[NodeInfo], job: &RenderJob, on_patch: impl FnMut(&[u8], usize, usize) + 'a) -> Result<RenderOutcome> {
-    let (width, height) = (job.world.width, job.world.height);
-    let list = patches(width, height, job.patch, job.order, job.seed);
-    let mut b = Balance {
-        width: width as usize,
-        rgb: vec![0u8; width as usize * height as usize * 3],
-        done: vec![false; list.len()],
-        pending: (0..list.len()).collect(),
-        outstanding: BTreeMap::new(),
-        slots: chain.iter().map(|n| n.slots.max(1) as usize).collect(),
-        reachable: vec![true; chain.len()],
-        records: Vec::with_capacity(list.len()),
-        slowest: Duration::ZERO,
-        max_outstanding: 0,
-        refused: 0,
-        faults: FaultFigures::default(),
-        audit_seq: 0,
-        on_patch: Box::new(on_patch),
-        list,
-    };
+    let credits = chain.iter().map(|n| n.slots.max(1) as usize).sum();
+    let mut b = Balance::new(job_patches(job, credits), job.world.width, job.world.height, chain, on_patch);
     let started = Instant::now();
     let mut last_heard = Instant::now();
     let mut last_audit = Instant::now();
     while !b.finished() {
         if b.capacity() == 0 {
-            b.render_locally(job.world)?;
+            b.render_locally(job.world, started.elapsed())?;
             break;
         }
-        b.send_patches(conn, job.job)?;
+        b.send_patches(job.job, started.elapsed(), &mut |m| conn.send(m))?;
         let tick = Instant::now() + job.timing.heartbeat;
         let mut suspect = false;
         if let Some(item) = conn.recv_until(tick) {
             last_heard = Instant::now();
-            suspect = b.handle(item, job.job)?;
+            suspect = b.handle(item, job.job, started.elapsed())?;
         }
         // The host's own neighbour: node 0, or node 1 over the spare link.
         if conn.silence() > job.timing.timeout && b.capacity() > 0 {
             let first = if conn.on_spare() { 1 } else { 0 };
             let bypassed = !conn.on_spare() && conn.switch_to_spare(job.timing.timeout);
-            b.lose(first, bypassed);
+            b.lose(first, bypassed, started.elapsed());
             suspect = true;
         }
         let deadline = job.patch_deadline.max(b.slowest * 4);
-        let overdue = b.outstanding.values().any(|t| t.elapsed() > deadline);
+        let now = started.elapsed();
+        let overdue = b.outstanding.values().any(|&t| now.saturating_sub(t) > deadline);
         if suspect || (overdue && last_audit.elapsed() > job.timing.timeout) {
-            b.audit(conn, job.job, job.timing)?;
+            b.audit(conn, job.job, job.timing, started)?;
             last_audit = Instant::now();
         }
         if last_heard.elapsed() > job.stall_timeout {
@@ -476,18 +542,18 @@ pub fn render<'a>(conn: &mut Connection, chain: &[NodeInfo], job: &RenderJob, on
         }
     }
     let reachable = (0..chain.len() as u16).filter(|&n| b.reachable[n as usize]).collect();
-    Ok(RenderOutcome { rgb: b.rgb, records: b.records, wall: started.elapsed(), max_outstanding: b.max_outstanding, refused: b.refused, faults: b.faults, reachable })
+    Ok(RenderOutcome { rgb: b.rgb, records: b.records, started, wall: started.elapsed(), max_outstanding: b.max_outstanding, refused: b.refused, faults: b.faults, reachable })
 }
 
+/// Decodes a patch's pixels whole before touching the picture, so a bad
+/// result leaves no half-written patch behind.
 fn place(rgb: &mut [u8], width: usize, px: &Pixels, (x, y, w, h): (u16, u16, u8, u8)) -> Result<()> {
-    let PixelEncoding::Rgb888 = px.encoding;
-    let row = w as usize * 3;
-    if px.data.len() != row * h as usize {
-        bail!("{} bytes of pixels for a {w}x{h} patch", px.data.len());
-    }
-    for (r, src) in px.data.chunks_exact(row).enumerate() {
+    let (w, h) = (w as usize, h as usize);
+    let mut patch = vec![0u8; w * h * 3];
+    protocol::pixels::decode(&px.data, px.encoding, w * h, |i, p| patch[i * 3..i * 3 + 3].copy_from_slice(&p)).map_err(|e| anyhow!("{e} ({w}x{h}, {:?})", px.encoding))?;
+    for (r, src) in patch.chunks_exact(w * 3).enumerate() {
         let at = ((y as usize + r) * width + x as usize) * 3;
-        rgb[at..at + row].copy_from_slice(src);
+        rgb[at..at + w * 3].copy_from_slice(src);
     }
     Ok(())
 }
@@ -543,14 +609,14 @@ mod tests {
     #[test]
     fn enumeration_collects_the_count() {
         let mut c = replay(&[frame(&info(1, PROTOCOL_VERSION)), frame(&info(0, PROTOCOL_VERSION)), frame(&Message::EnumerateEnd { nodes: 2 })]);
-        let nodes = enumerate(&mut c, TIMING, Duration::from_secs(2)).unwrap();
+        let nodes = enumerate(&mut c, TIMING, 2, Duration::from_secs(2)).unwrap();
         assert_eq!(nodes.iter().map(|n| n.id).collect::<Vec<_>>(), [0, 1]);
     }
 
     #[test]
     fn enumeration_names_a_node_of_another_protocol_version() {
         let mut c = replay(&[frame(&info(0, PROTOCOL_VERSION)), frame(&info(1, PROTOCOL_VERSION + 1)), frame(&Message::EnumerateEnd { nodes: 2 })]);
-        let e = enumerate(&mut c, TIMING, Duration::from_secs(2)).unwrap_err().to_string();
+        let e = enumerate(&mut c, TIMING, 2, Duration::from_secs(2)).unwrap_err().to_string();
         assert!(e.contains(&format!("node 1 speaks protocol version {}", PROTOCOL_VERSION + 1)), "{e}");
     }
 
@@ -567,7 +633,7 @@ mod tests {
         cobs[1..=raw.len()].copy_from_slice(&raw);
         cobs[raw.len() + 1] = 0;
         let mut c = replay(&[frame(&info(0, PROTOCOL_VERSION)), cobs, frame(&Message::EnumerateEnd { nodes: 2 })]);
-        let e = enumerate(&mut c, TIMING, Duration::from_secs(2)).unwrap_err().to_string();
+        let e = enumerate(&mut c, TIMING, 2, Duration::from_secs(2)).unwrap_err().to_string();
         assert!(e.contains("node 4 speaks protocol version 9"), "{e}");
     }
 
@@ -580,7 +646,7 @@ mod tests {
             let at = split.min(junk.len());
             let frames = [junk[..at].to_vec(), frame(&info(0, PROTOCOL_VERSION)), junk[at..].to_vec(), vec![0], frame(&Message::EnumerateEnd { nodes: 1 })];
             let mut c = replay(&frames);
-            if let Ok(nodes) = enumerate(&mut c, TIMING, Duration::from_millis(300)) {
+            if let Ok(nodes) = enumerate(&mut c, TIMING, 2, Duration::from_millis(300)) {
                 proptest::prop_assert_eq!(nodes.len(), 1);
             }
         }
@@ -591,7 +657,7 @@ mod tests {
         let (_chain, links) = board_sim::Chain::start(&board_sim::ChainConfig { nodes: 0, ..Default::default() }, crate::link::READ_POLL);
         let (r, w) = links.primary;
         let mut c = Connection::new((Box::new(r), Box::new(w)), None, Box::new(()));
-        let e = enumerate(&mut c, TIMING, Duration::from_millis(200)).unwrap_err().to_string();
+        let e = enumerate(&mut c, TIMING, 2, Duration::from_millis(200)).unwrap_err().to_string();
         assert!(e.contains("no node answered"), "{e}");
     }
 
@@ -611,6 +677,25 @@ mod tests {
                 assert!(seen.iter().all(|&c| c == 1), "{w}x{h} edge {e} {order:?}");
             }
         }
+    }
+
+    #[test]
+    fn a_shrunk_tail_still_covers_every_pixel_once_and_ends_small() {
+        for (w, h, e, credits) in [(320, 240, 16, 16), (64, 48, 8, 6), (37, 23, 5, 4), (3, 3, 16, 100)] {
+            let list = shrink_tail(patches(w, h, e, Order::Random, 1), credits);
+            let mut seen = vec![0u8; w as usize * h as usize];
+            for &(x, y, pw, ph) in &list {
+                for yy in y..y + ph as u16 {
+                    for xx in x..x + pw as u16 {
+                        seen[yy as usize * w as usize + xx as usize] += 1;
+                    }
+                }
+            }
+            assert!(seen.iter().all(|&c| c == 1), "{w}x{h} edge {e}");
+            assert!(list.iter().rev().take(credits.min(list.len())).all(|p| p.2 <= 2 && p.3 <= 2), "{w}x{h}: the last patches are the smallest");
+        }
+        // The front of the order is left as it was.
+        assert_eq!(shrink_tail(patches(320, 240, 16, Order::Raster, 1), 16)[..200], patches(320, 240, 16, Order::Raster, 1)[..200]);
     }
 
     #[test]

@@ -20,7 +20,7 @@ use board_sim::{Chain, ChainConfig};
 use control::{LinkTiming, Order, RenderJob};
 use link::{Connection, READ_POLL};
 use output::{LinkFigures, NodeFigures, Stats};
-use protocol::{NodeInfo, NumberFormat, MAX_PATCH_EDGE, MAX_WORLD_BYTES};
+use protocol::{NodeInfo, NumberFormat, PixelEncoding, MAX_PATCH_EDGE, MAX_SLOTS, MAX_WORLD_BYTES};
 use scene::Scene;
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -112,11 +112,18 @@ pub struct RenderSettings {
     pub number: Option<NumberFormat>,
     /// Largest predicted error, as a share of the scene's smallest feature.
     pub target: f64,
+    /// Patches each node takes at once: 2 is the paper's throughput
+    /// buffer, 1 none; more covers a long chain's round trip.
+    pub slots: u8,
+    /// How the pixels come back.
+    pub encoding: PixelEncoding,
+    /// Cut the last patches smaller, so no node holds up the end.
+    pub shrink_tail: bool,
 }
 
 impl Default for RenderSettings {
     fn default() -> Self {
-        RenderSettings { patch: 8, order: Order::Random, seed: 0x5eed, timeouts: Timeouts::default(), timing: None, number: Some(NumberFormat::F32), target: fit::DEFAULT_TARGET }
+        RenderSettings { patch: 8, order: Order::Random, seed: 0x5eed, timeouts: Timeouts::default(), timing: None, number: Some(NumberFormat::F32), target: fit::DEFAULT_TARGET, slots: 2, encoding: PixelEncoding::Rgb888, shrink_tail: false }
     }
 }
 
@@ -140,11 +147,14 @@ pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, m
     if settings.patch == 0 || settings.patch > MAX_PATCH_EDGE {
         bail!("--patch must be 1 to {MAX_PATCH_EDGE}, got {}", settings.patch);
     }
+    if settings.slots == 0 || settings.slots as usize > MAX_SLOTS {
+        bail!("--slots must be 1 to {MAX_SLOTS}, got {}", settings.slots);
+    }
     // Refuse an unrenderable scene before touching the chain.
     scene.number_format(settings.number, settings.target, false)?;
     let timing = settings.timing.unwrap_or(c.timing);
     c.conn.keep_alive(timing.heartbeat);
-    let chain = control::enumerate(&mut c.conn, timing, settings.timeouts.enumerate)?;
+    let chain = control::enumerate(&mut c.conn, timing, settings.slots, settings.timeouts.enumerate)?;
     // The cheapest format is the slowest node's: f32 only if every node has an FPU.
     let number = scene.number_format(settings.number, settings.target, chain.iter().all(|n| n.hard_float))?;
     for n in &chain {
@@ -161,13 +171,14 @@ pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, m
         bail!("{}: the world model takes {} bytes, but the nodes hold at most {smallest} (capacity reported at enumeration); nothing was sent", scene.path.display(), bytes.len());
     }
     let job = (std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(1, |d| d.as_millis()) % 65_000) as u16 + 1;
-    control::load_scene(&mut c.conn, chain.len(), job, bytes, settings.timeouts.scene)?;
+    control::load_scene(&mut c.conn, chain.len(), job, bytes, settings.encoding, settings.timeouts.scene)?;
     let render_job = RenderJob {
         job,
         world: &world,
         patch: settings.patch,
         order: settings.order,
         seed: settings.seed,
+        shrink_tail: settings.shrink_tail,
         timing,
         patch_deadline: settings.timeouts.patch.unwrap_or(timing.timeout * 2),
         stall_timeout: settings.timeouts.stall,
@@ -249,7 +260,7 @@ fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, 
     let mut faults = outcome.faults.clone();
     faults.frames_dropped = c.conn.frames_dropped() + node_stats.iter().map(|s| (s.up.frames_dropped + s.down.frames_dropped) as u64).sum::<u64>();
     if let Some(sim) = &c.sim {
-        faults.detect_ms = detect_ms(&sim.fired(), &faults.detections);
+        faults.detect_ms = detect_ms(&sim.fired(), outcome.started, &faults.detections);
     }
     Stats {
         wall_s,
@@ -264,11 +275,12 @@ fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, 
 }
 
 /// Worst delay from an injected fault to the detection of a node it took out.
-fn detect_ms(fired: &[(board_sim::Fault, std::time::Instant)], detections: &[(u16, std::time::Instant)]) -> Option<f64> {
+fn detect_ms(fired: &[(board_sim::Fault, std::time::Instant)], started: std::time::Instant, detections: &[(u16, Duration)]) -> Option<f64> {
     use board_sim::Fault;
     detections
         .iter()
         .filter_map(|&(node, found)| {
+            let found = started + found;
             let n = node as usize;
             fired
                 .iter()

@@ -11,6 +11,7 @@ use host_tool::{connect, run_render, RenderSettings, Target};
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Duration;
+use protocol::PixelEncoding;
 
 #[derive(Parser)]
 #[command(name = "raychain", version, about = "The 1987 transputer ray tracer, on a chain of microcontrollers")]
@@ -135,9 +136,6 @@ struct ChainArgs {
     /// Link rate: of the serial port, or of every simulated link.
     #[arg(long, default_value_t = 1_000_000)]
     baud: u32,
-    /// Run without the throughput buffer (one patch per node, as the paper's slower variant).
-    #[arg(long)]
-    no_buffer: bool,
     /// Simulated boards render this many times slower than the host, to
     /// stand for slower boards (1: host speed).
     #[arg(long, default_value_t = 1.0, value_name = "K")]
@@ -169,7 +167,7 @@ impl ChainArgs {
                     eprintln!("no --port given: using 4 simulated boards");
                     4
                 });
-                Target::Sim(ChainConfig { nodes, baud: self.baud, buffered: !self.no_buffer,
+                Target::Sim(ChainConfig { nodes, baud: self.baud, 
                     slowdown: self.sim_slowdown.max(1.0),
                     bypass: self.bypass,
                     faults: self.fault.clone(),
@@ -220,6 +218,46 @@ struct RenderArgs {
     /// Also write what each pixel's central ray hits first, as OUTPUT.ids.png.
     #[arg(long)]
     object_ids: bool,
+    #[command(flatten)]
+    credits: CreditArgs,
+}
+
+/// How the host hands out work and takes results back.
+#[derive(Args)]
+struct CreditArgs {
+    /// Patches each node takes at once (1 to 8): 2 is the paper's
+    /// throughput buffer; more covers a long chain's round trip.
+    #[arg(long, default_value_t = 2, conflicts_with = "no_buffer")]
+    slots: u8,
+    /// No throughput buffer: one patch per node, as the paper's slower variant.
+    #[arg(long)]
+    no_buffer: bool,
+    /// How pixels come back: rgb888 is exact; rgb565 and rgb565-rle take
+    /// fewer link bytes and drop the low colour bits.
+    #[arg(long, value_enum, default_value_t = Encoding::Rgb888)]
+    encoding: Encoding,
+    /// Cut the last patches smaller, so no node holds up the end.
+    #[arg(long)]
+    shrink_tail: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Encoding {
+    Rgb888,
+    Rgb565,
+    Rgb565Rle,
+}
+
+impl CreditArgs {
+    fn apply(&self, s: &mut RenderSettings) {
+        s.slots = if self.no_buffer { 1 } else { self.slots };
+        s.encoding = match self.encoding {
+            Encoding::Rgb888 => PixelEncoding::Rgb888,
+            Encoding::Rgb565 => PixelEncoding::Rgb565,
+            Encoding::Rgb565Rle => PixelEncoding::Rgb565Rle,
+        };
+        s.shrink_tail = self.shrink_tail;
+    }
 }
 
 fn parse_size(s: &str) -> Result<(u16, u16), String> {
@@ -266,6 +304,7 @@ fn render(args: RenderArgs) -> Result<()> {
         Number::Auto => None,
     };
     let mut settings = RenderSettings { patch: args.patch, order: args.order, seed: args.seed, timing: args.chain.timing(), number, target: args.target, ..RenderSettings::default() };
+    args.credits.apply(&mut settings);
     settings.timeouts.stall = Duration::from_secs_f64(args.stall_timeout.max(0.1));
     let mut connected = connect(&args.chain.target())?;
     let live = !args.no_preview && std::io::stderr().is_terminal();
@@ -305,7 +344,7 @@ fn render(args: RenderArgs) -> Result<()> {
 fn scan(args: ChainArgs) -> Result<()> {
     let mut connected = connect(&args.target())?;
     let timing = args.timing().unwrap_or(connected.timing);
-    let nodes = host_tool::control::enumerate(&mut connected.conn, timing, host_tool::Timeouts::default().enumerate)?;
+    let nodes = host_tool::control::enumerate(&mut connected.conn, timing, 2, host_tool::Timeouts::default().enumerate)?;
     println!("{} node(s)", nodes.len());
     println!("{:>4} {:>12} {:>8} {:>8} {:>5} {:>9}  capacity", "id", "board", "firmware", "protocol", "slots", "tick Hz");
     for n in &nodes {

@@ -238,7 +238,7 @@ mod tests {
 
     #[test]
     fn any_chunking_decodes_the_same() {
-        let msgs = [Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: 20, timeout_ms: 200 }, big_pixels(), Message::Report];
+        let msgs = [Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: 20, timeout_ms: 200, slots: 2 }, big_pixels(), Message::Report];
         let mut stream: std::vec::Vec<u8> = std::vec::Vec::new();
         for m in &msgs {
             stream.extend_from_slice(&frame(m));

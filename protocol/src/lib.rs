@@ -10,6 +10,7 @@
 
 pub mod frame;
 pub mod message;
+pub mod pixels;
 pub mod world;
 
 pub use frame::{checksum, encode, DropReason, Decoder, DecoderStats, EncodeError, Event, MAX_FRAME, MAX_PAYLOAD};

@@ -9,7 +9,7 @@ use heapless::{String, Vec};
 use serde::{Deserialize, Serialize};
 
 /// Bumped on any change to [`Message`] or [`crate::World`].
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 
 /// Bytes of world model per [`Message::SceneSegment`].
 pub const SEGMENT_BYTES: usize = 192;
@@ -18,6 +18,9 @@ pub const MAX_PATCH_EDGE: u8 = 16;
 pub const MAX_PATCH_PIXELS: usize = MAX_PATCH_EDGE as usize * MAX_PATCH_EDGE as usize;
 pub const MAX_PIXEL_BYTES: usize = MAX_PATCH_PIXELS * 3;
 pub const BOARD_NAME_LEN: usize = 16;
+/// Most patches a node holds at once (one rendering, the rest waiting):
+/// enough to cover a long chain's round trip (the bandwidth-delay product).
+pub const MAX_SLOTS: usize = 8;
 
 /// Node id. The host is not a node; node 0 is the one wired to the host.
 pub type NodeId = u16;
@@ -39,14 +42,17 @@ pub enum Message {
     /// Down. The paper's count: each node takes `next_id` as its id and
     /// passes `next_id + 1` on. It also sets every node's link timing:
     /// a heartbeat goes out on a link quiet for `heartbeat_ms`, and a
-    /// neighbour silent for `timeout_ms` is taken as failed.
-    Enumerate { next_id: NodeId, protocol: u16, heartbeat_ms: u16, timeout_ms: u16 },
+    /// neighbour silent for `timeout_ms` is taken as failed. Each node
+    /// takes up to `slots` patches at once (clamped to 1..=[`MAX_SLOTS`]):
+    /// the paper's throughput buffer is `slots = 2`, none is 1.
+    Enumerate { next_id: NodeId, protocol: u16, heartbeat_ms: u16, timeout_ms: u16, slots: u8 },
     /// Up. One node describing itself.
     NodeInfo(NodeInfo),
     /// Up. From the last node: the chain holds `nodes` nodes.
     EnumerateEnd { nodes: u16 },
-    /// Down. A new world model of `len` bytes with CRC-32C `checksum` follows.
-    SceneBegin { job: u16, len: u32, checksum: u32 },
+    /// Down. A new world model of `len` bytes with CRC-32C `checksum`
+    /// follows; the job's pixels come back in `encoding`.
+    SceneBegin { job: u16, len: u32, checksum: u32, encoding: PixelEncoding },
     /// Down. Bytes `offset..offset+data.len()` of the world model.
     SceneSegment { job: u16, offset: u32, data: Vec<u8, SEGMENT_BYTES> },
     /// Up. The node holds the whole world model; `checksum` is what it computed.
@@ -70,7 +76,7 @@ pub enum Message {
     /// Down. Every node answers with [`Message::Holding`].
     Audit { seq: u16 },
     /// Up. The patches `node` holds (rendering and buffered) for audit `seq`.
-    Holding { node: NodeId, seq: u16, patches: Vec<u32, 2> },
+    Holding { node: NodeId, seq: u16, patches: Vec<u32, MAX_SLOTS> },
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -82,7 +88,7 @@ pub struct NodeInfo {
     pub capacity: SceneCapacity,
     /// The [`NumberFormat`]s this node renders, as a bit set of `1 << format`.
     pub formats: u8,
-    /// Patches the node accepts at once: 2 with the throughput buffer, 1 without.
+    /// Patches the node accepts at once, as granted from the host's request.
     pub slots: u8,
     /// f32 runs in hardware here; without, fixed point is the cheaper format.
     pub hard_float: bool,
@@ -118,8 +124,14 @@ impl Patch {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum PixelEncoding {
-    /// Row-major, 3 bytes a pixel.
+    /// Row-major, 3 bytes a pixel: exact.
     Rgb888,
+    /// Row-major, 2 bytes a pixel, little-endian 5:6:5: two thirds of the
+    /// link, at the cost of the low colour bits.
+    Rgb565,
+    /// [`PixelEncoding::Rgb565`] run-length coded (see [`crate::pixels`]):
+    /// the same pixels, fewer bytes where neighbours repeat.
+    Rgb565Rle,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

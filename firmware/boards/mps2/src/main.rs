@@ -81,7 +81,6 @@ fn main() -> ! {
 
     let config = Config {
         board: env!("RAYCHAIN_BOARD"),
-        buffered: !cfg!(feature = "no-buffer"),
         tick_hz: SYSCLK_HZ,
         hard_float: cfg!(target_abi = "eabihf"),
         neighbour_timeout: SYSCLK_HZ as u64 / 20,

@@ -112,7 +112,6 @@ fn main() -> ! {
     let clock = TimerClock(Timer::new(pac.TIMER, &mut pac.RESETS, &clocks));
     let config = Config {
         board: "rp2040-pico",
-        buffered: !cfg!(feature = "no-buffer"),
         tick_hz: 1_000_000,
         hard_float: false,
         // Time for the next board to answer enumeration: ample at any baud.

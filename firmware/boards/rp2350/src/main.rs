@@ -114,7 +114,6 @@ fn main() -> ! {
     let clock = TimerClock(Timer::new_timer0(pac.TIMER0, &mut pac.RESETS, &clocks));
     let config = Config {
         board: "rp2350-pico2",
-        buffered: !cfg!(feature = "no-buffer"),
         tick_hz: 1_000_000,
         hard_float: true,
         // Time for the next board to answer enumeration: ample at any baud.
