@@ -7,6 +7,8 @@
 pub mod chain;
 pub mod pty;
 pub mod uart;
+pub mod virtual_time;
 
 pub use chain::{Chain, ChainConfig, Fault, HostLinks, When};
 pub use uart::{HostReader, HostWriter, Uart};
+pub use virtual_time::{PixelCycles, VirtualChain, VirtualConfig, VirtualCounters};

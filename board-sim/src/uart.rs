@@ -13,9 +13,9 @@ use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 /// Bytes a sender may have queued ahead of the line (RP2040: 32).
-const TX_FIFO: usize = 32;
+pub(crate) const TX_FIFO: usize = 32;
 /// Bytes the receiver buffers before the sender is held off.
-const RX_RING: usize = 4096;
+pub(crate) const RX_RING: usize = 4096;
 
 /// Wakes a thread waiting for bytes on any of its wires.
 #[derive(Default)]

@@ -4,6 +4,7 @@
 
 use anyhow::{Context, Result};
 use plotters::prelude::*;
+use crate::bench::ScalingPoint;
 use serde::Serialize;
 use std::path::Path;
 
@@ -41,21 +42,94 @@ pub fn load_font() -> Result<()> {
     Ok(())
 }
 
+/// Runs a plotting function on an SVG at `$svg` and a PNG beside it;
+/// evaluates to the PNG's path.
+macro_rules! svg_and_png {
+    ($svg:expr, $plot:ident ( $($arg:expr),* )) => {{
+        load_font()?;
+        let svg: &Path = $svg;
+        {
+            let root = SVGBackend::new(svg, (900, 560)).into_drawing_area();
+            $plot(&root, $($arg),*)?;
+            root.present().with_context(|| format!("writing {}", svg.display()))?;
+        }
+        let png = svg.with_extension("png");
+        {
+            let root = BitMapBackend::new(&png, (900, 560)).into_drawing_area();
+            $plot(&root, $($arg),*)?;
+            root.present().with_context(|| format!("writing {}", png.display()))?;
+        }
+        Ok(png)
+    }};
+}
+
 /// Draws `points` as SVG at `svg` and as PNG beside it; returns the PNG's path.
 pub fn draw(points: &[Point], svg: &Path) -> Result<std::path::PathBuf> {
-    load_font()?;
-    {
-        let root = SVGBackend::new(svg, (900, 560)).into_drawing_area();
-        plot(&root, points)?;
-        root.present().with_context(|| format!("writing {}", svg.display()))?;
+    svg_and_png!(svg, plot(points))
+}
+
+/// Draws a scaling sweep: measured speedups against the ideal N·K, the
+/// paper's unbuffered (N+1)·K/2 and the return link's bound.
+pub fn draw_scaling(points: &[ScalingPoint], title: &str, svg: &Path) -> Result<std::path::PathBuf> {
+    svg_and_png!(svg, plot_scaling(points, title))
+}
+
+fn plot_scaling<DB: DrawingBackend>(root: &DrawingArea<DB, plotters::coord::Shift>, points: &[ScalingPoint], title: &str) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("{e:?}");
+    root.fill(&WHITE).map_err(e)?;
+    let max_n = points.iter().map(|p| p.nodes).max().unwrap_or(1) as f64;
+    let mut chart = ChartBuilder::on(root)
+        .caption(format!("raychain scaling: {title}"), ("sans-serif", 20))
+        .margin(16)
+        .x_label_area_size(48)
+        .y_label_area_size(60)
+        .build_cartesian_2d((0.9..max_n * 1.15).log_scale(), (0.4..max_n * 1.3).log_scale())
+        .map_err(e)?;
+    chart.configure_mesh().x_desc("boards in the chain (log scale)").y_desc("speedup over one board (log scale)").draw().map_err(e)?;
+    let ns: Vec<f64> = {
+        let mut v: Vec<usize> = points.iter().map(|p| p.nodes).collect();
+        v.sort();
+        v.dedup();
+        v.into_iter().map(|n| n as f64).collect()
+    };
+    let grey = BLACK.mix(0.45);
+    chart.draw_series(LineSeries::new(ns.iter().map(|&n| (n, n)), grey.stroke_width(1))).map_err(e)?.label("ideal N·K").legend(move |(x, y)| PathElement::new([(x - 8, y), (x + 8, y)], grey));
+    let paper = RGBColor(150, 80, 170);
+    chart
+        .draw_series(LineSeries::new(ns.iter().map(|&n| (n, (n + 1.0) / 2.0)), paper.stroke_width(1)))
+        .map_err(e)?
+        .label("paper, unbuffered: (N+1)·K/2")
+        .legend(move |(x, y)| PathElement::new([(x - 8, y), (x + 8, y)], paper));
+    let palette = [RGBColor(200, 40, 40), RGBColor(40, 90, 200), RGBColor(20, 150, 90), RGBColor(230, 140, 20)];
+    let mut series: Vec<(bool, String)> = points.iter().map(|p| (p.buffered, series_name(p))).collect();
+    series.dedup();
+    for (i, (buffered, name)) in series.iter().enumerate() {
+        let color = palette[i % palette.len()];
+        let mine: Vec<&ScalingPoint> = points.iter().filter(|p| p.buffered == *buffered && &series_name(p) == name).collect();
+        chart.draw_series(LineSeries::new(mine.iter().map(|p| (p.nodes as f64, p.speedup)), color.stroke_width(2))).map_err(e)?.label(name.as_str()).legend(move |(x, y)| Circle::new((x, y), 5, color.filled()));
+        chart.draw_series(mine.iter().map(|p| Circle::new((p.nodes as f64, p.speedup), 4, color.filled()))).map_err(e)?;
+        // The return link's bound for this series' bytes per pixel.
+        let bound: Vec<(f64, f64)> = mine.iter().map(|p| (p.nodes as f64, p.link_bound.min(max_n * 1.3))).collect();
+        chart
+            .draw_series(DashedLineSeries::new(bound, 6, 4, color.mix(0.6).stroke_width(1)))
+            .map_err(e)?
+            .label(format!("link bound, {}", name))
+            .legend(move |(x, y)| PathElement::new([(x - 8, y), (x + 8, y)], color.mix(0.6)));
     }
-    let png = svg.with_extension("png");
-    {
-        let root = BitMapBackend::new(&png, (900, 560)).into_drawing_area();
-        plot(&root, points)?;
-        root.present().with_context(|| format!("writing {}", png.display()))?;
+    chart.configure_series_labels().background_style(WHITE.mix(0.9)).border_style(BLACK).position(SeriesLabelPosition::UpperLeft).draw().map_err(e)?;
+    Ok(())
+}
+
+fn series_name(p: &ScalingPoint) -> String {
+    if p.buffered {
+        let slots = if p.slots == 2 { "2 slots (paper's buffer)".to_string() } else { format!("{} slots", p.slots) };
+        format!("buffered, {slots}")
+    } else {
+        "unbuffered, 1 slot".into()
     }
-    Ok(png)
 }
 
 fn plot<DB: DrawingBackend>(root: &DrawingArea<DB, plotters::coord::Shift>, points: &[Point]) -> Result<()>

@@ -4,9 +4,11 @@
 //! a serial port), [`run_render`] drives one render end to end and gathers
 //! its figures.
 
+pub mod bench;
 pub mod boards;
 pub mod chart;
 pub mod control;
+pub mod cost;
 pub mod fit;
 pub mod link;
 pub mod output;

@@ -38,6 +38,77 @@ enum Command {
     /// Chart accuracy (PSNR against f64) against cost (instructions per
     /// pixel under QEMU) for every method, scene and target.
     Chart(ChartArgs),
+    /// Benchmarks in virtual time (deterministic): scaling with chain size.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Speedup and efficiency against chain size, with and without the
+    /// throughput buffer, on a virtual chain of RP2040-class boards.
+    Scaling(ScalingArgs),
+    /// Fit the virtual boards' cost model to the real firmware's
+    /// instruction counts per patch under QEMU.
+    Calibrate(CalibrateArgs),
+}
+
+#[derive(Args)]
+struct CalibrateArgs {
+    /// Scenes to calibrate on; every bundled scene when none is given.
+    scenes: Vec<PathBuf>,
+    #[arg(long, value_name = "WxH", value_parser = parse_size, default_value = "48x48")]
+    size: (u16, u16),
+    #[arg(long, default_value_t = 8)]
+    patch: u8,
+    /// Where the model goes (the one raychain is built with by default).
+    #[arg(short, long, default_value = "host-tool/cost-model.json")]
+    output: PathBuf,
+}
+
+#[derive(Args)]
+struct ScalingArgs {
+    scene: PathBuf,
+    /// Chain sizes to run.
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16,32,64")]
+    nodes: Vec<usize>,
+    #[arg(long, default_value_t = 1_000_000)]
+    baud: u32,
+    /// Patch edge in pixels (1 to 16).
+    #[arg(long, default_value_t = 8)]
+    patch: u8,
+    /// Slots per node of the buffered series: a number, or auto to size
+    /// them to the link's bandwidth-delay product.
+    #[arg(long, default_value = "2")]
+    slots: host_tool::bench::Slots,
+    /// Only the unbuffered series (one slot per node).
+    #[arg(long)]
+    no_buffer: bool,
+    /// Leave out the unbuffered series.
+    #[arg(long, conflicts_with = "no_buffer")]
+    buffered_only: bool,
+    #[arg(long, value_enum, default_value_t = Encoding::Rgb888)]
+    encoding: Encoding,
+    /// Cut the last patches smaller, so no node holds up the end.
+    #[arg(long)]
+    shrink_tail: bool,
+    /// The arithmetic the boards run: f32 (soft float on an RP2040) or fixed.
+    #[arg(long, value_enum, default_value_t = Number::F32)]
+    number: Number,
+    /// Image size, overriding the scene's.
+    #[arg(long, value_name = "WxH", value_parser = parse_size)]
+    size: Option<(u16, u16)>,
+    /// Routing cost per frame and per byte, in cycles.
+    #[arg(long, default_value_t = host_tool::bench::VirtualSettings::default().frame_cycles)]
+    frame_cycles: u64,
+    #[arg(long, default_value_t = host_tool::bench::VirtualSettings::default().byte_cycles)]
+    byte_cycles: u64,
+    /// Write every run as JSON.
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+    /// The chart, as SVG; a PNG is written beside it.
+    #[arg(short, long, default_value = "scaling.svg")]
+    output: PathBuf,
 }
 
 #[derive(Args)]
@@ -248,14 +319,20 @@ enum Encoding {
     Rgb565Rle,
 }
 
-impl CreditArgs {
-    fn apply(&self, s: &mut RenderSettings) {
-        s.slots = if self.no_buffer { 1 } else { self.slots };
-        s.encoding = match self.encoding {
+impl Encoding {
+    fn wire(self) -> PixelEncoding {
+        match self {
             Encoding::Rgb888 => PixelEncoding::Rgb888,
             Encoding::Rgb565 => PixelEncoding::Rgb565,
             Encoding::Rgb565Rle => PixelEncoding::Rgb565Rle,
-        };
+        }
+    }
+}
+
+impl CreditArgs {
+    fn apply(&self, s: &mut RenderSettings) {
+        s.slots = if self.no_buffer { 1 } else { self.slots };
+        s.encoding = self.encoding.wire();
         s.shrink_tail = self.shrink_tail;
     }
 }
@@ -280,6 +357,8 @@ fn main() {
         Command::Reference(args) => reference(args),
         Command::Compare(args) => compare(args),
         Command::Chart(args) => chart(args),
+        Command::Bench(BenchCommand::Scaling(args)) => bench_scaling(args),
+        Command::Bench(BenchCommand::Calibrate(args)) => bench_calibrate(args),
     };
     if let Err(e) = result {
         eprintln!("raychain: {e:#}");
@@ -336,7 +415,7 @@ fn render(args: RenderArgs) -> Result<()> {
     println!("rendered in {:?}; wrote {}", rendered.world.number, output.display());
     if let Some(path) = &args.stats_json {
         let json = serde_json::to_string_pretty(&rendered.stats)?;
-        std::fs::write(path, json + "\n").with_context(|| format!("writing {}", path.display()))?;
+        write_json(path, json)?;
     }
     Ok(())
 }
@@ -427,7 +506,7 @@ fn compare(args: CompareArgs) -> Result<()> {
         None => println!("wrong object: unknown (render both with --object-ids)"),
     }
     if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_string_pretty(&c)? + "\n").with_context(|| format!("writing {}", path.display()))?;
+        write_json(path, serde_json::to_string_pretty(&c)?)?;
     }
     Ok(())
 }
@@ -436,17 +515,7 @@ fn chart(args: ChartArgs) -> Result<()> {
     use host_tool::chart::Point;
     use protocol::NumberFormat;
     host_tool::chart::load_font()?;
-    let mut scenes = args.scenes.clone();
-    if scenes.is_empty() {
-        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes");
-        let mut found: Vec<PathBuf> = std::fs::read_dir(&dir)
-            .with_context(|| format!("listing the bundled scenes in {}", dir.display()))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.extension().is_some_and(|e| e == "toml"))
-            .collect();
-        found.sort();
-        scenes = found;
-    }
+    let scenes = scenes_or_bundled(&args.scenes)?;
     let mut points = Vec::new();
     println!("{:<14} {:<8} {:<22} {:>14} {:>9}", "scene", "method", "target", "instr/pixel", "PSNR dB");
     for path in &scenes {
@@ -477,7 +546,7 @@ fn chart(args: ChartArgs) -> Result<()> {
     let png = host_tool::chart::draw(&points, &args.output)?;
     println!("wrote {} and {}", args.output.display(), png.display());
     if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_string_pretty(&points)? + "\n").with_context(|| format!("writing {}", path.display()))?;
+        write_json(path, serde_json::to_string_pretty(&points)?)?;
     }
     Ok(())
 }
@@ -495,4 +564,82 @@ fn serve(args: ServeArgs) -> Result<()> {
     loop {
         std::thread::sleep(Duration::from_secs(3600));
     }
+}
+
+fn bench_scaling(args: ScalingArgs) -> Result<()> {
+    use host_tool::bench::{scaling, VirtualSettings};
+    let mut scene = Scene::load(&args.scene)?;
+    if let Some((w, h)) = args.size {
+        scene.set_size(w, h);
+    }
+    let number = match args.number {
+        Number::F32 => protocol::NumberFormat::F32,
+        Number::Fixed => protocol::NumberFormat::Fixed16,
+        Number::Auto => scene.number_format(None, host_tool::fit::DEFAULT_TARGET, false)?,
+    };
+    if args.patch == 0 || args.patch > protocol::MAX_PATCH_EDGE {
+        bail!("--patch must be 1 to {}, got {}", protocol::MAX_PATCH_EDGE, args.patch);
+    }
+    if args.nodes.is_empty() || args.nodes.contains(&0) {
+        bail!("--nodes needs chain sizes of at least 1, like 1,2,4");
+    }
+    let base = VirtualSettings {
+        baud: args.baud,
+        patch: args.patch,
+        encoding: args.encoding.wire(),
+        shrink_tail: args.shrink_tail,
+        number,
+        frame_cycles: args.frame_cycles,
+        byte_cycles: args.byte_cycles,
+        ..VirtualSettings::default()
+    };
+    println!("{} {}x{} {number:?}, patch {}, {} baud, {:?}{}", args.scene.display(), scene.width(), scene.height(), args.patch, args.baud, base.encoding, if args.shrink_tail { ", shrunk tail" } else { "" });
+    println!("{:>5} {:>8} {:>5} {:>10} {:>8} {:>6} {:>7} {:>9} {:>9} {:>10}", "nodes", "buffered", "slots", "virtual s", "speedup", "eff", "(N+1)/2", "link bnd", "bytes/px", "least busy");
+    let slots = (!args.no_buffer).then_some(args.slots);
+    let points = scaling(&scene, &base, &args.nodes, slots, !args.buffered_only, |p| {
+        println!(
+            "{:>5} {:>8} {:>5} {:>10.3} {:>8.2} {:>6.3} {:>7.1} {:>9.1} {:>9.3} {:>10.3}",
+            p.nodes, p.buffered, p.slots, p.virtual_s, p.speedup, p.efficiency, (p.nodes as f64 + 1.0) / 2.0, p.link_bound, p.bytes_per_pixel, p.least_busy
+        );
+    })?;
+    if let Some(path) = &args.json {
+        write_json(path, serde_json::to_string_pretty(&points)?)?;
+    }
+    let title = format!("{} {}x{}, {number:?}, patch {}, {} baud", args.scene.file_stem().unwrap_or_default().to_string_lossy(), scene.width(), scene.height(), args.patch, args.baud);
+    let png = host_tool::chart::draw_scaling(&points, &title, &args.output)?;
+    println!("wrote {} and {}", args.output.display(), png.display());
+    Ok(())
+}
+
+/// The scenes asked for, or every bundled one.
+fn scenes_or_bundled(asked: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    if !asked.is_empty() {
+        return Ok(asked.to_vec());
+    }
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes");
+    let mut found: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .with_context(|| format!("listing the bundled scenes in {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    found.sort();
+    Ok(found)
+}
+
+fn bench_calibrate(args: CalibrateArgs) -> Result<()> {
+    let mut runs = Vec::new();
+    for path in scenes_or_bundled(&args.scenes)? {
+        let mut scene = Scene::load(&path)?;
+        scene.set_size(args.size.0, args.size.1);
+        runs.push(host_tool::bench::CalibrationRun { name: path.file_stem().unwrap_or_default().to_string_lossy().into_owned(), scene });
+    }
+    let mut model = host_tool::bench::calibrate(&runs, args.patch, |line| println!("{line}"))?;
+    model.command = std::env::args().skip(1).fold("raychain".to_string(), |a, b| a + " " + &b);
+    write_json(&args.output, serde_json::to_string_pretty(&model)?)?;
+    println!("wrote {}", args.output.display());
+    Ok(())
+}
+
+fn write_json(path: &std::path::Path, json: String) -> Result<()> {
+    host_tool::output::write_atomic(path, (json + "\n").as_bytes())
 }

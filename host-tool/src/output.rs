@@ -19,20 +19,28 @@ pub fn write_gray_png(path: &Path, width: u16, height: u16, bytes: &[u8]) -> Res
 }
 
 fn write_image(path: &Path, width: u16, height: u16, bytes: &[u8], color: png::ColorType) -> Result<()> {
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().context("output path has no file name")?.to_string_lossy();
-    let tmp = dir.join(format!(".{name}.partial"));
-    let result = (|| -> Result<()> {
-        let file = std::fs::File::create(&tmp)?;
+    write_via_temp(path, |file| {
         let mut enc = png::Encoder::new(std::io::BufWriter::new(file), width as u32, height as u32);
         enc.set_color(color);
         enc.set_depth(png::BitDepth::Eight);
         let mut w = enc.write_header()?;
         w.write_image_data(bytes)?;
         w.finish()?;
-        std::fs::rename(&tmp, path)?;
         Ok(())
-    })();
+    })
+}
+
+/// Writes `bytes` (JSON, say) whole or not at all, like the pictures.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_via_temp(path, |mut file| Ok(file.write_all(bytes)?))
+}
+
+/// Writes through a temporary file beside `path` and renames it into place.
+fn write_via_temp(path: &Path, write: impl FnOnce(std::fs::File) -> Result<()>) -> Result<()> {
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().context("output path has no file name")?.to_string_lossy();
+    let tmp = dir.join(format!(".{name}.partial"));
+    let result = std::fs::File::create(&tmp).map_err(anyhow::Error::from).and_then(write).and_then(|()| Ok(std::fs::rename(&tmp, path)?));
     if result.is_err() {
         let _ = std::fs::remove_file(&tmp);
     }

@@ -1,0 +1,457 @@
+//! The chain in virtual time: the same node core, stepped by a
+//! discrete-event scheduler instead of threads, so a chain of 64 boards runs
+//! on two cores and the same run always gives the same figures.
+//!
+//! What costs time, and nothing else:
+//! - a pixel costs what [`VirtualConfig::pixel_cycles`] says, at
+//!   [`VirtualConfig::cpu_hz`] (a calibrated model of the real firmware);
+//! - a byte on a link costs ten bit times at the baud rate, behind a
+//!   32-byte transmit FIFO, and a receiver that cannot keep up holds the
+//!   sender off, as the thread mode's [`crate::uart`] does;
+//! - routing costs [`VirtualConfig::frame_cycles`] a frame and
+//!   [`VirtualConfig::byte_cycles`] a byte moved. It runs ahead of rendering
+//!   (the paper's high priority): the pixel under way is pushed back by it,
+//!   and what a poll sends leaves only when its routing is done.
+
+use crate::uart::{RX_RING, TX_FIFO};
+use firmware::node::{Activity, Clock, Config, Node};
+use protocol::{encode, Decoder, Event, Message, MAX_FRAME};
+use std::cell::{Cell, RefCell};
+use std::cmp::Reverse;
+use std::collections::{BinaryHeap, VecDeque};
+use std::rc::Rc;
+use std::sync::Arc;
+
+/// Cycles one image pixel costs on the board modelled.
+pub type PixelCycles = Arc<dyn Fn(u16, u16) -> u64 + Send + Sync>;
+
+#[derive(Clone)]
+pub struct VirtualConfig {
+    pub nodes: usize,
+    pub baud: u32,
+    /// The modelled board's clock (RP2040: 133 MHz). Node ticks are cycles.
+    pub cpu_hz: u32,
+    pub pixel_cycles: PixelCycles,
+    pub frame_cycles: u64,
+    pub byte_cycles: u64,
+    /// How long the last node waits for a neighbour at enumeration, in ms.
+    pub neighbour_timeout_ms: u64,
+}
+
+/// Who is at the end of a wire.
+const HOST: usize = usize::MAX;
+
+/// One direction of one link.
+struct Wire {
+    byte_ns: u64,
+    to: usize,
+    from: usize,
+    /// Bytes on the line or waiting in the FIFO, with when each arrives.
+    flight: VecDeque<(u64, u8)>,
+    /// Written during the poll under way: sent once its routing is done.
+    staged: Vec<u8>,
+    /// When the line finishes its last queued byte.
+    line_free: u64,
+    /// Arrived, not yet read.
+    rx: VecDeque<u8>,
+    /// The sender was held off by a full receiver and wants a wake.
+    sender_held: bool,
+    carried: u64,
+}
+
+impl Wire {
+    fn new(baud: u32, from: usize, to: usize) -> Self {
+        let byte_ns = 10_000_000_000 / baud.max(1) as u64;
+        Wire { byte_ns, to, from, flight: VecDeque::new(), staged: Vec::new(), line_free: 0, rx: VecDeque::new(), sender_held: false, carried: 0 }
+    }
+
+    fn arrive(&mut self, now: u64) {
+        while self.flight.front().is_some_and(|(t, _)| *t <= now) {
+            if let Some((_, b)) = self.flight.pop_front() {
+                self.rx.push_back(b);
+            }
+        }
+    }
+
+    /// Bytes the sender has queued ahead of the line.
+    fn queued(&self, now: u64) -> usize {
+        self.flight.len() - self.flight.partition_point(|(t, _)| *t <= now) + self.staged.len()
+    }
+
+    fn room(&mut self, now: u64) -> usize {
+        self.arrive(now);
+        let fifo = TX_FIFO.saturating_sub(self.queued(now));
+        let ring = RX_RING.saturating_sub(self.rx.len() + self.flight.len() + self.staged.len());
+        if ring == 0 {
+            self.sender_held = true;
+        }
+        fifo.min(ring)
+    }
+
+    /// Puts the staged bytes on the line from `at`; returns when each frame
+    /// (its closing zero) arrives.
+    fn commit(&mut self, at: u64, frames: &mut Vec<u64>) {
+        for b in self.staged.drain(..) {
+            let end = self.line_free.max(at) + self.byte_ns;
+            self.line_free = end;
+            self.flight.push_back((end, b));
+            self.carried += 1;
+            if b == 0 {
+                frames.push(end);
+            }
+        }
+    }
+
+    /// When the FIFO will be half empty again, if it holds anything.
+    fn drains_at(&self, now: u64) -> Option<u64> {
+        let pending = self.flight.len() - self.flight.partition_point(|(t, _)| *t <= now);
+        let keep = TX_FIFO / 2;
+        (pending > 0).then(|| if pending > keep { self.flight[self.flight.len() - 1 - keep].0 } else { self.line_free })
+    }
+}
+
+/// What one poll moved: charged as routing time.
+#[derive(Default, Clone, Copy)]
+struct Moved {
+    bytes: u64,
+    frames: u64,
+}
+
+/// A node's end of a link in virtual time; `None` sides are unwired.
+struct End {
+    rx: Option<Rc<RefCell<Wire>>>,
+    tx: Option<Rc<RefCell<Wire>>>,
+    now: Rc<Cell<u64>>,
+    moved: Rc<Cell<Moved>>,
+}
+
+impl embedded_io::ErrorType for End {
+    type Error = core::convert::Infallible;
+}
+
+impl embedded_io::ReadReady for End {
+    fn read_ready(&mut self) -> Result<bool, Self::Error> {
+        Ok(self.rx.as_ref().is_some_and(|w| {
+            let mut w = w.borrow_mut();
+            w.arrive(self.now.get());
+            !w.rx.is_empty()
+        }))
+    }
+}
+
+impl embedded_io::Read for End {
+    fn read(&mut self, buf: &mut [u8]) -> Result<usize, Self::Error> {
+        let Some(w) = &self.rx else { return Ok(0) };
+        let mut w = w.borrow_mut();
+        w.arrive(self.now.get());
+        let mut m = self.moved.get();
+        let mut n = 0;
+        while n < buf.len() {
+            let Some(b) = w.rx.pop_front() else { break };
+            buf[n] = b;
+            n += 1;
+            m.frames += (b == 0) as u64;
+        }
+        m.bytes += n as u64;
+        self.moved.set(m);
+        Ok(n)
+    }
+}
+
+impl embedded_io::WriteReady for End {
+    fn write_ready(&mut self) -> Result<bool, Self::Error> {
+        Ok(self.tx.as_ref().is_none_or(|w| w.borrow_mut().room(self.now.get()) > 0))
+    }
+}
+
+impl embedded_io::Write for End {
+    fn write(&mut self, buf: &[u8]) -> Result<usize, Self::Error> {
+        let Some(w) = &self.tx else { return Ok(buf.len()) };
+        let mut w = w.borrow_mut();
+        let n = w.room(self.now.get()).min(buf.len());
+        w.staged.extend_from_slice(&buf[..n]);
+        let mut m = self.moved.get();
+        m.bytes += n as u64;
+        self.moved.set(m);
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> Result<(), Self::Error> {
+        Ok(())
+    }
+}
+
+/// The board's clock: cycles of virtual time. Rendering is paced by the
+/// cost model; the pixel's colour is still really computed.
+struct VirtualClock {
+    now: Rc<Cell<u64>>,
+    cpu_hz: u64,
+    pixel_cycles: PixelCycles,
+    /// The pixel under way is done at this virtual time (ns).
+    pixel_done: Cell<u64>,
+    /// Set by a pixel started in this poll: its cost in ns.
+    started: Cell<Option<u64>>,
+}
+
+impl VirtualClock {
+    fn ns(&self, cycles: u64) -> u64 {
+        (cycles as u128 * 1_000_000_000 / self.cpu_hz as u128) as u64
+    }
+}
+
+impl Clock for VirtualClock {
+    fn now(&self) -> u64 {
+        (self.now.get() as u128 * self.cpu_hz as u128 / 1_000_000_000) as u64
+    }
+
+    fn measure(&self, (px, py): (u16, u16), pixel: impl FnOnce() -> [u8; 3]) -> ([u8; 3], u64) {
+        let rgb = pixel();
+        let cycles = (self.pixel_cycles)(px, py);
+        self.started.set(Some(self.ns(cycles)));
+        (rgb, cycles)
+    }
+
+    fn render_ready(&self) -> bool {
+        self.now.get() >= self.pixel_done.get()
+    }
+}
+
+struct VirtualNode {
+    node: Node,
+    up: End,
+    down: End,
+    clock: VirtualClock,
+    moved: Rc<Cell<Moved>>,
+    /// The one timer wake this node has pending.
+    timer: u64,
+    last_poll: Option<u64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum Wake {
+    /// Bytes, a finished pixel or FIFO room: always honoured.
+    Event,
+    /// Heartbeats and timeouts: only the newest one counts.
+    Timer,
+}
+
+/// Figures of one virtual run.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct VirtualCounters {
+    pub polls: u64,
+    /// Bytes that reached the host (the return link, all framing included).
+    pub host_bytes_up: u64,
+    pub host_bytes_down: u64,
+    pub host_frames_dropped: u64,
+}
+
+/// A chain of boards in virtual time, driven from its host end.
+pub struct VirtualChain {
+    now: Rc<Cell<u64>>,
+    nodes: Vec<VirtualNode>,
+    queue: BinaryHeap<Reverse<(u64, usize, Wake)>>,
+    host_down: Rc<RefCell<Wire>>,
+    host_up: Rc<RefCell<Wire>>,
+    /// When each frame on its way to the host arrives.
+    host_frames: VecDeque<u64>,
+    decoder: Decoder,
+    config: VirtualConfig,
+    counters: VirtualCounters,
+}
+
+/// Idle nodes look at their timers this often (ns).
+const TIMER_NS: u64 = 10_000_000;
+
+impl VirtualChain {
+    pub fn new(config: VirtualConfig) -> Self {
+        let now = Rc::new(Cell::new(0));
+        let n = config.nodes;
+        let wire = |from, to| Rc::new(RefCell::new(Wire::new(config.baud, from, to)));
+        let host_down = wire(HOST, 0);
+        let host_up = wire(0, HOST);
+        // downs[i]: into node i from above; ups[i]: from node i upwards.
+        let mut into: Vec<Option<Rc<RefCell<Wire>>>> = vec![Some(host_down.clone())];
+        let mut out_up: Vec<Option<Rc<RefCell<Wire>>>> = vec![Some(host_up.clone())];
+        for i in 1..n {
+            into.push(Some(wire(i - 1, i)));
+            out_up.push(Some(wire(i, i - 1)));
+        }
+        let nodes = (0..n)
+            .map(|i| {
+                let moved = Rc::new(Cell::new(Moved::default()));
+                let end = |rx: Option<Rc<RefCell<Wire>>>, tx: Option<Rc<RefCell<Wire>>>| End { rx, tx, now: now.clone(), moved: moved.clone() };
+                let up = end(into[i].clone(), out_up[i].clone());
+                let down = end(out_up.get(i + 1).cloned().flatten(), into.get(i + 1).cloned().flatten());
+                let node = Node::new(Config {
+                    board: "virtual",
+                    tick_hz: config.cpu_hz,
+                    hard_float: false,
+                    neighbour_timeout: config.neighbour_timeout_ms * config.cpu_hz as u64 / 1000,
+                });
+                let clock = VirtualClock { now: now.clone(), cpu_hz: config.cpu_hz as u64, pixel_cycles: config.pixel_cycles.clone(), pixel_done: Cell::new(0), started: Cell::new(None) };
+                VirtualNode { node, up, down, clock, moved, timer: 0, last_poll: None }
+            })
+            .collect();
+        let mut chain = VirtualChain { now, nodes, queue: BinaryHeap::new(), host_down, host_up, host_frames: VecDeque::new(), decoder: Decoder::new(), config, counters: VirtualCounters::default() };
+        for i in 0..n {
+            chain.set_timer(i, 0);
+        }
+        chain
+    }
+
+    /// Virtual time now, in ns.
+    pub fn now_ns(&self) -> u64 {
+        self.now.get()
+    }
+
+    /// Lets virtual time pass to `t_ns` where nothing happens before it
+    /// (after [`VirtualChain::recv`] came back empty at `t_ns`).
+    pub fn advance_to(&mut self, t_ns: u64) {
+        self.now.set(self.now.get().max(t_ns));
+    }
+
+    pub fn counters(&self) -> VirtualCounters {
+        self.counters
+    }
+
+    fn set_timer(&mut self, i: usize, at: u64) {
+        let node = &mut self.nodes[i];
+        if node.timer <= self.now.get() || at < node.timer {
+            node.timer = at;
+            self.queue.push(Reverse((at, i, Wake::Timer)));
+        }
+    }
+
+    fn wake(&mut self, to: usize, at: u64) {
+        if to != HOST {
+            self.queue.push(Reverse((at, to, Wake::Event)));
+        }
+    }
+
+    /// The host sends a message now.
+    pub fn send(&mut self, msg: &Message) {
+        let mut buf = [0u8; MAX_FRAME];
+        let Ok(n) = encode(msg, &mut buf) else { return };
+        let mut frames = Vec::new();
+        {
+            // The PC has a deep buffer: no FIFO limit on the host's side.
+            let mut w = self.host_down.borrow_mut();
+            w.staged.extend_from_slice(&buf[..n]);
+            w.commit(self.now.get(), &mut frames);
+        }
+        self.counters.host_bytes_down += n as u64;
+        for t in frames {
+            self.wake(0, t);
+        }
+    }
+
+    /// Runs the chain until a message reaches the host, or virtual time
+    /// passes `until_ns`.
+    pub fn recv(&mut self, until_ns: u64) -> Option<Message> {
+        loop {
+            let frame = self.host_frames.front().copied();
+            let event = self.queue.peek().map(|Reverse((t, ..))| *t);
+            match (frame, event) {
+                (None, None) => return None,
+                (Some(f), e) if e.is_none_or(|e| f <= e) => {
+                    if f > until_ns {
+                        return None;
+                    }
+                    self.host_frames.pop_front();
+                    self.now.set(self.now.get().max(f));
+                    if let Some(m) = self.host_read() {
+                        return Some(m);
+                    }
+                }
+                _ => {
+                    let Some(e) = event else { return None };
+                    if e > until_ns {
+                        return None;
+                    }
+                    let Some(Reverse((t, i, kind))) = self.queue.pop() else { return None };
+                    self.now.set(self.now.get().max(t));
+                    let node = &self.nodes[i];
+                    let stale = (kind == Wake::Timer && node.timer != t) || node.last_poll == Some(self.now.get());
+                    if !stale {
+                        self.poll(i);
+                    }
+                }
+            }
+        }
+    }
+
+    fn host_read(&mut self) -> Option<Message> {
+        let now = self.now.get();
+        let mut w = self.host_up.borrow_mut();
+        w.arrive(now);
+        let was_held = w.sender_held;
+        w.sender_held = false;
+        let mut got = None;
+        while let Some(b) = w.rx.pop_front() {
+            self.counters.host_bytes_up += 1;
+            match self.decoder.push(b) {
+                Some(Event::Message(m)) => {
+                    got = Some(m);
+                    break;
+                }
+                Some(Event::Dropped { .. }) => self.counters.host_frames_dropped += 1,
+                None => {}
+            }
+        }
+        let from = w.from;
+        drop(w);
+        if was_held {
+            self.wake(from, now);
+        }
+        got
+    }
+
+    fn poll(&mut self, i: usize) {
+        let t = self.now.get();
+        self.counters.polls += 1;
+        let n = &mut self.nodes[i];
+        n.last_poll = Some(t);
+        n.moved.set(Moved::default());
+        n.clock.started.set(None);
+        let activity = n.node.poll(&mut n.up, &mut n.down, &n.clock);
+        let moved = n.moved.get();
+        let routing = n.clock.ns(moved.frames * self.config.frame_cycles + moved.bytes * self.config.byte_cycles);
+        let done = t + routing;
+        // Rendering yields to routing.
+        match n.clock.started.take() {
+            Some(cost) => n.clock.pixel_done.set(done + cost),
+            None if n.clock.pixel_done.get() > t => n.clock.pixel_done.set(n.clock.pixel_done.get() + routing),
+            None => {}
+        }
+        let mut wakes: Vec<(usize, u64)> = Vec::new();
+        let mut frames = Vec::new();
+        for w in [&n.up.tx, &n.down.tx].into_iter().flatten() {
+            let mut w = w.borrow_mut();
+            frames.clear();
+            w.commit(done, &mut frames);
+            if w.to == HOST {
+                self.host_frames.extend(frames.iter().copied());
+            } else {
+                wakes.extend(frames.iter().map(|&f| (w.to, f)));
+            }
+            if let Some(d) = w.drains_at(done) {
+                wakes.push((i, d));
+            }
+        }
+        // A reader that made room wakes a sender it held off.
+        for w in [&n.up.rx, &n.down.rx].into_iter().flatten() {
+            let mut w = w.borrow_mut();
+            if w.sender_held && w.rx.len() + w.flight.len() < RX_RING {
+                w.sender_held = false;
+                wakes.push((w.from, done));
+            }
+        }
+        if activity == Activity::Busy {
+            wakes.push((i, n.clock.pixel_done.get().max(done)));
+        }
+        for (to, at) in wakes {
+            self.wake(to, at);
+        }
+        self.set_timer(i, t + TIMER_NS);
+    }
+}

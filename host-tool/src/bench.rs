@@ -1,0 +1,377 @@
+//! Benchmarks in virtual time: the host's own controller (enumeration,
+//! scene load, `sendPatches` and `loadBalance`) driving
+//! [`board_sim::VirtualChain`], whose boards cost what the calibrated model
+//! says. Deterministic, so figures from one run compare exactly.
+
+use crate::control::{self, Balance, Order, RenderJob};
+use crate::cost::CostModel;
+use crate::link::Incoming;
+use crate::scene::Scene;
+use anyhow::{anyhow, bail, Result};
+use board_sim::{VirtualChain, VirtualConfig};
+use protocol::{Message, NodeInfo, NumberFormat, PixelEncoding, MAX_WORLD_BYTES};
+use serde::Serialize;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// RP2040's clock.
+pub const RP2040_HZ: u32 = 133_000_000;
+
+/// One virtual run's settings.
+#[derive(Debug, Clone)]
+pub struct VirtualSettings {
+    pub nodes: usize,
+    pub baud: u32,
+    pub patch: u8,
+    pub slots: u8,
+    pub encoding: PixelEncoding,
+    pub shrink_tail: bool,
+    pub order: Order,
+    pub seed: u64,
+    pub number: NumberFormat,
+    pub cpu_hz: u32,
+    /// Cycles per instruction of the modelled core over the counted ones.
+    pub cycles_per_instruction: f64,
+    pub frame_cycles: u64,
+    pub byte_cycles: u64,
+}
+
+impl Default for VirtualSettings {
+    fn default() -> Self {
+        VirtualSettings {
+            nodes: 1,
+            baud: 1_000_000,
+            patch: 8,
+            slots: 2,
+            encoding: PixelEncoding::Rgb888,
+            shrink_tail: false,
+            order: Order::Random,
+            seed: 0x5eed,
+            number: NumberFormat::F32,
+            cpu_hz: RP2040_HZ,
+            cycles_per_instruction: 1.0,
+            // Decoding, routing and re-encoding a frame, and each byte's
+            // interrupt, COBS and CRC (estimates for a Cortex-M0+).
+            frame_cycles: 2_000,
+            byte_cycles: 60,
+        }
+    }
+}
+
+/// What one virtual run measured.
+#[derive(Debug, Clone, Serialize)]
+pub struct VirtualRun {
+    pub nodes: usize,
+    /// From the first request to the last pixel, in virtual seconds.
+    pub virtual_s: f64,
+    pub pixels: u64,
+    pub patches: usize,
+    /// Bytes the host received during the render, all framing included.
+    pub return_bytes: u64,
+    /// Of which pixel data.
+    pub payload_bytes: u64,
+    /// Busy share of each node: cycles computing over the render's span.
+    pub busy: Vec<f64>,
+    /// Cycles of all pixels: the single-board time is this over the clock.
+    pub compute_cycles: u64,
+    #[serde(skip)]
+    pub rgb: Vec<u8>,
+}
+
+/// Per-pixel cost of a scene, in cycles of the modelled board.
+pub fn pixel_cycles(model: &CostModel, world: &protocol::World, cycles_per_instruction: f64) -> Result<Vec<u64>> {
+    Ok(model.pixel_instructions(world)?.into_iter().map(|i| (i as f64 * cycles_per_instruction).round() as u64).collect())
+}
+
+/// Renders `scene` on a virtual chain. `cycles` is [`pixel_cycles`] for its world.
+pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cycles: Arc<Vec<u64>>) -> Result<VirtualRun> {
+    let world = scene.world(s.number)?;
+    let (width, height) = (world.width, world.height);
+    if cycles.len() != width as usize * height as usize {
+        bail!("cost map of {} pixels for a {width}x{height} image", cycles.len());
+    }
+    let map = cycles.clone();
+    let config = VirtualConfig {
+        nodes: s.nodes,
+        baud: s.baud,
+        cpu_hz: s.cpu_hz,
+        pixel_cycles: Arc::new(move |x, y| map[y as usize * width as usize + x as usize]),
+        frame_cycles: s.frame_cycles,
+        byte_cycles: s.byte_cycles,
+        neighbour_timeout_ms: 50,
+    };
+    let mut chain = VirtualChain::new(config);
+    let timing = control::LinkTiming { heartbeat: Duration::from_millis(100), timeout: Duration::from_secs(1) };
+    let mut host = VirtualHost { chain: &mut chain, heartbeat_ns: timing.heartbeat.as_nanos() as u64, last_sent: 0 };
+    // The count.
+    host.send(&control::enumeration(timing, s.slots));
+    let mut infos: Vec<NodeInfo> = Vec::new();
+    let deadline = host.after(Duration::from_secs(5));
+    loop {
+        match host.recv(deadline) {
+            Some(Message::NodeInfo(i)) => infos.push(i),
+            Some(Message::EnumerateEnd { nodes }) if nodes as usize == s.nodes => break,
+            Some(_) => {}
+            None => bail!("the virtual chain did not finish its count ({} of {} nodes answered)", infos.len(), s.nodes),
+        }
+    }
+    infos.sort_by_key(|n| n.id);
+    // The scene.
+    let mut buf = vec![0u8; MAX_WORLD_BYTES * 2];
+    let bytes = world.to_bytes(&mut buf).map_err(|e| anyhow!("encoding the world model: {e}"))?;
+    let job = 1;
+    for m in control::scene_messages(job, bytes, s.encoding) {
+        host.send(&m);
+    }
+    let mut acked = 0;
+    let deadline = host.after(Duration::from_secs(30));
+    while acked < s.nodes {
+        match host.recv(deadline) {
+            Some(Message::SceneAck { job: 1, .. }) => acked += 1,
+            Some(Message::Error { node, code }) => bail!("node {node} refused the scene: {code:?}"),
+            Some(_) => {}
+            None => bail!("only {acked} of {} nodes acknowledged the scene", s.nodes),
+        }
+    }
+    // The render.
+    let render_job = RenderJob { job, world: &world, patch: s.patch, order: s.order, seed: s.seed, shrink_tail: s.shrink_tail, timing, patch_deadline: Duration::MAX, stall_timeout: Duration::MAX };
+    let credits = infos.iter().map(|n| n.slots.max(1) as usize).sum();
+    let mut b = Balance::new(control::job_patches(&render_job, credits), width, height, &infos, |_, _, _| {});
+    let start = host.chain.now_ns();
+    let up_before = host.chain.counters().host_bytes_up;
+    let mut payload = 0u64;
+    let since = |host: &VirtualHost| Duration::from_nanos(host.chain.now_ns() - start);
+    while !b.finished() {
+        let now = since(&host);
+        b.send_patches(job, now, &mut |m| {
+            host.send(m);
+            Ok(())
+        })?;
+        // Nothing is lost in virtual time, so silence for a virtual minute is a bug.
+        let deadline = host.after(Duration::from_secs(60));
+        let Some(m) = host.recv(deadline) else { bail!("the virtual chain stopped answering with {} of {} patches back", b.records.len(), b.list.len()) };
+        if let Message::Pixels(px) = &m {
+            payload += px.data.len() as u64;
+        }
+        b.handle(Incoming::Message(m), job, since(&host))?;
+    }
+    let span = host.chain.now_ns() - start;
+    let return_bytes = host.chain.counters().host_bytes_up - up_before;
+    let hz = s.cpu_hz as f64;
+    let busy = infos
+        .iter()
+        .map(|n| b.records.iter().filter(|r| r.node == Some(n.id)).map(|r| r.ticks as f64).sum::<f64>() / hz / (span as f64 / 1e9))
+        .collect();
+    Ok(VirtualRun {
+        nodes: s.nodes,
+        virtual_s: span as f64 / 1e9,
+        pixels: b.records.iter().map(|r| r.pixels as u64).sum(),
+        patches: b.records.len(),
+        return_bytes,
+        payload_bytes: payload,
+        busy,
+        compute_cycles: cycles.iter().sum(),
+        rgb: b.rgb,
+    })
+}
+
+/// The host's end of a virtual chain: keeps node 0's link alive like
+/// [`crate::link::Connection`] does.
+struct VirtualHost<'a> {
+    chain: &'a mut VirtualChain,
+    heartbeat_ns: u64,
+    last_sent: u64,
+}
+
+impl VirtualHost<'_> {
+    fn send(&mut self, m: &Message) {
+        self.chain.send(m);
+        self.last_sent = self.chain.now_ns();
+    }
+
+    fn after(&self, d: Duration) -> u64 {
+        self.chain.now_ns() + d.as_nanos() as u64
+    }
+
+    fn recv(&mut self, deadline: u64) -> Option<Message> {
+        loop {
+            let beat = self.last_sent + self.heartbeat_ns;
+            if let Some(m) = self.chain.recv(beat.min(deadline)) {
+                return Some(m);
+            }
+            if self.chain.now_ns() >= deadline || beat >= deadline {
+                return None;
+            }
+            // Virtual time stands still between events: move it to the beat.
+            self.chain.advance_to(beat);
+            self.send(&Message::Heartbeat);
+        }
+    }
+}
+
+/// How many slots each node gets in a scaling series.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Slots {
+    Fixed(u8),
+    /// Enough to cover the round trip to the far end: the link's
+    /// bandwidth-delay product over a patch's compute time (see [`bdp_slots`]).
+    BandwidthDelay,
+}
+
+impl std::str::FromStr for Slots {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(Slots::BandwidthDelay),
+            n => n.parse::<u8>().ok().filter(|v| (1..=protocol::MAX_SLOTS as u8).contains(v)).map(Slots::Fixed).ok_or_else(|| format!("slots must be 1 to {} or auto, got {s:?}", protocol::MAX_SLOTS)),
+        }
+    }
+}
+
+/// Bytes of one patch's result frame on the wire.
+pub fn result_frame_bytes(patch: u8, encoding: PixelEncoding) -> u64 {
+    let px = patch as u64 * patch as u64;
+    let data = match encoding {
+        PixelEncoding::Rgb888 => px * 3,
+        // Run-length coding is never longer than a literal run (plus headers).
+        PixelEncoding::Rgb565 | PixelEncoding::Rgb565Rle => px * 2,
+    };
+    // Header, CRC and COBS: measured as at most this by the overhead figures.
+    data + 32 + data / 254
+}
+
+/// Slots a node needs so that its next request arrives before it runs dry:
+/// one rendering, plus as many as finish during the round trip from the
+/// far end (its result up `nodes` store-and-forward hops, the reply down).
+pub fn bdp_slots(nodes: usize, baud: u32, patch: u8, encoding: PixelEncoding, patch_s: f64) -> u8 {
+    let byte_s = 10.0 / baud as f64;
+    let round_trip = nodes as f64 * (result_frame_bytes(patch, encoding) + 24) as f64 * byte_s;
+    let need = 1.0 + (round_trip / patch_s.max(1e-9)).ceil();
+    need.clamp(2.0, protocol::MAX_SLOTS as f64) as u8
+}
+
+/// One run of a scaling sweep, as the JSON has it.
+#[derive(Debug, Clone, Serialize)]
+pub struct ScalingPoint {
+    pub nodes: usize,
+    pub virtual_s: f64,
+    pub speedup: f64,
+    pub efficiency: f64,
+    pub buffered: bool,
+    pub slots: u8,
+    pub patch: u8,
+    pub encoding: String,
+    /// Return-link bytes per pixel, all framing included.
+    pub bytes_per_pixel: f64,
+    /// Framing and headers over pixel payload on the return link.
+    pub overhead: f64,
+    /// The speedup the return link allows: its bytes at the baud rate.
+    pub link_bound: f64,
+    pub least_busy: f64,
+}
+
+/// Speedups over one buffered node, for each chain size, with the slot
+/// policy given (and without the buffer when `unbuffered`).
+pub fn scaling(scene: &Scene, base: &VirtualSettings, nodes: &[usize], slots: Option<Slots>, unbuffered: bool, mut progress: impl FnMut(&ScalingPoint)) -> Result<Vec<ScalingPoint>> {
+    let model = CostModel::calibrated()?;
+    let world = scene.world(base.number)?;
+    let cycles = Arc::new(pixel_cycles(&model, &world, base.cycles_per_instruction)?);
+    let one = run_virtual(scene, &VirtualSettings { nodes: 1, slots: 2, ..base.clone() }, cycles.clone())?;
+    let t1 = one.virtual_s;
+    let patches_per_image = one.patches.max(1) as f64;
+    let patch_s = t1 / patches_per_image;
+    let mut series: Vec<(bool, Slots)> = Vec::new();
+    if let Some(s) = slots {
+        series.push((true, s));
+    }
+    if unbuffered {
+        series.push((false, Slots::Fixed(1)));
+    }
+    let mut out = Vec::new();
+    for (buffered, policy) in series {
+        for &n in nodes {
+            let slots = match policy {
+                Slots::Fixed(k) => k,
+                Slots::BandwidthDelay => bdp_slots(n, base.baud, base.patch, base.encoding, patch_s),
+            };
+            let r = run_virtual(scene, &VirtualSettings { nodes: n, slots, ..base.clone() }, cycles.clone())?;
+            let speedup = t1 / r.virtual_s;
+            let link_s = r.return_bytes as f64 * 10.0 / base.baud as f64;
+            let p = ScalingPoint {
+                nodes: n,
+                virtual_s: r.virtual_s,
+                speedup,
+                efficiency: speedup / n as f64,
+                buffered,
+                slots,
+                patch: base.patch,
+                encoding: format!("{:?}", base.encoding),
+                bytes_per_pixel: r.return_bytes as f64 / r.pixels.max(1) as f64,
+                overhead: r.return_bytes as f64 / r.payload_bytes.max(1) as f64 - 1.0,
+                link_bound: t1 / link_s.max(1e-12),
+                least_busy: r.busy.iter().copied().fold(f64::MAX, f64::min),
+            };
+            progress(&p);
+            out.push(p);
+        }
+    }
+    Ok(out)
+}
+
+/// One calibration run: a scene rendered by the real firmware under QEMU.
+pub struct CalibrationRun {
+    pub name: String,
+    pub scene: Scene,
+}
+
+/// Renders each scene on one emulated Cortex-M board (the thumbv6m build,
+/// as an RP2040 runs it) in each number format, and fits the operation
+/// weights to the instructions each patch took.
+pub fn calibrate(runs: &[CalibrationRun], patch: u8, mut log: impl FnMut(&str)) -> Result<CostModel> {
+    use crate::cost::{count_ops, fit_weights, patch_ops, FitQuality, FormatModel};
+    use crate::qemu::{Machine, QemuConfig};
+    let cfg = QemuConfig::new(1, Machine::An385);
+    let measured_on = format!("{} firmware on QEMU {} (-icount shift=0)", cfg.target, Machine::An385.qemu_name());
+    let mut models = Vec::new();
+    for number in [NumberFormat::F32, NumberFormat::Fixed16] {
+        let mut rows = Vec::new();
+        let mut per_run = Vec::new();
+        for run in runs {
+            let mut c = crate::connect(&crate::Target::Qemu(cfg.clone()))?;
+            let settings = crate::RenderSettings { number: Some(number), patch, ..crate::RenderSettings::default() };
+            let r = crate::run_render(&mut c, &run.scene, &settings, |_, _, _| {})?;
+            let ips = c.instructions_per_second.ok_or_else(|| anyhow!("QEMU reported no instruction counts"))?;
+            let hz = r.chain[0].tick_hz.max(1) as f64;
+            let ops = count_ops(&r.world)?;
+            let list = control::patches(r.width, r.height, patch, settings.order, settings.seed);
+            let start = rows.len();
+            for rec in &r.records {
+                let rect = *list.get(rec.patch as usize).ok_or_else(|| anyhow!("unknown patch {}", rec.patch))?;
+                rows.push((patch_ops(&ops, r.width, rect).features(), rec.ticks as f64 / hz * ips));
+            }
+            per_run.push((run.name.clone(), start..rows.len()));
+            log(&format!("{} {number:?}: {} patches, {:.0} instructions/pixel", run.name, r.records.len(), rows[start..].iter().map(|r| r.1).sum::<f64>() / (r.width as f64 * r.height as f64)));
+        }
+        let weights = fit_weights(&rows)?;
+        let predicted: Vec<f64> = rows.iter().map(|(f, _)| weights.iter().zip(f).map(|(w, v)| w * v).sum()).collect::<Vec<f64>>();
+        let mean = rows.iter().map(|r| r.1).sum::<f64>() / rows.len() as f64;
+        let ss_res: f64 = rows.iter().zip(&predicted).map(|(r, p)| (r.1 - p).powi(2)).sum();
+        let ss_tot: f64 = rows.iter().map(|r| (r.1 - mean).powi(2)).sum();
+        let mut errors: Vec<f64> = rows.iter().zip(&predicted).map(|(r, p)| ((p - r.1) / r.1).abs()).collect();
+        errors.sort_by(f64::total_cmp);
+        let total_error = per_run
+            .into_iter()
+            .map(|(name, range)| {
+                let measured: f64 = rows[range.clone()].iter().map(|r| r.1).sum();
+                let model: f64 = predicted[range].iter().sum();
+                (name, model / measured - 1.0)
+            })
+            .collect();
+        let fit = FitQuality { patches: rows.len(), r_squared: 1.0 - ss_res / ss_tot.max(1e-12), median_error: errors[errors.len() / 2], worst_error: *errors.last().unwrap_or(&0.0), total_error };
+        log(&format!("{number:?} fit: R² {:.4}, patch error median {:.1}% worst {:.1}%", fit.r_squared, fit.median_error * 100.0, fit.worst_error * 100.0));
+        models.push(FormatModel { weights, fit });
+    }
+    let fixed16 = models.pop().ok_or_else(|| anyhow!("no fixed-point fit"))?;
+    let f32 = models.pop().ok_or_else(|| anyhow!("no f32 fit"))?;
+    Ok(CostModel { measured_on, command: String::new(), f32, fixed16 })
+}
