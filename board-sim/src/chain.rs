@@ -22,6 +22,10 @@ pub struct ChainConfig {
     /// sim board renders at the speed of a slower board and a chain of them
     /// is not held back by the host's few cores. 1 renders at host speed.
     pub slowdown: f64,
+    /// Instead of the host's CPU time, pace each pixel by this model of a
+    /// board (cycles a pixel, at the clock rate given), as the virtual-time
+    /// chain charges it: the two modes can then be compared.
+    pub pixel_model: Option<crate::PixelModel>,
     /// Wire the paper's spare links: every node (and the host) also to the
     /// node after next, so a failed node can be bypassed.
     pub bypass: bool,
@@ -30,7 +34,7 @@ pub struct ChainConfig {
 
 impl Default for ChainConfig {
     fn default() -> Self {
-        ChainConfig { nodes: 1, baud: 1_000_000, neighbour_timeout: Duration::from_millis(50), slowdown: 1.0, bypass: false, faults: Vec::new() }
+        ChainConfig { nodes: 1, baud: 1_000_000, neighbour_timeout: Duration::from_millis(50), slowdown: 1.0, pixel_model: None, bypass: false, faults: Vec::new() }
     }
 }
 
@@ -154,6 +158,7 @@ pub struct Chain {
 struct SimClock {
     epoch: Instant,
     slowdown: f64,
+    pixel_model: Option<crate::PixelModel>,
     /// The paced pixel is done at this instant.
     pixel_done_at: Cell<Instant>,
 }
@@ -163,7 +168,18 @@ impl Clock for SimClock {
         self.epoch.elapsed().as_micros() as u64
     }
 
-    fn measure(&self, _at: (u16, u16), pixel: impl FnOnce() -> [u8; 3]) -> ([u8; 3], u64) {
+    fn measure(&self, (x, y): (u16, u16), pixel: impl FnOnce() -> [u8; 3]) -> ([u8; 3], u64) {
+        if let Some(model) = &self.pixel_model {
+            let cost = Duration::from_nanos(model.ns((model.cycles)(x, y)));
+            // Keep to the schedule: a pixel that follows straight on from
+            // the last starts when that one was due, however late the
+            // thread woke, so wake-up latency does not add up.
+            let now = Instant::now();
+            let due = self.pixel_done_at.get();
+            let start = if now.saturating_duration_since(due) < Duration::from_millis(1) { due.max(self.epoch) } else { now };
+            self.pixel_done_at.set(start + cost);
+            return (pixel(), cost.as_micros() as u64);
+        }
         // Thread CPU time, not wall time, so that sharing the host's cores
         // with other nodes does not count as rendering.
         let cpu = thread_cpu_time();
@@ -267,7 +283,7 @@ impl Chain {
                 hard_float: true,
                 neighbour_timeout: config.neighbour_timeout.as_micros() as u64,
             };
-            let clock = SimClock { epoch, slowdown: config.slowdown, pixel_done_at: Cell::new(epoch) };
+            let clock = SimClock { epoch, slowdown: config.slowdown, pixel_model: config.pixel_model.clone(), pixel_done_at: Cell::new(epoch) };
             let (bell, stop, ctl) = (bells[i].clone(), stop.clone(), control[i].clone());
             let links = [w.up, w.down, w.up_spare, w.down_spare].map(|l| l.unwrap_or_else(Uart::unconnected));
             threads.push(

@@ -11,4 +11,4 @@ pub mod virtual_time;
 
 pub use chain::{Chain, ChainConfig, Fault, HostLinks, When};
 pub use uart::{HostReader, HostWriter, Uart};
-pub use virtual_time::{PixelCycles, VirtualChain, VirtualConfig, VirtualCounters};
+pub use virtual_time::{PixelModel, VirtualChain, VirtualConfig, VirtualCounters};

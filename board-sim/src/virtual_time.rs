@@ -3,8 +3,8 @@
 //! on two cores and the same run always gives the same figures.
 //!
 //! What costs time, and nothing else:
-//! - a pixel costs what [`VirtualConfig::pixel_cycles`] says, at
-//!   [`VirtualConfig::cpu_hz`] (a calibrated model of the real firmware);
+//! - a pixel costs what [`VirtualConfig::pixel`] says (a calibrated model
+//!   of the real firmware);
 //! - a byte on a link costs ten bit times at the baud rate, behind a
 //!   32-byte transmit FIFO, and a receiver that cannot keep up holds the
 //!   sender off, as the thread mode's [`crate::uart`] does;
@@ -22,16 +22,33 @@ use std::collections::{BinaryHeap, VecDeque};
 use std::rc::Rc;
 use std::sync::Arc;
 
-/// Cycles one image pixel costs on the board modelled.
-pub type PixelCycles = Arc<dyn Fn(u16, u16) -> u64 + Send + Sync>;
+/// What each image pixel costs the board modelled.
+#[derive(Clone)]
+pub struct PixelModel {
+    /// Cycles of pixel (x, y).
+    pub cycles: Arc<dyn Fn(u16, u16) -> u64 + Send + Sync>,
+    /// The board's clock (RP2040: 133 MHz).
+    pub cpu_hz: u32,
+}
+
+impl PixelModel {
+    pub fn ns(&self, cycles: u64) -> u64 {
+        (cycles as u128 * 1_000_000_000 / self.cpu_hz.max(1) as u128) as u64
+    }
+}
+
+impl std::fmt::Debug for PixelModel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "PixelModel at {} Hz", self.cpu_hz)
+    }
+}
 
 #[derive(Clone)]
 pub struct VirtualConfig {
     pub nodes: usize,
     pub baud: u32,
-    /// The modelled board's clock (RP2040: 133 MHz). Node ticks are cycles.
-    pub cpu_hz: u32,
-    pub pixel_cycles: PixelCycles,
+    /// Node ticks are the model's cycles.
+    pub pixel: PixelModel,
     pub frame_cycles: u64,
     pub byte_cycles: u64,
     /// How long the last node waits for a neighbour at enumeration, in ms.
@@ -185,29 +202,22 @@ impl embedded_io::Write for End {
 /// cost model; the pixel's colour is still really computed.
 struct VirtualClock {
     now: Rc<Cell<u64>>,
-    cpu_hz: u64,
-    pixel_cycles: PixelCycles,
+    pixel: PixelModel,
     /// The pixel under way is done at this virtual time (ns).
     pixel_done: Cell<u64>,
     /// Set by a pixel started in this poll: its cost in ns.
     started: Cell<Option<u64>>,
 }
 
-impl VirtualClock {
-    fn ns(&self, cycles: u64) -> u64 {
-        (cycles as u128 * 1_000_000_000 / self.cpu_hz as u128) as u64
-    }
-}
-
 impl Clock for VirtualClock {
     fn now(&self) -> u64 {
-        (self.now.get() as u128 * self.cpu_hz as u128 / 1_000_000_000) as u64
+        (self.now.get() as u128 * self.pixel.cpu_hz as u128 / 1_000_000_000) as u64
     }
 
     fn measure(&self, (px, py): (u16, u16), pixel: impl FnOnce() -> [u8; 3]) -> ([u8; 3], u64) {
         let rgb = pixel();
-        let cycles = (self.pixel_cycles)(px, py);
-        self.started.set(Some(self.ns(cycles)));
+        let cycles = (self.pixel.cycles)(px, py);
+        self.started.set(Some(self.pixel.ns(cycles)));
         (rgb, cycles)
     }
 
@@ -284,11 +294,11 @@ impl VirtualChain {
                 let down = end(out_up.get(i + 1).cloned().flatten(), into.get(i + 1).cloned().flatten());
                 let node = Node::new(Config {
                     board: "virtual",
-                    tick_hz: config.cpu_hz,
+                    tick_hz: config.pixel.cpu_hz,
                     hard_float: false,
-                    neighbour_timeout: config.neighbour_timeout_ms * config.cpu_hz as u64 / 1000,
+                    neighbour_timeout: config.neighbour_timeout_ms * config.pixel.cpu_hz as u64 / 1000,
                 });
-                let clock = VirtualClock { now: now.clone(), cpu_hz: config.cpu_hz as u64, pixel_cycles: config.pixel_cycles.clone(), pixel_done: Cell::new(0), started: Cell::new(None) };
+                let clock = VirtualClock { now: now.clone(), pixel: config.pixel.clone(), pixel_done: Cell::new(0), started: Cell::new(None) };
                 VirtualNode { node, up, down, clock, moved, timer: 0, last_poll: None }
             })
             .collect();
@@ -415,7 +425,7 @@ impl VirtualChain {
         n.clock.started.set(None);
         let activity = n.node.poll(&mut n.up, &mut n.down, &n.clock);
         let moved = n.moved.get();
-        let routing = n.clock.ns(moved.frames * self.config.frame_cycles + moved.bytes * self.config.byte_cycles);
+        let routing = n.clock.pixel.ns(moved.frames * self.config.frame_cycles + moved.bytes * self.config.byte_cycles);
         let done = t + routing;
         // Rendering yields to routing.
         match n.clock.started.take() {

@@ -8,7 +8,7 @@ use crate::cost::CostModel;
 use crate::link::Incoming;
 use crate::scene::Scene;
 use anyhow::{anyhow, bail, Result};
-use board_sim::{VirtualChain, VirtualConfig};
+use board_sim::{PixelModel, VirtualChain, VirtualConfig};
 use protocol::{Message, NodeInfo, NumberFormat, PixelEncoding, MAX_WORLD_BYTES};
 use serde::Serialize;
 use std::sync::Arc;
@@ -78,24 +78,33 @@ pub struct VirtualRun {
     pub rgb: Vec<u8>,
 }
 
-/// Per-pixel cost of a scene, in cycles of the modelled board.
-pub fn pixel_cycles(model: &CostModel, world: &protocol::World, cycles_per_instruction: f64) -> Result<Vec<u64>> {
-    Ok(model.pixel_instructions(world)?.into_iter().map(|i| (i as f64 * cycles_per_instruction).round() as u64).collect())
+/// A scene's cost on the modelled board, pixel by pixel.
+#[derive(Clone)]
+pub struct SceneCost {
+    pub model: PixelModel,
+    /// Cycles of the whole image.
+    pub cycles: u64,
 }
 
-/// Renders `scene` on a virtual chain. `cycles` is [`pixel_cycles`] for its world.
-pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cycles: Arc<Vec<u64>>) -> Result<VirtualRun> {
+/// Prices every pixel of `scene` in `s.number` with the calibrated model.
+pub fn scene_cost(scene: &Scene, s: &VirtualSettings) -> Result<SceneCost> {
+    let world = scene.world(s.number)?;
+    let width = world.width as usize;
+    let cpi = s.cycles_per_instruction;
+    let map: Vec<u64> = CostModel::calibrated()?.pixel_instructions(&world)?.into_iter().map(|i| (i as f64 * cpi).round() as u64).collect();
+    let cycles = map.iter().sum();
+    let map = Arc::new(map);
+    Ok(SceneCost { model: PixelModel { cycles: Arc::new(move |x, y| map.get(y as usize * width + x as usize).copied().unwrap_or(0)), cpu_hz: s.cpu_hz }, cycles })
+}
+
+/// Renders `scene` on a virtual chain whose boards cost `cost` (from [`scene_cost`]).
+pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Result<VirtualRun> {
     let world = scene.world(s.number)?;
     let (width, height) = (world.width, world.height);
-    if cycles.len() != width as usize * height as usize {
-        bail!("cost map of {} pixels for a {width}x{height} image", cycles.len());
-    }
-    let map = cycles.clone();
     let config = VirtualConfig {
         nodes: s.nodes,
         baud: s.baud,
-        cpu_hz: s.cpu_hz,
-        pixel_cycles: Arc::new(move |x, y| map[y as usize * width as usize + x as usize]),
+        pixel: cost.model.clone(),
         frame_cycles: s.frame_cycles,
         byte_cycles: s.byte_cycles,
         neighbour_timeout_ms: 50,
@@ -170,7 +179,7 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cycles: Arc<Vec<u64>>) ->
         return_bytes,
         payload_bytes: payload,
         busy,
-        compute_cycles: cycles.iter().sum(),
+        compute_cycles: cost.cycles,
         rgb: b.rgb,
     })
 }
@@ -273,10 +282,8 @@ pub struct ScalingPoint {
 /// Speedups over one buffered node, for each chain size, with the slot
 /// policy given (and without the buffer when `unbuffered`).
 pub fn scaling(scene: &Scene, base: &VirtualSettings, nodes: &[usize], slots: Option<Slots>, unbuffered: bool, mut progress: impl FnMut(&ScalingPoint)) -> Result<Vec<ScalingPoint>> {
-    let model = CostModel::calibrated()?;
-    let world = scene.world(base.number)?;
-    let cycles = Arc::new(pixel_cycles(&model, &world, base.cycles_per_instruction)?);
-    let one = run_virtual(scene, &VirtualSettings { nodes: 1, slots: 2, ..base.clone() }, cycles.clone())?;
+    let cost = scene_cost(scene, base)?;
+    let one = run_virtual(scene, &VirtualSettings { nodes: 1, slots: 2, ..base.clone() }, &cost)?;
     let t1 = one.virtual_s;
     let patches_per_image = one.patches.max(1) as f64;
     let patch_s = t1 / patches_per_image;
@@ -294,7 +301,7 @@ pub fn scaling(scene: &Scene, base: &VirtualSettings, nodes: &[usize], slots: Op
                 Slots::Fixed(k) => k,
                 Slots::BandwidthDelay => bdp_slots(n, base.baud, base.patch, base.encoding, patch_s),
             };
-            let r = run_virtual(scene, &VirtualSettings { nodes: n, slots, ..base.clone() }, cycles.clone())?;
+            let r = run_virtual(scene, &VirtualSettings { nodes: n, slots, ..base.clone() }, &cost)?;
             let speedup = t1 / r.virtual_s;
             let link_s = r.return_bytes as f64 * 10.0 / base.baud as f64;
             let p = ScalingPoint {
