@@ -609,10 +609,12 @@ impl Node {
     }
 
     /// The paper's throughput: keep one patch rendering and `slots - 1`
-    /// waiting, pass the rest on.
+    /// waiting, pass the rest on. A patch addressed to another node always
+    /// passes on.
     fn throughput(&mut self, patch: Patch, now: u64) {
         let held = self.rendering.is_some() as usize + self.waiting.len();
-        if held < self.slots as usize {
+        let mine = patch.to == protocol::ANY_NODE || patch.to == self.id;
+        if mine && held < self.slots as usize {
             if self.host_protocol != PROTOCOL_VERSION {
                 return self.error(ErrorCode::ProtocolMismatch, now);
             }
@@ -853,6 +855,7 @@ mod tests {
             height: 32,
             camera: Camera { eye: [0.0, 0.0, -5.0], forward: [0.0, 0.0, 1.0], right: [0.5, 0.0, 0.0], up: [0.0, 0.5, 0.0] },
             samples: 1,
+            adaptive: 0.0,
             max_depth: 6,
             epsilon: 1e-4,
             epsilon_rel: 0.0,
@@ -906,7 +909,7 @@ mod tests {
     }
 
     fn render(job: u16, patch: u32) -> Message {
-        Message::Render(Patch { job, patch, x: 0, y: 0, w: 4, h: 4 })
+        Message::Render(Patch { job, patch, to: protocol::ANY_NODE, x: 0, y: 0, w: 4, h: 4 })
     }
 
     #[test]
@@ -971,6 +974,20 @@ mod tests {
     }
 
     #[test]
+    fn a_patch_for_another_node_passes_on_even_with_room() {
+        let mut r = Rig::with_slots(2);
+        r.load(1);
+        r.up.take();
+        r.down.take();
+        let to = |patch, to| Message::Render(Patch { job: 1, patch, to, x: 0, y: 0, w: 4, h: 4 });
+        r.up.push(&to(0, 1));
+        r.up.push(&to(1, 0));
+        r.node.poll(&mut r.up, &mut r.down, &r.clock);
+        let forwarded: StdVec<u32> = r.down.take().iter().filter_map(|m| if let Message::Render(p) = m { Some(p.patch) } else { None }).collect();
+        assert_eq!(forwarded, [0], "node 0 keeps only its own");
+    }
+
+    #[test]
     fn routing_does_not_wait_for_a_patch_in_progress() {
         let mut r = Rig::new();
         r.load(1);
@@ -1016,7 +1033,7 @@ mod tests {
         assert_eq!(r.down.take(), [render(1, 0), render(1, 1)]);
         r.load(1);
         r.up.take();
-        for bad in [Patch { job: 1, patch: 0, x: 30, y: 0, w: 4, h: 4 }, Patch { job: 1, patch: 0, x: 0, y: 0, w: 0, h: 4 }, Patch { job: 1, patch: 0, x: 0, y: 0, w: 17, h: 1 }] {
+        for bad in [Patch { job: 1, patch: 0, to: protocol::ANY_NODE, x: 30, y: 0, w: 4, h: 4 }, Patch { job: 1, patch: 0, to: protocol::ANY_NODE, x: 0, y: 0, w: 0, h: 4 }, Patch { job: 1, patch: 0, to: protocol::ANY_NODE, x: 0, y: 0, w: 17, h: 1 }] {
             r.up.push(&Message::Render(bad));
             r.poll();
             assert_eq!(r.up.take(), [Message::Error { node: protocol::UNCOUNTED, code: ErrorCode::BadPatch }], "{bad:?}");

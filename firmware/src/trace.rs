@@ -113,6 +113,7 @@ pub struct Tracer<S> {
     width: u16,
     height: u16,
     samples: u8,
+    adaptive: S,
     max_depth: u8,
     epsilon: S,
     epsilon_rel: S,
@@ -145,6 +146,7 @@ impl<S: Scalar> Tracer<S> {
             width: w.width,
             height: w.height,
             samples: w.samples,
+            adaptive: S::from_f32(w.adaptive),
             max_depth: w.max_depth,
             epsilon: S::from_f32(w.epsilon),
             epsilon_rel: S::from_f32(w.epsilon_rel),
@@ -213,10 +215,34 @@ impl<S: Scalar> Tracer<S> {
     /// The pixel's colour before it is clamped and quantised.
     pub fn radiance(&self, px: u16, py: u16) -> [S; 3] {
         let n = self.samples as i32;
+        let sample = |sx, sy| self.trace(self.eye, self.primary(px, py, sx, sy), 0);
+        let corner = |sx, sy| sx % (n - 1).max(1) == 0 && sy % (n - 1).max(1) == 0;
         let mut sum = V3::splat(S::ZERO);
-        for sy in 0..n {
-            for sx in 0..n {
-                sum = sum.add(self.trace(self.eye, self.primary(px, py, sx, sy), 0));
+        if n > 2 && self.adaptive > S::ZERO {
+            // Corners first: where they agree, they stand for the pixel.
+            let c = [sample(0, 0), sample(n - 1, 0), sample(0, n - 1), sample(n - 1, n - 1)];
+            let spread = |f: fn(&V3<S>) -> S| {
+                let (lo, hi) = c.iter().map(f).fold((f(&c[0]), f(&c[0])), |(lo, hi), v| (lo.min(v), hi.max(v)));
+                hi - lo
+            };
+            let flat = spread(|v| v.0) <= self.adaptive && spread(|v| v.1) <= self.adaptive && spread(|v| v.2) <= self.adaptive;
+            sum = c.iter().fold(sum, |s, v| s.add(*v));
+            if flat {
+                let a = sum.scale(S::ONE / S::from_i32(4));
+                return [a.0, a.1, a.2];
+            }
+            for sy in 0..n {
+                for sx in 0..n {
+                    if !corner(sx, sy) {
+                        sum = sum.add(sample(sx, sy));
+                    }
+                }
+            }
+        } else {
+            for sy in 0..n {
+                for sx in 0..n {
+                    sum = sum.add(sample(sx, sy));
+                }
             }
         }
         let c = sum.scale(S::ONE / S::from_i32(n * n));

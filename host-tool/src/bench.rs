@@ -3,7 +3,7 @@
 //! [`board_sim::VirtualChain`], whose boards cost what the calibrated model
 //! says. Deterministic, so figures from one run compare exactly.
 
-use crate::control::{self, Balance, Order, RenderJob};
+use crate::control::{self, Balance, Credits, Order, RenderJob};
 use crate::cost::CostModel;
 use crate::link::Incoming;
 use crate::scene::Scene;
@@ -24,6 +24,7 @@ pub struct VirtualSettings {
     pub baud: u32,
     pub patch: u8,
     pub slots: u8,
+    pub credits: Credits,
     pub encoding: PixelEncoding,
     pub shrink_tail: bool,
     pub order: Order,
@@ -43,6 +44,7 @@ impl Default for VirtualSettings {
             baud: 1_000_000,
             patch: 8,
             slots: 2,
+            credits: Credits::Shared,
             encoding: PixelEncoding::Rgb888,
             shrink_tail: false,
             order: Order::Random,
@@ -74,6 +76,8 @@ pub struct VirtualRun {
     pub busy: Vec<f64>,
     /// Cycles of all pixels: the single-board time is this over the clock.
     pub compute_cycles: u64,
+    /// Virtual seconds by which each tenth of the patches was back.
+    pub deciles_s: Vec<f64>,
     #[serde(skip)]
     pub rgb: Vec<u8>,
 }
@@ -113,7 +117,8 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
     let timing = control::LinkTiming { heartbeat: Duration::from_millis(100), timeout: Duration::from_secs(1) };
     let mut host = VirtualHost { chain: &mut chain, heartbeat_ns: timing.heartbeat.as_nanos() as u64, last_sent: 0 };
     // The count.
-    host.send(&control::enumeration(timing, s.slots));
+    let asked = if s.credits == Credits::Shared { s.slots } else { protocol::MAX_SLOTS as u8 };
+    host.send(&control::enumeration(timing, asked));
     let mut infos: Vec<NodeInfo> = Vec::new();
     let deadline = host.after(Duration::from_secs(5));
     loop {
@@ -143,9 +148,8 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         }
     }
     // The render.
-    let render_job = RenderJob { job, world: &world, patch: s.patch, order: s.order, seed: s.seed, shrink_tail: s.shrink_tail, timing, patch_deadline: Duration::MAX, stall_timeout: Duration::MAX };
-    let credits = infos.iter().map(|n| n.slots.max(1) as usize).sum();
-    let mut b = Balance::new(control::job_patches(&render_job, credits), width, height, &infos, |_, _, _| {});
+    let render_job = RenderJob { job, world: &world, patch: s.patch, order: s.order, seed: s.seed, shrink_tail: s.shrink_tail, credits: s.credits, timing, patch_deadline: Duration::MAX, stall_timeout: Duration::MAX };
+    let mut b = Balance::new(control::job_patches(&render_job, control::first_credits(&infos, s.credits)), width, height, &infos, s.credits, |_, _, _| {});
     let start = host.chain.now_ns();
     let up_before = host.chain.counters().host_bytes_up;
     let mut payload = 0u64;
@@ -180,6 +184,7 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         payload_bytes: payload,
         busy,
         compute_cycles: cost.cycles,
+        deciles_s: (1..=10).map(|k| b.records.get((b.records.len() * k / 10).saturating_sub(1)).map_or(0.0, |r| r.received.as_secs_f64())).collect(),
         rgb: b.rgb,
     })
 }
@@ -222,41 +227,19 @@ impl VirtualHost<'_> {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Slots {
     Fixed(u8),
-    /// Enough to cover the round trip to the far end: the link's
-    /// bandwidth-delay product over a patch's compute time (see [`bdp_slots`]).
-    BandwidthDelay,
+    /// Per-node credits sized to each node's round trip
+    /// ([`Credits::RoundTrip`]).
+    RoundTrip,
 }
 
 impl std::str::FromStr for Slots {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
-            "auto" => Ok(Slots::BandwidthDelay),
-            n => n.parse::<u8>().ok().filter(|v| (1..=protocol::MAX_SLOTS as u8).contains(v)).map(Slots::Fixed).ok_or_else(|| format!("slots must be 1 to {} or auto, got {s:?}", protocol::MAX_SLOTS)),
+            "round-trip" => Ok(Slots::RoundTrip),
+            n => n.parse::<u8>().ok().filter(|v| (1..=protocol::MAX_SLOTS as u8).contains(v)).map(Slots::Fixed).ok_or_else(|| format!("slots must be 1 to {} or round-trip, got {s:?}", protocol::MAX_SLOTS)),
         }
     }
-}
-
-/// Bytes of one patch's result frame on the wire.
-pub fn result_frame_bytes(patch: u8, encoding: PixelEncoding) -> u64 {
-    let px = patch as u64 * patch as u64;
-    let data = match encoding {
-        PixelEncoding::Rgb888 => px * 3,
-        // Run-length coding is never longer than a literal run (plus headers).
-        PixelEncoding::Rgb565 | PixelEncoding::Rgb565Rle => px * 2,
-    };
-    // Header, CRC and COBS: measured as at most this by the overhead figures.
-    data + 32 + data / 254
-}
-
-/// Slots a node needs so that its next request arrives before it runs dry:
-/// one rendering, plus as many as finish during the round trip from the
-/// far end (its result up `nodes` store-and-forward hops, the reply down).
-pub fn bdp_slots(nodes: usize, baud: u32, patch: u8, encoding: PixelEncoding, patch_s: f64) -> u8 {
-    let byte_s = 10.0 / baud as f64;
-    let round_trip = nodes as f64 * (result_frame_bytes(patch, encoding) + 24) as f64 * byte_s;
-    let need = 1.0 + (round_trip / patch_s.max(1e-9)).ceil();
-    need.clamp(2.0, protocol::MAX_SLOTS as f64) as u8
 }
 
 /// One run of a scaling sweep, as the JSON has it.
@@ -268,6 +251,8 @@ pub struct ScalingPoint {
     pub efficiency: f64,
     pub buffered: bool,
     pub slots: u8,
+    /// How the credits were given: a number of shared slots, or "round-trip".
+    pub slot_policy: String,
     pub patch: u8,
     pub encoding: String,
     /// Return-link bytes per pixel, all framing included.
@@ -285,8 +270,6 @@ pub fn scaling(scene: &Scene, base: &VirtualSettings, nodes: &[usize], slots: Op
     let cost = scene_cost(scene, base)?;
     let one = run_virtual(scene, &VirtualSettings { nodes: 1, slots: 2, ..base.clone() }, &cost)?;
     let t1 = one.virtual_s;
-    let patches_per_image = one.patches.max(1) as f64;
-    let patch_s = t1 / patches_per_image;
     let mut series: Vec<(bool, Slots)> = Vec::new();
     if let Some(s) = slots {
         series.push((true, s));
@@ -297,11 +280,11 @@ pub fn scaling(scene: &Scene, base: &VirtualSettings, nodes: &[usize], slots: Op
     let mut out = Vec::new();
     for (buffered, policy) in series {
         for &n in nodes {
-            let slots = match policy {
-                Slots::Fixed(k) => k,
-                Slots::BandwidthDelay => bdp_slots(n, base.baud, base.patch, base.encoding, patch_s),
+            let (slots, credits) = match policy {
+                Slots::Fixed(k) => (k, Credits::Shared),
+                Slots::RoundTrip => (protocol::MAX_SLOTS as u8, Credits::RoundTrip { baud: base.baud }),
             };
-            let r = run_virtual(scene, &VirtualSettings { nodes: n, slots, ..base.clone() }, &cost)?;
+            let r = run_virtual(scene, &VirtualSettings { nodes: n, slots, credits, ..base.clone() }, &cost)?;
             let speedup = t1 / r.virtual_s;
             let link_s = r.return_bytes as f64 * 10.0 / base.baud as f64;
             let p = ScalingPoint {
@@ -311,6 +294,10 @@ pub fn scaling(scene: &Scene, base: &VirtualSettings, nodes: &[usize], slots: Op
                 efficiency: speedup / n as f64,
                 buffered,
                 slots,
+                slot_policy: match policy {
+                    Slots::Fixed(k) => k.to_string(),
+                    Slots::RoundTrip => "round-trip".into(),
+                },
                 patch: base.patch,
                 encoding: format!("{:?}", base.encoding),
                 bytes_per_pixel: r.return_bytes as f64 / r.pixels.max(1) as f64,

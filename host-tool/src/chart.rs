@@ -125,8 +125,11 @@ where
 
 fn series_name(p: &ScalingPoint) -> String {
     if p.buffered {
-        let slots = if p.slots == 2 { "2 slots (paper's buffer)".to_string() } else { format!("{} slots", p.slots) };
-        format!("buffered, {slots}")
+        match p.slot_policy.as_str() {
+            "2" => "buffered, 2 slots (the paper's)".into(),
+            "round-trip" => "buffered, credits per node sized to its round trip".into(),
+            k => format!("buffered, {k} slots"),
+        }
     } else {
         "unbuffered, 1 slot".into()
     }

@@ -159,6 +159,9 @@ pub enum Order {
     /// Pseudo-random, so a partial picture is already useful early.
     Random,
     Raster,
+    /// The costliest patches first (by a sparse estimate on the host), so
+    /// none is left to hold up the end: longest-processing-time first.
+    Costliest,
 }
 
 /// Splits the image into square patches of edge `edge` (smaller at the
@@ -246,6 +249,7 @@ pub struct RenderJob<'a> {
     pub seed: u64,
     /// Fight the tail: hand out the last patches smaller (see [`shrink_tail`]).
     pub shrink_tail: bool,
+    pub credits: Credits,
     pub timing: LinkTiming,
     /// A patch out longer than this (or 4x the slowest seen) triggers an audit.
     pub patch_deadline: Duration,
@@ -267,22 +271,26 @@ pub fn shrink_tail(list: Vec<(u16, u16, u8, u8)>, credits: usize) -> Vec<(u16, u
             list.extend(tail);
             return list;
         }
-        let half = |e: u8| if e > 2 { e.div_ceil(2) } else { e };
-        let mut pieces = Vec::new();
-        for (x, y, w, h) in tail {
-            let (hw, hh) = (half(w), half(h));
-            for (dy, ph) in [(0, hh), (hh, h - hh)] {
-                for (dx, pw) in [(0, hw), (hw, w - hw)] {
-                    if pw > 0 && ph > 0 {
-                        pieces.push((x + dx as u16, y + dy as u16, pw, ph));
-                    }
-                }
-            }
-        }
+        let pieces: Vec<_> = tail.into_iter().flat_map(|p| if p.2 <= 2 && p.3 <= 2 { vec![p] } else { quarters(p).collect() }).collect();
         // The next level cuts the last of the pieces just made.
         tail_at = list.len() + pieces.len().saturating_sub(credits);
         list.extend(pieces);
     }
+}
+
+/// How the host gives out credits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Credits {
+    /// The paper's: one credit per slot of every node, and a request goes
+    /// to the first node with room. On a long chain the credits in flight
+    /// are all missing at the far end, which starves.
+    Shared,
+    /// Credits per node, sized to its round trip, and requests addressed to
+    /// it: a node finishing a patch gets the next one back however far away
+    /// it is. Node j (its result up j+1 store-and-forward hops at `baud`,
+    /// the reply down) gets 2 + ⌈round trip / patch time⌉, the patch time
+    /// measured as results come back.
+    RoundTrip { baud: u32 },
 }
 
 /// The render's bookkeeping, sans-IO: the paper's loadBalance plus
@@ -294,9 +302,15 @@ pub struct Balance<'a> {
     pub rgb: Vec<u8>,
     done: Vec<bool>,
     pending: VecDeque<usize>,
-    /// Patches out, with when each was (last) sent or confirmed held.
-    outstanding: BTreeMap<usize, Duration>,
+    /// Patches out, with when each was (last) sent or confirmed held, and
+    /// the node it was addressed to ([`protocol::ANY_NODE`] when shared).
+    outstanding: BTreeMap<usize, (Duration, u16)>,
     slots: Vec<usize>,
+    credits: Credits,
+    tick_hz: Vec<f64>,
+    /// Running means of a patch's compute time and its result's frame size.
+    patch_s: Option<f64>,
+    frame_bytes: f64,
     reachable: Vec<bool>,
     pub records: Vec<PatchRecord>,
     slowest: Duration,
@@ -308,8 +322,13 @@ pub struct Balance<'a> {
 }
 
 impl<'a> Balance<'a> {
-    pub fn new(list: Vec<(u16, u16, u8, u8)>, width: u16, height: u16, chain: &[NodeInfo], on_patch: impl FnMut(&[u8], usize, usize) + 'a) -> Self {
+    pub fn new(list: Vec<(u16, u16, u8, u8)>, width: u16, height: u16, chain: &[NodeInfo], credits: Credits, on_patch: impl FnMut(&[u8], usize, usize) + 'a) -> Self {
+        let first = list.first().map_or(0.0, |p| p.2 as f64 * p.3 as f64 * 3.0);
         Balance {
+            credits,
+            tick_hz: chain.iter().map(|n| n.tick_hz.max(1) as f64).collect(),
+            patch_s: None,
+            frame_bytes: first + 32.0,
             width: width as usize,
             rgb: vec![0u8; width as usize * height as usize * 3],
             done: vec![false; list.len()],
@@ -330,7 +349,23 @@ impl<'a> Balance<'a> {
 
     /// Credits: one per slot of every node still reachable.
     pub fn capacity(&self) -> usize {
-        self.slots.iter().zip(&self.reachable).filter(|(_, &r)| r).map(|(s, _)| *s).sum()
+        (0..self.slots.len()).map(|j| self.credits_of(j)).sum()
+    }
+
+    /// Node `j`'s own credits (its slots, when credits are shared).
+    fn credits_of(&self, j: usize) -> usize {
+        if !self.reachable[j] {
+            return 0;
+        }
+        match (self.credits, self.patch_s) {
+            (Credits::Shared, _) => self.slots[j],
+            (Credits::RoundTrip { .. }, None) => self.slots[j].min(2),
+            (Credits::RoundTrip { baud }, Some(patch_s)) => {
+                let hop_s = (self.frame_bytes + 24.0) * 10.0 / baud.max(1) as f64;
+                let round_trip = (j + 1) as f64 * hop_s;
+                (2 + (round_trip / patch_s.max(1e-9)).ceil() as usize).min(self.slots[j])
+            }
+        }
     }
 
     pub fn finished(&self) -> bool {
@@ -339,24 +374,65 @@ impl<'a> Balance<'a> {
 
     /// `sendPatches`: fill the free credits.
     pub fn send_patches(&mut self, job: u16, now: Duration, send: &mut dyn FnMut(&Message) -> Result<()>) -> Result<()> {
-        while self.outstanding.len() < self.capacity() {
-            let Some(i) = self.pending.pop_front() else { break };
+        if self.credits == Credits::Shared {
+            while self.outstanding.len() < self.capacity() {
+                if !self.send_next(job, protocol::ANY_NODE, now, send)? {
+                    break;
+                }
+            }
+            return Ok(());
+        }
+        // Round and round the nodes, so that the costliest patches, first
+        // in the list, spread over the chain.
+        let mut held = vec![0usize; self.slots.len()];
+        for &(_, to) in self.outstanding.values() {
+            if let Some(h) = held.get_mut(to as usize) {
+                *h += 1;
+            }
+        }
+        loop {
+            let mut sent = false;
+            for j in 0..held.len() {
+                if held[j] < self.credits_of(j) {
+                    if !self.send_next(job, j as u16, now, send)? {
+                        return Ok(());
+                    }
+                    held[j] += 1;
+                    sent = true;
+                }
+            }
+            if !sent {
+                return Ok(());
+            }
+        }
+    }
+
+    /// Sends the next pending patch to `to`; false when none is left.
+    fn send_next(&mut self, job: u16, to: u16, now: Duration, send: &mut dyn FnMut(&Message) -> Result<()>) -> Result<bool> {
+        while let Some(i) = self.pending.pop_front() {
             if self.done[i] {
                 continue;
             }
             let (x, y, w, h) = self.list[i];
-            send(&Message::Render(Patch { job, patch: i as u32, x, y, w, h }))?;
-            self.outstanding.insert(i, now);
+            send(&Message::Render(Patch { job, patch: i as u32, to, x, y, w, h }))?;
+            self.outstanding.insert(i, (now, to));
             self.max_outstanding = self.max_outstanding.max(self.outstanding.len());
+            return Ok(true);
         }
-        Ok(())
+        Ok(false)
     }
 
     fn accept(&mut self, px: &Pixels, now: Duration) -> Result<()> {
         let i = px.patch as usize;
         let Some(&(x, y, w, h)) = self.list.get(i) else { bail!("node {} returned unknown patch {i}", px.node) };
-        if let Some(sent) = self.outstanding.remove(&i) {
+        if let Some((sent, _)) = self.outstanding.remove(&i) {
             self.slowest = self.slowest.max(now.saturating_sub(sent));
+        }
+        if let Some(&hz) = self.tick_hz.get(px.node as usize) {
+            const WEIGHT: f64 = 1.0 / 16.0;
+            let s = px.ticks as f64 / hz;
+            self.patch_s = Some(self.patch_s.map_or(s, |m| m + (s - m) * WEIGHT));
+            self.frame_bytes += (px.data.len() as f64 + 32.0 - self.frame_bytes) * WEIGHT;
         }
         if self.done[i] {
             self.faults.duplicates_dropped += 1;
@@ -452,7 +528,7 @@ impl<'a> Balance<'a> {
         for i in asked {
             if held.contains(&i) {
                 // Alive and well: restart its deadline.
-                if let Some(t) = self.outstanding.get_mut(&i) {
+                if let Some((t, _)) = self.outstanding.get_mut(&i) {
                     *t = now;
                 }
             } else if self.outstanding.remove(&i).is_some() && !self.done[i] {
@@ -490,9 +566,52 @@ impl<'a> Balance<'a> {
     }
 }
 
+/// Longest processing time first, with no patch too long: a patch whose
+/// estimate exceeds a quarter of a credit's fair share is cut into
+/// quarters (and those again), so the costliest work is spread over many
+/// nodes and handed out first, and the cheap patches fill in at the end.
+pub fn costliest_first(world: &World, list: Vec<(u16, u16, u8, u8)>, credits: usize) -> Vec<(u16, u16, u8, u8)> {
+    let mut cost = crate::cost::estimate_patches(world, &list);
+    let budget = cost.iter().sum::<f64>() / (credits.max(1) * 4) as f64;
+    let mut ranked: Vec<(f64, (u16, u16, u8, u8))> = Vec::with_capacity(list.len());
+    let mut todo: Vec<(u16, u16, u8, u8)> = list;
+    while !todo.is_empty() {
+        let mut split = Vec::new();
+        for (c, p) in cost.into_iter().zip(todo) {
+            if c > budget && (p.2 > 1 || p.3 > 1) {
+                split.extend(quarters(p));
+            } else {
+                ranked.push((c, p));
+            }
+        }
+        cost = crate::cost::estimate_patches(world, &split);
+        todo = split;
+    }
+    ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
+    ranked.into_iter().map(|(_, p)| p).collect()
+}
+
+/// A patch cut in four (in two, or left whole, where an edge is 1).
+fn quarters((x, y, w, h): (u16, u16, u8, u8)) -> impl Iterator<Item = (u16, u16, u8, u8)> {
+    let (hw, hh) = (w.div_ceil(2), h.div_ceil(2));
+    [(0, hh), (hh, h - hh)].into_iter().flat_map(move |(dy, ph)| [(0, hw), (hw, w - hw)].into_iter().map(move |(dx, pw)| (x + dx as u16, y + dy as u16, pw, ph))).filter(|p| p.2 > 0 && p.3 > 0)
+}
+
+/// Credits at the start of a render, before any patch time is known.
+pub fn first_credits(chain: &[NodeInfo], credits: Credits) -> usize {
+    let slots = chain.iter().map(|n| n.slots.max(1) as usize);
+    match credits {
+        Credits::Shared => slots.sum(),
+        Credits::RoundTrip { .. } => slots.map(|s| s.min(2)).sum(),
+    }
+}
+
 /// The patches of a job in the order they go out.
 pub fn job_patches(job: &RenderJob, credits: usize) -> Vec<(u16, u16, u8, u8)> {
-    let list = patches(job.world.width, job.world.height, job.patch, job.order, job.seed);
+    let mut list = patches(job.world.width, job.world.height, job.patch, job.order, job.seed);
+    if job.order == Order::Costliest {
+        list = costliest_first(job.world, list, credits);
+    }
     if job.shrink_tail {
         shrink_tail(list, credits)
     } else {
@@ -506,8 +625,7 @@ pub fn job_patches(job: &RenderJob, credits: usize) -> Vec<(u16, u16, u8, u8)> {
 /// frame was damaged), an audit finds what was lost and it is sent again;
 /// results are deduplicated by patch id, so the picture is the same.
 pub fn render<'a>(conn: &mut Connection, chain: &[NodeInfo], job: &RenderJob, on_patch: impl FnMut(&[u8], usize, usize) + 'a) -> Result<RenderOutcome> {
-    let credits = chain.iter().map(|n| n.slots.max(1) as usize).sum();
-    let mut b = Balance::new(job_patches(job, credits), job.world.width, job.world.height, chain, on_patch);
+    let mut b = Balance::new(job_patches(job, first_credits(chain, job.credits)), job.world.width, job.world.height, chain, job.credits, on_patch);
     let started = Instant::now();
     let mut last_heard = Instant::now();
     let mut last_audit = Instant::now();
@@ -532,7 +650,7 @@ pub fn render<'a>(conn: &mut Connection, chain: &[NodeInfo], job: &RenderJob, on
         }
         let deadline = job.patch_deadline.max(b.slowest * 4);
         let now = started.elapsed();
-        let overdue = b.outstanding.values().any(|&t| now.saturating_sub(t) > deadline);
+        let overdue = b.outstanding.values().any(|&(t, _)| now.saturating_sub(t) > deadline);
         if suspect || (overdue && last_audit.elapsed() > job.timing.timeout) {
             b.audit(conn, job.job, job.timing, started)?;
             last_audit = Instant::now();

@@ -201,6 +201,37 @@ impl CostModel {
     }
 }
 
+/// A rough cost of each patch: its corner and centre pixels, counted and
+/// priced by the calibrated model (by raw operation counts without one).
+/// Cheap next to the render: five pixels a patch, on the PC.
+pub fn estimate_patches(world: &World, patches: &[(u16, u16, u8, u8)]) -> Vec<f64> {
+    fn run<S: Scalar>(world: &World, patches: &[(u16, u16, u8, u8)], weights: [f64; 8]) -> Option<Vec<f64>> {
+        let tracer = Tracer::<Counted<S>>::new(world).ok()?;
+        Some(
+            patches
+                .iter()
+                .map(|&(x, y, w, h)| {
+                    let (r, b) = (x + w as u16 - 1, y + h as u16 - 1);
+                    let probes = [(x, y), (r, y), (x, b), (r, b), ((x + r) / 2, (y + b) / 2)];
+                    let mut ops = Ops::default();
+                    for (px, py) in probes {
+                        OPS.with(|c| c.set(Ops::default()));
+                        tracer.pixel(px, py);
+                        ops.sum(&OPS.with(|c| c.get()));
+                    }
+                    predict(&weights, &ops) * (w as f64 * h as f64) / probes.len() as f64
+                })
+                .collect(),
+        )
+    }
+    let weights = CostModel::calibrated().map_or([1.0; 8], |m| m.format(world.number).weights);
+    let cost = match world.number {
+        NumberFormat::F32 => run::<f32>(world, patches, weights),
+        NumberFormat::Fixed16 => run::<Q16>(world, patches, weights),
+    };
+    cost.unwrap_or_else(|| vec![0.0; patches.len()])
+}
+
 pub fn predict(weights: &[f64; 8], ops: &Ops) -> f64 {
     weights.iter().zip(ops.features()).map(|(w, f)| w * f).sum()
 }

@@ -119,13 +119,26 @@ pub struct RenderSettings {
     pub slots: u8,
     /// How the pixels come back.
     pub encoding: PixelEncoding,
+    /// Shared credits (the paper's), or per node sized to its round trip;
+    /// with these every node is asked for all its slots.
+    pub credits: control::Credits,
     /// Cut the last patches smaller, so no node holds up the end.
     pub shrink_tail: bool,
 }
 
 impl Default for RenderSettings {
     fn default() -> Self {
-        RenderSettings { patch: 8, order: Order::Random, seed: 0x5eed, timeouts: Timeouts::default(), timing: None, number: Some(NumberFormat::F32), target: fit::DEFAULT_TARGET, slots: 2, encoding: PixelEncoding::Rgb888, shrink_tail: false }
+        RenderSettings { patch: 8, order: Order::Random, seed: 0x5eed, timeouts: Timeouts::default(), timing: None, number: Some(NumberFormat::F32), target: fit::DEFAULT_TARGET, slots: 2, encoding: PixelEncoding::Rgb888, credits: control::Credits::Shared, shrink_tail: false }
+    }
+}
+
+impl RenderSettings {
+    /// The slots each node is asked for at enumeration.
+    pub fn asked_slots(&self) -> u8 {
+        match self.credits {
+            control::Credits::Shared => self.slots,
+            control::Credits::RoundTrip { .. } => MAX_SLOTS as u8,
+        }
     }
 }
 
@@ -156,7 +169,7 @@ pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, m
     scene.number_format(settings.number, settings.target, false)?;
     let timing = settings.timing.unwrap_or(c.timing);
     c.conn.keep_alive(timing.heartbeat);
-    let chain = control::enumerate(&mut c.conn, timing, settings.slots, settings.timeouts.enumerate)?;
+    let chain = control::enumerate(&mut c.conn, timing, settings.asked_slots(), settings.timeouts.enumerate)?;
     // The cheapest format is the slowest node's: f32 only if every node has an FPU.
     let number = scene.number_format(settings.number, settings.target, chain.iter().all(|n| n.hard_float))?;
     for n in &chain {
@@ -181,6 +194,7 @@ pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, m
         order: settings.order,
         seed: settings.seed,
         shrink_tail: settings.shrink_tail,
+        credits: settings.credits,
         timing,
         patch_deadline: settings.timeouts.patch.unwrap_or(timing.timeout * 2),
         stall_timeout: settings.timeouts.stall,

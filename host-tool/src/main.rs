@@ -77,8 +77,9 @@ struct ScalingArgs {
     /// Patch edge in pixels (1 to 16).
     #[arg(long, default_value_t = 8)]
     patch: u8,
-    /// Slots per node of the buffered series: a number, or auto to size
-    /// them to the link's bandwidth-delay product.
+    /// Credits of the buffered series: a number of shared slots per node
+    /// (the paper's 2), or round-trip for credits per node sized to its
+    /// round trip, with addressed requests.
     #[arg(long, default_value = "2")]
     slots: host_tool::bench::Slots,
     /// Only the unbuffered series (one slot per node).
@@ -92,6 +93,9 @@ struct ScalingArgs {
     /// Cut the last patches smaller, so no node holds up the end.
     #[arg(long)]
     shrink_tail: bool,
+    /// The order patches go out in.
+    #[arg(long, value_enum, default_value_t = Order::Random)]
+    order: Order,
     /// The arithmetic the boards run: f32 (soft float on an RP2040) or fixed.
     #[arg(long, value_enum, default_value_t = Number::F32)]
     number: Number,
@@ -588,6 +592,7 @@ fn bench_scaling(args: ScalingArgs) -> Result<()> {
         patch: args.patch,
         encoding: args.encoding.wire(),
         shrink_tail: args.shrink_tail,
+        order: args.order,
         number,
         frame_cycles: args.frame_cycles,
         byte_cycles: args.byte_cycles,

@@ -34,6 +34,8 @@ pub struct Image {
     pub width: Spanned<u16>,
     pub height: Spanned<u16>,
     pub samples: Spanned<u8>,
+    /// Supersample only where the grid's corners differ by more than this.
+    pub adaptive: Spanned<f32>,
     pub max_depth: u8,
     pub background: [f32; 3],
     pub ambient: [f32; 3],
@@ -45,6 +47,7 @@ impl Default for Image {
             width: Spanned::new(0..0, 320),
             height: Spanned::new(0..0, 240),
             samples: Spanned::new(0..0, 1),
+            adaptive: Spanned::new(0..0, 0.0),
             max_depth: protocol::DEFAULT_MAX_DEPTH,
             background: [0.0, 0.0, 0.0],
             ambient: [0.1, 0.1, 0.1],
@@ -207,6 +210,10 @@ impl Scene {
         }
         if !(1..=16).contains(f.image.samples.get_ref()) {
             return Err(self.err(&f.image.samples.span(), "image.samples".into(), format!("must be 1 to 16, got {}", f.image.samples.get_ref())));
+        }
+        let adaptive = *f.image.adaptive.get_ref();
+        if !(0.0..=1.0).contains(&adaptive) {
+            return Err(self.err(&f.image.adaptive.span(), "image.adaptive".into(), format!("must be 0 (off) to 1, got {adaptive}")));
         }
         let fov = *f.camera.fov.get_ref();
         if !(fov > 0.0 && fov < 180.0) {
@@ -440,6 +447,7 @@ impl Scene {
             height: self.height(),
             camera: self.camera(),
             samples: *f.image.samples.get_ref(),
+            adaptive: *f.image.adaptive.get_ref(),
             max_depth: f.image.max_depth,
             epsilon: (self.fit_box().half_extent() * 1e-4) as f32,
             epsilon_rel: 0.0,

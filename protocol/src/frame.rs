@@ -272,7 +272,7 @@ mod tests {
 
     #[test]
     fn every_single_byte_flip_is_caught() {
-        let good = frame(&Message::Render(Patch { job: 7, patch: 1234, x: 16, y: 32, w: 8, h: 8 }));
+        let good = frame(&Message::Render(Patch { job: 7, patch: 1234, to: crate::ANY_NODE, x: 16, y: 32, w: 8, h: 8 }));
         for i in 0..good.len() - 1 {
             for bit in 0..8 {
                 let mut bad = good.clone();

@@ -29,6 +29,9 @@ pub type NodeId = u16;
 /// neighbour, which knows who is below it, puts the real id in.
 pub const UNCOUNTED: NodeId = NodeId::MAX;
 
+/// A [`Patch`] for whichever node has room first.
+pub const ANY_NODE: NodeId = NodeId::MAX;
+
 /// Everything on the wire.
 ///
 /// Variant order is part of the protocol. `NodeInfo` stays variant 1 and
@@ -110,6 +113,9 @@ pub struct SceneCapacity {
 pub struct Patch {
     pub job: u16,
     pub patch: u32,
+    /// The node this patch is for, or [`ANY_NODE`]: the first with room
+    /// takes it (the paper's scheme).
+    pub to: NodeId,
     pub x: u16,
     pub y: u16,
     pub w: u8,

@@ -42,6 +42,10 @@ pub struct World {
     pub camera: Camera,
     /// Supersampling: `samples × samples` rays a pixel.
     pub samples: u8,
+    /// Adaptive supersampling (INMOS's m.adaptive): trace the grid's four
+    /// corner samples first and the rest only where their colours differ
+    /// by more than this in some channel. 0 always traces the whole grid.
+    pub adaptive: f32,
     pub max_depth: u8,
     /// Offset along the normal for secondary rays, in world units, and the
     /// part of it that grows with the hit point's magnitude (scale-aware,
