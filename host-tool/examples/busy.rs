@@ -12,6 +12,16 @@ fn main() {
     println!("virtual {:.3} s deciles {:.2?}", r.virtual_s, r.deciles_s);
     for (i, b) in r.busy.iter().enumerate() { print!("{i}:{b:.2} "); }
     println!();
+    let hz = 133e6;
+    for node in [0u16, 1, 16, 32, 48, 63] {
+        let mut recs: Vec<_> = r.records.iter().filter(|p| p.node == Some(node)).collect();
+        recs.sort_by_key(|p| p.start);
+        let gaps: f64 = recs.windows(2).map(|w| w[1].start.saturating_sub(w[0].start + w[0].elapsed as u64) as f64 / hz).sum();
+        let first = recs.first().map_or(0.0, |p| p.start as f64 / hz);
+        let last = recs.last().map_or(0.0, |p| (p.start + p.elapsed as u64) as f64 / hz);
+        let waits: f64 = recs.iter().map(|p| (p.elapsed - p.ticks) as f64 / hz).sum();
+        println!("node {node}: {} patches, first at {first:.3}, gaps {gaps:.3}, within-patch waits {waits:.3}, last end {last:.3}", recs.len());
+    }
     let world = scene.world(s.number).unwrap();
     let w = host_tool::cost::CostModel::calibrated().unwrap().pixel_instructions(&world).unwrap();
     let list = host_tool::control::patches(world.width, world.height, patch, host_tool::control::Order::Raster, 1);

@@ -27,6 +27,7 @@ pub struct VirtualSettings {
     pub credits: Credits,
     pub encoding: PixelEncoding,
     pub shrink_tail: bool,
+    pub split_costly: bool,
     pub order: Order,
     pub seed: u64,
     pub number: NumberFormat,
@@ -47,6 +48,7 @@ impl Default for VirtualSettings {
             credits: Credits::Shared,
             encoding: PixelEncoding::Rgb888,
             shrink_tail: false,
+            split_costly: false,
             order: Order::Random,
             seed: 0x5eed,
             number: NumberFormat::F32,
@@ -80,6 +82,8 @@ pub struct VirtualRun {
     pub deciles_s: Vec<f64>,
     #[serde(skip)]
     pub rgb: Vec<u8>,
+    #[serde(skip)]
+    pub records: Vec<control::PatchRecord>,
 }
 
 /// A scene's cost on the modelled board, pixel by pixel.
@@ -148,7 +152,7 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         }
     }
     // The render.
-    let render_job = RenderJob { job, world: &world, patch: s.patch, order: s.order, seed: s.seed, shrink_tail: s.shrink_tail, credits: s.credits, timing, patch_deadline: Duration::MAX, stall_timeout: Duration::MAX };
+    let render_job = RenderJob { job, world: &world, patch: s.patch, order: s.order, seed: s.seed, shrink_tail: s.shrink_tail, split_costly: s.split_costly, credits: s.credits, timing, patch_deadline: Duration::MAX, stall_timeout: Duration::MAX };
     let mut b = Balance::new(control::job_patches(&render_job, control::first_credits(&infos, s.credits)), width, height, &infos, s.credits, |_, _, _| {});
     let start = host.chain.now_ns();
     let up_before = host.chain.counters().host_bytes_up;
@@ -186,6 +190,7 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         compute_cycles: cost.cycles,
         deciles_s: (1..=10).map(|k| b.records.get((b.records.len() * k / 10).saturating_sub(1)).map_or(0.0, |r| r.received.as_secs_f64())).collect(),
         rgb: b.rgb,
+        records: b.records,
     })
 }
 

@@ -160,7 +160,7 @@ pub enum Order {
     Random,
     Raster,
     /// The costliest patches first (by a sparse estimate on the host), so
-    /// none is left to hold up the end: longest-processing-time first.
+    /// none is left to hold up the end: longest processing time first.
     Costliest,
 }
 
@@ -249,6 +249,8 @@ pub struct RenderJob<'a> {
     pub seed: u64,
     /// Fight the tail: hand out the last patches smaller (see [`shrink_tail`]).
     pub shrink_tail: bool,
+    /// Cut costly patches down before the render (see [`split_costly`]).
+    pub split_costly: bool,
     pub credits: Credits,
     pub timing: LinkTiming,
     /// A patch out longer than this (or 4x the slowest seen) triggers an audit.
@@ -566,29 +568,32 @@ impl<'a> Balance<'a> {
     }
 }
 
-/// Longest processing time first, with no patch too long: a patch whose
-/// estimate exceeds a quarter of a credit's fair share is cut into
-/// quarters (and those again), so the costliest work is spread over many
-/// nodes and handed out first, and the cheap patches fill in at the end.
-pub fn costliest_first(world: &World, list: Vec<(u16, u16, u8, u8)>, credits: usize) -> Vec<(u16, u16, u8, u8)> {
-    let mut cost = crate::cost::estimate_patches(world, &list);
-    let budget = cost.iter().sum::<f64>() / (credits.max(1) * 4) as f64;
-    let mut ranked: Vec<(f64, (u16, u16, u8, u8))> = Vec::with_capacity(list.len());
-    let mut todo: Vec<(u16, u16, u8, u8)> = list;
-    while !todo.is_empty() {
-        let mut split = Vec::new();
-        for (c, p) in cost.into_iter().zip(todo) {
-            if c > budget && (p.2 > 1 || p.3 > 1) {
-                split.extend(quarters(p));
-            } else {
-                ranked.push((c, p));
+/// Cuts every patch whose estimated cost exceeds `1/share` of a credit's
+/// fair share into quarters (and those again), in place, so that no patch
+/// is long next to the render: the end of a render can then not wait long
+/// on one node. Returns each patch with its estimate.
+pub fn split_costly(world: &World, list: Vec<(u16, u16, u8, u8)>, credits: usize, share: usize) -> Vec<(f64, (u16, u16, u8, u8))> {
+    let cost = crate::cost::estimate_patches(world, &list);
+    let budget = cost.iter().sum::<f64>() / (credits.max(1) * share) as f64;
+    let mut out = Vec::with_capacity(list.len());
+    for (c, p) in cost.into_iter().zip(list) {
+        if c > budget && (p.2 > 1 || p.3 > 1) {
+            let parts: Vec<_> = quarters(p).collect();
+            let costs = crate::cost::estimate_patches(world, &parts);
+            let mut stack: Vec<(f64, (u16, u16, u8, u8))> = costs.into_iter().zip(parts).rev().collect();
+            while let Some((c, p)) = stack.pop() {
+                if c > budget && (p.2 > 1 || p.3 > 1) {
+                    let parts: Vec<_> = quarters(p).collect();
+                    stack.extend(crate::cost::estimate_patches(world, &parts).into_iter().zip(parts).rev());
+                } else {
+                    out.push((c, p));
+                }
             }
+        } else {
+            out.push((c, p));
         }
-        cost = crate::cost::estimate_patches(world, &split);
-        todo = split;
     }
-    ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
-    ranked.into_iter().map(|(_, p)| p).collect()
+    out
 }
 
 /// A patch cut in four (in two, or left whole, where an edge is 1).
@@ -606,17 +611,25 @@ pub fn first_credits(chain: &[NodeInfo], credits: Credits) -> usize {
     }
 }
 
+/// [`split_costly`] keeps every patch under a sixteenth of a credit's share.
+pub const SPLIT_SHARE: usize = 16;
+
 /// The patches of a job in the order they go out.
 pub fn job_patches(job: &RenderJob, credits: usize) -> Vec<(u16, u16, u8, u8)> {
-    let mut list = patches(job.world.width, job.world.height, job.patch, job.order, job.seed);
-    if job.order == Order::Costliest {
-        list = costliest_first(job.world, list, credits);
-    }
+    let list = patches(job.world.width, job.world.height, job.patch, job.order, job.seed);
+    let mut list = match (job.order, job.split_costly) {
+        (Order::Costliest, split) => {
+            let mut ranked = if split { split_costly(job.world, list, credits, SPLIT_SHARE) } else { crate::cost::estimate_patches(job.world, &list).into_iter().zip(list).collect() };
+            ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
+            ranked.into_iter().map(|(_, p)| p).collect()
+        }
+        (_, true) => split_costly(job.world, list, credits, SPLIT_SHARE).into_iter().map(|(_, p)| p).collect(),
+        (_, false) => list,
+    };
     if job.shrink_tail {
-        shrink_tail(list, credits)
-    } else {
-        list
+        list = shrink_tail(list, credits);
     }
+    list
 }
 
 /// `sendPatches` + `loadBalance`: every node's slots are filled at first

@@ -124,11 +124,13 @@ pub struct RenderSettings {
     pub credits: control::Credits,
     /// Cut the last patches smaller, so no node holds up the end.
     pub shrink_tail: bool,
+    /// Cut patches that the host estimates costly, before the render.
+    pub split_costly: bool,
 }
 
 impl Default for RenderSettings {
     fn default() -> Self {
-        RenderSettings { patch: 8, order: Order::Random, seed: 0x5eed, timeouts: Timeouts::default(), timing: None, number: Some(NumberFormat::F32), target: fit::DEFAULT_TARGET, slots: 2, encoding: PixelEncoding::Rgb888, credits: control::Credits::Shared, shrink_tail: false }
+        RenderSettings { patch: 8, order: Order::Random, seed: 0x5eed, timeouts: Timeouts::default(), timing: None, number: Some(NumberFormat::F32), target: fit::DEFAULT_TARGET, slots: 2, encoding: PixelEncoding::Rgb888, credits: control::Credits::Shared, shrink_tail: false, split_costly: false }
     }
 }
 
@@ -194,6 +196,7 @@ pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, m
         order: settings.order,
         seed: settings.seed,
         shrink_tail: settings.shrink_tail,
+        split_costly: settings.split_costly,
         credits: settings.credits,
         timing,
         patch_deadline: settings.timeouts.patch.unwrap_or(timing.timeout * 2),

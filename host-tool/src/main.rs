@@ -93,6 +93,9 @@ struct ScalingArgs {
     /// Cut the last patches smaller, so no node holds up the end.
     #[arg(long)]
     shrink_tail: bool,
+    /// Cut patches the host estimates costly into smaller ones first.
+    #[arg(long)]
+    split_costly: bool,
     /// The order patches go out in.
     #[arg(long, value_enum, default_value_t = Order::Random)]
     order: Order,
@@ -314,6 +317,9 @@ struct CreditArgs {
     /// Cut the last patches smaller, so no node holds up the end.
     #[arg(long)]
     shrink_tail: bool,
+    /// Cut patches the host estimates costly into smaller ones first.
+    #[arg(long)]
+    split_costly: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -338,6 +344,7 @@ impl CreditArgs {
         s.slots = if self.no_buffer { 1 } else { self.slots };
         s.encoding = self.encoding.wire();
         s.shrink_tail = self.shrink_tail;
+        s.split_costly = self.split_costly;
     }
 }
 
@@ -592,6 +599,7 @@ fn bench_scaling(args: ScalingArgs) -> Result<()> {
         patch: args.patch,
         encoding: args.encoding.wire(),
         shrink_tail: args.shrink_tail,
+        split_costly: args.split_costly,
         order: args.order,
         number,
         frame_cycles: args.frame_cycles,
