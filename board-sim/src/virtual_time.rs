@@ -340,6 +340,12 @@ impl VirtualChain {
 
     /// The host sends a message now.
     pub fn send(&mut self, msg: &Message) {
+        self.send_after(msg, 0);
+    }
+
+    /// The host sends a message `delay_ns` from now (its reply latency: a
+    /// USB serial adapter's latency timer, say).
+    pub fn send_after(&mut self, msg: &Message, delay_ns: u64) {
         let mut buf = [0u8; MAX_FRAME];
         let Ok(n) = encode(msg, &mut buf) else { return };
         let mut frames = Vec::new();
@@ -347,7 +353,7 @@ impl VirtualChain {
             // The PC has a deep buffer: no FIFO limit on the host's side.
             let mut w = self.host_down.borrow_mut();
             w.staged.extend_from_slice(&buf[..n]);
-            w.commit(self.now.get(), &mut frames);
+            w.commit(self.now.get() + delay_ns, &mut frames);
         }
         self.counters.host_bytes_down += n as u64;
         for t in frames {

@@ -614,7 +614,11 @@ impl Node {
     fn throughput(&mut self, patch: Patch, now: u64) {
         let held = self.rendering.is_some() as usize + self.waiting.len();
         let mine = patch.to == protocol::ANY_NODE || patch.to == self.id;
-        if mine && held < self.slots as usize {
+        // The last node keeps what nobody before it had room for, as the
+        // paper's last transputer does (its channel blocks until render is
+        // free), rather than bouncing it.
+        let room = if self.downstream == Downstream::Absent { MAX_SLOTS } else { self.slots as usize };
+        if mine && held < room {
             if self.host_protocol != PROTOCOL_VERSION {
                 return self.error(ErrorCode::ProtocolMismatch, now);
             }
@@ -1008,7 +1012,7 @@ mod tests {
     }
 
     #[test]
-    fn last_node_refuses_what_it_cannot_hold() {
+    fn last_node_keeps_the_surplus_and_refuses_only_past_its_limit() {
         let mut r = Rig::new();
         r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250, slots: 1 });
         r.poll();
@@ -1016,10 +1020,12 @@ mod tests {
         r.poll();
         r.load(1);
         r.up.take();
-        r.up.push(&render(1, 0));
-        r.up.push(&render(1, 1));
+        for p in 0..=MAX_SLOTS as u32 {
+            r.up.push(&render(1, p));
+        }
         r.node.poll(&mut r.up, &mut r.down, &r.clock);
-        assert!(r.up.take().contains(&Message::Error { node: 0, code: ErrorCode::NoRoom { patch: 1 } }));
+        let errors: StdVec<Message> = r.up.take().into_iter().filter(|m| matches!(m, Message::Error { .. })).collect();
+        assert_eq!(errors, [Message::Error { node: 0, code: ErrorCode::NoRoom { patch: MAX_SLOTS as u32 } }]);
     }
 
     #[test]

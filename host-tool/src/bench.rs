@@ -36,6 +36,8 @@ pub struct VirtualSettings {
     pub cycles_per_instruction: f64,
     pub frame_cycles: u64,
     pub byte_cycles: u64,
+    /// How long the host takes to answer a result (0: at once).
+    pub host_latency: Duration,
 }
 
 impl Default for VirtualSettings {
@@ -58,6 +60,7 @@ impl Default for VirtualSettings {
             // interrupt, COBS and CRC (estimates for a Cortex-M0+).
             frame_cycles: 2_000,
             byte_cycles: 60,
+            host_latency: Duration::ZERO,
         }
     }
 }
@@ -118,11 +121,11 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         neighbour_timeout_ms: 50,
     };
     let mut chain = VirtualChain::new(config);
-    let timing = control::LinkTiming { heartbeat: Duration::from_millis(100), timeout: Duration::from_secs(1) };
-    let mut host = VirtualHost { chain: &mut chain, heartbeat_ns: timing.heartbeat.as_nanos() as u64, last_sent: 0 };
+    // Generous: a slow host (see `host_latency`) must not look like a failure.
+    let timing = control::LinkTiming { heartbeat: Duration::from_millis(100), timeout: Duration::from_secs(10).max(s.host_latency * 3) };
+    let mut host = VirtualHost { chain: &mut chain, heartbeat_ns: timing.heartbeat.as_nanos() as u64, last_sent: 0, latency_ns: 0 };
     // The count.
-    let asked = if s.credits == Credits::Shared { s.slots } else { protocol::MAX_SLOTS as u8 };
-    host.send(&control::enumeration(timing, asked));
+    host.send(&control::enumeration(timing, s.credits.asked_slots(s.slots)));
     let mut infos: Vec<NodeInfo> = Vec::new();
     let deadline = host.after(Duration::from_secs(5));
     loop {
@@ -155,6 +158,7 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
     let render_job = RenderJob { job, world: &world, patch: s.patch, order: s.order, seed: s.seed, shrink_tail: s.shrink_tail, split_costly: s.split_costly, credits: s.credits, timing, patch_deadline: Duration::MAX, stall_timeout: Duration::MAX };
     let mut b = Balance::new(control::job_patches(&render_job, control::first_credits(&infos, s.credits)), width, height, &infos, s.credits, |_, _, _| {});
     let start = host.chain.now_ns();
+    host.latency_ns = s.host_latency.as_nanos() as u64;
     let up_before = host.chain.counters().host_bytes_up;
     let mut payload = 0u64;
     let since = |host: &VirtualHost| Duration::from_nanos(host.chain.now_ns() - start);
@@ -165,7 +169,7 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
             Ok(())
         })?;
         // Nothing is lost in virtual time, so silence for a virtual minute is a bug.
-        let deadline = host.after(Duration::from_secs(60));
+        let deadline = host.after(Duration::from_secs(60) + s.host_latency * 2);
         let Some(m) = host.recv(deadline) else { bail!("the virtual chain stopped answering with {} of {} patches back", b.records.len(), b.list.len()) };
         if let Message::Pixels(px) = &m {
             payload += px.data.len() as u64;
@@ -200,11 +204,12 @@ struct VirtualHost<'a> {
     chain: &'a mut VirtualChain,
     heartbeat_ns: u64,
     last_sent: u64,
+    latency_ns: u64,
 }
 
 impl VirtualHost<'_> {
     fn send(&mut self, m: &Message) {
-        self.chain.send(m);
+        self.chain.send_after(m, self.latency_ns);
         self.last_sent = self.chain.now_ns();
     }
 
@@ -373,4 +378,99 @@ pub fn calibrate(runs: &[CalibrationRun], patch: u8, mut log: impl FnMut(&str)) 
     let fixed16 = models.pop().ok_or_else(|| anyhow!("no fixed-point fit"))?;
     let f32 = models.pop().ok_or_else(|| anyhow!("no f32 fit"))?;
     Ok(CostModel { measured_on, command: String::new(), f32, fixed16 })
+}
+
+/// One unbuffered run of the ratio study.
+#[derive(Debug, Clone, Serialize)]
+pub struct RatioPoint {
+    /// The host's reply latency.
+    pub latency_ms: f64,
+    pub nodes: usize,
+    /// Steady speed ([`steady_rate`]) over one buffered node's.
+    pub speedup: f64,
+    /// The paper's unbuffered law, (N+1)/2, and how far the run is from it.
+    pub paper: f64,
+    pub deviation: f64,
+    /// A patch's compute time over the round trip for its next request:
+    /// mean patch ticks over the mean gap before a node's next patch.
+    pub compute_over_round_trip: f64,
+}
+
+/// Pixels a second between the return of the first and the last tenth of
+/// the patches: the chain's speed once started and before its tail, as the
+/// paper's speed law describes it.
+pub fn steady_rate(run: &VirtualRun) -> f64 {
+    let mut recs: Vec<&control::PatchRecord> = run.records.iter().collect();
+    recs.sort_by_key(|r| r.received);
+    let (a, b) = (recs.len() / 10, recs.len() * 9 / 10);
+    if b <= a + 1 {
+        return run.pixels as f64 / run.virtual_s;
+    }
+    let pixels: u64 = recs[a + 1..=b].iter().map(|r| r.pixels as u64).sum();
+    pixels as f64 / (recs[b].received - recs[a].received).as_secs_f64()
+}
+
+/// Mean compute time of a patch over the mean wait for the next one, over
+/// the nodes before the last (which hold one patch, so that wait is the
+/// whole round trip); infinite with no such node.
+pub fn compute_over_round_trip(run: &VirtualRun, hz: f64) -> f64 {
+    let (mut compute, mut gaps, mut n_gaps, mut patches) = (0.0, 0.0, 0usize, 0usize);
+    for node in 0..run.busy.len().saturating_sub(1) as u16 {
+        let mut recs: Vec<&control::PatchRecord> = run.records.iter().filter(|p| p.node == Some(node)).collect();
+        recs.sort_by_key(|p| p.start);
+        compute += recs.iter().map(|p| p.ticks as f64 / hz).sum::<f64>();
+        patches += recs.len();
+        for w in recs.windows(2) {
+            gaps += w[1].start.saturating_sub(w[0].start + w[0].elapsed as u64) as f64 / hz;
+            n_gaps += 1;
+        }
+    }
+    if gaps <= 0.0 || patches == 0 {
+        return f64::INFINITY;
+    }
+    (compute / patches as f64) / (gaps / n_gaps.max(1) as f64)
+}
+
+/// The paper's unbuffered chain (one slot a node, 2n requests out, the
+/// surplus held by the last node), made to wait: for each chain size the
+/// host's reply latency is searched (bisection) until a patch's compute
+/// time equals the wait for the next request (the ratio is 1; one node is
+/// simply given a latency of one patch time). Speedup is steady speed over
+/// one buffered node's, against (N+1)/2.
+pub fn unbuffered_ratio(scene: &Scene, base: &VirtualSettings, nodes: &[usize], mut progress: impl FnMut(&RatioPoint)) -> Result<Vec<RatioPoint>> {
+    let cost = scene_cost(scene, base)?;
+    let one = run_virtual(scene, &VirtualSettings { nodes: 1, slots: 2, ..base.clone() }, &cost)?;
+    let patch_s = one.virtual_s / one.patches.max(1) as f64;
+    let rate1 = one.pixels as f64 / one.virtual_s;
+    let run = |n: usize, latency_s: f64| -> Result<(VirtualRun, f64)> {
+        let s = VirtualSettings { nodes: n, slots: 1, credits: Credits::Paper, host_latency: Duration::from_secs_f64(latency_s), ..base.clone() };
+        let r = run_virtual(scene, &s, &cost)?;
+        let ratio = compute_over_round_trip(&r, base.cpu_hz as f64);
+        Ok((r, ratio))
+    };
+    let mut out = Vec::new();
+    for &n in nodes {
+        let (lo, hi) = (0.0, 8.0 * patch_s);
+        let latency = if n == 1 {
+            patch_s
+        } else {
+            let (mut lo, mut hi) = (lo, hi);
+            for _ in 0..14 {
+                let mid = (lo + hi) / 2.0;
+                if run(n, mid)?.1 > 1.0 {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            (lo + hi) / 2.0
+        };
+        let (r, ratio) = run(n, latency)?;
+        let speedup = steady_rate(&r) / rate1;
+        let paper = (n as f64 + 1.0) / 2.0;
+        let p = RatioPoint { latency_ms: latency * 1e3, nodes: n, speedup, paper, deviation: speedup / paper - 1.0, compute_over_round_trip: ratio };
+        progress(&p);
+        out.push(p);
+    }
+    Ok(out)
 }

@@ -293,6 +293,21 @@ pub enum Credits {
     /// the reply down) gets 2 + ⌈round trip / patch time⌉, the patch time
     /// measured as results come back.
     RoundTrip { baud: u32 },
+    /// The paper's loadBalance: 2 per node whatever the slots, to whoever
+    /// has room. Without the throughput buffer the surplus waits at the
+    /// last node, which keeps it.
+    Paper,
+}
+
+impl Credits {
+    /// The slots each node is asked for at enumeration, `slots` wanted:
+    /// all it has when the host sizes credits per node.
+    pub fn asked_slots(self, slots: u8) -> u8 {
+        match self {
+            Credits::Shared | Credits::Paper => slots,
+            Credits::RoundTrip { .. } => protocol::MAX_SLOTS as u8,
+        }
+    }
 }
 
 /// The render's bookkeeping, sans-IO: the paper's loadBalance plus
@@ -361,6 +376,7 @@ impl<'a> Balance<'a> {
         }
         match (self.credits, self.patch_s) {
             (Credits::Shared, _) => self.slots[j],
+            (Credits::Paper, _) => 2,
             (Credits::RoundTrip { .. }, None) => self.slots[j].min(2),
             (Credits::RoundTrip { baud }, Some(patch_s)) => {
                 let hop_s = (self.frame_bytes + 24.0) * 10.0 / baud.max(1) as f64;
@@ -376,7 +392,7 @@ impl<'a> Balance<'a> {
 
     /// `sendPatches`: fill the free credits.
     pub fn send_patches(&mut self, job: u16, now: Duration, send: &mut dyn FnMut(&Message) -> Result<()>) -> Result<()> {
-        if self.credits == Credits::Shared {
+        if matches!(self.credits, Credits::Shared | Credits::Paper) {
             while self.outstanding.len() < self.capacity() {
                 if !self.send_next(job, protocol::ANY_NODE, now, send)? {
                     break;
@@ -607,6 +623,7 @@ pub fn first_credits(chain: &[NodeInfo], credits: Credits) -> usize {
     let slots = chain.iter().map(|n| n.slots.max(1) as usize);
     match credits {
         Credits::Shared => slots.sum(),
+        Credits::Paper => 2 * chain.len(),
         Credits::RoundTrip { .. } => slots.map(|s| s.min(2)).sum(),
     }
 }

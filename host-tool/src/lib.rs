@@ -134,16 +134,6 @@ impl Default for RenderSettings {
     }
 }
 
-impl RenderSettings {
-    /// The slots each node is asked for at enumeration.
-    pub fn asked_slots(&self) -> u8 {
-        match self.credits {
-            control::Credits::Shared => self.slots,
-            control::Credits::RoundTrip { .. } => MAX_SLOTS as u8,
-        }
-    }
-}
-
 pub struct Rendered {
     pub rgb: Vec<u8>,
     /// The world model as sent, fitted to `number`.
@@ -171,7 +161,7 @@ pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, m
     scene.number_format(settings.number, settings.target, false)?;
     let timing = settings.timing.unwrap_or(c.timing);
     c.conn.keep_alive(timing.heartbeat);
-    let chain = control::enumerate(&mut c.conn, timing, settings.asked_slots(), settings.timeouts.enumerate)?;
+    let chain = control::enumerate(&mut c.conn, timing, settings.credits.asked_slots(settings.slots), settings.timeouts.enumerate)?;
     // The cheapest format is the slowest node's: f32 only if every node has an FPU.
     let number = scene.number_format(settings.number, settings.target, chain.iter().all(|n| n.hard_float))?;
     for n in &chain {

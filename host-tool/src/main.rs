@@ -51,6 +51,23 @@ enum BenchCommand {
     /// Fit the virtual boards' cost model to the real firmware's
     /// instruction counts per patch under QEMU.
     Calibrate(CalibrateArgs),
+    /// The paper's unbuffered chain with the host's replies delayed until a
+    /// patch's compute time equals the wait for the next request: its
+    /// speedup against the paper's (N+1)/2.
+    Ratio(RatioArgs),
+}
+
+#[derive(Args)]
+struct RatioArgs {
+    scene: PathBuf,
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16")]
+    nodes: Vec<usize>,
+    #[arg(long, default_value_t = 8)]
+    patch: u8,
+    #[arg(long, value_name = "WxH", value_parser = parse_size)]
+    size: Option<(u16, u16)>,
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -370,6 +387,7 @@ fn main() {
         Command::Chart(args) => chart(args),
         Command::Bench(BenchCommand::Scaling(args)) => bench_scaling(args),
         Command::Bench(BenchCommand::Calibrate(args)) => bench_calibrate(args),
+        Command::Bench(BenchCommand::Ratio(args)) => bench_ratio(args),
     };
     if let Err(e) = result {
         eprintln!("raychain: {e:#}");
@@ -655,4 +673,23 @@ fn bench_calibrate(args: CalibrateArgs) -> Result<()> {
 
 fn write_json(path: &std::path::Path, json: String) -> Result<()> {
     host_tool::output::write_atomic(path, (json + "\n").as_bytes())
+}
+
+fn bench_ratio(args: RatioArgs) -> Result<()> {
+    let mut scene = Scene::load(&args.scene)?;
+    if let Some((w, h)) = args.size {
+        scene.set_size(w, h);
+    }
+    let base = host_tool::bench::VirtualSettings { patch: args.patch, ..Default::default() };
+    println!("{} {}x{}, patch {}: one slot a node, 2n requests (the paper's unbuffered chain)", args.scene.display(), scene.width(), scene.height(), args.patch);
+    println!("{:>5} {:>12} {:>14} {:>8} {:>7} {:>9}", "nodes", "host wait ms", "compute/trip", "speedup", "(N+1)/2", "deviation");
+    let points = host_tool::bench::unbuffered_ratio(&scene, &base, &args.nodes, |p| {
+        println!("{:>5} {:>12.0} {:>14.3} {:>8.2} {:>7.1} {:>+8.1}%", p.nodes, p.latency_ms, p.compute_over_round_trip, p.speedup, p.paper, p.deviation * 100.0);
+    })?;
+    let worst = points.iter().map(|p| p.deviation.abs()).fold(0.0, f64::max);
+    println!("worst deviation from (N+1)/2: {:.1}%", worst * 100.0);
+    if let Some(path) = &args.json {
+        write_json(path, serde_json::to_string_pretty(&points)?)?;
+    }
+    Ok(())
 }

@@ -20,7 +20,7 @@ pub const MAX_PIXEL_BYTES: usize = MAX_PATCH_PIXELS * 3;
 pub const BOARD_NAME_LEN: usize = 16;
 /// Most patches a node holds at once (one rendering, the rest waiting):
 /// enough to cover a long chain's round trip (the bandwidth-delay product).
-pub const MAX_SLOTS: usize = 8;
+pub const MAX_SLOTS: usize = 32;
 
 /// Node id. The host is not a node; node 0 is the one wired to the host.
 pub type NodeId = u16;
