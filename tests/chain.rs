@@ -66,6 +66,12 @@ fn smaller_encodings_and_a_shrunk_tail_keep_the_picture() {
     let tail = run(Rgb888, true);
     assert_eq!(tail.rgb, exact.rgb, "smaller tail patches, same picture");
     assert!(tail.stats.patches > exact.stats.patches);
+    // Addressed per-node credits, costliest first, costly patches cut: the same picture.
+    let settings = RenderSettings { credits: control::Credits::RoundTrip { baud: 1_000_000 }, order: Order::Costliest, split_costly: true, ..RenderSettings::default() };
+    let addressed = render_sim_with(&scene, sim(3), &settings);
+    assert_eq!(addressed.rgb, exact.rgb);
+    assert_eq!(addressed.refused, 0, "every addressed request found its node");
+    assert!(addressed.chain.iter().all(|n| n.slots as usize == protocol::MAX_SLOTS));
     let (flat, rle) = (run(Rgb565, false), run(Rgb565Rle, false));
     assert_eq!(flat.rgb, rle.rgb, "run-length coding loses nothing of RGB565");
     assert_ne!(flat.rgb, exact.rgb);

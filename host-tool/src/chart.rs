@@ -88,7 +88,18 @@ where
         .y_label_area_size(60)
         .build_cartesian_2d((0.9..max_n * 1.15).log_scale(), (0.4..max_n * 1.3).log_scale())
         .map_err(e)?;
-    chart.configure_mesh().x_desc("boards in the chain (log scale)").y_desc("speedup over one board (log scale)").draw().map_err(e)?;
+    let ticks: Vec<f64> = (0..).map(|k| 2f64.powi(k)).take_while(|&v| v <= max_n * 1.3).collect();
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_labels(ticks.len())
+        .y_labels(ticks.len())
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .y_label_formatter(&|v| format!("{v:.0}"))
+        .x_desc("boards in the chain (log scale)")
+        .y_desc("speedup over one board (log scale)")
+        .draw()
+        .map_err(e)?;
     let ns: Vec<f64> = {
         let mut v: Vec<usize> = points.iter().map(|p| p.nodes).collect();
         v.sort();

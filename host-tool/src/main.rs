@@ -327,6 +327,11 @@ struct CreditArgs {
     /// No throughput buffer: one patch per node, as the paper's slower variant.
     #[arg(long)]
     no_buffer: bool,
+    /// shared: one credit per slot, to whoever has room; round-trip:
+    /// credits per node sized to its round trip at --baud, requests
+    /// addressed; paper: 2 per node whatever the slots.
+    #[arg(long, value_enum, default_value_t = CreditMode::Shared)]
+    credits: CreditMode,
     /// How pixels come back: rgb888 is exact; rgb565 and rgb565-rle take
     /// fewer link bytes and drop the low colour bits.
     #[arg(long, value_enum, default_value_t = Encoding::Rgb888)]
@@ -337,6 +342,13 @@ struct CreditArgs {
     /// Cut patches the host estimates costly into smaller ones first.
     #[arg(long)]
     split_costly: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum CreditMode {
+    Shared,
+    RoundTrip,
+    Paper,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -357,8 +369,13 @@ impl Encoding {
 }
 
 impl CreditArgs {
-    fn apply(&self, s: &mut RenderSettings) {
+    fn apply(&self, s: &mut RenderSettings, baud: u32) {
         s.slots = if self.no_buffer { 1 } else { self.slots };
+        s.credits = match self.credits {
+            CreditMode::Shared => host_tool::control::Credits::Shared,
+            CreditMode::RoundTrip => host_tool::control::Credits::RoundTrip { baud },
+            CreditMode::Paper => host_tool::control::Credits::Paper,
+        };
         s.encoding = self.encoding.wire();
         s.shrink_tail = self.shrink_tail;
         s.split_costly = self.split_costly;
@@ -412,7 +429,7 @@ fn render(args: RenderArgs) -> Result<()> {
         Number::Auto => None,
     };
     let mut settings = RenderSettings { patch: args.patch, order: args.order, seed: args.seed, timing: args.chain.timing(), number, target: args.target, ..RenderSettings::default() };
-    args.credits.apply(&mut settings);
+    args.credits.apply(&mut settings, args.chain.baud);
     settings.timeouts.stall = Duration::from_secs_f64(args.stall_timeout.max(0.1));
     let mut connected = connect(&args.chain.target())?;
     let live = !args.no_preview && std::io::stderr().is_terminal();
