@@ -77,6 +77,8 @@ pub struct VirtualRun {
     pub return_bytes: u64,
     /// Of which pixel data.
     pub payload_bytes: u64,
+    /// Bytes of the frames that carried the pixels, all framing included.
+    pub pixel_frame_bytes: u64,
     /// Busy share of each node: cycles computing over the render's span.
     pub busy: Vec<f64>,
     /// Cycles of all pixels: the single-board time is this over the clock.
@@ -160,7 +162,8 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
     let start = host.chain.now_ns();
     host.latency_ns = s.host_latency.as_nanos() as u64;
     let up_before = host.chain.counters().host_bytes_up;
-    let mut payload = 0u64;
+    let (mut payload, mut pixel_frames) = (0u64, 0u64);
+    let mut frame = [0u8; protocol::MAX_FRAME];
     let since = |host: &VirtualHost| Duration::from_nanos(host.chain.now_ns() - start);
     while !b.finished() {
         let now = since(&host);
@@ -173,6 +176,7 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         let Some(m) = host.recv(deadline) else { bail!("the virtual chain stopped answering with {} of {} patches back", b.records.len(), b.list.len()) };
         if let Message::Pixels(px) = &m {
             payload += px.data.len() as u64;
+            pixel_frames += protocol::encode(&m, &mut frame).map_or(0, |n| n as u64);
         }
         b.handle(Incoming::Message(m), job, since(&host))?;
     }
@@ -181,7 +185,7 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
     let hz = s.cpu_hz as f64;
     let busy = infos
         .iter()
-        .map(|n| b.records.iter().filter(|r| r.node == Some(n.id)).map(|r| r.ticks as f64).sum::<f64>() / hz / (span as f64 / 1e9))
+        .map(|n| b.records.iter().filter(|r| r.node == Some(n.id)).map(|r| r.ticks as f64).fold(0.0, |a, t| a + t) / hz / (span as f64 / 1e9))
         .collect();
     Ok(VirtualRun {
         nodes: s.nodes,
@@ -190,6 +194,7 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         patches: b.records.len(),
         return_bytes,
         payload_bytes: payload,
+        pixel_frame_bytes: pixel_frames,
         busy,
         compute_cycles: cost.cycles,
         deciles_s: (1..=10).map(|k| b.records.get((b.records.len() * k / 10).saturating_sub(1)).map_or(0.0, |r| r.received.as_secs_f64())).collect(),
@@ -267,7 +272,8 @@ pub struct ScalingPoint {
     pub encoding: String,
     /// Return-link bytes per pixel, all framing included.
     pub bytes_per_pixel: f64,
-    /// Framing and headers over pixel payload on the return link.
+    /// What framing and headers add to the pixel payload: the frames that
+    /// carried pixels over the pixels they carried, less one.
     pub overhead: f64,
     /// The speedup the return link allows: its bytes at the baud rate.
     pub link_bound: f64,
@@ -311,7 +317,7 @@ pub fn scaling(scene: &Scene, base: &VirtualSettings, nodes: &[usize], slots: Op
                 patch: base.patch,
                 encoding: format!("{:?}", base.encoding),
                 bytes_per_pixel: r.return_bytes as f64 / r.pixels.max(1) as f64,
-                overhead: r.return_bytes as f64 / r.payload_bytes.max(1) as f64 - 1.0,
+                overhead: r.pixel_frame_bytes as f64 / r.payload_bytes.max(1) as f64 - 1.0,
                 link_bound: t1 / link_s.max(1e-12),
                 least_busy: r.busy.iter().copied().fold(f64::MAX, f64::min),
             };
@@ -356,7 +362,10 @@ pub fn calibrate(runs: &[CalibrationRun], patch: u8, mut log: impl FnMut(&str)) 
             per_run.push((run.name.clone(), start..rows.len()));
             log(&format!("{} {number:?}: {} patches, {:.0} instructions/pixel", run.name, r.records.len(), rows[start..].iter().map(|r| r.1).sum::<f64>() / (r.width as f64 * r.height as f64)));
         }
-        let weights = fit_weights(&rows)?;
+        // Relative errors, not absolute: the heavy scene must not drown the
+        // light ones, whose patches are the ones a tail is made of.
+        let relative: Vec<([f64; 8], f64)> = rows.iter().map(|(f, y)| (f.map(|v| v / y.max(1.0)), 1.0)).collect();
+        let weights = fit_weights(&relative)?;
         let predicted: Vec<f64> = rows.iter().map(|(f, _)| weights.iter().zip(f).map(|(w, v)| w * v).sum()).collect::<Vec<f64>>();
         let mean = rows.iter().map(|r| r.1).sum::<f64>() / rows.len() as f64;
         let ss_res: f64 = rows.iter().zip(&predicted).map(|(r, p)| (r.1 - p).powi(2)).sum();

@@ -17,6 +17,8 @@ use std::ops::{Add, Div, Mul, Neg, Sub};
 /// Operations of one pixel, by kind.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Ops {
+    /// Pixels counted: 1 for one pixel, more for a patch's sum.
+    pub pixels: u64,
     pub add: u64,
     pub mul: u64,
     pub div: u64,
@@ -29,12 +31,13 @@ pub struct Ops {
 impl Ops {
     pub const KINDS: [&'static str; 8] = ["pixel", "add", "mul", "div", "sqrt", "rsqrt", "compare", "convert"];
 
-    /// The counts as features of the fit, led by one for the pixel itself.
+    /// The counts as features of the fit, led by the pixels themselves.
     pub fn features(&self) -> [f64; 8] {
-        [1.0, self.add as f64, self.mul as f64, self.div as f64, self.sqrt as f64, self.rsqrt as f64, self.compare as f64, self.convert as f64]
+        [self.pixels as f64, self.add as f64, self.mul as f64, self.div as f64, self.sqrt as f64, self.rsqrt as f64, self.compare as f64, self.convert as f64]
     }
 
     fn sum(&mut self, o: &Ops) {
+        self.pixels += o.pixels;
         self.add += o.add;
         self.mul += o.mul;
         self.div += o.div;
@@ -138,7 +141,7 @@ pub fn count_ops(world: &World) -> Result<Vec<Ops>> {
             for px in 0..world.width {
                 OPS.with(|c| c.set(Ops::default()));
                 tracer.pixel(px, py);
-                out.push(OPS.with(|c| c.get()));
+                out.push(Ops { pixels: 1, ..OPS.with(|c| c.get()) });
             }
         }
         Ok(out)
@@ -215,7 +218,7 @@ pub fn estimate_patches(world: &World, patches: &[(u16, u16, u8, u8)]) -> Vec<f6
                     let probes = [(x, y), (r, y), (x, b), (r, b), ((x + r) / 2, (y + b) / 2)];
                     let mut ops = Ops::default();
                     for (px, py) in probes {
-                        OPS.with(|c| c.set(Ops::default()));
+                        OPS.with(|c| c.set(Ops { pixels: 1, ..Ops::default() }));
                         tracer.pixel(px, py);
                         ops.sum(&OPS.with(|c| c.get()));
                     }
@@ -358,6 +361,22 @@ mod tests {
             // The mirror and glass spheres cost more than the sky.
             let (min, max) = ops.iter().map(|o| o.mul).fold((u64::MAX, 0), |(a, b), m| (a.min(m), b.max(m)));
             assert!(min > 0 && max > 3 * min, "{min} {max}");
+        }
+    }
+}
+
+#[cfg(test)]
+mod shipped {
+    use super::*;
+
+    /// The model raychain is built with fits the real firmware closely.
+    #[test]
+    fn the_shipped_model_was_calibrated_and_fits() {
+        let m = CostModel::calibrated().unwrap();
+        assert!(m.measured_on.contains("QEMU") && m.command.contains("calibrate"));
+        for f in [&m.f32, &m.fixed16] {
+            assert!(f.fit.patches >= 64 && f.fit.r_squared > 0.999 && f.fit.worst_error < 0.05, "{:?}", f.fit);
+            assert!(f.fit.total_error.iter().all(|(_, e)| e.abs() < 0.01), "{:?}", f.fit.total_error);
         }
     }
 }

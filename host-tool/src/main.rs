@@ -642,12 +642,12 @@ fn bench_scaling(args: ScalingArgs) -> Result<()> {
         ..VirtualSettings::default()
     };
     println!("{} {}x{} {number:?}, patch {}, {} baud, {:?}{}", args.scene.display(), scene.width(), scene.height(), args.patch, args.baud, base.encoding, if args.shrink_tail { ", shrunk tail" } else { "" });
-    println!("{:>5} {:>8} {:>5} {:>10} {:>8} {:>6} {:>7} {:>9} {:>9} {:>10}", "nodes", "buffered", "slots", "virtual s", "speedup", "eff", "(N+1)/2", "link bnd", "bytes/px", "least busy");
+    println!("{:>5} {:>8} {:>5} {:>10} {:>8} {:>6} {:>7} {:>9} {:>9} {:>9} {:>10}", "nodes", "buffered", "slots", "virtual s", "speedup", "eff", "(N+1)/2", "link bnd", "bytes/px", "overhead", "least busy");
     let slots = (!args.no_buffer).then_some(args.slots);
     let points = scaling(&scene, &base, &args.nodes, slots, !args.buffered_only, |p| {
         println!(
-            "{:>5} {:>8} {:>5} {:>10.3} {:>8.2} {:>6.3} {:>7.1} {:>9.1} {:>9.3} {:>10.3}",
-            p.nodes, p.buffered, p.slots, p.virtual_s, p.speedup, p.efficiency, (p.nodes as f64 + 1.0) / 2.0, p.link_bound, p.bytes_per_pixel, p.least_busy
+            "{:>5} {:>8} {:>5} {:>10.3} {:>8.2} {:>6.3} {:>7.1} {:>9.1} {:>9.3} {:>8.1}% {:>10.3}",
+            p.nodes, p.buffered, p.slots, p.virtual_s, p.speedup, p.efficiency, (p.nodes as f64 + 1.0) / 2.0, p.link_bound, p.bytes_per_pixel, p.overhead * 100.0, p.least_busy
         );
     })?;
     if let Some(path) = &args.json {
