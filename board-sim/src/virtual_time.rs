@@ -380,11 +380,11 @@ impl VirtualChain {
                     }
                 }
                 _ => {
-                    let Some(e) = event else { return None };
+                    let e = event?;
                     if e > until_ns {
                         return None;
                     }
-                    let Some(Reverse((t, i, kind))) = self.queue.pop() else { return None };
+                    let Reverse((t, i, kind)) = self.queue.pop()?;
                     self.now.set(self.now.get().max(t));
                     let node = &self.nodes[i];
                     let stale = (kind == Wake::Timer && node.timer != t) || node.last_poll == Some(self.now.get());

@@ -105,14 +105,8 @@ struct ScalingArgs {
     /// Leave out the unbuffered series.
     #[arg(long, conflicts_with = "no_buffer")]
     buffered_only: bool,
-    #[arg(long, value_enum, default_value_t = Encoding::Rgb888)]
-    encoding: Encoding,
-    /// Cut the last patches smaller, so no node holds up the end.
-    #[arg(long)]
-    shrink_tail: bool,
-    /// Cut patches the host estimates costly into smaller ones first.
-    #[arg(long)]
-    split_costly: bool,
+    #[command(flatten)]
+    patches: PatchArgs,
     /// The order patches go out in.
     #[arg(long, value_enum, default_value_t = Order::Random)]
     order: Order,
@@ -332,6 +326,13 @@ struct CreditArgs {
     /// addressed; paper: 2 per node whatever the slots.
     #[arg(long, value_enum, default_value_t = CreditMode::Shared)]
     credits: CreditMode,
+    #[command(flatten)]
+    patches: PatchArgs,
+}
+
+/// How patches are cut and how their pixels come back.
+#[derive(Args)]
+struct PatchArgs {
     /// How pixels come back: rgb888 is exact; rgb565 and rgb565-rle take
     /// fewer link bytes and drop the low colour bits.
     #[arg(long, value_enum, default_value_t = Encoding::Rgb888)]
@@ -376,9 +377,9 @@ impl CreditArgs {
             CreditMode::RoundTrip => host_tool::control::Credits::RoundTrip { baud },
             CreditMode::Paper => host_tool::control::Credits::Paper,
         };
-        s.encoding = self.encoding.wire();
-        s.shrink_tail = self.shrink_tail;
-        s.split_costly = self.split_costly;
+        s.encoding = self.patches.encoding.wire();
+        s.shrink_tail = self.patches.shrink_tail;
+        s.split_costly = self.patches.split_costly;
     }
 }
 
@@ -632,16 +633,16 @@ fn bench_scaling(args: ScalingArgs) -> Result<()> {
     let base = VirtualSettings {
         baud: args.baud,
         patch: args.patch,
-        encoding: args.encoding.wire(),
-        shrink_tail: args.shrink_tail,
-        split_costly: args.split_costly,
+        encoding: args.patches.encoding.wire(),
+        shrink_tail: args.patches.shrink_tail,
+        split_costly: args.patches.split_costly,
         order: args.order,
         number,
         frame_cycles: args.frame_cycles,
         byte_cycles: args.byte_cycles,
         ..VirtualSettings::default()
     };
-    println!("{} {}x{} {number:?}, patch {}, {} baud, {:?}{}", args.scene.display(), scene.width(), scene.height(), args.patch, args.baud, base.encoding, if args.shrink_tail { ", shrunk tail" } else { "" });
+    println!("{} {}x{} {number:?}, patch {}, {} baud, {:?}{}", args.scene.display(), scene.width(), scene.height(), args.patch, args.baud, base.encoding, if args.patches.shrink_tail { ", shrunk tail" } else { "" });
     println!("{:>5} {:>8} {:>5} {:>10} {:>8} {:>6} {:>7} {:>9} {:>9} {:>9} {:>10}", "nodes", "buffered", "slots", "virtual s", "speedup", "eff", "(N+1)/2", "link bnd", "bytes/px", "overhead", "least busy");
     let slots = (!args.no_buffer).then_some(args.slots);
     let points = scaling(&scene, &base, &args.nodes, slots, !args.buffered_only, |p| {
