@@ -403,6 +403,9 @@ pub struct RatioPoint {
     /// A patch's compute time over the round trip for its next request:
     /// mean patch ticks over the mean gap before a node's next patch.
     pub compute_over_round_trip: f64,
+    /// The mechanism's prediction, 1 + (N-1)·r/(1+r): the last node never
+    /// waits, the others wait one round trip a patch.
+    pub model: f64,
 }
 
 /// Pixels a second between the return of the first and the last tenth of
@@ -443,10 +446,10 @@ pub fn compute_over_round_trip(run: &VirtualRun, hz: f64) -> f64 {
 /// The paper's unbuffered chain (one slot a node, 2n requests out, the
 /// surplus held by the last node), made to wait: for each chain size the
 /// host's reply latency is searched (bisection) until a patch's compute
-/// time equals the wait for the next request (the ratio is 1; one node is
-/// simply given a latency of one patch time). Speedup is steady speed over
+/// time is `target` times the wait for the next request (1: equal; one
+/// node is simply given a latency of a patch time over `target`). Speedup is steady speed over
 /// one buffered node's, against (N+1)/2.
-pub fn unbuffered_ratio(scene: &Scene, base: &VirtualSettings, nodes: &[usize], mut progress: impl FnMut(&RatioPoint)) -> Result<Vec<RatioPoint>> {
+pub fn unbuffered_ratio(scene: &Scene, base: &VirtualSettings, nodes: &[usize], target: f64, mut progress: impl FnMut(&RatioPoint)) -> Result<Vec<RatioPoint>> {
     let cost = scene_cost(scene, base)?;
     let one = run_virtual(scene, &VirtualSettings { nodes: 1, slots: 2, ..base.clone() }, &cost)?;
     let patch_s = one.virtual_s / one.patches.max(1) as f64;
@@ -461,12 +464,12 @@ pub fn unbuffered_ratio(scene: &Scene, base: &VirtualSettings, nodes: &[usize], 
     for &n in nodes {
         let (lo, hi) = (0.0, 8.0 * patch_s);
         let latency = if n == 1 {
-            patch_s
+            patch_s / target
         } else {
             let (mut lo, mut hi) = (lo, hi);
             for _ in 0..14 {
                 let mid = (lo + hi) / 2.0;
-                if run(n, mid)?.1 > 1.0 {
+                if run(n, mid)?.1 > target {
                     lo = mid;
                 } else {
                     hi = mid;
@@ -477,7 +480,9 @@ pub fn unbuffered_ratio(scene: &Scene, base: &VirtualSettings, nodes: &[usize], 
         let (r, ratio) = run(n, latency)?;
         let speedup = steady_rate(&r) / rate1;
         let paper = (n as f64 + 1.0) / 2.0;
-        let p = RatioPoint { latency_ms: latency * 1e3, nodes: n, speedup, paper, deviation: speedup / paper - 1.0, compute_over_round_trip: ratio };
+        let e = ratio.min(1e9) / (1.0 + ratio.min(1e9));
+        let model = 1.0 + (n as f64 - 1.0) * e;
+        let p = RatioPoint { latency_ms: latency * 1e3, nodes: n, speedup, paper, deviation: speedup / paper - 1.0, compute_over_round_trip: ratio, model };
         progress(&p);
         out.push(p);
     }

@@ -293,9 +293,10 @@ pub enum Credits {
     /// the reply down) gets 2 + ⌈round trip / patch time⌉, the patch time
     /// measured as results come back.
     RoundTrip { baud: u32 },
-    /// The paper's loadBalance: 2 per node whatever the slots, to whoever
-    /// has room. Without the throughput buffer the surplus waits at the
-    /// last node, which keeps it.
+    /// The paper's loadBalance: 2n requests out whatever the slots. Here
+    /// they are placed where the paper's end up without the buffer: one
+    /// for each node but the last, and the surplus, n + 1, at the last,
+    /// which keeps it (addressed, so the surplus stays there).
     Paper,
 }
 
@@ -376,7 +377,15 @@ impl<'a> Balance<'a> {
         }
         match (self.credits, self.patch_s) {
             (Credits::Shared, _) => self.slots[j],
-            (Credits::Paper, _) => 2,
+            (Credits::Paper, _) => {
+                let last = self.reachable.iter().rposition(|&r| r);
+                let n = self.reachable.iter().filter(|&&r| r).count();
+                if last == Some(j) {
+                    (n + 1).min(protocol::MAX_SLOTS)
+                } else {
+                    1
+                }
+            }
             (Credits::RoundTrip { .. }, None) => self.slots[j].min(2),
             (Credits::RoundTrip { baud }, Some(patch_s)) => {
                 let hop_s = (self.frame_bytes + 24.0) * 10.0 / baud.max(1) as f64;
@@ -392,7 +401,7 @@ impl<'a> Balance<'a> {
 
     /// `sendPatches`: fill the free credits.
     pub fn send_patches(&mut self, job: u16, now: Duration, send: &mut dyn FnMut(&Message) -> Result<()>) -> Result<()> {
-        if matches!(self.credits, Credits::Shared | Credits::Paper) {
+        if self.credits == Credits::Shared {
             while self.outstanding.len() < self.capacity() {
                 if !self.send_next(job, protocol::ANY_NODE, now, send)? {
                     break;

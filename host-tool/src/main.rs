@@ -66,6 +66,10 @@ struct RatioArgs {
     patch: u8,
     #[arg(long, value_name = "WxH", value_parser = parse_size)]
     size: Option<(u16, u16)>,
+    /// The ratio of a patch's compute time to the wait for its next request
+    /// to hold the chain at.
+    #[arg(long, default_value_t = 1.0)]
+    ratio: f64,
     #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
 }
@@ -323,7 +327,8 @@ struct CreditArgs {
     no_buffer: bool,
     /// shared: one credit per slot, to whoever has room; round-trip:
     /// credits per node sized to its round trip at --baud, requests
-    /// addressed; paper: 2 per node whatever the slots.
+    /// addressed; paper: 2n requests, one for each node but the last and
+    /// the rest at the last.
     #[arg(long, value_enum, default_value_t = CreditMode::Shared)]
     credits: CreditMode,
     #[command(flatten)]
@@ -700,9 +705,12 @@ fn bench_ratio(args: RatioArgs) -> Result<()> {
     }
     let base = host_tool::bench::VirtualSettings { patch: args.patch, ..Default::default() };
     println!("{} {}x{}, patch {}: one slot a node, 2n requests (the paper's unbuffered chain)", args.scene.display(), scene.width(), scene.height(), args.patch);
-    println!("{:>5} {:>12} {:>14} {:>8} {:>7} {:>9}", "nodes", "host wait ms", "compute/trip", "speedup", "(N+1)/2", "deviation");
-    let points = host_tool::bench::unbuffered_ratio(&scene, &base, &args.nodes, |p| {
-        println!("{:>5} {:>12.0} {:>14.3} {:>8.2} {:>7.1} {:>+8.1}%", p.nodes, p.latency_ms, p.compute_over_round_trip, p.speedup, p.paper, p.deviation * 100.0);
+    if !(args.ratio > 0.0 && args.ratio < 100.0) {
+        bail!("--ratio must be above 0 and below 100, got {}", args.ratio);
+    }
+    println!("{:>5} {:>12} {:>14} {:>8} {:>7} {:>9} {:>17}", "nodes", "host wait ms", "compute/trip", "speedup", "(N+1)/2", "deviation", "1+(N-1)r/(1+r)");
+    let points = host_tool::bench::unbuffered_ratio(&scene, &base, &args.nodes, args.ratio, |p| {
+        println!("{:>5} {:>12.0} {:>14.3} {:>8.2} {:>7.1} {:>+8.1}% {:>17.2}", p.nodes, p.latency_ms, p.compute_over_round_trip, p.speedup, p.paper, p.deviation * 100.0, p.model);
     })?;
     let worst = points.iter().map(|p| p.deviation.abs()).fold(0.0, f64::max);
     println!("worst deviation from (N+1)/2: {:.1}%", worst * 100.0);
