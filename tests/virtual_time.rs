@@ -13,6 +13,8 @@ fn settings(nodes: usize) -> VirtualSettings {
 
 #[test]
 fn the_same_run_gives_the_same_figures_and_the_thread_modes_picture() {
+    // Held throughout: this test's CPU load would disturb the other's timing.
+    let _serial = one_chain_at_a_time();
     let scene = load_scene("whitted.toml", Some((64, 48)));
     let s = settings(3);
     let cost = scene_cost(&scene, &s).unwrap();
@@ -20,7 +22,6 @@ fn the_same_run_gives_the_same_figures_and_the_thread_modes_picture() {
     let b = run_virtual(&scene, &s, &cost).unwrap();
     assert_eq!((a.virtual_s, a.return_bytes, &a.busy, a.patches), (b.virtual_s, b.return_bytes, &b.busy, b.patches));
     assert_eq!(a.rgb, b.rgb);
-    let _serial = one_chain_at_a_time();
     let threads = render_sim(&scene, ChainConfig { nodes: 3, ..ChainConfig::default() }, RenderSettings::default().order);
     assert_eq!(a.rgb, threads.rgb, "the virtual chain renders the thread chain's picture");
     // Every node worked, and the single-board time is the model's.
@@ -33,18 +34,21 @@ fn the_same_run_gives_the_same_figures_and_the_thread_modes_picture() {
 #[test]
 fn virtual_time_agrees_with_the_thread_mode_at_small_chains() {
     let _serial = one_chain_at_a_time();
-    let scene = load_scene("whitted.toml", Some((48, 32)));
+    let scene = load_scene("whitted.toml", Some((64, 48)));
     // The thread mode spends no modelled time routing; neither does this.
-    let base = VirtualSettings { frame_cycles: 0, byte_cycles: 0, ..VirtualSettings::default() };
+    // Small patches, so that the tail (which board gets the last ones,
+    // a matter of thread timing) is a small part of the render.
+    let base = VirtualSettings { frame_cycles: 0, byte_cycles: 0, patch: 4, ..VirtualSettings::default() };
     let cost = scene_cost(&scene, &base).unwrap();
     for nodes in [1, 2, 4] {
         let v = run_virtual(&scene, &VirtualSettings { nodes, ..base.clone() }, &cost).unwrap();
         let chain = ChainConfig { nodes, pixel_model: Some(cost.model.clone()), ..ChainConfig::default() };
         let mut c = connect(&Target::Sim(chain)).unwrap();
-        let r = run_render(&mut c, &scene, &RenderSettings::default(), |_, _, _| {}).unwrap();
+        let r = run_render(&mut c, &scene, &RenderSettings { patch: 4, ..RenderSettings::default() }, |_, _, _| {}).unwrap();
         let ratio = r.stats.wall_s / v.virtual_s;
         eprintln!("{nodes} node(s): threads {:.3} s, virtual {:.3} s, ratio {ratio:.3}", r.stats.wall_s, v.virtual_s);
         assert_eq!(r.rgb, v.rgb);
-        assert!((0.95..1.10).contains(&ratio), "{nodes} node(s): threads {:.3} s against virtual {:.3} s", r.stats.wall_s, v.virtual_s);
+        // The thread mode only loses time (a late wake-up), never gains it.
+        assert!((0.97..1.15).contains(&ratio), "{nodes} node(s): threads {:.3} s against virtual {:.3} s", r.stats.wall_s, v.virtual_s);
     }
 }

@@ -161,6 +161,8 @@ struct SimClock {
     pixel_model: Option<crate::PixelModel>,
     /// The paced pixel is done at this instant.
     pixel_done_at: Cell<Instant>,
+    /// The node has had no patch since its last pixel.
+    out_of_work: Cell<bool>,
 }
 
 impl Clock for SimClock {
@@ -173,10 +175,11 @@ impl Clock for SimClock {
             let cost = Duration::from_nanos(model.ns((model.cycles)(x, y)));
             // Keep to the schedule: a pixel that follows straight on from
             // the last starts when that one was due, however late the
-            // thread woke, so wake-up latency does not add up.
-            let now = Instant::now();
+            // thread woke, so wake-up latency does not add up. Only a
+            // board that ran out of work starts afresh.
             let due = self.pixel_done_at.get();
-            let start = if now.saturating_duration_since(due) < Duration::from_millis(1) { due.max(self.epoch) } else { now };
+            let start = if self.out_of_work.get() { Instant::now().max(due) } else { due.max(self.epoch) };
+            self.out_of_work.set(false);
             self.pixel_done_at.set(start + cost);
             return (pixel(), cost.as_micros() as u64);
         }
@@ -283,7 +286,7 @@ impl Chain {
                 hard_float: true,
                 neighbour_timeout: config.neighbour_timeout.as_micros() as u64,
             };
-            let clock = SimClock { epoch, slowdown: config.slowdown, pixel_model: config.pixel_model.clone(), pixel_done_at: Cell::new(epoch) };
+            let clock = SimClock { epoch, slowdown: config.slowdown, pixel_model: config.pixel_model.clone(), pixel_done_at: Cell::new(epoch), out_of_work: Cell::new(true) };
             let (bell, stop, ctl) = (bells[i].clone(), stop.clone(), control[i].clone());
             let links = [w.up, w.down, w.up_spare, w.down_spare].map(|l| l.unwrap_or_else(Uart::unconnected));
             threads.push(
@@ -426,6 +429,9 @@ fn run_node(config: Config, links: [Uart; 4], clock: SimClock, bell: Arc<Doorbel
             continue;
         }
         let activity = node.poll_spares(&mut up, &mut down, &mut up2, &mut down2, &clock);
+        if !node.rendering() {
+            clock.out_of_work.set(true);
+        }
         let pacing = !clock.render_ready();
         if activity == Activity::Idle || pacing {
             // Like WFI: sleep until a byte lands or the paced pixel is done,

@@ -381,6 +381,11 @@ impl Node {
         }
     }
 
+    /// A patch is being rendered (or its result waits to go up).
+    pub fn rendering(&self) -> bool {
+        self.rendering.is_some()
+    }
+
     /// The capacities reported at enumeration.
     pub fn capacity() -> SceneCapacity {
         SceneCapacity {
