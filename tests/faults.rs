@@ -154,3 +154,17 @@ fn a_rebooted_node_is_excluded_and_the_nodes_beyond_keep_working() {
         assert!(r.records.iter().any(|p| p.node == Some(n) && p.received > found), "node {n} kept rendering after the reboot");
     }
 }
+
+#[test]
+fn addressed_credits_survive_a_death_too() {
+    let _serial = one_chain_at_a_time();
+    use host_tool::control::Credits;
+    for (credits, bypass) in [(Credits::RoundTrip { baud: 1_000_000 }, false), (Credits::RoundTrip { baud: 1_000_000 }, true), (Credits::Paper, false)] {
+        let chain = ChainConfig { bypass, ..chain(5, vec![Fault::Kill { node: 2, at: When::Share(0.3) }]) };
+        let mut c = connect(&Target::Sim(chain)).unwrap();
+        let settings = RenderSettings { timing: Some(TIMING), credits, split_costly: true, ..RenderSettings::default() };
+        let r = run_render(&mut c, &scene(), &settings, |_, _, _| {}).unwrap_or_else(|e| panic!("{credits:?}: {e:#}"));
+        assert!(png_bytes(&r) == reference(), "{credits:?}, bypass {bypass}: picture differs");
+        assert_eq!(r.stats.faults.lost.first(), Some(&2), "{credits:?}: {:?}", r.stats.faults);
+    }
+}
