@@ -109,3 +109,33 @@ fn serve_then_render_over_the_port() {
     assert!(render.status.success(), "{}", text(&render.stderr));
     assert!(dir.path().join("p.png").exists());
 }
+
+#[test]
+fn bench_scaling_writes_one_json_object_a_run_and_a_chart() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scenes().join("whitted.toml");
+    let out = raychain(&["bench", "scaling", scene.to_str().unwrap(), "--size", "48x32", "--nodes", "1,2,4", "--json", "s.json", "-o", "s.svg"], dir.path());
+    let chart_font = host_tool::chart::load_font().is_ok();
+    if !chart_font {
+        // Without the font the chart is refused, after the figures are written.
+        assert!(text(&out.stderr).contains("DejaVu"), "{}", text(&out.stderr));
+    } else {
+        assert!(out.status.success(), "{}", text(&out.stderr));
+        assert!(std::fs::metadata(dir.path().join("s.png")).unwrap().len() > 1000);
+    }
+    let runs: Vec<serde_json::Value> = serde_json::from_slice(&std::fs::read(dir.path().join("s.json")).unwrap()).unwrap();
+    // Buffered and unbuffered, three chain sizes each.
+    assert_eq!(runs.len(), 6);
+    for r in &runs {
+        for key in ["nodes", "virtual_s", "speedup", "efficiency", "buffered"] {
+            assert!(!r[key].is_null(), "{key} missing from {r}");
+        }
+        let (s, n) = (r["speedup"].as_f64().unwrap(), r["nodes"].as_f64().unwrap());
+        assert!(s > 0.5 && s <= n * 1.01, "{r}");
+        assert!((r["efficiency"].as_f64().unwrap() - s / n).abs() < 1e-9);
+    }
+    assert_eq!(runs.iter().filter(|r| r["buffered"] == true).count(), 3);
+    // A bad chain size is refused with a reason.
+    let bad = raychain(&["bench", "scaling", scene.to_str().unwrap(), "--nodes", "0,2"], dir.path());
+    assert!(!bad.status.success() && text(&bad.stderr).contains("--nodes"), "{}", text(&bad.stderr));
+}
