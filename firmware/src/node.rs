@@ -258,6 +258,8 @@ struct Work {
     patch: Patch,
     /// Clock at the first pixel.
     start: u64,
+    /// Ticks waited for this patch before its first pixel.
+    idle: u64,
     /// Ticks spent computing its pixels.
     ticks: u64,
     pixels: Vec<u8, { protocol::MAX_PIXEL_BYTES }>,
@@ -337,6 +339,8 @@ pub struct Node {
     busy_ticks: u64,
     /// Clock when the first render request of the scene arrived.
     render_since: Option<u64>,
+    /// Clock when the last result was queued, this job.
+    last_result: Option<u64>,
     /// The job whose requests this node, lacking its scene, has reported.
     reported_no_scene: Option<u16>,
 }
@@ -363,6 +367,7 @@ impl Node {
             patches: 0,
             busy_ticks: 0,
             render_since: None,
+            last_result: None,
             reported_no_scene: None,
         }
     }
@@ -539,7 +544,7 @@ impl Node {
                 self.encoding = encoding;
                 self.rendering = None;
                 self.waiting.clear();
-                (self.patches, self.busy_ticks, self.render_since) = (0, 0, None);
+                (self.patches, self.busy_ticks, self.render_since, self.last_result) = (0, 0, None, None);
                 if !fits {
                     self.error(ErrorCode::SceneInvalid, now);
                 }
@@ -641,7 +646,7 @@ impl Node {
                 return self.error(ErrorCode::BadPatch, now);
             }
             if self.rendering.is_none() {
-                self.rendering = Some(Work { patch, start: 0, ticks: 0, pixels: Vec::new() });
+                self.rendering = Some(Work { patch, start: 0, idle: 0, ticks: 0, pixels: Vec::new() });
             } else {
                 let _ = self.waiting.push_back(patch);
             }
@@ -709,16 +714,17 @@ impl Node {
             patch: work.patch.patch,
             node: self.id,
             encoding: self.encoding,
-            start: work.start,
+            idle: work.idle.min(u32::MAX as u64) as u32,
             elapsed: elapsed.min(u32::MAX as u64) as u32,
             ticks: work.ticks.min(u32::MAX as u64) as u32,
             data,
         });
         self.up().send(&msg, now);
+        self.last_result = Some(now);
         self.patches = self.patches.wrapping_add(1);
         self.busy_ticks = self.busy_ticks.wrapping_add(work.ticks);
         if let Some(next) = self.waiting.pop_front() {
-            self.rendering = Some(Work { patch: next, start: 0, ticks: 0, pixels: Vec::new() });
+            self.rendering = Some(Work { patch: next, start: 0, idle: 0, ticks: 0, pixels: Vec::new() });
         }
     }
 
@@ -777,6 +783,8 @@ impl Node {
         let (px, py) = (p.x + (i % p.w as usize) as u16, p.y + (i / p.w as usize) as u16);
         if i == 0 {
             work.start = clock.now();
+            let since = self.last_result.or(self.render_since).unwrap_or(work.start);
+            work.idle = work.start.saturating_sub(since);
         }
         // Only the pixel is counted, so the cost does not depend on traffic.
         let (rgb, ticks) = clock.measure((px, py), || scene.pixel(px, py));
@@ -1009,7 +1017,7 @@ mod tests {
         r.up.push(&render(1, 2));
         let mut px = Vec::new();
         px.extend_from_slice(&[1, 2, 3]).unwrap();
-        let from_below = Message::Pixels(Pixels { job: 1, patch: 7, node: 1, encoding: PixelEncoding::Rgb888, start: 0, elapsed: 0, ticks: 0, data: px });
+        let from_below = Message::Pixels(Pixels { job: 1, patch: 7, node: 1, encoding: PixelEncoding::Rgb888, idle: 0, elapsed: 0, ticks: 0, data: px });
         r.down.push(&from_below);
         r.node.poll(&mut r.up, &mut r.down, &r.clock);
         assert_eq!(r.down.take(), [render(1, 2)]);

@@ -428,12 +428,11 @@ pub fn steady_rate(run: &VirtualRun) -> f64 {
 pub fn compute_over_round_trip(run: &VirtualRun, hz: f64) -> f64 {
     let (mut compute, mut gaps, mut n_gaps, mut patches) = (0.0, 0.0, 0usize, 0usize);
     for node in 0..run.busy.len().saturating_sub(1) as u16 {
-        let mut recs: Vec<&control::PatchRecord> = run.records.iter().filter(|p| p.node == Some(node)).collect();
-        recs.sort_by_key(|p| p.start);
+        let recs: Vec<&control::PatchRecord> = run.records.iter().filter(|p| p.node == Some(node)).collect();
         compute += recs.iter().map(|p| p.ticks as f64 / hz).sum::<f64>();
         patches += recs.len();
-        for w in recs.windows(2) {
-            gaps += w[1].start.saturating_sub(w[0].start + w[0].elapsed as u64) as f64 / hz;
+        for p in recs.iter().skip(1) {
+            gaps += p.idle as f64 / hz;
             n_gaps += 1;
         }
     }

@@ -194,7 +194,8 @@ pub struct PatchRecord {
     /// `None` when the host rendered it itself, having no node left.
     pub node: Option<u16>,
     pub pixels: u32,
-    pub start: u64,
+    /// Node ticks it waited for this patch ([`Pixels::idle`]).
+    pub idle: u32,
     pub elapsed: u32,
     pub ticks: u32,
     /// When the host had it, since the render started.
@@ -467,7 +468,7 @@ impl<'a> Balance<'a> {
         }
         place(&mut self.rgb, self.width, px, (x, y, w, h)).with_context(|| format!("patch {i} from node {}", px.node))?;
         self.done[i] = true;
-        self.records.push(PatchRecord { patch: px.patch, node: Some(px.node), pixels: w as u32 * h as u32, start: px.start, elapsed: px.elapsed, ticks: px.ticks, received: now });
+        self.records.push(PatchRecord { patch: px.patch, node: Some(px.node), pixels: w as u32 * h as u32, idle: px.idle, elapsed: px.elapsed, ticks: px.ticks, received: now });
         (self.on_patch)(&self.rgb, self.records.len(), self.list.len());
         Ok(())
     }
@@ -581,12 +582,12 @@ impl<'a> Balance<'a> {
                     let _ = data.extend_from_slice(&tracer.pixel(px, py));
                 }
             }
-            let pixels = Pixels { job: 0, patch: i as u32, node: u16::MAX, encoding: PixelEncoding::Rgb888, start: 0, elapsed: 0, ticks: 0, data };
+            let pixels = Pixels { job: 0, patch: i as u32, node: u16::MAX, encoding: PixelEncoding::Rgb888, idle: 0, elapsed: 0, ticks: 0, data };
             place(&mut self.rgb, self.width, &pixels, (x, y, w, h))?;
             self.done[i] = true;
             self.outstanding.remove(&i);
             self.faults.rendered_by_host += 1;
-            self.records.push(PatchRecord { patch: i as u32, node: None, pixels: w as u32 * h as u32, start: 0, elapsed: 0, ticks: 0, received: now });
+            self.records.push(PatchRecord { patch: i as u32, node: None, pixels: w as u32 * h as u32, idle: 0, elapsed: 0, ticks: 0, received: now });
             (self.on_patch)(&self.rgb, self.records.len(), self.list.len());
         }
         Ok(())

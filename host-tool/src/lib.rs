@@ -219,17 +219,15 @@ fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, 
     let nodes: Vec<NodeFigures> = chain
         .iter()
         .map(|info| {
-            let mut recs = per_node.remove(&info.id).unwrap_or_default();
-            recs.sort_by_key(|r| r.start);
+            let recs = per_node.remove(&info.id).unwrap_or_default();
+
             let hz = info.tick_hz.max(1) as f64;
             let ticks: u64 = recs.iter().map(|r| r.ticks as u64).sum();
             let pixels: u64 = recs.iter().map(|r| r.pixels as u64).sum();
-            let span = match (recs.first(), recs.last()) {
-                (Some(a), Some(b)) => (b.start + b.elapsed as u64).saturating_sub(a.start),
-                _ => 0,
-            };
-            // Starved time: from queuing one result to starting the next patch.
-            let gaps: u64 = recs.windows(2).map(|w| w[1].start.saturating_sub(w[0].start + w[0].elapsed as u64)).sum();
+            // Starved time: from queuing one result to starting the next
+            // patch (records are in each node's order: its results go up in turn).
+            let gaps: u64 = recs.iter().skip(1).map(|r| r.idle as u64).sum();
+            let span = recs.iter().map(|r| r.elapsed as u64).sum::<u64>() + gaps;
             let ns = node_stats.iter().find(|s| s.node == info.id);
             NodeFigures {
                 id: info.id,

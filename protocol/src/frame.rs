@@ -223,7 +223,7 @@ mod tests {
         for i in 0..MAX_PIXEL_BYTES {
             data.push((i % 7) as u8).unwrap();
         }
-        Message::Pixels(Pixels { job: 1, patch: 99, node: 3, encoding: PixelEncoding::Rgb888, start: u64::MAX, elapsed: u32::MAX, ticks: u32::MAX, data })
+        Message::Pixels(Pixels { job: 1, patch: 99, node: 3, encoding: PixelEncoding::Rgb888, idle: u32::MAX, elapsed: u32::MAX, ticks: u32::MAX, data })
     }
 
     #[test]

@@ -146,8 +146,11 @@ pub struct Pixels {
     pub patch: u32,
     pub node: NodeId,
     pub encoding: PixelEncoding,
-    /// Node clock when rendering began, in [`NodeInfo::tick_hz`] ticks.
-    pub start: u64,
+    /// Ticks ([`NodeInfo::tick_hz`]) the node waited for this patch: from
+    /// queuing its previous result (or from the job's first request) to
+    /// this patch's first pixel. 0 while the buffer keeps it busy, so it
+    /// costs one byte on the wire where a clock reading would cost five.
+    pub idle: u32,
     /// Ticks from the first pixel until the result was queued: includes
     /// routing in between and any wait for room on the upstream link.
     pub elapsed: u32,
