@@ -42,13 +42,20 @@ fn virtual_time_agrees_with_the_thread_mode_at_small_chains() {
     let cost = scene_cost(&scene, &base).unwrap();
     for nodes in [1, 2, 4] {
         let v = run_virtual(&scene, &VirtualSettings { nodes, ..base.clone() }, &cost).unwrap();
-        let chain = ChainConfig { nodes, pixel_model: Some(cost.model.clone()), ..ChainConfig::default() };
-        let mut c = connect(&Target::Sim(chain)).unwrap();
-        let r = run_render(&mut c, &scene, &RenderSettings { patch: 4, ..RenderSettings::default() }, |_, _, _| {}).unwrap();
-        let ratio = r.stats.wall_s / v.virtual_s;
-        eprintln!("{nodes} node(s): threads {:.3} s, virtual {:.3} s, ratio {ratio:.3}", r.stats.wall_s, v.virtual_s);
-        assert_eq!(r.rgb, v.rgb);
+        // The faster of two thread runs: other load on a shared machine
+        // only ever slows a thread down, and a modelling error shows in both.
+        let threads = (0..2)
+            .map(|_| {
+                let chain = ChainConfig { nodes, pixel_model: Some(cost.model.clone()), ..ChainConfig::default() };
+                let mut c = connect(&Target::Sim(chain)).unwrap();
+                let r = run_render(&mut c, &scene, &RenderSettings { patch: 4, ..RenderSettings::default() }, |_, _, _| {}).unwrap();
+                assert_eq!(r.rgb, v.rgb);
+                r.stats.wall_s
+            })
+            .fold(f64::INFINITY, f64::min);
+        let ratio = threads / v.virtual_s;
+        eprintln!("{nodes} node(s): threads {threads:.3} s, virtual {:.3} s, ratio {ratio:.3}", v.virtual_s);
         // The thread mode only loses time (a late wake-up), never gains it.
-        assert!((0.97..1.15).contains(&ratio), "{nodes} node(s): threads {:.3} s against virtual {:.3} s", r.stats.wall_s, v.virtual_s);
+        assert!((0.97..1.15).contains(&ratio), "{nodes} node(s): threads {threads:.3} s against virtual {:.3} s", v.virtual_s);
     }
 }

@@ -248,10 +248,8 @@ enum Wake {
 /// Figures of one virtual run.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct VirtualCounters {
-    pub polls: u64,
     /// Bytes that reached the host (the return link, all framing included).
     pub host_bytes_up: u64,
-    pub host_bytes_down: u64,
     pub host_frames_dropped: u64,
 }
 
@@ -355,7 +353,6 @@ impl VirtualChain {
             w.staged.extend_from_slice(&buf[..n]);
             w.commit(self.now.get() + delay_ns, &mut frames);
         }
-        self.counters.host_bytes_down += n as u64;
         for t in frames {
             self.wake(0, t);
         }
@@ -424,7 +421,6 @@ impl VirtualChain {
 
     fn poll(&mut self, i: usize) {
         let t = self.now.get();
-        self.counters.polls += 1;
         let n = &mut self.nodes[i];
         n.last_poll = Some(t);
         n.moved.set(Moved::default());

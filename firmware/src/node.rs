@@ -707,8 +707,7 @@ impl Node {
         let Some(work) = self.rendering.take() else { return };
         let now = clock.now();
         let elapsed = now.wrapping_sub(work.start);
-        let mut data = Vec::new();
-        protocol::pixels::encode(&work.pixels, self.encoding, &mut data);
+        let data = protocol::pixels::encode(work.pixels, self.encoding);
         let msg = Message::Pixels(Pixels {
             job: work.patch.job,
             patch: work.patch.patch,

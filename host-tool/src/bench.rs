@@ -66,7 +66,7 @@ impl Default for VirtualSettings {
 }
 
 /// What one virtual run measured.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone)]
 pub struct VirtualRun {
     pub nodes: usize,
     /// From the first request to the last pixel, in virtual seconds.
@@ -81,13 +81,7 @@ pub struct VirtualRun {
     pub pixel_frame_bytes: u64,
     /// Busy share of each node: cycles computing over the render's span.
     pub busy: Vec<f64>,
-    /// Cycles of all pixels: the single-board time is this over the clock.
-    pub compute_cycles: u64,
-    /// Virtual seconds by which each tenth of the patches was back.
-    pub deciles_s: Vec<f64>,
-    #[serde(skip)]
     pub rgb: Vec<u8>,
-    #[serde(skip)]
     pub records: Vec<control::PatchRecord>,
 }
 
@@ -180,6 +174,11 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         }
         b.handle(Incoming::Message(m), job, since(&host))?;
     }
+    // Nothing corrupts bytes in virtual time: a dropped frame is a bug.
+    let dropped = host.chain.counters().host_frames_dropped;
+    if dropped > 0 {
+        bail!("{dropped} frame(s) reached the host damaged in virtual time");
+    }
     let span = host.chain.now_ns() - start;
     let return_bytes = host.chain.counters().host_bytes_up - up_before;
     let hz = s.cpu_hz as f64;
@@ -196,8 +195,6 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         payload_bytes: payload,
         pixel_frame_bytes: pixel_frames,
         busy,
-        compute_cycles: cost.cycles,
-        deciles_s: (1..=10).map(|k| b.records.get((b.records.len() * k / 10).saturating_sub(1)).map_or(0.0, |r| r.received.as_secs_f64())).collect(),
         rgb: b.rgb,
         records: b.records,
     })
@@ -338,7 +335,7 @@ pub struct CalibrationRun {
 /// as an RP2040 runs it) in each number format, and fits the operation
 /// weights to the instructions each patch took.
 pub fn calibrate(runs: &[CalibrationRun], patch: u8, mut log: impl FnMut(&str)) -> Result<CostModel> {
-    use crate::cost::{count_ops, fit_weights, patch_ops, FitQuality, FormatModel};
+    use crate::cost::{count_ops, fit_weights, patch_ops, predict, FitQuality, FormatModel};
     use crate::qemu::{Machine, QemuConfig};
     let cfg = QemuConfig::new(1, Machine::An385);
     let measured_on = format!("{} firmware on QEMU {} (-icount shift=0)", cfg.target, Machine::An385.qemu_name());
@@ -357,16 +354,16 @@ pub fn calibrate(runs: &[CalibrationRun], patch: u8, mut log: impl FnMut(&str)) 
             let start = rows.len();
             for rec in &r.records {
                 let rect = *list.get(rec.patch as usize).ok_or_else(|| anyhow!("unknown patch {}", rec.patch))?;
-                rows.push((patch_ops(&ops, r.width, rect).features(), rec.ticks as f64 / hz * ips));
+                rows.push((patch_ops(&ops, r.width, rect), rec.ticks as f64 / hz * ips));
             }
             per_run.push((run.name.clone(), start..rows.len()));
             log(&format!("{} {number:?}: {} patches, {:.0} instructions/pixel", run.name, r.records.len(), rows[start..].iter().map(|r| r.1).sum::<f64>() / (r.width as f64 * r.height as f64)));
         }
         // Relative errors, not absolute: the heavy scene must not drown the
         // light ones, whose patches are the ones a tail is made of.
-        let relative: Vec<([f64; 8], f64)> = rows.iter().map(|(f, y)| (f.map(|v| v / y.max(1.0)), 1.0)).collect();
+        let relative: Vec<([f64; 8], f64)> = rows.iter().map(|(o, y)| (o.features().map(|v| v / y.max(1.0)), 1.0)).collect();
         let weights = fit_weights(&relative)?;
-        let predicted: Vec<f64> = rows.iter().map(|(f, _)| weights.iter().zip(f).map(|(w, v)| w * v).sum()).collect::<Vec<f64>>();
+        let predicted: Vec<f64> = rows.iter().map(|(o, _)| predict(&weights, o)).collect();
         let mean = rows.iter().map(|r| r.1).sum::<f64>() / rows.len() as f64;
         let ss_res: f64 = rows.iter().zip(&predicted).map(|(r, p)| (r.1 - p).powi(2)).sum();
         let ss_tot: f64 = rows.iter().map(|r| (r.1 - mean).powi(2)).sum();

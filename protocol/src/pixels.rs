@@ -40,15 +40,18 @@ pub fn from_565(p: u16) -> [u8; 3] {
     [r << 3 | r >> 2, g << 2 | g >> 4, b << 3 | b >> 2]
 }
 
-/// Encodes RGB888 `rgb` (3 bytes a pixel) into `out`. Every encoding of a
-/// patch of at most `MAX_PATCH_PIXELS` fits.
-pub fn encode(rgb: &[u8], encoding: PixelEncoding, out: &mut Vec<u8, MAX_PIXEL_BYTES>) {
-    out.clear();
+/// Encodes RGB888 `rgb` (3 bytes a pixel). RGB888 is handed back as it
+/// is, so the common case needs no second patch-sized buffer (on a node's
+/// stack, that matters). Every encoding of a patch of at most
+/// `MAX_PATCH_PIXELS` fits.
+pub fn encode(rgb: Vec<u8, MAX_PIXEL_BYTES>, encoding: PixelEncoding) -> Vec<u8, MAX_PIXEL_BYTES> {
+    if encoding == PixelEncoding::Rgb888 {
+        return rgb;
+    }
+    let mut out = Vec::new();
     let px = rgb.chunks_exact(3).map(|c| to_565([c[0], c[1], c[2]]));
     match encoding {
-        PixelEncoding::Rgb888 => {
-            let _ = out.extend_from_slice(rgb);
-        }
+        PixelEncoding::Rgb888 => {}
         PixelEncoding::Rgb565 => {
             for p in px {
                 let _ = out.extend_from_slice(&p.to_le_bytes());
@@ -79,6 +82,7 @@ pub fn encode(rgb: &[u8], encoding: PixelEncoding, out: &mut Vec<u8, MAX_PIXEL_B
             }
         }
     }
+    out
 }
 
 /// Decodes `data` into exactly `pixels` RGB888 pixels, handed to `put` in
@@ -135,8 +139,7 @@ mod tests {
     use std::vec::Vec as StdVec;
 
     fn round_trip(rgb: &[u8], e: PixelEncoding) -> StdVec<u8> {
-        let mut out = Vec::new();
-        encode(rgb, e, &mut out);
+        let out = encode(Vec::from_slice(rgb).unwrap(), e);
         let mut back = std::vec![0u8; rgb.len()];
         decode(&out, e, rgb.len() / 3, |i, p| back[i * 3..i * 3 + 3].copy_from_slice(&p)).unwrap();
         back
@@ -156,8 +159,7 @@ mod tests {
         assert_eq!(from_565(to_565([255, 255, 255])), [255, 255, 255]);
         assert_eq!(from_565(to_565([0, 0, 0])), [0, 0, 0]);
         let flat = [9u8, 200, 31].repeat(MAX_PATCH_PIXELS);
-        let mut out = Vec::new();
-        encode(&flat, PixelEncoding::Rgb565Rle, &mut out);
+        let out = encode(Vec::from_slice(&flat).unwrap(), PixelEncoding::Rgb565Rle);
         // 256 equal pixels: two runs of at most 129, 3 bytes each.
         assert_eq!(out.len(), 6);
         assert_eq!(round_trip(&flat, PixelEncoding::Rgb565Rle), round_trip(&flat, PixelEncoding::Rgb565));
