@@ -34,7 +34,10 @@ fn picture_is_identical_for_any_chain_and_order() {
         for order in [Order::Random, Order::Raster] {
             let r = render_sim(&scene, sim(nodes), order);
             assert_eq!(r.stats.pixels, 160 * 120);
-            assert!(png_bytes(&r) == reference, "--sim {nodes} --order {order:?} differs from --sim 1");
+            assert!(
+                png_bytes(&r) == reference,
+                "--sim {nodes} --order {order:?} differs from --sim 1"
+            );
         }
     }
     // Not trivially equal: the picture has structure.
@@ -48,7 +51,14 @@ fn credits_fill_every_slot_and_never_overflow() {
     let _serial = one_chain_at_a_time();
     let scene = load_scene("whitted.toml", Some((64, 48)));
     for slots in [1, 2, 5] {
-        let r = render_sim_with(&scene, sim(3), &RenderSettings { slots, ..RenderSettings::default() });
+        let r = render_sim_with(
+            &scene,
+            sim(3),
+            &RenderSettings {
+                slots,
+                ..RenderSettings::default()
+            },
+        );
         assert_eq!(r.max_outstanding, 3 * slots as usize, "slots={slots}");
         assert!(r.chain.iter().all(|n| n.slots == slots));
         assert_eq!(r.refused, 0, "no request bounced: the credits match the slots");
@@ -61,13 +71,28 @@ fn smaller_encodings_and_a_shrunk_tail_keep_the_picture() {
     use protocol::PixelEncoding::*;
     let _serial = one_chain_at_a_time();
     let scene = load_scene("whitted.toml", Some((64, 48)));
-    let run = |encoding, shrink_tail| render_sim_with(&scene, sim(3), &RenderSettings { encoding, shrink_tail, ..RenderSettings::default() });
+    let run = |encoding, shrink_tail| {
+        render_sim_with(
+            &scene,
+            sim(3),
+            &RenderSettings {
+                encoding,
+                shrink_tail,
+                ..RenderSettings::default()
+            },
+        )
+    };
     let exact = run(Rgb888, false);
     let tail = run(Rgb888, true);
     assert_eq!(tail.rgb, exact.rgb, "smaller tail patches, same picture");
     assert!(tail.stats.patches > exact.stats.patches);
     // Addressed per-node credits, costliest first, costly patches cut: the same picture.
-    let settings = RenderSettings { credits: control::Credits::RoundTrip { baud: 1_000_000 }, order: Order::Costliest, split_costly: true, ..RenderSettings::default() };
+    let settings = RenderSettings {
+        credits: control::Credits::RoundTrip { baud: 1_000_000 },
+        order: Order::Costliest,
+        split_costly: true,
+        ..RenderSettings::default()
+    };
     let addressed = render_sim_with(&scene, sim(3), &settings);
     assert_eq!(addressed.rgb, exact.rgb);
     assert_eq!(addressed.refused, 0, "every addressed request found its node");
@@ -78,7 +103,13 @@ fn smaller_encodings_and_a_shrunk_tail_keep_the_picture() {
     // Within the 5:6:5 quantisation of the exact picture.
     assert!(flat.rgb.iter().zip(&exact.rgb).all(|(a, b)| a.abs_diff(*b) <= 8));
     let up = |r: &host_tool::Rendered| r.stats.links[0].bytes_up;
-    assert!(up(&rle) < up(&flat) && up(&flat) < up(&exact), "{} {} {}", up(&rle), up(&flat), up(&exact));
+    assert!(
+        up(&rle) < up(&flat) && up(&flat) < up(&exact),
+        "{} {} {}",
+        up(&rle),
+        up(&flat),
+        up(&exact)
+    );
 }
 
 #[test]
@@ -87,7 +118,10 @@ fn eight_nodes_share_a_uniform_scene_evenly_and_never_starve() {
     // Sim boards render 40x slower than the host, so eight of them are not
     // held back by two host cores and the chain is compute-bound at 1 Mbaud.
     let scene = load_scene("uniform.toml", None);
-    let chain = board_sim::ChainConfig { slowdown: 40.0, ..sim(8) };
+    let chain = board_sim::ChainConfig {
+        slowdown: 40.0,
+        ..sim(8)
+    };
     assert_eq!(chain.baud, 1_000_000);
     let r = render_sim(&scene, chain, Order::Random);
     let s = &r.stats;
@@ -95,11 +129,27 @@ fn eight_nodes_share_a_uniform_scene_evenly_and_never_starve() {
     let mean = s.pixels as f64 / 8.0;
     for n in &s.nodes {
         let off = (n.pixels as f64 - mean).abs() / mean;
-        assert!(off <= 0.15, "node {} rendered {} pixels, {:.0}% off the mean {mean}", n.id, n.pixels, off * 100.0);
-        assert!(n.idle < 0.05, "node {} sat idle {:.1}% of its span while patches remained", n.id, n.idle * 100.0);
+        assert!(
+            off <= 0.15,
+            "node {} rendered {} pixels, {:.0}% off the mean {mean}",
+            n.id,
+            n.pixels,
+            off * 100.0
+        );
+        assert!(
+            n.idle < 0.05,
+            "node {} sat idle {:.1}% of its span while patches remained",
+            n.id,
+            n.idle * 100.0
+        );
         // Busy counts pixels' CPU time (scaled by the slowdown), so a loaded
         // host lowers it; starvation is what `idle` above measures.
-        assert!(n.busy > 0.5, "node {} busy only {:.1}% of the render", n.id, n.busy * 100.0);
+        assert!(
+            n.busy > 0.5,
+            "node {} busy only {:.1}% of the render",
+            n.id,
+            n.busy * 100.0
+        );
     }
 }
 
@@ -112,9 +162,14 @@ fn over_capacity_scene_is_refused_before_anything_is_sent() {
     }
     let scene = host_tool::scene::Scene::parse(std::path::Path::new("crowded.toml"), text).unwrap();
     let mut c = connect(&Target::Sim(sim(2))).unwrap();
-    let err = run_render(&mut c, &scene, &RenderSettings::default(), |_, _, _| {}).err().expect("refused");
+    let err = run_render(&mut c, &scene, &RenderSettings::default(), |_, _, _| {})
+        .err()
+        .expect("refused");
     let msg = format!("{err:#}");
-    assert!(msg.contains("42 spheres") && msg.contains("at most 32") && msg.contains("node 0"), "{msg}");
+    assert!(
+        msg.contains("42 spheres") && msg.contains("at most 32") && msg.contains("node 0"),
+        "{msg}"
+    );
     // Only the enumeration request went down the link.
     let mut frame = [0u8; protocol::MAX_FRAME];
     let t = c.timing;

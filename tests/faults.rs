@@ -9,7 +9,10 @@ use std::time::Duration;
 use system_tests::*;
 
 /// Short timing, so a sweep of failures stays quick.
-const TIMING: LinkTiming = LinkTiming { heartbeat: Duration::from_millis(10), timeout: Duration::from_millis(100) };
+const TIMING: LinkTiming = LinkTiming {
+    heartbeat: Duration::from_millis(10),
+    timeout: Duration::from_millis(100),
+};
 
 fn scene() -> host_tool::scene::Scene {
     load_scene("whitted.toml", Some((96, 64)))
@@ -27,13 +30,20 @@ fn render_faulty(chain: ChainConfig) -> Rendered {
 
 fn render_scene(scene: &host_tool::scene::Scene, chain: ChainConfig) -> Rendered {
     let mut c = connect(&Target::Sim(chain.clone())).unwrap();
-    let settings = RenderSettings { timing: Some(TIMING), ..RenderSettings::default() };
+    let settings = RenderSettings {
+        timing: Some(TIMING),
+        ..RenderSettings::default()
+    };
     run_render(&mut c, scene, &settings, |_, _, _| {}).unwrap_or_else(|e| panic!("{chain:?}: {e:#}"))
 }
 
 /// Slow enough boards that a render lasts long enough to fail in.
 fn chain(nodes: usize, faults: Vec<Fault>) -> ChainConfig {
-    ChainConfig { slowdown: 20.0, faults, ..sim(nodes) }
+    ChainConfig {
+        slowdown: 20.0,
+        faults,
+        ..sim(nodes)
+    }
 }
 
 #[test]
@@ -41,14 +51,29 @@ fn killing_any_node_early_midway_or_late_loses_nothing() {
     let _serial = one_chain_at_a_time();
     for node in 0..6 {
         for share in [0.1, 0.5, 0.9] {
-            let r = render_faulty(chain(6, vec![Fault::Kill { node, at: When::Share(share) }]));
+            let r = render_faulty(chain(
+                6,
+                vec![Fault::Kill {
+                    node,
+                    at: When::Share(share),
+                }],
+            ));
             let f = &r.stats.faults;
-            assert!(png_bytes(&r) == reference(), "kill:{node}@{}%: picture differs", share * 100.0);
+            assert!(
+                png_bytes(&r) == reference(),
+                "kill:{node}@{}%: picture differs",
+                share * 100.0
+            );
             assert_eq!(r.stats.pixels, 96 * 64);
             // A late death may go unnoticed if the render ends within the
             // timeout; an early one never does.
             if share < 0.5 || !f.lost.is_empty() {
-                assert_eq!(f.lost.first(), Some(&(node as u16)), "kill:{node}@{}%: {f:?}", share * 100.0);
+                assert_eq!(
+                    f.lost.first(),
+                    Some(&(node as u16)),
+                    "kill:{node}@{}%: {f:?}",
+                    share * 100.0
+                );
             }
         }
     }
@@ -61,7 +86,13 @@ fn with_bypass_every_survivor_keeps_working() {
     let heavy = load_scene("uniform.toml", Some((64, 64)));
     let want = png_bytes(&render_sim(&heavy, sim(1), Order::Random));
     for dead in [0, 2, 5] {
-        let mut cfg = chain(6, vec![Fault::Kill { node: dead, at: When::Share(0.3) }]);
+        let mut cfg = chain(
+            6,
+            vec![Fault::Kill {
+                node: dead,
+                at: When::Share(0.3),
+            }],
+        );
         cfg.bypass = true;
         let r = render_scene(&heavy, cfg);
         assert!(png_bytes(&r) == want, "kill:{dead} with bypass: picture differs");
@@ -70,8 +101,15 @@ fn with_bypass_every_survivor_keeps_working() {
         assert_eq!(f.rendered_by_host, 0, "the chain finished the render");
         let found = f.detections[0].1;
         for n in (0..6u16).filter(|&n| n != dead as u16) {
-            let after = r.records.iter().filter(|p| p.node == Some(n) && p.received > found).count();
-            assert!(after >= 2, "node {n} returned {after} patches after node {dead} was lost");
+            let after = r
+                .records
+                .iter()
+                .filter(|p| p.node == Some(n) && p.received > found)
+                .count();
+            assert!(
+                after >= 2,
+                "node {n} returned {after} patches after node {dead} was lost"
+            );
         }
     }
 }
@@ -79,20 +117,36 @@ fn with_bypass_every_survivor_keeps_working() {
 #[test]
 fn without_bypass_the_rest_of_the_chain_finishes() {
     let _serial = one_chain_at_a_time();
-    let r = render_faulty(chain(6, vec![Fault::Kill { node: 2, at: When::Share(0.3) }]));
+    let r = render_faulty(chain(
+        6,
+        vec![Fault::Kill {
+            node: 2,
+            at: When::Share(0.3),
+        }],
+    ));
     assert!(png_bytes(&r) == reference());
     let lost: Vec<u16> = r.stats.nodes.iter().filter(|n| n.lost).map(|n| n.id).collect();
     assert_eq!(lost, [2, 3, 4, 5], "nodes beyond the failure are dropped");
     let found = r.stats.faults.detections[0].1;
     for n in [0u16, 1] {
-        assert!(r.records.iter().any(|p| p.node == Some(n) && p.received > found), "node {n} kept rendering");
+        assert!(
+            r.records.iter().any(|p| p.node == Some(n) && p.received > found),
+            "node {n} kept rendering"
+        );
     }
 }
 
 #[test]
 fn a_cut_link_is_a_lost_neighbour() {
     let _serial = one_chain_at_a_time();
-    let r = render_faulty(chain(4, vec![Fault::Cut { a: 1, b: 2, at: When::Share(0.3) }]));
+    let r = render_faulty(chain(
+        4,
+        vec![Fault::Cut {
+            a: 1,
+            b: 2,
+            at: When::Share(0.3),
+        }],
+    ));
     assert!(png_bytes(&r) == reference());
     assert_eq!(r.stats.faults.lost, [2]);
 }
@@ -100,7 +154,10 @@ fn a_cut_link_is_a_lost_neighbour() {
 #[test]
 fn noisy_links_corrupt_frames_but_not_the_picture() {
     let _serial = one_chain_at_a_time();
-    let r = render_faulty(ChainConfig { faults: vec![Fault::Noise { p: 1e-4 }], ..sim(8) });
+    let r = render_faulty(ChainConfig {
+        faults: vec![Fault::Noise { p: 1e-4 }],
+        ..sim(8)
+    });
     assert!(png_bytes(&r) == reference(), "noise 1e-4: picture differs");
     let f = &r.stats.faults;
     assert!(f.frames_dropped > 0, "noise at 1e-4 should damage some frame: {f:?}");
@@ -110,7 +167,10 @@ fn noisy_links_corrupt_frames_but_not_the_picture() {
 #[test]
 fn heavy_noise_still_completes() {
     let _serial = one_chain_at_a_time();
-    let r = render_faulty(ChainConfig { faults: vec![Fault::Noise { p: 1e-3 }], ..sim(3) });
+    let r = render_faulty(ChainConfig {
+        faults: vec![Fault::Noise { p: 1e-3 }],
+        ..sim(3)
+    });
     assert!(png_bytes(&r) == reference(), "noise 1e-3: picture differs");
     assert!(r.stats.faults.patches_reissued > 0);
 }
@@ -119,12 +179,26 @@ fn heavy_noise_still_completes() {
 fn a_stall_shorter_than_the_timeout_is_not_a_failure() {
     let _serial = one_chain_at_a_time();
     let short = TIMING.timeout.as_secs_f64() * 0.4;
-    let r = render_faulty(chain(4, vec![Fault::Stall { node: 1, at: When::Share(0.3), secs: short }]));
+    let r = render_faulty(chain(
+        4,
+        vec![Fault::Stall {
+            node: 1,
+            at: When::Share(0.3),
+            secs: short,
+        }],
+    ));
     assert!(png_bytes(&r) == reference());
     assert_eq!(r.stats.faults.detected, 0, "{:?}", r.stats.faults);
 
     let long = TIMING.timeout.as_secs_f64() * 4.0;
-    let r = render_faulty(chain(4, vec![Fault::Stall { node: 1, at: When::Share(0.3), secs: long }]));
+    let r = render_faulty(chain(
+        4,
+        vec![Fault::Stall {
+            node: 1,
+            at: When::Share(0.3),
+            secs: long,
+        }],
+    ));
     assert!(png_bytes(&r) == reference());
     assert_eq!(r.stats.faults.lost.first(), Some(&1), "{:?}", r.stats.faults);
 }
@@ -132,12 +206,24 @@ fn a_stall_shorter_than_the_timeout_is_not_a_failure() {
 #[test]
 fn detection_takes_about_the_timeout() {
     let _serial = one_chain_at_a_time();
-    let r = render_faulty(chain(4, vec![Fault::Kill { node: 2, at: When::Seconds(0.2) }]));
+    let r = render_faulty(chain(
+        4,
+        vec![Fault::Kill {
+            node: 2,
+            at: When::Seconds(0.2),
+        }],
+    ));
     let ms = r.stats.faults.detect_ms.expect("fault time known");
-    let (t, p) = (TIMING.timeout.as_secs_f64() * 1000.0, TIMING.heartbeat.as_secs_f64() * 1000.0);
+    let (t, p) = (
+        TIMING.timeout.as_secs_f64() * 1000.0,
+        TIMING.heartbeat.as_secs_f64() * 1000.0,
+    );
     // Silence is timed from the last frame heard, up to a heartbeat before
     // the death; the check runs every heartbeat.
-    assert!(ms >= (t - p) * 0.9 && ms < t * 3.0, "detected after {ms:.0} ms with a {t:.0} ms timeout");
+    assert!(
+        ms >= (t - p) * 0.9 && ms < t * 3.0,
+        "detected after {ms:.0} ms with a {t:.0} ms timeout"
+    );
 }
 
 #[test]
@@ -145,13 +231,25 @@ fn a_rebooted_node_is_excluded_and_the_nodes_beyond_keep_working() {
     let _serial = one_chain_at_a_time();
     let heavy = load_scene("uniform.toml", Some((64, 64)));
     let want = png_bytes(&render_sim(&heavy, sim(1), Order::Random));
-    let r = render_scene(&heavy, chain(4, vec![Fault::Reboot { node: 1, at: When::Share(0.3) }]));
+    let r = render_scene(
+        &heavy,
+        chain(
+            4,
+            vec![Fault::Reboot {
+                node: 1,
+                at: When::Share(0.3),
+            }],
+        ),
+    );
     assert!(png_bytes(&r) == want, "reboot: picture differs");
     let f = &r.stats.faults;
     assert_eq!(f.lost, [1], "the rebooted node is excluded: {f:?}");
     let found = f.detections[0].1;
     for n in [0u16, 2, 3] {
-        assert!(r.records.iter().any(|p| p.node == Some(n) && p.received > found), "node {n} kept rendering after the reboot");
+        assert!(
+            r.records.iter().any(|p| p.node == Some(n) && p.received > found),
+            "node {n} kept rendering after the reboot"
+        );
     }
 }
 
@@ -159,12 +257,38 @@ fn a_rebooted_node_is_excluded_and_the_nodes_beyond_keep_working() {
 fn addressed_credits_survive_a_death_too() {
     let _serial = one_chain_at_a_time();
     use host_tool::control::Credits;
-    for (credits, bypass) in [(Credits::RoundTrip { baud: 1_000_000 }, false), (Credits::RoundTrip { baud: 1_000_000 }, true), (Credits::Paper, false)] {
-        let chain = ChainConfig { bypass, ..chain(5, vec![Fault::Kill { node: 2, at: When::Share(0.3) }]) };
+    for (credits, bypass) in [
+        (Credits::RoundTrip { baud: 1_000_000 }, false),
+        (Credits::RoundTrip { baud: 1_000_000 }, true),
+        (Credits::Paper, false),
+    ] {
+        let chain = ChainConfig {
+            bypass,
+            ..chain(
+                5,
+                vec![Fault::Kill {
+                    node: 2,
+                    at: When::Share(0.3),
+                }],
+            )
+        };
         let mut c = connect(&Target::Sim(chain)).unwrap();
-        let settings = RenderSettings { timing: Some(TIMING), credits, split_costly: true, ..RenderSettings::default() };
+        let settings = RenderSettings {
+            timing: Some(TIMING),
+            credits,
+            split_costly: true,
+            ..RenderSettings::default()
+        };
         let r = run_render(&mut c, &scene(), &settings, |_, _, _| {}).unwrap_or_else(|e| panic!("{credits:?}: {e:#}"));
-        assert!(png_bytes(&r) == reference(), "{credits:?}, bypass {bypass}: picture differs");
-        assert_eq!(r.stats.faults.lost.first(), Some(&2), "{credits:?}: {:?}", r.stats.faults);
+        assert!(
+            png_bytes(&r) == reference(),
+            "{credits:?}, bypass {bypass}: picture differs"
+        );
+        assert_eq!(
+            r.stats.faults.lost.first(),
+            Some(&2),
+            "{credits:?}: {:?}",
+            r.stats.faults
+        );
     }
 }

@@ -11,7 +11,9 @@ use system_tests::*;
 fn available(target: &str) -> bool {
     match missing_tools(target) {
         None => true,
-        Some(why) if std::env::var_os("RAYCHAIN_REQUIRE_QEMU").is_some() => panic!("RAYCHAIN_REQUIRE_QEMU is set but {why}"),
+        Some(why) if std::env::var_os("RAYCHAIN_REQUIRE_QEMU").is_some() => {
+            panic!("RAYCHAIN_REQUIRE_QEMU is set but {why}")
+        }
         Some(why) => {
             eprintln!("skipping QEMU test: {why}");
             false
@@ -35,10 +37,18 @@ fn whitted_through_three_soft_float_boards_matches_the_sim() {
     assert_eq!(q.chain.len(), 3);
     assert!(q.chain.iter().all(|n| n.board.as_str() == "an385-m0"));
     let sim = render_sim(&scene, sim(1), Order::Random);
-    assert!(png_bytes(&q) == png_bytes(&sim), "thumbv6m soft float on QEMU differs from x86 f32");
+    assert!(
+        png_bytes(&q) == png_bytes(&sim),
+        "thumbv6m soft float on QEMU differs from x86 f32"
+    );
     // Every node that rendered reports its cost in instructions.
     for n in q.stats.nodes.iter().filter(|n| n.pixels > 0) {
-        assert!(n.instructions.is_some_and(|i| i > 1000.0), "node {}: {:?}", n.id, n.instructions);
+        assert!(
+            n.instructions.is_some_and(|i| i > 1000.0),
+            "node {}: {:?}",
+            n.id,
+            n.instructions
+        );
     }
 }
 
@@ -52,7 +62,10 @@ fn whitted_through_two_hard_float_boards_matches_the_sim() {
     let q = render_qemu(&scene, QemuConfig::new(2, Machine::An386));
     assert!(q.chain.iter().all(|n| n.board.as_str() == "an386-m4f"));
     let sim = render_sim(&scene, sim(1), Order::Random);
-    assert!(png_bytes(&q) == png_bytes(&sim), "thumbv7em-hf on QEMU differs from x86 f32");
+    assert!(
+        png_bytes(&q) == png_bytes(&sim),
+        "thumbv7em-hf on QEMU differs from x86 f32"
+    );
 }
 
 #[test]
@@ -62,21 +75,35 @@ fn instruction_counts_do_not_depend_on_the_chain() {
         return;
     }
     let scene = load_scene("whitted.toml", Some((32, 32)));
-    let per_pixel = |cfg| render_qemu(&scene, cfg).stats.instructions_per_pixel.expect("instructions counted");
+    let per_pixel = |cfg| {
+        render_qemu(&scene, cfg)
+            .stats
+            .instructions_per_pixel
+            .expect("instructions counted")
+    };
     let one = per_pixel(QemuConfig::new(1, Machine::An385));
     let three = per_pixel(QemuConfig::new(3, Machine::An385));
     // The same pixels cost the same instructions whichever board computed
     // them; interrupts landing mid-pixel and SysTick's 40-instruction
     // granularity are all that may differ.
-    assert!((one - three).abs() / one < 0.005, "1 board: {one:.0}, 3 boards: {three:.0} instructions per pixel");
+    assert!(
+        (one - three).abs() / one < 0.005,
+        "1 board: {one:.0}, 3 boards: {three:.0} instructions per pixel"
+    );
     let hard = per_pixel(QemuConfig::new(1, Machine::An386));
-    assert!(hard * 3.0 < one, "hard float {hard:.0} should be far cheaper than soft float {one:.0}");
+    assert!(
+        hard * 3.0 < one,
+        "hard float {hard:.0} should be far cheaper than soft float {one:.0}"
+    );
 }
 
 #[test]
 fn a_hard_float_build_is_refused_on_the_fpu_less_board() {
     let _serial = one_chain_at_a_time();
-    let cfg = QemuConfig { target: "thumbv7em-none-eabihf".into(), ..QemuConfig::new(1, Machine::An385) };
+    let cfg = QemuConfig {
+        target: "thumbv7em-none-eabihf".into(),
+        ..QemuConfig::new(1, Machine::An385)
+    };
     let err = connect(&Target::Qemu(cfg)).err().expect("refused").to_string();
     assert!(err.contains("no FPU"), "{err}");
 }
@@ -89,8 +116,14 @@ fn every_build_fits_an_rp2040() {
         }
         let elf = host_tool::boards::firmware(board, target).expect("firmware builds");
         let fp = host_tool::sizes::footprint(&elf).unwrap();
-        assert!(fp.flash > 8 * 1024 && fp.ram > 8 * 1024, "{board} {target}: implausible {fp:?}");
-        assert!(fp.flash < 2 * 1024 * 1024 && fp.ram < 200 * 1024, "{board} {target}: {fp:?} leaves no room on an RP2040");
+        assert!(
+            fp.flash > 8 * 1024 && fp.ram > 8 * 1024,
+            "{board} {target}: implausible {fp:?}"
+        );
+        assert!(
+            fp.flash < 2 * 1024 * 1024 && fp.ram < 200 * 1024,
+            "{board} {target}: {fp:?} leaves no room on an RP2040"
+        );
     }
 }
 
@@ -125,15 +158,32 @@ fn fixed_point_on_qemu_matches_the_sim_and_auto_follows_the_fpu() {
         return;
     }
     let scene = load_scene("whitted.toml", Some((32, 32)));
-    let auto = RenderSettings { number: None, ..RenderSettings::default() };
+    let auto = RenderSettings {
+        number: None,
+        ..RenderSettings::default()
+    };
     let mut c = connect(&Target::Qemu(QemuConfig::new(2, Machine::An385))).unwrap();
     let soft = run_render(&mut c, &scene, &auto, |_, _, _| {}).unwrap();
-    assert_eq!(soft.world.number, protocol::NumberFormat::Fixed16, "no FPU: fixed point is cheapest");
-    let fixed = RenderSettings { number: Some(protocol::NumberFormat::Fixed16), ..RenderSettings::default() };
+    assert_eq!(
+        soft.world.number,
+        protocol::NumberFormat::Fixed16,
+        "no FPU: fixed point is cheapest"
+    );
+    let fixed = RenderSettings {
+        number: Some(protocol::NumberFormat::Fixed16),
+        ..RenderSettings::default()
+    };
     let mut s = connect(&Target::Sim(sim(1))).unwrap();
     let on_sim = run_render(&mut s, &scene, &fixed, |_, _, _| {}).unwrap();
-    assert!(png_bytes(&soft) == png_bytes(&on_sim), "Q16.16 on thumbv6m differs from Q16.16 on x86");
+    assert!(
+        png_bytes(&soft) == png_bytes(&on_sim),
+        "Q16.16 on thumbv6m differs from Q16.16 on x86"
+    );
     let mut c = connect(&Target::Qemu(QemuConfig::new(1, Machine::An386))).unwrap();
     let hard = run_render(&mut c, &scene, &auto, |_, _, _| {}).unwrap();
-    assert_eq!(hard.world.number, protocol::NumberFormat::F32, "with an FPU f32 is cheapest");
+    assert_eq!(
+        hard.world.number,
+        protocol::NumberFormat::F32,
+        "with an FPU f32 is cheapest"
+    );
 }

@@ -9,7 +9,11 @@ use system_tests::*;
 fn render_over_a_serial_port_matches_the_sim() {
     let _serial = one_chain_at_a_time();
     let served = board_sim::pty::serve_pty(&sim(3)).expect("a pty pair");
-    let mut c = connect(&Target::Serial { path: served.path().to_owned(), baud: 1_000_000 }).expect("the pty opens as a serial port");
+    let mut c = connect(&Target::Serial {
+        path: served.path().to_owned(),
+        baud: 1_000_000,
+    })
+    .expect("the pty opens as a serial port");
     let scene = load_scene("whitted.toml", Some((48, 32)));
     let r = run_render(&mut c, &scene, &RenderSettings::default(), |_, _, _| {}).expect("render over the pty");
     assert_eq!(r.chain.len(), 3);
@@ -18,6 +22,15 @@ fn render_over_a_serial_port_matches_the_sim() {
 
 #[test]
 fn a_missing_port_is_a_clear_error() {
-    let err = connect(&Target::Serial { path: "/dev/raychain-no-such-port".into(), baud: 115_200 }).err().expect("no such port").to_string();
-    assert!(err.contains("/dev/raychain-no-such-port") && err.contains("115200"), "{err}");
+    let err = connect(&Target::Serial {
+        path: "/dev/raychain-no-such-port".into(),
+        baud: 115_200,
+    })
+    .err()
+    .expect("no such port")
+    .to_string();
+    assert!(
+        err.contains("/dev/raychain-no-such-port") && err.contains("115200"),
+        "{err}"
+    );
 }

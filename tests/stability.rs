@@ -26,23 +26,34 @@ enum Verdict {
 /// Judges every format on `scene`; panics if one is accepted and misses its bound.
 fn judge(case: &str, scene: &Scene) -> [Verdict; 2] {
     let truth = reference(&scene.world(NumberFormat::F32).unwrap()).unwrap();
-    let v = [NumberFormat::F32, NumberFormat::Fixed16].map(|n| match scene.number_format(Some(n), DEFAULT_TARGET, false) {
-        Err(e) => {
-            let why = e.to_string();
-            // It names the format, and says by how much it misses or why it cannot.
-            assert!(why.contains(&format!("{n:?}")) && (why.contains("predicted") || why.contains("cannot place")), "{case}: refusal says too little: {why}");
-            Verdict::Refused
-        }
-        Ok(_) => {
-            let world = scene.world(n).unwrap();
-            if n == NumberFormat::F32 {
-                assert!(f32_radiance_is_finite(&world).unwrap(), "{case}: NaN or infinity in f32");
+    let v =
+        [NumberFormat::F32, NumberFormat::Fixed16].map(|n| match scene.number_format(Some(n), DEFAULT_TARGET, false) {
+            Err(e) => {
+                let why = e.to_string();
+                // It names the format, and says by how much it misses or why it cannot.
+                assert!(
+                    why.contains(&format!("{n:?}")) && (why.contains("predicted") || why.contains("cannot place")),
+                    "{case}: refusal says too little: {why}"
+                );
+                Verdict::Refused
             }
-            let psnr = compare(&truth, &host_render(&world).unwrap(), None).unwrap().psnr_db;
-            assert!(psnr >= bound(n), "{case}: {n:?} accepted but only {psnr:.1} dB (bound {} dB)", bound(n));
-            Verdict::Within(psnr)
-        }
-    });
+            Ok(_) => {
+                let world = scene.world(n).unwrap();
+                if n == NumberFormat::F32 {
+                    assert!(
+                        f32_radiance_is_finite(&world).unwrap(),
+                        "{case}: NaN or infinity in f32"
+                    );
+                }
+                let psnr = compare(&truth, &host_render(&world).unwrap(), None).unwrap().psnr_db;
+                assert!(
+                    psnr >= bound(n),
+                    "{case}: {n:?} accepted but only {psnr:.1} dB (bound {} dB)",
+                    bound(n)
+                );
+                Verdict::Within(psnr)
+            }
+        });
     // Shown with --nocapture: the table in the README.
     eprintln!("verdict | {case} | {:?} | {:?}", v[0], v[1]);
     v
@@ -61,7 +72,10 @@ fn uniform_scaling_from_1e_minus_3_to_1e4() {
         s.scale(k);
         let v = judge(&format!("whitted scaled by {k}"), &s);
         // Fitting makes scale irrelevant: both formats are accepted everywhere.
-        assert!(matches!(v, [Verdict::Within(_), Verdict::Within(_)]), "scale {k}: {v:?}");
+        assert!(
+            matches!(v, [Verdict::Within(_), Verdict::Within(_)]),
+            "scale {k}: {v:?}"
+        );
     }
 }
 
@@ -74,7 +88,10 @@ fn fitting_is_what_saves_fixed_point_at_large_scales() {
     let mut unfitted = s.world_as_written(NumberFormat::Fixed16).unwrap();
     unfitted.epsilon = s.world(NumberFormat::Fixed16).unwrap().epsilon;
     let psnr = compare(&truth, &host_render(&unfitted).unwrap(), None).unwrap().psnr_db;
-    assert!(psnr < 20.0, "unfitted Q16.16 at scale 1000 should be wrong, got {psnr:.1} dB");
+    assert!(
+        psnr < 20.0,
+        "unfitted Q16.16 at scale 1000 should be wrong, got {psnr:.1} dB"
+    );
 }
 
 fn far_sphere(d: f64) -> String {
@@ -106,8 +123,13 @@ fn the_robust_quadratic_is_what_saves_f32_far_away() {
     let world = s.world(NumberFormat::F32).unwrap();
     let truth = reference(&world).unwrap();
     let robust = compare(&truth, &host_render(&world).unwrap(), None).unwrap().psnr_db;
-    let naive = compare(&truth, &naive_f32_render(&world).unwrap(), None).unwrap().psnr_db;
-    assert!(robust >= 50.0 && naive < 35.0, "robust {robust:.1} dB, textbook {naive:.1} dB");
+    let naive = compare(&truth, &naive_f32_render(&world).unwrap(), None)
+        .unwrap()
+        .psnr_db;
+    assert!(
+        robust >= 50.0 && naive < 35.0,
+        "robust {robust:.1} dB, textbook {naive:.1} dB"
+    );
 }
 
 #[test]
@@ -194,12 +216,26 @@ fn recursion_at_the_depth_limit() {
 fn auto_picks_the_cheapest_that_meets_the_target() {
     let whitted = load_scene("whitted.toml", None);
     // Without an FPU, fixed point is cheapest where it is accurate enough.
-    assert_eq!(whitted.number_format(None, DEFAULT_TARGET, false).unwrap(), NumberFormat::Fixed16);
-    assert_eq!(parse(&far_sphere(1e4)).number_format(None, DEFAULT_TARGET, false).unwrap(), NumberFormat::F32);
+    assert_eq!(
+        whitted.number_format(None, DEFAULT_TARGET, false).unwrap(),
+        NumberFormat::Fixed16
+    );
+    assert_eq!(
+        parse(&far_sphere(1e4))
+            .number_format(None, DEFAULT_TARGET, false)
+            .unwrap(),
+        NumberFormat::F32
+    );
     // With one, f32 is.
-    assert_eq!(whitted.number_format(None, DEFAULT_TARGET, true).unwrap(), NumberFormat::F32);
+    assert_eq!(
+        whitted.number_format(None, DEFAULT_TARGET, true).unwrap(),
+        NumberFormat::F32
+    );
     // A speck a billionth of the scene: nothing resolves it, and the refusal says why.
-    let err = parse(&far_sphere(1e9)).number_format(None, DEFAULT_TARGET, false).unwrap_err().to_string();
+    let err = parse(&far_sphere(1e9))
+        .number_format(None, DEFAULT_TARGET, false)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("no number format can render this scene"), "{err}");
 }
 
@@ -208,10 +244,22 @@ fn fixed_point_is_refused_where_it_cannot_place_the_rays() {
     // 2048 pixels a side at 16×16 samples: sample positions beyond ±32768.
     let mut s = load_scene("whitted.toml", None);
     s.set_size(2048, 16);
-    assert!(s.number_format(Some(NumberFormat::Fixed16), DEFAULT_TARGET, false).is_ok(), "one sample a pixel still fits");
-    let text = std::fs::read_to_string(scene_path("whitted.toml")).unwrap().replace("max_depth = 6", "max_depth = 6\nsamples = 16");
+    assert!(
+        s.number_format(Some(NumberFormat::Fixed16), DEFAULT_TARGET, false)
+            .is_ok(),
+        "one sample a pixel still fits"
+    );
+    let text = std::fs::read_to_string(scene_path("whitted.toml"))
+        .unwrap()
+        .replace("max_depth = 6", "max_depth = 6\nsamples = 16");
     let mut s = parse(&text);
     s.set_size(2048, 16);
-    assert!(s.number_format(Some(NumberFormat::Fixed16), DEFAULT_TARGET, false).is_err());
-    assert_eq!(s.number_format(None, DEFAULT_TARGET, false).unwrap(), NumberFormat::F32, "auto falls back to f32");
+    assert!(s
+        .number_format(Some(NumberFormat::Fixed16), DEFAULT_TARGET, false)
+        .is_err());
+    assert_eq!(
+        s.number_format(None, DEFAULT_TARGET, false).unwrap(),
+        NumberFormat::F32,
+        "auto falls back to f32"
+    );
 }

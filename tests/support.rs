@@ -27,12 +27,22 @@ pub fn load_scene(name: &str, size: Option<(u16, u16)>) -> Scene {
 }
 
 pub fn sim(nodes: usize) -> ChainConfig {
-    ChainConfig { nodes, ..ChainConfig::default() }
+    ChainConfig {
+        nodes,
+        ..ChainConfig::default()
+    }
 }
 
 /// Renders `scene` on a simulated chain.
 pub fn render_sim(scene: &Scene, chain: ChainConfig, order: Order) -> Rendered {
-    render_sim_with(scene, chain, &RenderSettings { order, ..RenderSettings::default() })
+    render_sim_with(
+        scene,
+        chain,
+        &RenderSettings {
+            order,
+            ..RenderSettings::default()
+        },
+    )
 }
 
 pub fn render_sim_with(scene: &Scene, chain: ChainConfig, settings: &RenderSettings) -> Rendered {

@@ -34,7 +34,15 @@ pub struct ChainConfig {
 
 impl Default for ChainConfig {
     fn default() -> Self {
-        ChainConfig { nodes: 1, baud: 1_000_000, neighbour_timeout: Duration::from_millis(50), slowdown: 1.0, pixel_model: None, bypass: false, faults: Vec::new() }
+        ChainConfig {
+            nodes: 1,
+            baud: 1_000_000,
+            neighbour_timeout: Duration::from_millis(50),
+            slowdown: 1.0,
+            pixel_model: None,
+            bypass: false,
+            faults: Vec::new(),
+        }
     }
 }
 
@@ -75,8 +83,18 @@ impl FromStr for When {
     fn from_str(s: &str) -> Result<Self, String> {
         let bad = || format!("bad time {s:?}: give seconds (1.5) or a share of patches returned (40%)");
         match s.strip_suffix('%') {
-            Some(p) => p.parse::<f64>().ok().filter(|v| (0.0..=100.0).contains(v)).map(|v| When::Share(v / 100.0)).ok_or_else(bad),
-            None => s.parse::<f64>().ok().filter(|v| *v >= 0.0).map(When::Seconds).ok_or_else(bad),
+            Some(p) => p
+                .parse::<f64>()
+                .ok()
+                .filter(|v| (0.0..=100.0).contains(v))
+                .map(|v| When::Share(v / 100.0))
+                .ok_or_else(bad),
+            None => s
+                .parse::<f64>()
+                .ok()
+                .filter(|v| *v >= 0.0)
+                .map(When::Seconds)
+                .ok_or_else(bad),
         }
     }
 }
@@ -84,28 +102,45 @@ impl FromStr for When {
 impl FromStr for Fault {
     type Err = String;
     fn from_str(spec: &str) -> Result<Self, String> {
-        let node = |s: &str| s.parse::<usize>().map_err(|_| format!("bad node {s:?} in fault {spec:?}"));
-        let (kind, rest) = spec.split_once(':').ok_or_else(|| format!("fault {spec:?}: expected kill:K@T, cut:A-B@T, noise:P, stall:K@T+D or reboot:K@T"))?;
+        let node = |s: &str| {
+            s.parse::<usize>()
+                .map_err(|_| format!("bad node {s:?} in fault {spec:?}"))
+        };
+        let (kind, rest) = spec.split_once(':').ok_or_else(|| {
+            format!("fault {spec:?}: expected kill:K@T, cut:A-B@T, noise:P, stall:K@T+D or reboot:K@T")
+        })?;
         fn at<'a>(spec: &str, s: &'a str) -> Result<(&'a str, &'a str), String> {
             s.split_once('@').ok_or_else(|| format!("fault {spec:?} needs @TIME"))
         }
         match kind {
             "kill" => {
                 let (k, t) = at(spec, rest)?;
-                Ok(Fault::Kill { node: node(k)?, at: t.parse()? })
+                Ok(Fault::Kill {
+                    node: node(k)?,
+                    at: t.parse()?,
+                })
             }
             "reboot" => {
                 let (k, t) = at(spec, rest)?;
-                Ok(Fault::Reboot { node: node(k)?, at: t.parse()? })
+                Ok(Fault::Reboot {
+                    node: node(k)?,
+                    at: t.parse()?,
+                })
             }
             "cut" => {
                 let (ab, t) = at(spec, rest)?;
-                let (a, b) = ab.split_once('-').ok_or_else(|| format!("fault {spec:?}: expected cut:A-B@T"))?;
+                let (a, b) = ab
+                    .split_once('-')
+                    .ok_or_else(|| format!("fault {spec:?}: expected cut:A-B@T"))?;
                 let (a, b) = (node(a)?, node(b)?);
                 if a.abs_diff(b) != 1 {
                     return Err(format!("fault {spec:?}: nodes {a} and {b} are not neighbours"));
                 }
-                Ok(Fault::Cut { a: a.min(b), b: a.max(b), at: t.parse()? })
+                Ok(Fault::Cut {
+                    a: a.min(b),
+                    b: a.max(b),
+                    at: t.parse()?,
+                })
             }
             "noise" => {
                 let p: f64 = rest.parse().map_err(|_| format!("fault {spec:?}: bad probability"))?;
@@ -116,9 +151,19 @@ impl FromStr for Fault {
             }
             "stall" => {
                 let (k, t) = at(spec, rest)?;
-                let (t, d) = t.split_once('+').ok_or_else(|| format!("fault {spec:?}: expected stall:K@T+D"))?;
-                let secs: f64 = d.parse().ok().filter(|v: &f64| *v >= 0.0).ok_or_else(|| format!("fault {spec:?}: bad duration {d:?}"))?;
-                Ok(Fault::Stall { node: node(k)?, at: t.parse()?, secs })
+                let (t, d) = t
+                    .split_once('+')
+                    .ok_or_else(|| format!("fault {spec:?}: expected stall:K@T+D"))?;
+                let secs: f64 = d
+                    .parse()
+                    .ok()
+                    .filter(|v: &f64| *v >= 0.0)
+                    .ok_or_else(|| format!("fault {spec:?}: bad duration {d:?}"))?;
+                Ok(Fault::Stall {
+                    node: node(k)?,
+                    at: t.parse()?,
+                    secs,
+                })
             }
             other => Err(format!("unknown fault kind {other:?} in {spec:?}")),
         }
@@ -178,7 +223,11 @@ impl Clock for SimClock {
             // thread woke, so wake-up latency does not add up. Only a
             // board that ran out of work starts afresh.
             let due = self.pixel_done_at.get();
-            let start = if self.out_of_work.get() { Instant::now().max(due) } else { due.max(self.epoch) };
+            let start = if self.out_of_work.get() {
+                Instant::now().max(due)
+            } else {
+                due.max(self.epoch)
+            };
             self.out_of_work.set(false);
             self.pixel_done_at.set(start + cost);
             return (pixel(), cost.as_micros() as u64);
@@ -189,7 +238,8 @@ impl Clock for SimClock {
         let rgb = pixel();
         let cost = thread_cpu_time().saturating_sub(cpu).mul_f64(self.slowdown);
         if self.slowdown > 1.0 {
-            self.pixel_done_at.set(Instant::now() + cost.mul_f64(1.0 - 1.0 / self.slowdown));
+            self.pixel_done_at
+                .set(Instant::now() + cost.mul_f64(1.0 - 1.0 / self.slowdown));
         }
         (rgb, cost.as_micros() as u64)
     }
@@ -286,7 +336,13 @@ impl Chain {
                 hard_float: true,
                 neighbour_timeout: config.neighbour_timeout.as_micros() as u64,
             };
-            let clock = SimClock { epoch, slowdown: config.slowdown, pixel_model: config.pixel_model.clone(), pixel_done_at: Cell::new(epoch), out_of_work: Cell::new(true) };
+            let clock = SimClock {
+                epoch,
+                slowdown: config.slowdown,
+                pixel_model: config.pixel_model.clone(),
+                pixel_done_at: Cell::new(epoch),
+                out_of_work: Cell::new(true),
+            };
             let (bell, stop, ctl) = (bells[i].clone(), stop.clone(), control[i].clone());
             let links = [w.up, w.down, w.up_spare, w.down_spare].map(|l| l.unwrap_or_else(Uart::unconnected));
             threads.push(
@@ -326,10 +382,18 @@ impl Chain {
             .unwrap()
             .iter()
             .filter_map(|f| match f {
-                Fault::Kill { at: When::Seconds(s), .. }
-                | Fault::Cut { at: When::Seconds(s), .. }
-                | Fault::Stall { at: When::Seconds(s), .. }
-                | Fault::Reboot { at: When::Seconds(s), .. } => Some((*s, *f)),
+                Fault::Kill {
+                    at: When::Seconds(s), ..
+                }
+                | Fault::Cut {
+                    at: When::Seconds(s), ..
+                }
+                | Fault::Stall {
+                    at: When::Seconds(s), ..
+                }
+                | Fault::Reboot {
+                    at: When::Seconds(s), ..
+                } => Some((*s, *f)),
                 _ => None,
             })
             .collect();
@@ -365,7 +429,9 @@ impl Chain {
 
     fn fire(&self, f: Fault) {
         let mut waiting = self.waiting.lock().unwrap();
-        let Some(at) = waiting.iter().position(|w| *w == f) else { return };
+        let Some(at) = waiting.iter().position(|w| *w == f) else {
+            return;
+        };
         waiting.remove(at);
         drop(waiting);
         self.strike(f);
@@ -416,7 +482,14 @@ impl Chain {
     }
 }
 
-fn run_node(config: Config, links: [Uart; 4], clock: SimClock, bell: Arc<Doorbell>, stop: Arc<AtomicBool>, ctl: Arc<NodeControl>) {
+fn run_node(
+    config: Config,
+    links: [Uart; 4],
+    clock: SimClock,
+    bell: Arc<Doorbell>,
+    stop: Arc<AtomicBool>,
+    ctl: Arc<NodeControl>,
+) {
     let [mut up, mut down, mut up2, mut down2] = links;
     let mut node = Node::new(config.clone());
     while !stop.load(Ordering::Relaxed) && !ctl.killed.load(Ordering::Relaxed) {
@@ -425,7 +498,11 @@ fn run_node(config: Config, links: [Uart; 4], clock: SimClock, bell: Arc<Doorbel
         }
         let stalled = *ctl.stalled_until.lock().unwrap();
         if let Some(until) = stalled.filter(|u| *u > Instant::now()) {
-            std::thread::sleep(until.saturating_duration_since(Instant::now()).min(Duration::from_millis(5)));
+            std::thread::sleep(
+                until
+                    .saturating_duration_since(Instant::now())
+                    .min(Duration::from_millis(5)),
+            );
             continue;
         }
         let activity = node.poll_spares(&mut up, &mut down, &mut up2, &mut down2, &clock);
@@ -438,8 +515,19 @@ fn run_node(config: Config, links: [Uart; 4], clock: SimClock, bell: Arc<Doorbel
             // with a tick for timers.
             let now = Instant::now();
             let paced = pacing.then(|| clock.pixel_done_at.get());
-            let next = [up.next_arrival(), down.next_arrival(), up2.next_arrival(), down2.next_arrival(), paced].into_iter().flatten().min();
-            let wait = next.map_or(Duration::from_millis(1), |t| t.saturating_duration_since(now).min(Duration::from_millis(1)));
+            let next = [
+                up.next_arrival(),
+                down.next_arrival(),
+                up2.next_arrival(),
+                down2.next_arrival(),
+                paced,
+            ]
+            .into_iter()
+            .flatten()
+            .min();
+            let wait = next.map_or(Duration::from_millis(1), |t| {
+                t.saturating_duration_since(now).min(Duration::from_millis(1))
+            });
             bell.wait(wait.max(Duration::from_micros(5)));
         }
     }
@@ -460,13 +548,53 @@ mod tests {
 
     #[test]
     fn fault_specs_parse() {
-        assert_eq!("kill:3@1.5".parse(), Ok(Fault::Kill { node: 3, at: When::Seconds(1.5) }));
-        assert_eq!("kill:0@40%".parse(), Ok(Fault::Kill { node: 0, at: When::Share(0.4) }));
-        assert_eq!("cut:2-1@10%".parse(), Ok(Fault::Cut { a: 1, b: 2, at: When::Share(0.1) }));
+        assert_eq!(
+            "kill:3@1.5".parse(),
+            Ok(Fault::Kill {
+                node: 3,
+                at: When::Seconds(1.5)
+            })
+        );
+        assert_eq!(
+            "kill:0@40%".parse(),
+            Ok(Fault::Kill {
+                node: 0,
+                at: When::Share(0.4)
+            })
+        );
+        assert_eq!(
+            "cut:2-1@10%".parse(),
+            Ok(Fault::Cut {
+                a: 1,
+                b: 2,
+                at: When::Share(0.1)
+            })
+        );
         assert_eq!("noise:1e-4".parse(), Ok(Fault::Noise { p: 1e-4 }));
-        assert_eq!("stall:2@0.5+0.1".parse(), Ok(Fault::Stall { node: 2, at: When::Seconds(0.5), secs: 0.1 }));
-        assert_eq!("reboot:1@20%".parse(), Ok(Fault::Reboot { node: 1, at: When::Share(0.2) }));
-        for bad in ["kill:3", "kill:x@1", "cut:1-3@1", "noise:2", "stall:1@1", "zap:1@1", "kill:1@150%"] {
+        assert_eq!(
+            "stall:2@0.5+0.1".parse(),
+            Ok(Fault::Stall {
+                node: 2,
+                at: When::Seconds(0.5),
+                secs: 0.1
+            })
+        );
+        assert_eq!(
+            "reboot:1@20%".parse(),
+            Ok(Fault::Reboot {
+                node: 1,
+                at: When::Share(0.2)
+            })
+        );
+        for bad in [
+            "kill:3",
+            "kill:x@1",
+            "cut:1-3@1",
+            "noise:2",
+            "stall:1@1",
+            "zap:1@1",
+            "kill:1@150%",
+        ] {
             assert!(bad.parse::<Fault>().is_err(), "{bad}");
         }
     }

@@ -30,8 +30,12 @@ impl PtyChain {
 /// Starts `config` and bridges node 0's upstream link to a new pty.
 pub fn serve_pty(config: &ChainConfig) -> std::io::Result<PtyChain> {
     let (mut master, slave) = TTYPort::pair().map_err(std::io::Error::other)?;
-    let path = slave.name().ok_or_else(|| std::io::Error::other("the pty has no name"))?;
-    master.set_timeout(Duration::from_millis(20)).map_err(std::io::Error::other)?;
+    let path = slave
+        .name()
+        .ok_or_else(|| std::io::Error::other("the pty has no name"))?;
+    master
+        .set_timeout(Duration::from_millis(20))
+        .map_err(std::io::Error::other)?;
     let mut master_tx = master.try_clone_native().map_err(std::io::Error::other)?;
     let (chain, links) = Chain::start(config, Duration::from_millis(20));
     let (mut from_chain, mut to_chain) = links.primary;
@@ -47,7 +51,11 @@ pub fn serve_pty(config: &ChainConfig) -> std::io::Result<PtyChain> {
                     }
                 }
                 Ok(_) => std::thread::sleep(Duration::from_millis(1)),
-                Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted) => {}
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted
+                    ) => {}
                 // EIO while no host has the slave open: wait for one.
                 Err(_) => std::thread::sleep(Duration::from_millis(5)),
             }
@@ -64,7 +72,13 @@ pub fn serve_pty(config: &ChainConfig) -> std::io::Result<PtyChain> {
             }
         }
     });
-    Ok(PtyChain { path, stop, threads: vec![down, up], _slave: slave, _chain: chain })
+    Ok(PtyChain {
+        path,
+        stop,
+        threads: vec![down, up],
+        _slave: slave,
+        _chain: chain,
+    })
 }
 
 impl Drop for PtyChain {

@@ -68,8 +68,17 @@ pub struct Wire {
 impl Wire {
     fn new(baud: u32, reader: Arc<Doorbell>, seed: u64) -> Arc<Self> {
         let byte_time = Duration::from_nanos(10_000_000_000 / baud.max(1) as u64);
-        let state = WireState { bytes: VecDeque::new(), line_free_at: Instant::now(), rng: seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1 };
-        Arc::new(Wire { state: Mutex::new(state), byte_time, reader, faults: WireFaults::default() })
+        let state = WireState {
+            bytes: VecDeque::new(),
+            line_free_at: Instant::now(),
+            rng: seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1,
+        };
+        Arc::new(Wire {
+            state: Mutex::new(state),
+            byte_time,
+            reader,
+            faults: WireFaults::default(),
+        })
     }
 
     /// Bytes the line accepts now, at most `buf.len()`.
@@ -121,7 +130,9 @@ impl Wire {
     /// When the sender may write again.
     fn writable_at(&self) -> Instant {
         let s = self.state.lock().unwrap();
-        s.line_free_at.checked_sub(self.byte_time * (TX_FIFO as u32 - 1)).unwrap_or(s.line_free_at)
+        s.line_free_at
+            .checked_sub(self.byte_time * (TX_FIFO as u32 - 1))
+            .unwrap_or(s.line_free_at)
     }
 
     fn try_read(&self, buf: &mut [u8]) -> usize {
@@ -166,7 +177,16 @@ impl Uart {
     pub fn pair(baud: u32, a_bell: Arc<Doorbell>, b_bell: Arc<Doorbell>, seed: u64) -> (Uart, Uart) {
         let a_to_b = Wire::new(baud, b_bell, 2 * seed + 1);
         let b_to_a = Wire::new(baud, a_bell, 2 * seed + 2);
-        (Uart { rx: Some(b_to_a.clone()), tx: Some(a_to_b.clone()) }, Uart { rx: Some(a_to_b), tx: Some(b_to_a) })
+        (
+            Uart {
+                rx: Some(b_to_a.clone()),
+                tx: Some(a_to_b.clone()),
+            },
+            Uart {
+                rx: Some(a_to_b),
+                tx: Some(b_to_a),
+            },
+        )
     }
 
     pub fn unconnected() -> Uart {
@@ -185,7 +205,14 @@ impl Uart {
     /// Splits a host-side end into blocking std::io halves; `bell` must be
     /// the doorbell this end was paired with.
     pub fn into_host(self, bell: Arc<Doorbell>, read_timeout: Duration) -> (HostReader, HostWriter) {
-        (HostReader { wire: self.rx, bell, timeout: read_timeout }, HostWriter { wire: self.tx })
+        (
+            HostReader {
+                wire: self.rx,
+                bell,
+                timeout: read_timeout,
+            },
+            HostWriter { wire: self.tx },
+        )
     }
 }
 
@@ -195,7 +222,11 @@ impl embedded_io::ErrorType for Uart {
 
 impl embedded_io::ReadReady for Uart {
     fn read_ready(&mut self) -> Result<bool, Self::Error> {
-        Ok(self.rx.as_ref().and_then(|w| w.next_arrival()).is_some_and(|t| t <= Instant::now()))
+        Ok(self
+            .rx
+            .as_ref()
+            .and_then(|w| w.next_arrival())
+            .is_some_and(|t| t <= Instant::now()))
     }
 }
 
@@ -234,7 +265,9 @@ pub struct HostReader {
 
 impl io::Read for HostReader {
     fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
-        let Some(wire) = &self.wire else { return Err(io::ErrorKind::NotConnected.into()) };
+        let Some(wire) = &self.wire else {
+            return Err(io::ErrorKind::NotConnected.into());
+        };
         let deadline = Instant::now() + self.timeout;
         loop {
             let n = wire.try_read(buf);
@@ -246,8 +279,12 @@ impl io::Read for HostReader {
                 return Err(io::ErrorKind::TimedOut.into());
             }
             // Sleep until the next byte lands, or briefly if none is on its way.
-            let until = wire.next_arrival().unwrap_or(now + Duration::from_millis(1)).min(deadline);
-            self.bell.wait(until.saturating_duration_since(now).max(Duration::from_micros(20)));
+            let until = wire
+                .next_arrival()
+                .unwrap_or(now + Duration::from_millis(1))
+                .min(deadline);
+            self.bell
+                .wait(until.saturating_duration_since(now).max(Duration::from_micros(20)));
         }
     }
 }
@@ -259,13 +296,19 @@ pub struct HostWriter {
 
 impl io::Write for HostWriter {
     fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
-        let Some(wire) = &self.wire else { return Err(io::ErrorKind::NotConnected.into()) };
+        let Some(wire) = &self.wire else {
+            return Err(io::ErrorKind::NotConnected.into());
+        };
         loop {
             let n = wire.try_write(buf);
             if n > 0 || buf.is_empty() {
                 return Ok(n);
             }
-            std::thread::sleep(wire.writable_at().saturating_duration_since(Instant::now()).max(Duration::from_micros(10)));
+            std::thread::sleep(
+                wire.writable_at()
+                    .saturating_duration_since(Instant::now())
+                    .max(Duration::from_micros(10)),
+            );
         }
     }
 
@@ -293,7 +336,10 @@ mod tests {
         let took = t0.elapsed();
         writer.join().unwrap();
         assert_eq!(got, vec![7u8; 500]);
-        assert!(took >= Duration::from_millis(50), "500 bytes at 100 kbaud arrived in {took:?}");
+        assert!(
+            took >= Duration::from_millis(50),
+            "500 bytes at 100 kbaud arrived in {took:?}"
+        );
     }
 
     #[test]

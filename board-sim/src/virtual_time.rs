@@ -79,7 +79,17 @@ struct Wire {
 impl Wire {
     fn new(baud: u32, from: usize, to: usize) -> Self {
         let byte_ns = 10_000_000_000 / baud.max(1) as u64;
-        Wire { byte_ns, to, from, flight: VecDeque::new(), staged: Vec::new(), line_free: 0, rx: VecDeque::new(), sender_held: false, carried: 0 }
+        Wire {
+            byte_ns,
+            to,
+            from,
+            flight: VecDeque::new(),
+            staged: Vec::new(),
+            line_free: 0,
+            rx: VecDeque::new(),
+            sender_held: false,
+            carried: 0,
+        }
     }
 
     fn arrive(&mut self, now: u64) {
@@ -123,7 +133,13 @@ impl Wire {
     fn drains_at(&self, now: u64) -> Option<u64> {
         let pending = self.flight.len() - self.flight.partition_point(|(t, _)| *t <= now);
         let keep = TX_FIFO / 2;
-        (pending > 0).then(|| if pending > keep { self.flight[self.flight.len() - 1 - keep].0 } else { self.line_free })
+        (pending > 0).then(|| {
+            if pending > keep {
+                self.flight[self.flight.len() - 1 - keep].0
+            } else {
+                self.line_free
+            }
+        })
     }
 }
 
@@ -287,7 +303,12 @@ impl VirtualChain {
         let nodes = (0..n)
             .map(|i| {
                 let moved = Rc::new(Cell::new(Moved::default()));
-                let end = |rx: Option<Rc<RefCell<Wire>>>, tx: Option<Rc<RefCell<Wire>>>| End { rx, tx, now: now.clone(), moved: moved.clone() };
+                let end = |rx: Option<Rc<RefCell<Wire>>>, tx: Option<Rc<RefCell<Wire>>>| End {
+                    rx,
+                    tx,
+                    now: now.clone(),
+                    moved: moved.clone(),
+                };
                 let up = end(into[i].clone(), out_up[i].clone());
                 let down = end(out_up.get(i + 1).cloned().flatten(), into.get(i + 1).cloned().flatten());
                 let node = Node::new(Config {
@@ -296,11 +317,34 @@ impl VirtualChain {
                     hard_float: false,
                     neighbour_timeout: config.neighbour_timeout_ms * config.pixel.cpu_hz as u64 / 1000,
                 });
-                let clock = VirtualClock { now: now.clone(), pixel: config.pixel.clone(), pixel_done: Cell::new(0), started: Cell::new(None) };
-                VirtualNode { node, up, down, clock, moved, timer: 0, last_poll: None }
+                let clock = VirtualClock {
+                    now: now.clone(),
+                    pixel: config.pixel.clone(),
+                    pixel_done: Cell::new(0),
+                    started: Cell::new(None),
+                };
+                VirtualNode {
+                    node,
+                    up,
+                    down,
+                    clock,
+                    moved,
+                    timer: 0,
+                    last_poll: None,
+                }
             })
             .collect();
-        let mut chain = VirtualChain { now, nodes, queue: BinaryHeap::new(), host_down, host_up, host_frames: VecDeque::new(), decoder: Decoder::new(), config, counters: VirtualCounters::default() };
+        let mut chain = VirtualChain {
+            now,
+            nodes,
+            queue: BinaryHeap::new(),
+            host_down,
+            host_up,
+            host_frames: VecDeque::new(),
+            decoder: Decoder::new(),
+            config,
+            counters: VirtualCounters::default(),
+        };
         for i in 0..n {
             chain.set_timer(i, 0);
         }
@@ -427,7 +471,10 @@ impl VirtualChain {
         n.clock.started.set(None);
         let activity = n.node.poll(&mut n.up, &mut n.down, &n.clock);
         let moved = n.moved.get();
-        let routing = n.clock.pixel.ns(moved.frames * self.config.frame_cycles + moved.bytes * self.config.byte_cycles);
+        let routing = n
+            .clock
+            .pixel
+            .ns(moved.frames * self.config.frame_cycles + moved.bytes * self.config.byte_cycles);
         let done = t + routing;
         // Rendering yields to routing.
         match n.clock.started.take() {

@@ -22,7 +22,10 @@ impl<const N: usize> Default for RxQueue<N> {
 
 impl<const N: usize> RxQueue<N> {
     pub const fn new() -> Self {
-        RxQueue { bytes: Mutex::new(RefCell::new(Deque::new())), overruns: Mutex::new(RefCell::new(0)) }
+        RxQueue {
+            bytes: Mutex::new(RefCell::new(Deque::new())),
+            overruns: Mutex::new(RefCell::new(0)),
+        }
     }
 
     /// From the RX interrupt: moves bytes from `read` (which returns how

@@ -151,7 +151,11 @@ impl Port {
             chunk_len: 0,
             chunk_pos: 0,
             tx: Deque::new(),
-            counters: LinkCounters { bytes_rx: 0, bytes_tx: 0, frames_dropped: 0 },
+            counters: LinkCounters {
+                bytes_rx: 0,
+                bytes_tx: 0,
+                frames_dropped: 0,
+            },
             heard: None,
             sent: 0,
             lost: false,
@@ -358,7 +362,14 @@ impl Node {
             downstream: Downstream::Unknown,
             heartbeat: hz * DEFAULT_HEARTBEAT_MS as u64 / 1000,
             timeout: hz * DEFAULT_TIMEOUT_MS as u64 / 1000,
-            store: SceneStore { job: 0, len: 0, checksum: 0, received: 0, failed: true, bytes: [0; MAX_WORLD_BYTES] },
+            store: SceneStore {
+                job: 0,
+                len: 0,
+                checksum: 0,
+                received: 0,
+                failed: true,
+                bytes: [0; MAX_WORLD_BYTES],
+            },
             scene: None,
             encoding: PixelEncoding::Rgb888,
             rendering: None,
@@ -438,7 +449,13 @@ impl Node {
         }
     }
 
-    fn transmit_all<U: Link, D: Link, U2: Link, D2: Link>(&mut self, up: &mut U, down: &mut D, up2: &mut U2, down2: &mut D2) {
+    fn transmit_all<U: Link, D: Link, U2: Link, D2: Link>(
+        &mut self,
+        up: &mut U,
+        down: &mut D,
+        up2: &mut U2,
+        down2: &mut D2,
+    ) {
         self.ports[Side::Up as usize].transmit(up);
         self.ports[Side::Down as usize].transmit(down);
         self.ports[Side::UpSpare as usize].transmit(up2);
@@ -470,7 +487,9 @@ impl Node {
 
     fn receive_from<L: Link>(&mut self, side: Side, link: &mut L, now: u64) {
         while self.room_for(side) {
-            let Some(msg) = self.ports[side as usize].receive(link, now) else { break };
+            let Some(msg) = self.ports[side as usize].receive(link, now) else {
+                break;
+            };
             match side {
                 Side::Up | Side::UpSpare => self.on_upstream(side, msg, now),
                 Side::Down | Side::DownSpare => self.on_downstream(side, msg, now),
@@ -514,7 +533,13 @@ impl Node {
             self.active_up = side;
         }
         match msg {
-            Message::Enumerate { next_id, protocol, heartbeat_ms, timeout_ms, slots } => {
+            Message::Enumerate {
+                next_id,
+                protocol,
+                heartbeat_ms,
+                timeout_ms,
+                slots,
+            } => {
                 self.id = next_id;
                 self.slots = slots.clamp(1, MAX_SLOTS as u8);
                 self.host_protocol = protocol;
@@ -528,11 +553,24 @@ impl Node {
                 info!("enumerated as node {}", next_id);
                 let me = Message::NodeInfo(self.info());
                 self.up().send(&me, now);
-                let next = Message::Enumerate { next_id: next_id.wrapping_add(1), protocol, heartbeat_ms, timeout_ms, slots };
+                let next = Message::Enumerate {
+                    next_id: next_id.wrapping_add(1),
+                    protocol,
+                    heartbeat_ms,
+                    timeout_ms,
+                    slots,
+                };
                 self.down().send(&next, now);
-                self.downstream = Downstream::Probing { deadline: now.saturating_add(self.config.neighbour_timeout) };
+                self.downstream = Downstream::Probing {
+                    deadline: now.saturating_add(self.config.neighbour_timeout),
+                };
             }
-            Message::SceneBegin { job, len, checksum, encoding } => {
+            Message::SceneBegin {
+                job,
+                len,
+                checksum,
+                encoding,
+            } => {
                 self.down().send(&msg, now);
                 if self.host_protocol != PROTOCOL_VERSION {
                     return self.error(ErrorCode::ProtocolMismatch, now);
@@ -571,7 +609,13 @@ impl Node {
             }
             Message::Audit { seq } => {
                 let mut patches = Vec::new();
-                for p in self.rendering.as_ref().map(|w| w.patch.patch).into_iter().chain(self.waiting.iter().map(|p| p.patch)) {
+                for p in self
+                    .rendering
+                    .as_ref()
+                    .map(|w| w.patch.patch)
+                    .into_iter()
+                    .chain(self.waiting.iter().map(|p| p.patch))
+                {
                     let _ = patches.push(p);
                 }
                 let node = self.id;
@@ -612,7 +656,14 @@ impl Node {
             Ok(t) => {
                 self.scene = Some((job, t));
                 let node = self.id;
-                self.up().send(&Message::SceneAck { node, job, checksum: got }, now);
+                self.up().send(
+                    &Message::SceneAck {
+                        node,
+                        job,
+                        checksum: got,
+                    },
+                    now,
+                );
             }
             Err(_) => self.error(ErrorCode::SceneInvalid, now),
         }
@@ -627,7 +678,11 @@ impl Node {
         // The last node keeps what nobody before it had room for, as the
         // paper's last transputer does (its channel blocks until render is
         // free), rather than bouncing it.
-        let room = if self.downstream == Downstream::Absent { MAX_SLOTS } else { self.slots as usize };
+        let room = if self.downstream == Downstream::Absent {
+            MAX_SLOTS
+        } else {
+            self.slots as usize
+        };
         if mine && held < room {
             if self.host_protocol != PROTOCOL_VERSION {
                 return self.error(ErrorCode::ProtocolMismatch, now);
@@ -646,7 +701,13 @@ impl Node {
                 return self.error(ErrorCode::BadPatch, now);
             }
             if self.rendering.is_none() {
-                self.rendering = Some(Work { patch, start: 0, idle: 0, ticks: 0, pixels: Vec::new() });
+                self.rendering = Some(Work {
+                    patch,
+                    start: 0,
+                    idle: 0,
+                    ticks: 0,
+                    pixels: Vec::new(),
+                });
             } else {
                 let _ = self.waiting.push_back(patch);
             }
@@ -723,7 +784,13 @@ impl Node {
         self.patches = self.patches.wrapping_add(1);
         self.busy_ticks = self.busy_ticks.wrapping_add(work.ticks);
         if let Some(next) = self.waiting.pop_front() {
-            self.rendering = Some(Work { patch: next, start: 0, idle: 0, ticks: 0, pixels: Vec::new() });
+            self.rendering = Some(Work {
+                patch: next,
+                start: 0,
+                idle: 0,
+                ticks: 0,
+                pixels: Vec::new(),
+            });
         }
     }
 
@@ -762,7 +829,14 @@ impl Node {
             }
             warn!("lost downstream node {}", lost);
             let reporter = self.id;
-            self.up().send(&Message::NodeLost { reporter, node: lost, bypassed }, now);
+            self.up().send(
+                &Message::NodeLost {
+                    reporter,
+                    node: lost,
+                    bypassed,
+                },
+                now,
+            );
         }
         // Keep quiet links alive.
         for p in &mut self.ports {
@@ -773,7 +847,9 @@ impl Node {
     }
 
     fn render_pixel<C: Clock>(&mut self, clock: &C) {
-        let (Some(work), Some((_, scene))) = (&mut self.rendering, &self.scene) else { return };
+        let (Some(work), Some((_, scene))) = (&mut self.rendering, &self.scene) else {
+            return;
+        };
         if work.done() || !clock.render_ready() {
             return;
         }
@@ -869,7 +945,12 @@ mod tests {
             number: NumberFormat::F32,
             width: 32,
             height: 32,
-            camera: Camera { eye: [0.0, 0.0, -5.0], forward: [0.0, 0.0, 1.0], right: [0.5, 0.0, 0.0], up: [0.0, 0.5, 0.0] },
+            camera: Camera {
+                eye: [0.0, 0.0, -5.0],
+                forward: [0.0, 0.0, 1.0],
+                right: [0.5, 0.0, 0.0],
+                up: [0.0, 0.5, 0.0],
+            },
             samples: 1,
             adaptive: 0.0,
             max_depth: 6,
@@ -882,8 +963,25 @@ mod tests {
             planes: Vec::new(),
             lights: Vec::new(),
         };
-        w.materials.push(Material { color: [1.0, 0.0, 0.0], diffuse: 0.8, specular: 0.0, shininess: 1, reflect: 0.0, transmit: 0.0, ior: 1.0, checker: None }).unwrap();
-        w.spheres.push(Sphere { center: [0.0; 3], radius: 1.0, material: 0 }).unwrap();
+        w.materials
+            .push(Material {
+                color: [1.0, 0.0, 0.0],
+                diffuse: 0.8,
+                specular: 0.0,
+                shininess: 1,
+                reflect: 0.0,
+                transmit: 0.0,
+                ior: 1.0,
+                checker: None,
+            })
+            .unwrap();
+        w.spheres
+            .push(Sphere {
+                center: [0.0; 3],
+                radius: 1.0,
+                material: 0,
+            })
+            .unwrap();
         w
     }
 
@@ -896,13 +994,29 @@ mod tests {
 
     impl Rig {
         fn new() -> Rig {
-            let config = Config { board: "test", tick_hz: 1_000_000, hard_float: true, neighbour_timeout: 1000 };
-            Rig { node: Node::new(config), up: Pipe::default(), down: Pipe::default(), clock: TestClock(Cell::new(0)) }
+            let config = Config {
+                board: "test",
+                tick_hz: 1_000_000,
+                hard_float: true,
+                neighbour_timeout: 1000,
+            };
+            Rig {
+                node: Node::new(config),
+                up: Pipe::default(),
+                down: Pipe::default(),
+                clock: TestClock(Cell::new(0)),
+            }
         }
         /// Counted as node 0 with `slots` slots; the count goes on below.
         fn with_slots(slots: u8) -> Rig {
             let mut r = Rig::new();
-            r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250, slots });
+            r.up.push(&Message::Enumerate {
+                next_id: 0,
+                protocol: PROTOCOL_VERSION,
+                heartbeat_ms: 25,
+                timeout_ms: 250,
+                slots,
+            });
             r.poll();
             r.up.take();
             r.down.take();
@@ -916,26 +1030,60 @@ mod tests {
         fn load(&mut self, job: u16) {
             let mut buf = [0u8; MAX_WORLD_BYTES];
             let bytes = world().to_bytes(&mut buf).unwrap().to_vec();
-            self.up.push(&Message::SceneBegin { job, len: bytes.len() as u32, checksum: checksum(&bytes), encoding: PixelEncoding::Rgb888 });
+            self.up.push(&Message::SceneBegin {
+                job,
+                len: bytes.len() as u32,
+                checksum: checksum(&bytes),
+                encoding: PixelEncoding::Rgb888,
+            });
             for (i, c) in bytes.chunks(protocol::SEGMENT_BYTES).enumerate() {
-                self.up.push(&Message::SceneSegment { job, offset: (i * protocol::SEGMENT_BYTES) as u32, data: Vec::from_slice(c).unwrap() });
+                self.up.push(&Message::SceneSegment {
+                    job,
+                    offset: (i * protocol::SEGMENT_BYTES) as u32,
+                    data: Vec::from_slice(c).unwrap(),
+                });
             }
             self.poll();
         }
     }
 
     fn render(job: u16, patch: u32) -> Message {
-        Message::Render(Patch { job, patch, to: protocol::ANY_NODE, x: 0, y: 0, w: 4, h: 4 })
+        Message::Render(Patch {
+            job,
+            patch,
+            to: protocol::ANY_NODE,
+            x: 0,
+            y: 0,
+            w: 4,
+            h: 4,
+        })
     }
 
     #[test]
     fn last_node_turns_the_count_around() {
         let mut r = Rig::new();
-        r.up.push(&Message::Enumerate { next_id: 3, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250, slots: 2 });
+        r.up.push(&Message::Enumerate {
+            next_id: 3,
+            protocol: PROTOCOL_VERSION,
+            heartbeat_ms: 25,
+            timeout_ms: 250,
+            slots: 2,
+        });
         r.poll();
-        assert_eq!(r.down.take(), [Message::Enumerate { next_id: 4, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250, slots: 2 }]);
+        assert_eq!(
+            r.down.take(),
+            [Message::Enumerate {
+                next_id: 4,
+                protocol: PROTOCOL_VERSION,
+                heartbeat_ms: 25,
+                timeout_ms: 250,
+                slots: 2
+            }]
+        );
         let up = r.up.take();
-        assert!(matches!(&up[..], [Message::NodeInfo(i)] if i.id == 3 && i.slots == 2 && i.protocol == PROTOCOL_VERSION));
+        assert!(
+            matches!(&up[..], [Message::NodeInfo(i)] if i.id == 3 && i.slots == 2 && i.protocol == PROTOCOL_VERSION)
+        );
         // Silence from below until the timeout: this node is the last.
         r.clock.0.set(999);
         r.poll();
@@ -948,13 +1096,23 @@ mod tests {
     #[test]
     fn a_node_that_hears_from_below_is_not_last() {
         let mut r = Rig::new();
-        r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250, slots: 2 });
+        r.up.push(&Message::Enumerate {
+            next_id: 0,
+            protocol: PROTOCOL_VERSION,
+            heartbeat_ms: 25,
+            timeout_ms: 250,
+            slots: 2,
+        });
         r.poll();
         r.up.take();
         r.down.push(&Message::EnumerateEnd { nodes: 2 });
         r.clock.0.set(5000);
         r.poll();
-        assert_eq!(r.up.take(), [Message::EnumerateEnd { nodes: 2 }], "passed up, and no second end of its own");
+        assert_eq!(
+            r.up.take(),
+            [Message::EnumerateEnd { nodes: 2 }],
+            "passed up, and no second end of its own"
+        );
     }
 
     #[test]
@@ -978,13 +1136,34 @@ mod tests {
                 r.up.push(&render(1, p));
             }
             r.node.poll(&mut r.up, &mut r.down, &r.clock);
-            let forwarded: StdVec<u32> = r.down.take().iter().filter_map(|m| if let Message::Render(p) = m { Some(p.patch) } else { None }).collect();
+            let forwarded: StdVec<u32> = r
+                .down
+                .take()
+                .iter()
+                .filter_map(|m| {
+                    if let Message::Render(p) = m {
+                        Some(p.patch)
+                    } else {
+                        None
+                    }
+                })
+                .collect();
             assert_eq!(forwarded, (kept..6).collect::<StdVec<_>>(), "slots={kept}");
             // The kept patches come back, in order, from this node.
             for _ in 0..600 {
                 r.node.poll(&mut r.up, &mut r.down, &r.clock);
             }
-            let done: StdVec<u32> = r.up.take().iter().filter_map(|m| if let Message::Pixels(p) = m { Some(p.patch) } else { None }).collect();
+            let done: StdVec<u32> =
+                r.up.take()
+                    .iter()
+                    .filter_map(|m| {
+                        if let Message::Pixels(p) = m {
+                            Some(p.patch)
+                        } else {
+                            None
+                        }
+                    })
+                    .collect();
             assert_eq!(done, (0..kept).collect::<StdVec<_>>());
         }
     }
@@ -995,11 +1174,32 @@ mod tests {
         r.load(1);
         r.up.take();
         r.down.take();
-        let to = |patch, to| Message::Render(Patch { job: 1, patch, to, x: 0, y: 0, w: 4, h: 4 });
+        let to = |patch, to| {
+            Message::Render(Patch {
+                job: 1,
+                patch,
+                to,
+                x: 0,
+                y: 0,
+                w: 4,
+                h: 4,
+            })
+        };
         r.up.push(&to(0, 1));
         r.up.push(&to(1, 0));
         r.node.poll(&mut r.up, &mut r.down, &r.clock);
-        let forwarded: StdVec<u32> = r.down.take().iter().filter_map(|m| if let Message::Render(p) = m { Some(p.patch) } else { None }).collect();
+        let forwarded: StdVec<u32> = r
+            .down
+            .take()
+            .iter()
+            .filter_map(|m| {
+                if let Message::Render(p) = m {
+                    Some(p.patch)
+                } else {
+                    None
+                }
+            })
+            .collect();
         assert_eq!(forwarded, [0], "node 0 keeps only its own");
     }
 
@@ -1016,7 +1216,16 @@ mod tests {
         r.up.push(&render(1, 2));
         let mut px = Vec::new();
         px.extend_from_slice(&[1, 2, 3]).unwrap();
-        let from_below = Message::Pixels(Pixels { job: 1, patch: 7, node: 1, encoding: PixelEncoding::Rgb888, idle: 0, elapsed: 0, ticks: 0, data: px });
+        let from_below = Message::Pixels(Pixels {
+            job: 1,
+            patch: 7,
+            node: 1,
+            encoding: PixelEncoding::Rgb888,
+            idle: 0,
+            elapsed: 0,
+            ticks: 0,
+            data: px,
+        });
         r.down.push(&from_below);
         r.node.poll(&mut r.up, &mut r.down, &r.clock);
         assert_eq!(r.down.take(), [render(1, 2)]);
@@ -1026,7 +1235,13 @@ mod tests {
     #[test]
     fn last_node_keeps_the_surplus_and_refuses_only_past_its_limit() {
         let mut r = Rig::new();
-        r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250, slots: 1 });
+        r.up.push(&Message::Enumerate {
+            next_id: 0,
+            protocol: PROTOCOL_VERSION,
+            heartbeat_ms: 25,
+            timeout_ms: 250,
+            slots: 1,
+        });
         r.poll();
         r.clock.0.set(2000);
         r.poll();
@@ -1036,8 +1251,20 @@ mod tests {
             r.up.push(&render(1, p));
         }
         r.node.poll(&mut r.up, &mut r.down, &r.clock);
-        let errors: StdVec<Message> = r.up.take().into_iter().filter(|m| matches!(m, Message::Error { .. })).collect();
-        assert_eq!(errors, [Message::Error { node: 0, code: ErrorCode::NoRoom { patch: MAX_SLOTS as u32 } }]);
+        let errors: StdVec<Message> =
+            r.up.take()
+                .into_iter()
+                .filter(|m| matches!(m, Message::Error { .. }))
+                .collect();
+        assert_eq!(
+            errors,
+            [Message::Error {
+                node: 0,
+                code: ErrorCode::NoRoom {
+                    patch: MAX_SLOTS as u32
+                }
+            }]
+        );
     }
 
     #[test]
@@ -1047,14 +1274,55 @@ mod tests {
         r.up.push(&render(1, 1));
         r.poll();
         // Said once, and the requests go on to nodes that may hold the scene.
-        assert_eq!(r.up.take(), [Message::Error { node: protocol::UNCOUNTED, code: ErrorCode::NoScene }]);
+        assert_eq!(
+            r.up.take(),
+            [Message::Error {
+                node: protocol::UNCOUNTED,
+                code: ErrorCode::NoScene
+            }]
+        );
         assert_eq!(r.down.take(), [render(1, 0), render(1, 1)]);
         r.load(1);
         r.up.take();
-        for bad in [Patch { job: 1, patch: 0, to: protocol::ANY_NODE, x: 30, y: 0, w: 4, h: 4 }, Patch { job: 1, patch: 0, to: protocol::ANY_NODE, x: 0, y: 0, w: 0, h: 4 }, Patch { job: 1, patch: 0, to: protocol::ANY_NODE, x: 0, y: 0, w: 17, h: 1 }] {
+        for bad in [
+            Patch {
+                job: 1,
+                patch: 0,
+                to: protocol::ANY_NODE,
+                x: 30,
+                y: 0,
+                w: 4,
+                h: 4,
+            },
+            Patch {
+                job: 1,
+                patch: 0,
+                to: protocol::ANY_NODE,
+                x: 0,
+                y: 0,
+                w: 0,
+                h: 4,
+            },
+            Patch {
+                job: 1,
+                patch: 0,
+                to: protocol::ANY_NODE,
+                x: 0,
+                y: 0,
+                w: 17,
+                h: 1,
+            },
+        ] {
             r.up.push(&Message::Render(bad));
             r.poll();
-            assert_eq!(r.up.take(), [Message::Error { node: protocol::UNCOUNTED, code: ErrorCode::BadPatch }], "{bad:?}");
+            assert_eq!(
+                r.up.take(),
+                [Message::Error {
+                    node: protocol::UNCOUNTED,
+                    code: ErrorCode::BadPatch
+                }],
+                "{bad:?}"
+            );
         }
     }
 
@@ -1063,12 +1331,27 @@ mod tests {
         let mut r = Rig::new();
         let mut buf = [0u8; MAX_WORLD_BYTES];
         let bytes = world().to_bytes(&mut buf).unwrap().to_vec();
-        r.up.push(&Message::SceneBegin { job: 1, len: bytes.len() as u32, checksum: checksum(&bytes) ^ 1, encoding: PixelEncoding::Rgb888 });
+        r.up.push(&Message::SceneBegin {
+            job: 1,
+            len: bytes.len() as u32,
+            checksum: checksum(&bytes) ^ 1,
+            encoding: PixelEncoding::Rgb888,
+        });
         for (i, c) in bytes.chunks(protocol::SEGMENT_BYTES).enumerate() {
-            r.up.push(&Message::SceneSegment { job: 1, offset: (i * protocol::SEGMENT_BYTES) as u32, data: Vec::from_slice(c).unwrap() });
+            r.up.push(&Message::SceneSegment {
+                job: 1,
+                offset: (i * protocol::SEGMENT_BYTES) as u32,
+                data: Vec::from_slice(c).unwrap(),
+            });
         }
         r.poll();
-        assert_eq!(r.up.take(), [Message::Error { node: protocol::UNCOUNTED, code: ErrorCode::SceneChecksum }]);
+        assert_eq!(
+            r.up.take(),
+            [Message::Error {
+                node: protocol::UNCOUNTED,
+                code: ErrorCode::SceneChecksum
+            }]
+        );
     }
 
     /// Random messages that decode: random bytes postcard happens to accept,

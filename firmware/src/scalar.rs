@@ -4,7 +4,13 @@ use core::ops::{Add, Div, Mul, Neg, Sub};
 
 /// Arithmetic the tracer needs. Every method is total: no input panics.
 pub trait Scalar:
-    Copy + PartialOrd + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + Div<Output = Self> + Neg<Output = Self>
+    Copy
+    + PartialOrd
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + Neg<Output = Self>
 {
     const ZERO: Self;
     const ONE: Self;
@@ -239,7 +245,7 @@ impl Scalar for Q16 {
         let x = self.0 as u32;
         let lz = x.leading_zeros();
         let m = x << lz; // mantissa in [2^31, 2^32): f = m / 2^32 in [0.5, 1)
-        // x = f · 2^p with p = 16 − lz; make p even, moving a factor 2 into f.
+                         // x = f · 2^p with p = 16 − lz; make p even, moving a factor 2 into f.
         let p = 16 - lz as i32;
         let (f, p) = if p & 1 != 0 { (m >> 16, p - 1) } else { (m >> 17, p) }; // Q1.15, [0.5, 2)
         let mut g = RSQRT_TABLE[(f >> 11) as usize];
@@ -251,7 +257,11 @@ impl Scalar for Q16 {
         }
         // 1/√x = g · 2^(−p/2), with g in Q1.15 and the result in Q16.16.
         let shift = 1 - p / 2;
-        let y = if shift >= 0 { (g as u64) << shift } else { (g >> -shift) as u64 };
+        let y = if shift >= 0 {
+            (g as u64) << shift
+        } else {
+            (g >> -shift) as u64
+        };
         Q16(y.min(i32::MAX as u64) as i32)
     }
     fn floor_i32(self) -> i32 {
@@ -265,7 +275,10 @@ impl Scalar for Q16 {
 }
 
 /// 1/√f in Q1.15 at the centres of sixteenths of [0.5, 2): the Newton start.
-const RSQRT_TABLE: [u32; 32] = [0, 0, 0, 0, 0, 0, 0, 0, 44957, 42525, 40450, 38651, 37073, 35673, 34421, 33292, 32268, 31332, 30474, 29682, 28949, 28268, 27632, 27038, 26481, 25956, 25462, 24994, 24552, 24132, 23733, 23354];
+const RSQRT_TABLE: [u32; 32] = [
+    0, 0, 0, 0, 0, 0, 0, 0, 44957, 42525, 40450, 38651, 37073, 35673, 34421, 33292, 32268, 31332, 30474, 29682, 28949,
+    28268, 27632, 27038, 26481, 25956, 25462, 24994, 24552, 24132, 23733, 23354,
+];
 
 #[cfg(test)]
 mod tests {
@@ -273,7 +286,21 @@ mod tests {
 
     #[test]
     fn q16_rsqrt_is_close_to_exact() {
-        for v in [1.0 / 65536.0, 0.001f64, 0.3, 0.5, 0.999, 1.0, 1.5, 2.0, 3.0, 17.25, 100.0, 4096.0, 30000.0] {
+        for v in [
+            1.0 / 65536.0,
+            0.001f64,
+            0.3,
+            0.5,
+            0.999,
+            1.0,
+            1.5,
+            2.0,
+            3.0,
+            17.25,
+            100.0,
+            4096.0,
+            30000.0,
+        ] {
             let x = Q16::from_f32(v as f32);
             let exact = 1.0 / x.to_f64().sqrt();
             let got = x.rsqrt().to_f64();
@@ -299,7 +326,18 @@ mod tests {
 
     #[test]
     fn q16_mul_and_div_round_to_nearest() {
-        let vals = [0.0f64, 1.0, -1.0, 0.5, 3.25, -7.125, 181.0, -0.001, 12345.678, 1.0 / 65536.0];
+        let vals = [
+            0.0f64,
+            1.0,
+            -1.0,
+            0.5,
+            3.25,
+            -7.125,
+            181.0,
+            -0.001,
+            12345.678,
+            1.0 / 65536.0,
+        ];
         for &a in &vals {
             for &b in &vals {
                 let (qa, qb) = (Q16::from_f32(a as f32), Q16::from_f32(b as f32));

@@ -24,7 +24,11 @@ impl<S: Scalar> V3<S> {
         self.0 * o.0 + self.1 * o.1 + self.2 * o.2
     }
     fn cross(self, o: Self) -> Self {
-        V3(self.1 * o.2 - self.2 * o.1, self.2 * o.0 - self.0 * o.2, self.0 * o.1 - self.1 * o.0)
+        V3(
+            self.1 * o.2 - self.2 * o.1,
+            self.2 * o.0 - self.0 * o.2,
+            self.0 * o.1 - self.1 * o.0,
+        )
     }
     fn scale(self, s: S) -> Self {
         V3(self.0 * s, self.1 * s, self.2 * s)
@@ -177,17 +181,35 @@ impl<S: Scalar> Tracer<S> {
         }
         for s in &w.spheres {
             let r = S::from_f32(s.radius);
-            let _ = t.spheres.push(Sphere { center: V3::from(s.center), radius2: r * r, inv_radius: S::ONE / r, material: s.material });
+            let _ = t.spheres.push(Sphere {
+                center: V3::from(s.center),
+                radius2: r * r,
+                inv_radius: S::ONE / r,
+                material: s.material,
+            });
         }
         for p in &w.planes {
             let n = V3::<S>::from(p.normal).normalize();
-            let helper = if n.2.abs() > S::from_f32(0.9) { V3(S::ONE, S::ZERO, S::ZERO) } else { V3(S::ZERO, S::ZERO, S::ONE) };
+            let helper = if n.2.abs() > S::from_f32(0.9) {
+                V3(S::ONE, S::ZERO, S::ZERO)
+            } else {
+                V3(S::ZERO, S::ZERO, S::ONE)
+            };
             let u = n.cross(helper).normalize();
             let v = n.cross(u);
-            let _ = t.planes.push(Plane { point: V3::from(p.point), normal: n, u, v, material: p.material });
+            let _ = t.planes.push(Plane {
+                point: V3::from(p.point),
+                normal: n,
+                u,
+                v,
+                material: p.material,
+            });
         }
         for l in &w.lights {
-            let _ = t.lights.push(Light { position: V3::from(l.position), color: V3::from(l.color) });
+            let _ = t.lights.push(Light {
+                position: V3::from(l.position),
+                color: V3::from(l.color),
+            });
         }
         Ok(t)
     }
@@ -222,10 +244,15 @@ impl<S: Scalar> Tracer<S> {
             // Corners first: where they agree, they stand for the pixel.
             let c = [sample(0, 0), sample(n - 1, 0), sample(0, n - 1), sample(n - 1, n - 1)];
             let spread = |f: fn(&V3<S>) -> S| {
-                let (lo, hi) = c.iter().map(f).fold((f(&c[0]), f(&c[0])), |(lo, hi), v| (lo.min(v), hi.max(v)));
+                let (lo, hi) = c
+                    .iter()
+                    .map(f)
+                    .fold((f(&c[0]), f(&c[0])), |(lo, hi), v| (lo.min(v), hi.max(v)));
                 hi - lo
             };
-            let flat = spread(|v| v.0) <= self.adaptive && spread(|v| v.1) <= self.adaptive && spread(|v| v.2) <= self.adaptive;
+            let flat = spread(|v| v.0) <= self.adaptive
+                && spread(|v| v.1) <= self.adaptive
+                && spread(|v| v.2) <= self.adaptive;
             sum = c.iter().fold(sum, |s, v| s.add(*v));
             if flat {
                 let a = sum.scale(S::ONE / S::from_i32(4));
@@ -299,7 +326,10 @@ impl<S: Scalar> Tracer<S> {
     /// shadow test, which may stop at the first blocker.
     fn occluded(&self, o: V3<S>, d: V3<S>, dist2: S) -> bool {
         let blocks = |t: S| t > self.epsilon && t * t < dist2;
-        self.spheres.iter().any(|s| self.hit_sphere(s, o, d).is_some_and(blocks)) || self.planes.iter().any(|p| hit_plane(p, o, d).is_some_and(blocks))
+        self.spheres
+            .iter()
+            .any(|s| self.hit_sphere(s, o, d).is_some_and(blocks))
+            || self.planes.iter().any(|p| hit_plane(p, o, d).is_some_and(blocks))
     }
 
     /// Nearest root beyond epsilon of |o + t·d − c|² = r² for unit `d`,

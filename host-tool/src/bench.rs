@@ -98,10 +98,20 @@ pub fn scene_cost(scene: &Scene, s: &VirtualSettings) -> Result<SceneCost> {
     let world = scene.world(s.number)?;
     let width = world.width as usize;
     let cpi = s.cycles_per_instruction;
-    let map: Vec<u64> = CostModel::calibrated()?.pixel_instructions(&world)?.into_iter().map(|i| (i as f64 * cpi).round() as u64).collect();
+    let map: Vec<u64> = CostModel::calibrated()?
+        .pixel_instructions(&world)?
+        .into_iter()
+        .map(|i| (i as f64 * cpi).round() as u64)
+        .collect();
     let cycles = map.iter().sum();
     let map = Arc::new(map);
-    Ok(SceneCost { model: PixelModel { cycles: Arc::new(move |x, y| map.get(y as usize * width + x as usize).copied().unwrap_or(0)), cpu_hz: s.cpu_hz }, cycles })
+    Ok(SceneCost {
+        model: PixelModel {
+            cycles: Arc::new(move |x, y| map.get(y as usize * width + x as usize).copied().unwrap_or(0)),
+            cpu_hz: s.cpu_hz,
+        },
+        cycles,
+    })
 }
 
 /// Renders `scene` on a virtual chain whose boards cost `cost` (from [`scene_cost`]).
@@ -118,8 +128,16 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
     };
     let mut chain = VirtualChain::new(config);
     // Generous: a slow host (see `host_latency`) must not look like a failure.
-    let timing = control::LinkTiming { heartbeat: Duration::from_millis(100), timeout: Duration::from_secs(10).max(s.host_latency * 3) };
-    let mut host = VirtualHost { chain: &mut chain, heartbeat_ns: timing.heartbeat.as_nanos() as u64, last_sent: 0, latency_ns: 0 };
+    let timing = control::LinkTiming {
+        heartbeat: Duration::from_millis(100),
+        timeout: Duration::from_secs(10).max(s.host_latency * 3),
+    };
+    let mut host = VirtualHost {
+        chain: &mut chain,
+        heartbeat_ns: timing.heartbeat.as_nanos() as u64,
+        last_sent: 0,
+        latency_ns: 0,
+    };
     // The count.
     host.send(&control::enumeration(timing, s.credits.asked_slots(s.slots)));
     let mut infos: Vec<NodeInfo> = Vec::new();
@@ -129,13 +147,19 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
             Some(Message::NodeInfo(i)) => infos.push(i),
             Some(Message::EnumerateEnd { nodes }) if nodes as usize == s.nodes => break,
             Some(_) => {}
-            None => bail!("the virtual chain did not finish its count ({} of {} nodes answered)", infos.len(), s.nodes),
+            None => bail!(
+                "the virtual chain did not finish its count ({} of {} nodes answered)",
+                infos.len(),
+                s.nodes
+            ),
         }
     }
     infos.sort_by_key(|n| n.id);
     // The scene.
     let mut buf = vec![0u8; MAX_WORLD_BYTES * 2];
-    let bytes = world.to_bytes(&mut buf).map_err(|e| anyhow!("encoding the world model: {e}"))?;
+    let bytes = world
+        .to_bytes(&mut buf)
+        .map_err(|e| anyhow!("encoding the world model: {e}"))?;
     let job = 1;
     for m in control::scene_messages(job, bytes, s.encoding) {
         host.send(&m);
@@ -151,8 +175,27 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         }
     }
     // The render.
-    let render_job = RenderJob { job, world: &world, patch: s.patch, order: s.order, seed: s.seed, shrink_tail: s.shrink_tail, split_costly: s.split_costly, credits: s.credits, timing, patch_deadline: Duration::MAX, stall_timeout: Duration::MAX };
-    let mut b = Balance::new(control::job_patches(&render_job, control::first_credits(&infos, s.credits)), width, height, &infos, s.credits, |_, _, _| {});
+    let render_job = RenderJob {
+        job,
+        world: &world,
+        patch: s.patch,
+        order: s.order,
+        seed: s.seed,
+        shrink_tail: s.shrink_tail,
+        split_costly: s.split_costly,
+        credits: s.credits,
+        timing,
+        patch_deadline: Duration::MAX,
+        stall_timeout: Duration::MAX,
+    };
+    let mut b = Balance::new(
+        control::job_patches(&render_job, control::first_credits(&infos, s.credits)),
+        width,
+        height,
+        &infos,
+        s.credits,
+        |_, _, _| {},
+    );
     let start = host.chain.now_ns();
     host.latency_ns = s.host_latency.as_nanos() as u64;
     let up_before = host.chain.counters().host_bytes_up;
@@ -167,7 +210,13 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         })?;
         // Nothing is lost in virtual time, so silence for a virtual minute is a bug.
         let deadline = host.after(Duration::from_secs(60) + s.host_latency * 2);
-        let Some(m) = host.recv(deadline) else { bail!("the virtual chain stopped answering with {} of {} patches back", b.records.len(), b.list.len()) };
+        let Some(m) = host.recv(deadline) else {
+            bail!(
+                "the virtual chain stopped answering with {} of {} patches back",
+                b.records.len(),
+                b.list.len()
+            )
+        };
         if let Message::Pixels(px) = &m {
             payload += px.data.len() as u64;
             pixel_frames += protocol::encode(&m, &mut frame).map_or(0, |n| n as u64);
@@ -184,7 +233,15 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
     let hz = s.cpu_hz as f64;
     let busy = infos
         .iter()
-        .map(|n| b.records.iter().filter(|r| r.node == Some(n.id)).map(|r| r.ticks as f64).fold(0.0, |a, t| a + t) / hz / (span as f64 / 1e9))
+        .map(|n| {
+            b.records
+                .iter()
+                .filter(|r| r.node == Some(n.id))
+                .map(|r| r.ticks as f64)
+                .fold(0.0, |a, t| a + t)
+                / hz
+                / (span as f64 / 1e9)
+        })
         .collect();
     Ok(VirtualRun {
         nodes: s.nodes,
@@ -249,7 +306,12 @@ impl std::str::FromStr for Slots {
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
             "round-trip" => Ok(Slots::RoundTrip),
-            n => n.parse::<u8>().ok().filter(|v| (1..=protocol::MAX_SLOTS as u8).contains(v)).map(Slots::Fixed).ok_or_else(|| format!("slots must be 1 to {} or round-trip, got {s:?}", protocol::MAX_SLOTS)),
+            n => n
+                .parse::<u8>()
+                .ok()
+                .filter(|v| (1..=protocol::MAX_SLOTS as u8).contains(v))
+                .map(Slots::Fixed)
+                .ok_or_else(|| format!("slots must be 1 to {} or round-trip, got {s:?}", protocol::MAX_SLOTS)),
         }
     }
 }
@@ -279,9 +341,24 @@ pub struct ScalingPoint {
 
 /// Speedups over one buffered node, for each chain size, with the slot
 /// policy given (and without the buffer when `unbuffered`).
-pub fn scaling(scene: &Scene, base: &VirtualSettings, nodes: &[usize], slots: Option<Slots>, unbuffered: bool, mut progress: impl FnMut(&ScalingPoint)) -> Result<Vec<ScalingPoint>> {
+pub fn scaling(
+    scene: &Scene,
+    base: &VirtualSettings,
+    nodes: &[usize],
+    slots: Option<Slots>,
+    unbuffered: bool,
+    mut progress: impl FnMut(&ScalingPoint),
+) -> Result<Vec<ScalingPoint>> {
     let cost = scene_cost(scene, base)?;
-    let one = run_virtual(scene, &VirtualSettings { nodes: 1, slots: 2, ..base.clone() }, &cost)?;
+    let one = run_virtual(
+        scene,
+        &VirtualSettings {
+            nodes: 1,
+            slots: 2,
+            ..base.clone()
+        },
+        &cost,
+    )?;
     let t1 = one.virtual_s;
     let mut series: Vec<(bool, Slots)> = Vec::new();
     if let Some(s) = slots {
@@ -297,7 +374,16 @@ pub fn scaling(scene: &Scene, base: &VirtualSettings, nodes: &[usize], slots: Op
                 Slots::Fixed(k) => (k, Credits::Shared),
                 Slots::RoundTrip => (protocol::MAX_SLOTS as u8, Credits::RoundTrip { baud: base.baud }),
             };
-            let r = run_virtual(scene, &VirtualSettings { nodes: n, slots, credits, ..base.clone() }, &cost)?;
+            let r = run_virtual(
+                scene,
+                &VirtualSettings {
+                    nodes: n,
+                    slots,
+                    credits,
+                    ..base.clone()
+                },
+                &cost,
+            )?;
             let speedup = t1 / r.virtual_s;
             let link_s = r.return_bytes as f64 * 10.0 / base.baud as f64;
             let p = ScalingPoint {
@@ -338,36 +424,60 @@ pub fn calibrate(runs: &[CalibrationRun], patch: u8, mut log: impl FnMut(&str)) 
     use crate::cost::{count_ops, fit_weights, patch_ops, predict, FitQuality, FormatModel};
     use crate::qemu::{Machine, QemuConfig};
     let cfg = QemuConfig::new(1, Machine::An385);
-    let measured_on = format!("{} firmware on QEMU {} (-icount shift=0)", cfg.target, Machine::An385.qemu_name());
+    let measured_on = format!(
+        "{} firmware on QEMU {} (-icount shift=0)",
+        cfg.target,
+        Machine::An385.qemu_name()
+    );
     let mut models = Vec::new();
     for number in [NumberFormat::F32, NumberFormat::Fixed16] {
         let mut rows = Vec::new();
         let mut per_run = Vec::new();
         for run in runs {
             let mut c = crate::connect(&crate::Target::Qemu(cfg.clone()))?;
-            let settings = crate::RenderSettings { number: Some(number), patch, ..crate::RenderSettings::default() };
+            let settings = crate::RenderSettings {
+                number: Some(number),
+                patch,
+                ..crate::RenderSettings::default()
+            };
             let r = crate::run_render(&mut c, &run.scene, &settings, |_, _, _| {})?;
-            let ips = c.instructions_per_second.ok_or_else(|| anyhow!("QEMU reported no instruction counts"))?;
+            let ips = c
+                .instructions_per_second
+                .ok_or_else(|| anyhow!("QEMU reported no instruction counts"))?;
             let hz = r.chain[0].tick_hz.max(1) as f64;
             let ops = count_ops(&r.world)?;
             let list = control::patches(r.width, r.height, patch, settings.order, settings.seed);
             let start = rows.len();
             for rec in &r.records {
-                let rect = *list.get(rec.patch as usize).ok_or_else(|| anyhow!("unknown patch {}", rec.patch))?;
+                let rect = *list
+                    .get(rec.patch as usize)
+                    .ok_or_else(|| anyhow!("unknown patch {}", rec.patch))?;
                 rows.push((patch_ops(&ops, r.width, rect), rec.ticks as f64 / hz * ips));
             }
             per_run.push((run.name.clone(), start..rows.len()));
-            log(&format!("{} {number:?}: {} patches, {:.0} instructions/pixel", run.name, r.records.len(), rows[start..].iter().map(|r| r.1).sum::<f64>() / (r.width as f64 * r.height as f64)));
+            log(&format!(
+                "{} {number:?}: {} patches, {:.0} instructions/pixel",
+                run.name,
+                r.records.len(),
+                rows[start..].iter().map(|r| r.1).sum::<f64>() / (r.width as f64 * r.height as f64)
+            ));
         }
         // Relative errors, not absolute: the heavy scene must not drown the
         // light ones, whose patches are the ones a tail is made of.
-        let relative: Vec<([f64; 8], f64)> = rows.iter().map(|(o, y)| (o.features().map(|v| v / y.max(1.0)), 1.0)).collect();
+        let relative: Vec<([f64; 8], f64)> = rows
+            .iter()
+            .map(|(o, y)| (o.features().map(|v| v / y.max(1.0)), 1.0))
+            .collect();
         let weights = fit_weights(&relative)?;
         let predicted: Vec<f64> = rows.iter().map(|(o, _)| predict(&weights, o)).collect();
         let mean = rows.iter().map(|r| r.1).sum::<f64>() / rows.len() as f64;
         let ss_res: f64 = rows.iter().zip(&predicted).map(|(r, p)| (r.1 - p).powi(2)).sum();
         let ss_tot: f64 = rows.iter().map(|r| (r.1 - mean).powi(2)).sum();
-        let mut errors: Vec<f64> = rows.iter().zip(&predicted).map(|(r, p)| ((p - r.1) / r.1).abs()).collect();
+        let mut errors: Vec<f64> = rows
+            .iter()
+            .zip(&predicted)
+            .map(|(r, p)| ((p - r.1) / r.1).abs())
+            .collect();
         errors.sort_by(f64::total_cmp);
         let total_error = per_run
             .into_iter()
@@ -377,13 +487,29 @@ pub fn calibrate(runs: &[CalibrationRun], patch: u8, mut log: impl FnMut(&str)) 
                 (name, model / measured - 1.0)
             })
             .collect();
-        let fit = FitQuality { patches: rows.len(), r_squared: 1.0 - ss_res / ss_tot.max(1e-12), median_error: errors[errors.len() / 2], worst_error: *errors.last().unwrap_or(&0.0), total_error };
-        log(&format!("{number:?} fit: R² {:.4}, patch error median {:.1}% worst {:.1}%", fit.r_squared, fit.median_error * 100.0, fit.worst_error * 100.0));
+        let fit = FitQuality {
+            patches: rows.len(),
+            r_squared: 1.0 - ss_res / ss_tot.max(1e-12),
+            median_error: errors[errors.len() / 2],
+            worst_error: *errors.last().unwrap_or(&0.0),
+            total_error,
+        };
+        log(&format!(
+            "{number:?} fit: R² {:.4}, patch error median {:.1}% worst {:.1}%",
+            fit.r_squared,
+            fit.median_error * 100.0,
+            fit.worst_error * 100.0
+        ));
         models.push(FormatModel { weights, fit });
     }
     let fixed16 = models.pop().ok_or_else(|| anyhow!("no fixed-point fit"))?;
     let f32 = models.pop().ok_or_else(|| anyhow!("no f32 fit"))?;
-    Ok(CostModel { measured_on, command: String::new(), f32, fixed16 })
+    Ok(CostModel {
+        measured_on,
+        command: String::new(),
+        f32,
+        fixed16,
+    })
 }
 
 /// One unbuffered run of the ratio study.
@@ -445,13 +571,33 @@ pub fn compute_over_round_trip(run: &VirtualRun, hz: f64) -> f64 {
 /// time is `target` times the wait for the next request (1: equal; one
 /// node is simply given a latency of a patch time over `target`). Speedup is steady speed over
 /// one buffered node's, against (N+1)/2.
-pub fn unbuffered_ratio(scene: &Scene, base: &VirtualSettings, nodes: &[usize], target: f64, mut progress: impl FnMut(&RatioPoint)) -> Result<Vec<RatioPoint>> {
+pub fn unbuffered_ratio(
+    scene: &Scene,
+    base: &VirtualSettings,
+    nodes: &[usize],
+    target: f64,
+    mut progress: impl FnMut(&RatioPoint),
+) -> Result<Vec<RatioPoint>> {
     let cost = scene_cost(scene, base)?;
-    let one = run_virtual(scene, &VirtualSettings { nodes: 1, slots: 2, ..base.clone() }, &cost)?;
+    let one = run_virtual(
+        scene,
+        &VirtualSettings {
+            nodes: 1,
+            slots: 2,
+            ..base.clone()
+        },
+        &cost,
+    )?;
     let patch_s = one.virtual_s / one.patches.max(1) as f64;
     let rate1 = one.pixels as f64 / one.virtual_s;
     let run = |n: usize, latency_s: f64| -> Result<(VirtualRun, f64)> {
-        let s = VirtualSettings { nodes: n, slots: 1, credits: Credits::Paper, host_latency: Duration::from_secs_f64(latency_s), ..base.clone() };
+        let s = VirtualSettings {
+            nodes: n,
+            slots: 1,
+            credits: Credits::Paper,
+            host_latency: Duration::from_secs_f64(latency_s),
+            ..base.clone()
+        };
         let r = run_virtual(scene, &s, &cost)?;
         let ratio = compute_over_round_trip(&r, base.cpu_hz as f64);
         Ok((r, ratio))
@@ -478,7 +624,15 @@ pub fn unbuffered_ratio(scene: &Scene, base: &VirtualSettings, nodes: &[usize], 
         let paper = (n as f64 + 1.0) / 2.0;
         let e = ratio.min(1e9) / (1.0 + ratio.min(1e9));
         let model = 1.0 + (n as f64 - 1.0) * e;
-        let p = RatioPoint { latency_ms: latency * 1e3, nodes: n, speedup, paper, deviation: speedup / paper - 1.0, compute_over_round_trip: ratio, model };
+        let p = RatioPoint {
+            latency_ms: latency * 1e3,
+            nodes: n,
+            speedup,
+            paper,
+            deviation: speedup / paper - 1.0,
+            compute_over_round_trip: ratio,
+            model,
+        };
         progress(&p);
         out.push(p);
     }

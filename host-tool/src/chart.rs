@@ -2,9 +2,9 @@
 //! cost measured as instructions per pixel under QEMU `-icount` and
 //! accuracy as PSNR against the f64 reference.
 
+use crate::bench::ScalingPoint;
 use anyhow::{Context, Result};
 use plotters::prelude::*;
-use crate::bench::ScalingPoint;
 use serde::Serialize;
 use std::path::Path;
 
@@ -25,19 +25,28 @@ fn series(p: &Point) -> String {
     format!("{} on {}", p.method, p.target)
 }
 
-const FONTS: [&str; 3] = ["/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf", "/usr/share/fonts/TTF/DejaVuSans.ttf", "/usr/share/fonts/dejavu/DejaVuSans.ttf"];
+const FONTS: [&str; 3] = [
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+];
 
 /// Makes a font known to plotters (text is laid out even for SVG).
 pub fn load_font() -> Result<()> {
     static LOADED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     let ok = *LOADED.get_or_init(|| {
-        let Some(font) = FONTS.iter().find_map(|p| std::fs::read(p).ok()) else { return false };
+        let Some(font) = FONTS.iter().find_map(|p| std::fs::read(p).ok()) else {
+            return false;
+        };
         // ab_glyph wants the font for the life of the program.
         let font: &'static [u8] = Box::leak(font.into_boxed_slice());
         plotters::style::register_font("sans-serif", FontStyle::Normal, font).is_ok()
     });
     if !ok {
-        anyhow::bail!("the chart needs the DejaVu Sans font (apt-get install fonts-dejavu-core); looked in {}", FONTS.join(", "));
+        anyhow::bail!(
+            "the chart needs the DejaVu Sans font (apt-get install fonts-dejavu-core); looked in {}",
+            FONTS.join(", ")
+        );
     }
     Ok(())
 }
@@ -74,7 +83,11 @@ pub fn draw_scaling(points: &[ScalingPoint], title: &str, svg: &Path) -> Result<
     svg_and_png!(svg, plot_scaling(points, title))
 }
 
-fn plot_scaling<DB: DrawingBackend>(root: &DrawingArea<DB, plotters::coord::Shift>, points: &[ScalingPoint], title: &str) -> Result<()>
+fn plot_scaling<DB: DrawingBackend>(
+    root: &DrawingArea<DB, plotters::coord::Shift>,
+    points: &[ScalingPoint],
+    title: &str,
+) -> Result<()>
 where
     DB::ErrorType: 'static,
 {
@@ -107,30 +120,66 @@ where
         v.into_iter().map(|n| n as f64).collect()
     };
     let grey = BLACK.mix(0.45);
-    chart.draw_series(LineSeries::new(ns.iter().map(|&n| (n, n)), grey.stroke_width(1))).map_err(e)?.label("ideal N·K").legend(move |(x, y)| PathElement::new([(x - 8, y), (x + 8, y)], grey));
+    chart
+        .draw_series(LineSeries::new(ns.iter().map(|&n| (n, n)), grey.stroke_width(1)))
+        .map_err(e)?
+        .label("ideal N·K")
+        .legend(move |(x, y)| PathElement::new([(x - 8, y), (x + 8, y)], grey));
     let paper = RGBColor(150, 80, 170);
     chart
-        .draw_series(LineSeries::new(ns.iter().map(|&n| (n, (n + 1.0) / 2.0)), paper.stroke_width(1)))
+        .draw_series(LineSeries::new(
+            ns.iter().map(|&n| (n, (n + 1.0) / 2.0)),
+            paper.stroke_width(1),
+        ))
         .map_err(e)?
         .label("paper, unbuffered: (N+1)·K/2")
         .legend(move |(x, y)| PathElement::new([(x - 8, y), (x + 8, y)], paper));
-    let palette = [RGBColor(200, 40, 40), RGBColor(40, 90, 200), RGBColor(20, 150, 90), RGBColor(230, 140, 20)];
+    let palette = [
+        RGBColor(200, 40, 40),
+        RGBColor(40, 90, 200),
+        RGBColor(20, 150, 90),
+        RGBColor(230, 140, 20),
+    ];
     let mut series: Vec<(bool, String)> = points.iter().map(|p| (p.buffered, series_name(p))).collect();
     series.dedup();
     for (i, (buffered, name)) in series.iter().enumerate() {
         let color = palette[i % palette.len()];
-        let mine: Vec<&ScalingPoint> = points.iter().filter(|p| p.buffered == *buffered && &series_name(p) == name).collect();
-        chart.draw_series(LineSeries::new(mine.iter().map(|p| (p.nodes as f64, p.speedup)), color.stroke_width(2))).map_err(e)?.label(name.as_str()).legend(move |(x, y)| Circle::new((x, y), 5, color.filled()));
-        chart.draw_series(mine.iter().map(|p| Circle::new((p.nodes as f64, p.speedup), 4, color.filled()))).map_err(e)?;
+        let mine: Vec<&ScalingPoint> = points
+            .iter()
+            .filter(|p| p.buffered == *buffered && &series_name(p) == name)
+            .collect();
+        chart
+            .draw_series(LineSeries::new(
+                mine.iter().map(|p| (p.nodes as f64, p.speedup)),
+                color.stroke_width(2),
+            ))
+            .map_err(e)?
+            .label(name.as_str())
+            .legend(move |(x, y)| Circle::new((x, y), 5, color.filled()));
+        chart
+            .draw_series(
+                mine.iter()
+                    .map(|p| Circle::new((p.nodes as f64, p.speedup), 4, color.filled())),
+            )
+            .map_err(e)?;
         // The return link's bound for this series' bytes per pixel.
-        let bound: Vec<(f64, f64)> = mine.iter().map(|p| (p.nodes as f64, p.link_bound.min(max_n * 1.3))).collect();
+        let bound: Vec<(f64, f64)> = mine
+            .iter()
+            .map(|p| (p.nodes as f64, p.link_bound.min(max_n * 1.3)))
+            .collect();
         chart
             .draw_series(DashedLineSeries::new(bound, 6, 4, color.mix(0.6).stroke_width(1)))
             .map_err(e)?
             .label(format!("link bound, {}", name))
             .legend(move |(x, y)| PathElement::new([(x - 8, y), (x + 8, y)], color.mix(0.6)));
     }
-    chart.configure_series_labels().background_style(WHITE.mix(0.9)).border_style(BLACK).position(SeriesLabelPosition::UpperLeft).draw().map_err(e)?;
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()
+        .map_err(e)?;
     Ok(())
 }
 
@@ -169,26 +218,51 @@ where
     let mut names: Vec<String> = points.iter().map(series).collect();
     names.sort();
     names.dedup();
-    let palette = [RGBColor(200, 40, 40), RGBColor(40, 90, 200), RGBColor(230, 140, 20), RGBColor(20, 150, 90)];
+    let palette = [
+        RGBColor(200, 40, 40),
+        RGBColor(40, 90, 200),
+        RGBColor(230, 140, 20),
+        RGBColor(20, 150, 90),
+    ];
     for (i, name) in names.iter().enumerate() {
         let color = palette[i % palette.len()];
         let mine: Vec<&Point> = points.iter().filter(|p| &series(p) == name).collect();
-        let at = |p: &Point| (p.instructions_per_pixel.max(1.0), p.psnr_db.unwrap_or(IDENTICAL_DB).min(IDENTICAL_DB));
+        let at = |p: &Point| {
+            (
+                p.instructions_per_pixel.max(1.0),
+                p.psnr_db.unwrap_or(IDENTICAL_DB).min(IDENTICAL_DB),
+            )
+        };
         chart
             .draw_series(mine.iter().map(|p| Circle::new(at(p), 6, color.filled())))
             .map_err(|e| anyhow::anyhow!("{e:?}"))?
             .label(name.as_str())
             .legend(move |(x, y)| Circle::new((x, y), 5, color.filled()));
         chart
-            .draw_series(mine.iter().map(|p| Text::new(format!(" {}", p.scene), at(p), ("sans-serif", 13).into_font().color(&BLACK))))
+            .draw_series(mine.iter().map(|p| {
+                Text::new(
+                    format!(" {}", p.scene),
+                    at(p),
+                    ("sans-serif", 13).into_font().color(&BLACK),
+                )
+            }))
             .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     }
     chart
-        .draw_series(LineSeries::new([(lo / 2.0, IDENTICAL_DB), (hi * 2.0, IDENTICAL_DB)], BLACK.mix(0.3)))
+        .draw_series(LineSeries::new(
+            [(lo / 2.0, IDENTICAL_DB), (hi * 2.0, IDENTICAL_DB)],
+            BLACK.mix(0.3),
+        ))
         .map_err(|e| anyhow::anyhow!("{e:?}"))?
         .label(format!("{IDENTICAL_DB} dB line: identical to f64"))
         .legend(|(x, y)| PathElement::new([(x - 8, y), (x + 8, y)], BLACK.mix(0.3)));
-    chart.configure_series_labels().background_style(WHITE.mix(0.9)).border_style(BLACK).position(SeriesLabelPosition::LowerLeft).draw().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::LowerLeft)
+        .draw()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     Ok(())
 }
 
@@ -198,8 +272,18 @@ mod tests {
 
     #[test]
     fn chart_has_every_point_and_a_legend() {
-        let p = |scene: &str, method: &str, target: &str, i: f64, db: Option<f64>| Point { scene: scene.into(), method: method.into(), target: target.into(), instructions_per_pixel: i, psnr_db: db };
-        let points = [p("whitted", "fixed", "thumbv6m", 25_000.0, Some(42.8)), p("whitted", "f32", "thumbv6m", 85_000.0, None), p("uniform", "f32", "thumbv7em-hf", 550_000.0, Some(70.0))];
+        let p = |scene: &str, method: &str, target: &str, i: f64, db: Option<f64>| Point {
+            scene: scene.into(),
+            method: method.into(),
+            target: target.into(),
+            instructions_per_pixel: i,
+            psnr_db: db,
+        };
+        let points = [
+            p("whitted", "fixed", "thumbv6m", 25_000.0, Some(42.8)),
+            p("whitted", "f32", "thumbv6m", 85_000.0, None),
+            p("uniform", "f32", "thumbv7em-hf", 550_000.0, Some(70.0)),
+        ];
         if let Err(e) = load_font() {
             assert!(std::env::var_os("RAYCHAIN_REQUIRE_QEMU").is_none(), "{e}");
             eprintln!("skipping the chart test: {e}");
@@ -210,9 +294,20 @@ mod tests {
         let png = draw(&points, &svg).unwrap();
         assert!(std::fs::metadata(png).unwrap().len() > 1000);
         let text = std::fs::read_to_string(&svg).unwrap();
-        for label in ["fixed on thumbv6m", "f32 on thumbv6m", "f32 on thumbv7em-hf", "whitted", "uniform", "PSNR"] {
+        for label in [
+            "fixed on thumbv6m",
+            "f32 on thumbv6m",
+            "f32 on thumbv7em-hf",
+            "whitted",
+            "uniform",
+            "PSNR",
+        ] {
             assert!(text.contains(label), "no {label:?} in the chart");
         }
-        assert_eq!(text.matches("<circle").count(), 3 + 3, "three points and three legend marks");
+        assert_eq!(
+            text.matches("<circle").count(),
+            3 + 3,
+            "three points and three legend marks"
+        );
     }
 }

@@ -6,7 +6,9 @@
 use crate::link::{Connection, Incoming};
 use anyhow::{anyhow, bail, Context, Result};
 use firmware::trace::Tracer;
-use protocol::{ErrorCode, Message, NodeInfo, NodeStats, Patch, PixelEncoding, Pixels, World, PROTOCOL_VERSION, SEGMENT_BYTES};
+use protocol::{
+    ErrorCode, Message, NodeInfo, NodeStats, Patch, PixelEncoding, Pixels, World, PROTOCOL_VERSION, SEGMENT_BYTES,
+};
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::time::{Duration, Instant};
 
@@ -45,7 +47,13 @@ impl std::error::Error for Refusal {}
 /// The count as sent: node 0 first, asking every node for `slots` slots.
 pub fn enumeration(timing: LinkTiming, slots: u8) -> Message {
     let ms = |d: Duration| d.as_millis().clamp(1, u16::MAX as u128) as u16;
-    Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: ms(timing.heartbeat), timeout_ms: ms(timing.timeout), slots }
+    Message::Enumerate {
+        next_id: 0,
+        protocol: PROTOCOL_VERSION,
+        heartbeat_ms: ms(timing.heartbeat),
+        timeout_ms: ms(timing.timeout),
+        slots,
+    }
 }
 
 fn enumerate_once(conn: &mut Connection, timing: LinkTiming, slots: u8, timeout: Duration) -> Result<Vec<NodeInfo>> {
@@ -60,9 +68,14 @@ fn enumerate_once(conn: &mut Connection, timing: LinkTiming, slots: u8, timeout:
                 if nodes.is_empty() && foreign.is_empty() {
                     bail!("no node answered enumeration within {timeout:?}: is the chain connected and powered?");
                 }
-                bail!("enumeration got {} node(s) but the last node never closed the count within {timeout:?}", nodes.len() + foreign.len());
+                bail!(
+                    "enumeration got {} node(s) but the last node never closed the count within {timeout:?}",
+                    nodes.len() + foreign.len()
+                );
             }
-            Some(Incoming::Message(Message::NodeInfo(info))) if info.protocol != PROTOCOL_VERSION => foreign.push((info.id, info.protocol)),
+            Some(Incoming::Message(Message::NodeInfo(info))) if info.protocol != PROTOCOL_VERSION => {
+                foreign.push((info.id, info.protocol))
+            }
             Some(Incoming::Message(Message::NodeInfo(info))) => nodes.push(info),
             Some(Incoming::Message(Message::EnumerateEnd { nodes: n })) => break n as usize,
             Some(Incoming::ForeignNode { id, protocol }) => foreign.push((id, protocol)),
@@ -85,7 +98,14 @@ fn enumerate_once(conn: &mut Connection, timing: LinkTiming, slots: u8, timeout:
 /// Sends the world model as segments and waits until every node has
 /// acknowledged it with the right checksum. A damaged segment makes a node
 /// refuse the model, so it is sent again, a few times at most.
-pub fn load_scene(conn: &mut Connection, nodes: usize, job: u16, world: &[u8], encoding: PixelEncoding, timeout: Duration) -> Result<()> {
+pub fn load_scene(
+    conn: &mut Connection,
+    nodes: usize,
+    job: u16,
+    world: &[u8],
+    encoding: PixelEncoding,
+    timeout: Duration,
+) -> Result<()> {
     let checksum = protocol::checksum(world);
     let mut last_err = anyhow!("no attempt");
     for _attempt in 0..8 {
@@ -104,7 +124,11 @@ pub fn load_scene(conn: &mut Connection, nodes: usize, job: u16, world: &[u8], e
                     let missing: Vec<usize> = (0..nodes).filter(|&i| !acked[i]).collect();
                     break anyhow!("nodes {missing:?} did not acknowledge the scene within {timeout:?}");
                 }
-                Some(Incoming::Message(Message::SceneAck { node, job: j, checksum: c })) if j == job => {
+                Some(Incoming::Message(Message::SceneAck {
+                    node,
+                    job: j,
+                    checksum: c,
+                })) if j == job => {
                     if c != checksum {
                         break anyhow!("node {node} acknowledged checksum {c:08x}, expected {checksum:08x}");
                     }
@@ -113,7 +137,9 @@ pub fn load_scene(conn: &mut Connection, nodes: usize, job: u16, world: &[u8], e
                     }
                 }
                 Some(Incoming::Message(Message::Error { node, code })) => match code {
-                    ErrorCode::SceneChecksum | ErrorCode::SceneInvalid => break anyhow!("node {node} rejected the scene: {code:?}"),
+                    ErrorCode::SceneChecksum | ErrorCode::SceneInvalid => {
+                        break anyhow!("node {node} rejected the scene: {code:?}")
+                    }
                     other => bail!("node {node} refused the scene: {other:?}"),
                 },
                 Some(Incoming::Closed(why)) => bail!("while sending the scene: {why}"),
@@ -126,12 +152,20 @@ pub fn load_scene(conn: &mut Connection, nodes: usize, job: u16, world: &[u8], e
 
 /// The world model as sent: its announcement, then its segments.
 pub fn scene_messages(job: u16, world: &[u8], encoding: PixelEncoding) -> Vec<Message> {
-    let begin = Message::SceneBegin { job, len: world.len() as u32, checksum: protocol::checksum(world), encoding };
-    let segments = world.chunks(SEGMENT_BYTES).enumerate().map(|(i, chunk)| Message::SceneSegment {
+    let begin = Message::SceneBegin {
         job,
-        offset: (i * SEGMENT_BYTES) as u32,
-        data: heapless::Vec::from_slice(chunk).unwrap_or_default(),
-    });
+        len: world.len() as u32,
+        checksum: protocol::checksum(world),
+        encoding,
+    };
+    let segments = world
+        .chunks(SEGMENT_BYTES)
+        .enumerate()
+        .map(|(i, chunk)| Message::SceneSegment {
+            job,
+            offset: (i * SEGMENT_BYTES) as u32,
+            data: heapless::Vec::from_slice(chunk).unwrap_or_default(),
+        });
     std::iter::once(begin).chain(segments).collect()
 }
 
@@ -274,7 +308,16 @@ pub fn shrink_tail(list: Vec<(u16, u16, u8, u8)>, credits: usize) -> Vec<(u16, u
             list.extend(tail);
             return list;
         }
-        let pieces: Vec<_> = tail.into_iter().flat_map(|p| if p.2 <= 2 && p.3 <= 2 { vec![p] } else { quarters(p).collect() }).collect();
+        let pieces: Vec<_> = tail
+            .into_iter()
+            .flat_map(|p| {
+                if p.2 <= 2 && p.3 <= 2 {
+                    vec![p]
+                } else {
+                    quarters(p).collect()
+                }
+            })
+            .collect();
         // The next level cuts the last of the pieces just made.
         tail_at = list.len() + pieces.len().saturating_sub(credits);
         list.extend(pieces);
@@ -341,7 +384,14 @@ pub struct Balance<'a> {
 }
 
 impl<'a> Balance<'a> {
-    pub fn new(list: Vec<(u16, u16, u8, u8)>, width: u16, height: u16, chain: &[NodeInfo], credits: Credits, on_patch: impl FnMut(&[u8], usize, usize) + 'a) -> Self {
+    pub fn new(
+        list: Vec<(u16, u16, u8, u8)>,
+        width: u16,
+        height: u16,
+        chain: &[NodeInfo],
+        credits: Credits,
+        on_patch: impl FnMut(&[u8], usize, usize) + 'a,
+    ) -> Self {
         let first = list.first().map_or(0.0, |p| p.2 as f64 * p.3 as f64 * 3.0);
         Balance {
             credits,
@@ -401,7 +451,12 @@ impl<'a> Balance<'a> {
     }
 
     /// `sendPatches`: fill the free credits.
-    pub fn send_patches(&mut self, job: u16, now: Duration, send: &mut dyn FnMut(&Message) -> Result<()>) -> Result<()> {
+    pub fn send_patches(
+        &mut self,
+        job: u16,
+        now: Duration,
+        send: &mut dyn FnMut(&Message) -> Result<()>,
+    ) -> Result<()> {
         if self.credits == Credits::Shared {
             while self.outstanding.len() < self.capacity() {
                 if !self.send_next(job, protocol::ANY_NODE, now, send)? {
@@ -436,13 +491,27 @@ impl<'a> Balance<'a> {
     }
 
     /// Sends the next pending patch to `to`; false when none is left.
-    fn send_next(&mut self, job: u16, to: u16, now: Duration, send: &mut dyn FnMut(&Message) -> Result<()>) -> Result<bool> {
+    fn send_next(
+        &mut self,
+        job: u16,
+        to: u16,
+        now: Duration,
+        send: &mut dyn FnMut(&Message) -> Result<()>,
+    ) -> Result<bool> {
         while let Some(i) = self.pending.pop_front() {
             if self.done[i] {
                 continue;
             }
             let (x, y, w, h) = self.list[i];
-            send(&Message::Render(Patch { job, patch: i as u32, to, x, y, w, h }))?;
+            send(&Message::Render(Patch {
+                job,
+                patch: i as u32,
+                to,
+                x,
+                y,
+                w,
+                h,
+            }))?;
             self.outstanding.insert(i, (now, to));
             self.max_outstanding = self.max_outstanding.max(self.outstanding.len());
             return Ok(true);
@@ -452,7 +521,9 @@ impl<'a> Balance<'a> {
 
     fn accept(&mut self, px: &Pixels, now: Duration) -> Result<()> {
         let i = px.patch as usize;
-        let Some(&(x, y, w, h)) = self.list.get(i) else { bail!("node {} returned unknown patch {i}", px.node) };
+        let Some(&(x, y, w, h)) = self.list.get(i) else {
+            bail!("node {} returned unknown patch {i}", px.node)
+        };
         if let Some((sent, _)) = self.outstanding.remove(&i) {
             self.slowest = self.slowest.max(now.saturating_sub(sent));
         }
@@ -466,9 +537,18 @@ impl<'a> Balance<'a> {
             self.faults.duplicates_dropped += 1;
             return Ok(());
         }
-        place(&mut self.rgb, self.width, px, (x, y, w, h)).with_context(|| format!("patch {i} from node {}", px.node))?;
+        place(&mut self.rgb, self.width, px, (x, y, w, h))
+            .with_context(|| format!("patch {i} from node {}", px.node))?;
         self.done[i] = true;
-        self.records.push(PatchRecord { patch: px.patch, node: Some(px.node), pixels: w as u32 * h as u32, idle: px.idle, elapsed: px.elapsed, ticks: px.ticks, received: now });
+        self.records.push(PatchRecord {
+            patch: px.patch,
+            node: Some(px.node),
+            pixels: w as u32 * h as u32,
+            idle: px.idle,
+            elapsed: px.elapsed,
+            ticks: px.ticks,
+            received: now,
+        });
         (self.on_patch)(&self.rgb, self.records.len(), self.list.len());
         Ok(())
     }
@@ -492,7 +572,10 @@ impl<'a> Balance<'a> {
     pub fn handle(&mut self, item: Incoming, job: u16, now: Duration) -> Result<bool> {
         match item {
             Incoming::Message(Message::Pixels(px)) if px.job == job => self.accept(&px, now)?,
-            Incoming::Message(Message::Error { code: ErrorCode::NoRoom { patch }, .. }) => {
+            Incoming::Message(Message::Error {
+                code: ErrorCode::NoRoom { patch },
+                ..
+            }) => {
                 self.refused += 1;
                 let i = patch as usize;
                 if self.outstanding.remove(&i).is_some() && !self.done[i] {
@@ -505,12 +588,21 @@ impl<'a> Balance<'a> {
             }
             // A node rebooted mid-render has no scene: it is out of this
             // render. Uncounted, it can only be the host's own neighbour.
-            Incoming::Message(Message::Error { node, code: ErrorCode::NoScene }) => {
-                let node = if node == protocol::UNCOUNTED { self.reachable.iter().position(|&r| r).unwrap_or(0) as u16 } else { node };
+            Incoming::Message(Message::Error {
+                node,
+                code: ErrorCode::NoScene,
+            }) => {
+                let node = if node == protocol::UNCOUNTED {
+                    self.reachable.iter().position(|&r| r).unwrap_or(0) as u16
+                } else {
+                    node
+                };
                 self.lose(node, true, now);
                 return Ok(true);
             }
-            Incoming::Message(Message::Error { node, code }) => bail!("node {node} reported {code:?} during the render"),
+            Incoming::Message(Message::Error { node, code }) => {
+                bail!("node {node} reported {code:?} during the render")
+            }
             Incoming::Closed(_) => {
                 // The port itself is gone: as if node 0 failed.
                 if self.reachable.first() == Some(&true) {
@@ -537,7 +629,9 @@ impl<'a> Balance<'a> {
         let mut answered = BTreeSet::new();
         let deadline = Instant::now() + timing.timeout * 2 + self.slowest.min(Duration::from_secs(5));
         loop {
-            let expected: BTreeSet<u16> = (0..self.reachable.len() as u16).filter(|&n| self.reachable[n as usize]).collect();
+            let expected: BTreeSet<u16> = (0..self.reachable.len() as u16)
+                .filter(|&n| self.reachable[n as usize])
+                .collect();
             if expected.is_subset(&answered) {
                 break;
             }
@@ -582,12 +676,29 @@ impl<'a> Balance<'a> {
                     let _ = data.extend_from_slice(&tracer.pixel(px, py));
                 }
             }
-            let pixels = Pixels { job: 0, patch: i as u32, node: u16::MAX, encoding: PixelEncoding::Rgb888, idle: 0, elapsed: 0, ticks: 0, data };
+            let pixels = Pixels {
+                job: 0,
+                patch: i as u32,
+                node: u16::MAX,
+                encoding: PixelEncoding::Rgb888,
+                idle: 0,
+                elapsed: 0,
+                ticks: 0,
+                data,
+            };
             place(&mut self.rgb, self.width, &pixels, (x, y, w, h))?;
             self.done[i] = true;
             self.outstanding.remove(&i);
             self.faults.rendered_by_host += 1;
-            self.records.push(PatchRecord { patch: i as u32, node: None, pixels: w as u32 * h as u32, idle: 0, elapsed: 0, ticks: 0, received: now });
+            self.records.push(PatchRecord {
+                patch: i as u32,
+                node: None,
+                pixels: w as u32 * h as u32,
+                idle: 0,
+                elapsed: 0,
+                ticks: 0,
+                received: now,
+            });
             (self.on_patch)(&self.rgb, self.records.len(), self.list.len());
         }
         Ok(())
@@ -598,7 +709,12 @@ impl<'a> Balance<'a> {
 /// fair share into quarters (and those again), in place, so that no patch
 /// is long next to the render: the end of a render can then not wait long
 /// on one node. Returns each patch with its estimate.
-pub fn split_costly(world: &World, list: Vec<(u16, u16, u8, u8)>, credits: usize, share: usize) -> Vec<(f64, (u16, u16, u8, u8))> {
+pub fn split_costly(
+    world: &World,
+    list: Vec<(u16, u16, u8, u8)>,
+    credits: usize,
+    share: usize,
+) -> Vec<(f64, (u16, u16, u8, u8))> {
     let cost = crate::cost::estimate_patches(world, &list);
     let budget = cost.iter().sum::<f64>() / (credits.max(1) * share) as f64;
     let mut out = Vec::with_capacity(list.len());
@@ -610,7 +726,12 @@ pub fn split_costly(world: &World, list: Vec<(u16, u16, u8, u8)>, credits: usize
             while let Some((c, p)) = stack.pop() {
                 if c > budget && (p.2 > 1 || p.3 > 1) {
                     let parts: Vec<_> = quarters(p).collect();
-                    stack.extend(crate::cost::estimate_patches(world, &parts).into_iter().zip(parts).rev());
+                    stack.extend(
+                        crate::cost::estimate_patches(world, &parts)
+                            .into_iter()
+                            .zip(parts)
+                            .rev(),
+                    );
                 } else {
                     out.push((c, p));
                 }
@@ -625,7 +746,14 @@ pub fn split_costly(world: &World, list: Vec<(u16, u16, u8, u8)>, credits: usize
 /// A patch cut in four (in two, or left whole, where an edge is 1).
 fn quarters((x, y, w, h): (u16, u16, u8, u8)) -> impl Iterator<Item = (u16, u16, u8, u8)> {
     let (hw, hh) = (w.div_ceil(2), h.div_ceil(2));
-    [(0, hh), (hh, h - hh)].into_iter().flat_map(move |(dy, ph)| [(0, hw), (hw, w - hw)].into_iter().map(move |(dx, pw)| (x + dx as u16, y + dy as u16, pw, ph))).filter(|p| p.2 > 0 && p.3 > 0)
+    [(0, hh), (hh, h - hh)]
+        .into_iter()
+        .flat_map(move |(dy, ph)| {
+            [(0, hw), (hw, w - hw)]
+                .into_iter()
+                .map(move |(dx, pw)| (x + dx as u16, y + dy as u16, pw, ph))
+        })
+        .filter(|p| p.2 > 0 && p.3 > 0)
 }
 
 /// Credits at the start of a render, before any patch time is known.
@@ -646,11 +774,21 @@ pub fn job_patches(job: &RenderJob, credits: usize) -> Vec<(u16, u16, u8, u8)> {
     let list = patches(job.world.width, job.world.height, job.patch, job.order, job.seed);
     let mut list = match (job.order, job.split_costly) {
         (Order::Costliest, split) => {
-            let mut ranked = if split { split_costly(job.world, list, credits, SPLIT_SHARE) } else { crate::cost::estimate_patches(job.world, &list).into_iter().zip(list).collect() };
+            let mut ranked = if split {
+                split_costly(job.world, list, credits, SPLIT_SHARE)
+            } else {
+                crate::cost::estimate_patches(job.world, &list)
+                    .into_iter()
+                    .zip(list)
+                    .collect()
+            };
             ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
             ranked.into_iter().map(|(_, p)| p).collect()
         }
-        (_, true) => split_costly(job.world, list, credits, SPLIT_SHARE).into_iter().map(|(_, p)| p).collect(),
+        (_, true) => split_costly(job.world, list, credits, SPLIT_SHARE)
+            .into_iter()
+            .map(|(_, p)| p)
+            .collect(),
         (_, false) => list,
     };
     if job.shrink_tail {
@@ -664,8 +802,20 @@ pub fn job_patches(job: &RenderJob, credits: usize) -> Vec<(u16, u16, u8, u8)> {
 /// each one that comes back. When a node is lost, or a patch is overdue (a
 /// frame was damaged), an audit finds what was lost and it is sent again;
 /// results are deduplicated by patch id, so the picture is the same.
-pub fn render<'a>(conn: &mut Connection, chain: &[NodeInfo], job: &RenderJob, on_patch: impl FnMut(&[u8], usize, usize) + 'a) -> Result<RenderOutcome> {
-    let mut b = Balance::new(job_patches(job, first_credits(chain, job.credits)), job.world.width, job.world.height, chain, job.credits, on_patch);
+pub fn render<'a>(
+    conn: &mut Connection,
+    chain: &[NodeInfo],
+    job: &RenderJob,
+    on_patch: impl FnMut(&[u8], usize, usize) + 'a,
+) -> Result<RenderOutcome> {
+    let mut b = Balance::new(
+        job_patches(job, first_credits(chain, job.credits)),
+        job.world.width,
+        job.world.height,
+        chain,
+        job.credits,
+        on_patch,
+    );
     let started = Instant::now();
     let mut last_heard = Instant::now();
     let mut last_audit = Instant::now();
@@ -696,11 +846,24 @@ pub fn render<'a>(conn: &mut Connection, chain: &[NodeInfo], job: &RenderJob, on
             last_audit = Instant::now();
         }
         if last_heard.elapsed() > job.stall_timeout {
-            bail!("no result for {:?} with {} patch(es) outstanding: the chain has stopped answering", job.stall_timeout, b.outstanding.len());
+            bail!(
+                "no result for {:?} with {} patch(es) outstanding: the chain has stopped answering",
+                job.stall_timeout,
+                b.outstanding.len()
+            );
         }
     }
     let reachable = (0..chain.len() as u16).filter(|&n| b.reachable[n as usize]).collect();
-    Ok(RenderOutcome { rgb: b.rgb, records: b.records, started, wall: started.elapsed(), max_outstanding: b.max_outstanding, refused: b.refused, faults: b.faults, reachable })
+    Ok(RenderOutcome {
+        rgb: b.rgb,
+        records: b.records,
+        started,
+        wall: started.elapsed(),
+        max_outstanding: b.max_outstanding,
+        refused: b.refused,
+        faults: b.faults,
+        reachable,
+    })
 }
 
 /// Decodes a patch's pixels whole before touching the picture, so a bad
@@ -708,7 +871,10 @@ pub fn render<'a>(conn: &mut Connection, chain: &[NodeInfo], job: &RenderJob, on
 fn place(rgb: &mut [u8], width: usize, px: &Pixels, (x, y, w, h): (u16, u16, u8, u8)) -> Result<()> {
     let (w, h) = (w as usize, h as usize);
     let mut patch = vec![0u8; w * h * 3];
-    protocol::pixels::decode(&px.data, px.encoding, w * h, |i, p| patch[i * 3..i * 3 + 3].copy_from_slice(&p)).map_err(|e| anyhow!("{e} ({w}x{h}, {:?})", px.encoding))?;
+    protocol::pixels::decode(&px.data, px.encoding, w * h, |i, p| {
+        patch[i * 3..i * 3 + 3].copy_from_slice(&p)
+    })
+    .map_err(|e| anyhow!("{e} ({w}x{h}, {:?})", px.encoding))?;
     for (r, src) in patch.chunks_exact(w * 3).enumerate() {
         let at = ((y as usize + r) * width + x as usize) * 3;
         rgb[at..at + w * 3].copy_from_slice(src);
@@ -722,7 +888,10 @@ mod tests {
     use protocol::{encode, NodeInfo, SceneCapacity, MAX_FRAME};
 
     /// A connection whose far end replays `frames` and then closes.
-    const TIMING: LinkTiming = LinkTiming { heartbeat: Duration::from_millis(25), timeout: Duration::from_millis(250) };
+    const TIMING: LinkTiming = LinkTiming {
+        heartbeat: Duration::from_millis(25),
+        timeout: Duration::from_millis(250),
+    };
 
     /// A peer that answers with recorded `frames` once the host has spoken, then hangs up.
     fn replay(frames: &[Vec<u8>]) -> Connection {
@@ -760,22 +929,51 @@ mod tests {
     }
 
     fn info(id: u16, protocol: u16) -> Message {
-        let capacity = SceneCapacity { bytes: 1, materials: 1, spheres: 1, planes: 1, lights: 1 };
-        Message::NodeInfo(NodeInfo { protocol, id, firmware: [0; 3], board: "x".try_into().unwrap(), capacity, formats: 1, slots: 2, tick_hz: 1, hard_float: false })
+        let capacity = SceneCapacity {
+            bytes: 1,
+            materials: 1,
+            spheres: 1,
+            planes: 1,
+            lights: 1,
+        };
+        Message::NodeInfo(NodeInfo {
+            protocol,
+            id,
+            firmware: [0; 3],
+            board: "x".try_into().unwrap(),
+            capacity,
+            formats: 1,
+            slots: 2,
+            tick_hz: 1,
+            hard_float: false,
+        })
     }
 
     #[test]
     fn enumeration_collects_the_count() {
-        let mut c = replay(&[frame(&info(1, PROTOCOL_VERSION)), frame(&info(0, PROTOCOL_VERSION)), frame(&Message::EnumerateEnd { nodes: 2 })]);
+        let mut c = replay(&[
+            frame(&info(1, PROTOCOL_VERSION)),
+            frame(&info(0, PROTOCOL_VERSION)),
+            frame(&Message::EnumerateEnd { nodes: 2 }),
+        ]);
         let nodes = enumerate(&mut c, TIMING, 2, Duration::from_secs(2)).unwrap();
         assert_eq!(nodes.iter().map(|n| n.id).collect::<Vec<_>>(), [0, 1]);
     }
 
     #[test]
     fn enumeration_names_a_node_of_another_protocol_version() {
-        let mut c = replay(&[frame(&info(0, PROTOCOL_VERSION)), frame(&info(1, PROTOCOL_VERSION + 1)), frame(&Message::EnumerateEnd { nodes: 2 })]);
-        let e = enumerate(&mut c, TIMING, 2, Duration::from_secs(2)).unwrap_err().to_string();
-        assert!(e.contains(&format!("node 1 speaks protocol version {}", PROTOCOL_VERSION + 1)), "{e}");
+        let mut c = replay(&[
+            frame(&info(0, PROTOCOL_VERSION)),
+            frame(&info(1, PROTOCOL_VERSION + 1)),
+            frame(&Message::EnumerateEnd { nodes: 2 }),
+        ]);
+        let e = enumerate(&mut c, TIMING, 2, Duration::from_secs(2))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(&format!("node 1 speaks protocol version {}", PROTOCOL_VERSION + 1)),
+            "{e}"
+        );
     }
 
     #[test]
@@ -790,8 +988,14 @@ mod tests {
         cobs[0] = raw.len() as u8 + 1;
         cobs[1..=raw.len()].copy_from_slice(&raw);
         cobs[raw.len() + 1] = 0;
-        let mut c = replay(&[frame(&info(0, PROTOCOL_VERSION)), cobs, frame(&Message::EnumerateEnd { nodes: 2 })]);
-        let e = enumerate(&mut c, TIMING, 2, Duration::from_secs(2)).unwrap_err().to_string();
+        let mut c = replay(&[
+            frame(&info(0, PROTOCOL_VERSION)),
+            cobs,
+            frame(&Message::EnumerateEnd { nodes: 2 }),
+        ]);
+        let e = enumerate(&mut c, TIMING, 2, Duration::from_secs(2))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("node 4 speaks protocol version 9"), "{e}");
     }
 
@@ -812,10 +1016,18 @@ mod tests {
 
     #[test]
     fn enumeration_of_a_silent_port_times_out_clearly() {
-        let (_chain, links) = board_sim::Chain::start(&board_sim::ChainConfig { nodes: 0, ..Default::default() }, crate::link::READ_POLL);
+        let (_chain, links) = board_sim::Chain::start(
+            &board_sim::ChainConfig {
+                nodes: 0,
+                ..Default::default()
+            },
+            crate::link::READ_POLL,
+        );
         let (r, w) = links.primary;
         let mut c = Connection::new((Box::new(r), Box::new(w)), None, Box::new(()));
-        let e = enumerate(&mut c, TIMING, 2, Duration::from_millis(200)).unwrap_err().to_string();
+        let e = enumerate(&mut c, TIMING, 2, Duration::from_millis(200))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("no node answered"), "{e}");
     }
 
@@ -850,10 +1062,19 @@ mod tests {
                 }
             }
             assert!(seen.iter().all(|&c| c == 1), "{w}x{h} edge {e}");
-            assert!(list.iter().rev().take(credits.min(list.len())).all(|p| p.2 <= 2 && p.3 <= 2), "{w}x{h}: the last patches are the smallest");
+            assert!(
+                list.iter()
+                    .rev()
+                    .take(credits.min(list.len()))
+                    .all(|p| p.2 <= 2 && p.3 <= 2),
+                "{w}x{h}: the last patches are the smallest"
+            );
         }
         // The front of the order is left as it was.
-        assert_eq!(shrink_tail(patches(320, 240, 16, Order::Raster, 1), 16)[..200], patches(320, 240, 16, Order::Raster, 1)[..200]);
+        assert_eq!(
+            shrink_tail(patches(320, 240, 16, Order::Raster, 1), 16)[..200],
+            patches(320, 240, 16, Order::Raster, 1)[..200]
+        );
     }
 
     #[test]

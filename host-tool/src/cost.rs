@@ -33,7 +33,16 @@ impl Ops {
 
     /// The counts as features of the fit, led by the pixels themselves.
     pub fn features(&self) -> [f64; 8] {
-        [self.pixels as f64, self.add as f64, self.mul as f64, self.div as f64, self.sqrt as f64, self.rsqrt as f64, self.compare as f64, self.convert as f64]
+        [
+            self.pixels as f64,
+            self.add as f64,
+            self.mul as f64,
+            self.div as f64,
+            self.sqrt as f64,
+            self.rsqrt as f64,
+            self.compare as f64,
+            self.convert as f64,
+        ]
     }
 
     fn sum(&mut self, o: &Ops) {
@@ -135,13 +144,17 @@ impl<S: Scalar> Scalar for Counted<S> {
 /// format, row by row.
 pub fn count_ops(world: &World) -> Result<Vec<Ops>> {
     fn run<S: Scalar>(world: &World) -> Result<Vec<Ops>> {
-        let tracer = Tracer::<Counted<S>>::new(world).map_err(|e| anyhow::anyhow!("the world model is unusable: {e:?}"))?;
+        let tracer =
+            Tracer::<Counted<S>>::new(world).map_err(|e| anyhow::anyhow!("the world model is unusable: {e:?}"))?;
         let mut out = Vec::with_capacity(world.width as usize * world.height as usize);
         for py in 0..world.height {
             for px in 0..world.width {
                 OPS.with(|c| c.set(Ops::default()));
                 tracer.pixel(px, py);
-                out.push(Ops { pixels: 1, ..OPS.with(|c| c.get()) });
+                out.push(Ops {
+                    pixels: 1,
+                    ..OPS.with(|c| c.get())
+                });
             }
         }
         Ok(out)
@@ -200,7 +213,10 @@ impl CostModel {
     /// Instructions of every pixel of `world`, row by row.
     pub fn pixel_instructions(&self, world: &World) -> Result<Vec<u64>> {
         let w = self.format(world.number).weights;
-        Ok(count_ops(world)?.iter().map(|o| predict(&w, o).round().max(1.0) as u64).collect())
+        Ok(count_ops(world)?
+            .iter()
+            .map(|o| predict(&w, o).round().max(1.0) as u64)
+            .collect())
     }
 }
 
@@ -218,7 +234,12 @@ pub fn estimate_patches(world: &World, patches: &[(u16, u16, u8, u8)]) -> Vec<f6
                     let probes = [(x, y), (r, y), (x, b), (r, b), ((x + r) / 2, (y + b) / 2)];
                     let mut ops = Ops::default();
                     for (px, py) in probes {
-                        OPS.with(|c| c.set(Ops { pixels: 1, ..Ops::default() }));
+                        OPS.with(|c| {
+                            c.set(Ops {
+                                pixels: 1,
+                                ..Ops::default()
+                            })
+                        });
                         tracer.pixel(px, py);
                         ops.sum(&OPS.with(|c| c.get()));
                     }
@@ -261,7 +282,10 @@ pub fn fit_weights(rows: &[([f64; 8], f64)]) -> Result<[f64; 8]> {
         }
         // Columns are scaled to unit size, so counts in the millions and a
         // per-pixel one can share a system.
-        let scale: Vec<f64> = active.iter().map(|&j| rows.iter().map(|(f, _)| f[j] * f[j]).sum::<f64>().sqrt().max(1e-9)).collect();
+        let scale: Vec<f64> = active
+            .iter()
+            .map(|&j| rows.iter().map(|(f, _)| f[j] * f[j]).sum::<f64>().sqrt().max(1e-9))
+            .collect();
         let mut a = vec![vec![0.0; k + 1]; k];
         for (f, y) in rows {
             for r in 0..k {
@@ -278,7 +302,12 @@ pub fn fit_weights(rows: &[([f64; 8], f64)]) -> Result<[f64; 8]> {
         }
         let x = solve(a)?;
         let w: Vec<f64> = x.iter().zip(&scale).map(|(v, s)| v / s).collect();
-        match w.iter().enumerate().filter(|(_, v)| **v < 0.0).min_by(|a, b| a.1.total_cmp(b.1)) {
+        match w
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| **v < 0.0)
+            .min_by(|a, b| a.1.total_cmp(b.1))
+        {
             Some((i, _)) => {
                 active.remove(i);
             }
@@ -297,7 +326,9 @@ pub fn fit_weights(rows: &[([f64; 8], f64)]) -> Result<[f64; 8]> {
 fn solve(mut a: Vec<Vec<f64>>) -> Result<Vec<f64>> {
     let n = a.len();
     for c in 0..n {
-        let p = (c..n).max_by(|&i, &j| a[i][c].abs().total_cmp(&a[j][c].abs())).unwrap_or(c);
+        let p = (c..n)
+            .max_by(|&i, &j| a[i][c].abs().total_cmp(&a[j][c].abs()))
+            .unwrap_or(c);
         if a[p][c].abs() < 1e-15 {
             bail!("the calibration cannot tell the operation kinds apart");
         }
@@ -328,7 +359,16 @@ mod tests {
         };
         let rows: Vec<([f64; 8], f64)> = (0..40)
             .map(|_| {
-                let f = [64.0, 1000.0 + next(500.0), 800.0 + next(400.0), next(20.0), 0.0, 0.0, 300.0 + next(100.0), 50.0 + next(50.0)];
+                let f = [
+                    64.0,
+                    1000.0 + next(500.0),
+                    800.0 + next(400.0),
+                    next(20.0),
+                    0.0,
+                    0.0,
+                    300.0 + next(100.0),
+                    50.0 + next(50.0),
+                ];
                 let y = truth.iter().zip(f).map(|(w, v)| w * v).sum();
                 (f, y)
             })
@@ -340,7 +380,10 @@ mod tests {
     }
 
     fn same_pixels<S: Scalar>(world: &World) {
-        let (plain, counted) = (Tracer::<S>::new(world).unwrap(), Tracer::<Counted<S>>::new(world).unwrap());
+        let (plain, counted) = (
+            Tracer::<S>::new(world).unwrap(),
+            Tracer::<Counted<S>>::new(world).unwrap(),
+        );
         for (x, y) in (0..world.height).flat_map(|y| (0..world.width).map(move |x| (x, y))) {
             assert_eq!(plain.pixel(x, y), counted.pixel(x, y), "pixel {x},{y}");
         }
@@ -348,7 +391,11 @@ mod tests {
 
     #[test]
     fn counting_does_not_change_the_picture() {
-        let mut scene = crate::scene::Scene::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenes/whitted.toml"))).unwrap();
+        let mut scene = crate::scene::Scene::load(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../scenes/whitted.toml"
+        )))
+        .unwrap();
         scene.set_size(24, 16);
         for number in [NumberFormat::F32, NumberFormat::Fixed16] {
             let world = scene.world(number).unwrap();
@@ -359,7 +406,10 @@ mod tests {
             let ops = count_ops(&world).unwrap();
             assert_eq!(ops.len(), 24 * 16);
             // The mirror and glass spheres cost more than the sky.
-            let (min, max) = ops.iter().map(|o| o.mul).fold((u64::MAX, 0), |(a, b), m| (a.min(m), b.max(m)));
+            let (min, max) = ops
+                .iter()
+                .map(|o| o.mul)
+                .fold((u64::MAX, 0), |(a, b), m| (a.min(m), b.max(m)));
             assert!(min > 0 && max > 3 * min, "{min} {max}");
         }
     }
@@ -375,8 +425,16 @@ mod shipped {
         let m = CostModel::calibrated().unwrap();
         assert!(m.measured_on.contains("QEMU") && m.command.contains("calibrate"));
         for f in [&m.f32, &m.fixed16] {
-            assert!(f.fit.patches >= 64 && f.fit.r_squared > 0.999 && f.fit.worst_error < 0.05, "{:?}", f.fit);
-            assert!(f.fit.total_error.iter().all(|(_, e)| e.abs() < 0.01), "{:?}", f.fit.total_error);
+            assert!(
+                f.fit.patches >= 64 && f.fit.r_squared > 0.999 && f.fit.worst_error < 0.05,
+                "{:?}",
+                f.fit
+            );
+            assert!(
+                f.fit.total_error.iter().all(|(_, e)| e.abs() < 0.01),
+                "{:?}",
+                f.fit.total_error
+            );
         }
     }
 }

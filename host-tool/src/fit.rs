@@ -66,7 +66,9 @@ impl Bounds {
     }
     /// Largest coordinate magnitude inside the box.
     pub fn reach(&self) -> f64 {
-        (0..3).map(|i| self.lo[i].abs().max(self.hi[i].abs())).fold(1e-12, f64::max)
+        (0..3)
+            .map(|i| self.lo[i].abs().max(self.hi[i].abs()))
+            .fold(1e-12, f64::max)
     }
 }
 
@@ -122,8 +124,13 @@ pub fn check(number: NumberFormat, m: &Metrics, target: f64) -> Result<()> {
         return Ok(());
     }
     let why = verdict(number, m);
-    match [NumberFormat::Fixed16, NumberFormat::F32].into_iter().find(|&n| predicted_error(n, m) <= target) {
-        Some(other) => bail!("{number:?} cannot render this scene within {target:.1e}: {why}; {other:?} can (--number auto picks it)"),
+    match [NumberFormat::Fixed16, NumberFormat::F32]
+        .into_iter()
+        .find(|&n| predicted_error(n, m) <= target)
+    {
+        Some(other) => bail!(
+            "{number:?} cannot render this scene within {target:.1e}: {why}; {other:?} can (--number auto picks it)"
+        ),
         None => refuse(m, target).map(|_| ()),
     }
 }
@@ -132,7 +139,10 @@ fn verdict(n: NumberFormat, m: &Metrics) -> String {
     if places_rays(n, m) {
         format!("{n:?} is predicted {:.1e} off", predicted_error(n, m))
     } else {
-        format!("{n:?} cannot place {} sample positions across the image (at most 16 383)", m.sample_span)
+        format!(
+            "{n:?} cannot place {} sample positions across the image (at most 16 383)",
+            m.sample_span
+        )
     }
 }
 

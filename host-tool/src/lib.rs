@@ -51,27 +51,48 @@ pub struct Connected {
 }
 
 pub fn connect(target: &Target) -> Result<Connected> {
-    let sim_timing = LinkTiming { heartbeat: Duration::from_millis(25), timeout: Duration::from_millis(250) };
+    let sim_timing = LinkTiming {
+        heartbeat: Duration::from_millis(25),
+        timeout: Duration::from_millis(250),
+    };
     match target {
         Target::Sim(cfg) => {
             if cfg.nodes == 0 {
                 bail!("--sim needs at least one node");
             }
             let (chain, links) = Chain::start(cfg, READ_POLL);
-            let halves = |(r, w): (board_sim::HostReader, board_sim::HostWriter)| -> link::Halves { (Box::new(r), Box::new(w)) };
+            let halves =
+                |(r, w): (board_sim::HostReader, board_sim::HostWriter)| -> link::Halves { (Box::new(r), Box::new(w)) };
             let conn = Connection::new(halves(links.primary), links.spare.map(halves), Box::new(()));
-            Ok(Connected { conn, instructions_per_second: None, sim: Some(Arc::new(chain)), qemu: None, timing: sim_timing })
+            Ok(Connected {
+                conn,
+                instructions_per_second: None,
+                sim: Some(Arc::new(chain)),
+                qemu: None,
+                timing: sim_timing,
+            })
         }
         Target::Serial { path, baud } => {
             let port = serialport::new(path, *baud)
                 .timeout(READ_POLL)
                 .open()
                 .with_context(|| format!("opening serial port {path} at {baud} baud"))?;
-            let writer = port.try_clone().with_context(|| format!("cloning serial port {path}"))?;
+            let writer = port
+                .try_clone()
+                .with_context(|| format!("cloning serial port {path}"))?;
             let conn = Connection::new((Box::new(port), Box::new(writer)), None, Box::new(()));
             // Real boards may spend long on one pixel of a heavy scene.
-            let timing = LinkTiming { heartbeat: Duration::from_millis(100), timeout: Duration::from_secs(2) };
-            Ok(Connected { conn, instructions_per_second: None, sim: None, qemu: None, timing })
+            let timing = LinkTiming {
+                heartbeat: Duration::from_millis(100),
+                timeout: Duration::from_secs(2),
+            };
+            Ok(Connected {
+                conn,
+                instructions_per_second: None,
+                sim: None,
+                qemu: None,
+                timing,
+            })
         }
         Target::Qemu(cfg) => {
             let (chain, stream) = qemu::QemuChain::start(cfg)?;
@@ -79,8 +100,17 @@ pub fn connect(target: &Target) -> Result<Connected> {
             let writer = stream.try_clone()?;
             let conn = Connection::new((Box::new(stream), Box::new(writer)), None, Box::new(()));
             // Board clocks run in virtual time, slower than real time when busy.
-            let timing = LinkTiming { heartbeat: Duration::from_millis(50), timeout: Duration::from_secs(2) };
-            Ok(Connected { conn, instructions_per_second: Some(1e9), sim: None, qemu: Some(chain), timing })
+            let timing = LinkTiming {
+                heartbeat: Duration::from_millis(50),
+                timeout: Duration::from_secs(2),
+            };
+            Ok(Connected {
+                conn,
+                instructions_per_second: Some(1e9),
+                sim: None,
+                qemu: Some(chain),
+                timing,
+            })
         }
     }
 }
@@ -99,7 +129,12 @@ pub struct Timeouts {
 
 impl Default for Timeouts {
     fn default() -> Self {
-        Timeouts { enumerate: Duration::from_secs(3), scene: Duration::from_secs(5), stall: Duration::from_secs(20), patch: None }
+        Timeouts {
+            enumerate: Duration::from_secs(3),
+            scene: Duration::from_secs(5),
+            stall: Duration::from_secs(20),
+            patch: None,
+        }
     }
 }
 
@@ -130,7 +165,20 @@ pub struct RenderSettings {
 
 impl Default for RenderSettings {
     fn default() -> Self {
-        RenderSettings { patch: 8, order: Order::Random, seed: 0x5eed, timeouts: Timeouts::default(), timing: None, number: Some(NumberFormat::F32), target: fit::DEFAULT_TARGET, slots: 2, encoding: PixelEncoding::Rgb888, credits: control::Credits::Shared, shrink_tail: false, split_costly: false }
+        RenderSettings {
+            patch: 8,
+            order: Order::Random,
+            seed: 0x5eed,
+            timeouts: Timeouts::default(),
+            timing: None,
+            number: Some(NumberFormat::F32),
+            target: fit::DEFAULT_TARGET,
+            slots: 2,
+            encoding: PixelEncoding::Rgb888,
+            credits: control::Credits::Shared,
+            shrink_tail: false,
+            split_costly: false,
+        }
     }
 }
 
@@ -150,7 +198,12 @@ pub struct Rendered {
 
 /// Enumerates, checks the scene against the nodes' capacity, sends it and
 /// renders it. `on_patch` is given the growing picture after every patch.
-pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, mut on_patch: impl FnMut(&[u8], usize, usize)) -> Result<Rendered> {
+pub fn run_render(
+    c: &mut Connected,
+    scene: &Scene,
+    settings: &RenderSettings,
+    mut on_patch: impl FnMut(&[u8], usize, usize),
+) -> Result<Rendered> {
     if settings.patch == 0 || settings.patch > MAX_PATCH_EDGE {
         bail!("--patch must be 1 to {MAX_PATCH_EDGE}, got {}", settings.patch);
     }
@@ -161,7 +214,12 @@ pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, m
     scene.number_format(settings.number, settings.target, false)?;
     let timing = settings.timing.unwrap_or(c.timing);
     c.conn.keep_alive(timing.heartbeat);
-    let chain = control::enumerate(&mut c.conn, timing, settings.credits.asked_slots(settings.slots), settings.timeouts.enumerate)?;
+    let chain = control::enumerate(
+        &mut c.conn,
+        timing,
+        settings.credits.asked_slots(settings.slots),
+        settings.timeouts.enumerate,
+    )?;
     // The cheapest format is the slowest node's: f32 only if every node has an FPU.
     let number = scene.number_format(settings.number, settings.target, chain.iter().all(|n| n.hard_float))?;
     for n in &chain {
@@ -172,13 +230,26 @@ pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, m
     }
     let world = scene.world(number)?;
     let mut buf = vec![0u8; MAX_WORLD_BYTES * 2];
-    let bytes = world.to_bytes(&mut buf).map_err(|e| anyhow::anyhow!("encoding the world model: {e}"))?;
+    let bytes = world
+        .to_bytes(&mut buf)
+        .map_err(|e| anyhow::anyhow!("encoding the world model: {e}"))?;
     let smallest = chain.iter().map(|n| n.capacity.bytes).min().unwrap_or(0);
     if bytes.len() > smallest as usize {
         bail!("{}: the world model takes {} bytes, but the nodes hold at most {smallest} (capacity reported at enumeration); nothing was sent", scene.path.display(), bytes.len());
     }
-    let job = (std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(1, |d| d.as_millis()) % 65_000) as u16 + 1;
-    control::load_scene(&mut c.conn, chain.len(), job, bytes, settings.encoding, settings.timeouts.scene)?;
+    let job = (std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(1, |d| d.as_millis())
+        % 65_000) as u16
+        + 1;
+    control::load_scene(
+        &mut c.conn,
+        chain.len(),
+        job,
+        bytes,
+        settings.encoding,
+        settings.timeouts.scene,
+    )?;
     let render_job = RenderJob {
         job,
         world: &world,
@@ -202,12 +273,31 @@ pub fn run_render(c: &mut Connected, scene: &Scene, settings: &RenderSettings, m
             s.progress(done as f64 / total as f64);
         }
     })?;
-    let node_stats = control::report(&mut c.conn, &outcome.reachable, settings.timeouts.scene.min(timing.timeout * 4))?;
+    let node_stats = control::report(
+        &mut c.conn,
+        &outcome.reachable,
+        settings.timeouts.scene.min(timing.timeout * 4),
+    )?;
     let stats = figures(c, &chain, &outcome, &node_stats);
-    Ok(Rendered { world: world.clone(), records: outcome.records.clone(), max_outstanding: outcome.max_outstanding, refused: outcome.refused, rgb: outcome.rgb, width: world.width, height: world.height, chain, stats })
+    Ok(Rendered {
+        world: world.clone(),
+        records: outcome.records.clone(),
+        max_outstanding: outcome.max_outstanding,
+        refused: outcome.refused,
+        rgb: outcome.rgb,
+        width: world.width,
+        height: world.height,
+        chain,
+        stats,
+    })
 }
 
-fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, node_stats: &[protocol::NodeStats]) -> Stats {
+fn figures(
+    c: &Connected,
+    chain: &[NodeInfo],
+    outcome: &control::RenderOutcome,
+    node_stats: &[protocol::NodeStats],
+) -> Stats {
     use std::sync::atomic::Ordering::Relaxed;
     let wall_s = outcome.wall.as_secs_f64();
     let mut per_node: BTreeMap<u16, Vec<&control::PatchRecord>> = BTreeMap::new();
@@ -235,9 +325,18 @@ fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, 
                 patches: recs.len() as u32,
                 pixels,
                 // In the node's own clock: QEMU's virtual time is not wall time.
-                busy: ns.filter(|s| s.elapsed_ticks > 0).map_or(0.0, |s| (s.busy_ticks as f64 / s.elapsed_ticks as f64).min(1.0)),
-                idle: if span > 0 { (gaps as f64 / span as f64).min(1.0) } else { 0.0 },
-                instructions: c.instructions_per_second.filter(|_| pixels > 0).map(|ips| ticks as f64 / hz * ips / pixels as f64),
+                busy: ns
+                    .filter(|s| s.elapsed_ticks > 0)
+                    .map_or(0.0, |s| (s.busy_ticks as f64 / s.elapsed_ticks as f64).min(1.0)),
+                idle: if span > 0 {
+                    (gaps as f64 / span as f64).min(1.0)
+                } else {
+                    0.0
+                },
+                instructions: c
+                    .instructions_per_second
+                    .filter(|_| pixels > 0)
+                    .map(|ips| ticks as f64 / hz * ips / pixels as f64),
                 lost: !outcome.reachable.contains(&info.id),
             }
         })
@@ -248,7 +347,11 @@ fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, 
         to: "node0".into(),
         bytes_down: host.bytes_tx.load(Relaxed),
         bytes_up: host.bytes_rx.load(Relaxed),
-        frames_dropped: host.frames_dropped.load(Relaxed) + node_stats.iter().find(|s| s.node == 0).map_or(0, |s| s.up.frames_dropped as u64),
+        frames_dropped: host.frames_dropped.load(Relaxed)
+            + node_stats
+                .iter()
+                .find(|s| s.node == 0)
+                .map_or(0, |s| s.up.frames_dropped as u64),
     }];
     for pair in node_stats.windows(2).filter(|p| p[1].node == p[0].node + 1) {
         links.push(LinkFigures {
@@ -261,11 +364,25 @@ fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, 
     }
     let pixels = outcome.records.iter().map(|r| r.pixels as u64).sum();
     let instructions_per_pixel = c.instructions_per_second.filter(|_| pixels > 0).map(|ips| {
-        let hz = |node: u16| chain.iter().find(|n| n.id == node).map_or(1.0, |n| n.tick_hz.max(1) as f64);
-        outcome.records.iter().filter_map(|r| r.node.map(|n| r.ticks as f64 / hz(n) * ips)).sum::<f64>() / pixels as f64
+        let hz = |node: u16| {
+            chain
+                .iter()
+                .find(|n| n.id == node)
+                .map_or(1.0, |n| n.tick_hz.max(1) as f64)
+        };
+        outcome
+            .records
+            .iter()
+            .filter_map(|r| r.node.map(|n| r.ticks as f64 / hz(n) * ips))
+            .sum::<f64>()
+            / pixels as f64
     });
     let mut faults = outcome.faults.clone();
-    faults.frames_dropped = c.conn.frames_dropped() + node_stats.iter().map(|s| (s.up.frames_dropped + s.down.frames_dropped) as u64).sum::<u64>();
+    faults.frames_dropped = c.conn.frames_dropped()
+        + node_stats
+            .iter()
+            .map(|s| (s.up.frames_dropped + s.down.frames_dropped) as u64)
+            .sum::<u64>();
     if let Some(sim) = &c.sim {
         faults.detect_ms = detect_ms(&sim.fired(), outcome.started, &faults.detections);
     }
@@ -282,7 +399,11 @@ fn figures(c: &Connected, chain: &[NodeInfo], outcome: &control::RenderOutcome, 
 }
 
 /// Worst delay from an injected fault to the detection of a node it took out.
-fn detect_ms(fired: &[(board_sim::Fault, std::time::Instant)], started: std::time::Instant, detections: &[(u16, Duration)]) -> Option<f64> {
+fn detect_ms(
+    fired: &[(board_sim::Fault, std::time::Instant)],
+    started: std::time::Instant,
+    detections: &[(u16, Duration)],
+) -> Option<f64> {
     use board_sim::Fault;
     detections
         .iter()

@@ -16,7 +16,10 @@ use std::time::{Duration, Instant};
 pub enum Incoming {
     Message(Message),
     /// A node answered enumeration in a protocol version we do not speak.
-    ForeignNode { id: u16, protocol: u16 },
+    ForeignNode {
+        id: u16,
+        protocol: u16,
+    },
     /// A port closed or failed.
     Closed(String),
 }
@@ -49,7 +52,8 @@ impl Port {
         w.write_all(&frame[..n])?;
         w.flush()?;
         self.counters.bytes_tx.fetch_add(n as u64, Ordering::Relaxed);
-        self.sent_ms.store(epoch.elapsed().as_millis() as u64, Ordering::Relaxed);
+        self.sent_ms
+            .store(epoch.elapsed().as_millis() as u64, Ordering::Relaxed);
         Ok(())
     }
 }
@@ -75,14 +79,30 @@ impl Connection {
         let mut ports = Vec::new();
         let mut threads = Vec::new();
         for (i, (reader, writer)) in std::iter::once(primary).chain(spare).enumerate() {
-            let port = Arc::new(Port { writer: Mutex::new(writer), counters: HostCounters::default(), heard_ms: AtomicU64::new(NEVER), sent_ms: AtomicU64::new(0) });
+            let port = Arc::new(Port {
+                writer: Mutex::new(writer),
+                counters: HostCounters::default(),
+                heard_ms: AtomicU64::new(NEVER),
+                sent_ms: AtomicU64::new(0),
+            });
             let (p, t, s) = (port.clone(), tx.clone(), stop.clone());
             threads.push(
-                std::thread::Builder::new().name(format!("port{i}-reader")).spawn(move || read_loop(reader, t, p, s, epoch)).expect("spawn port reader"),
+                std::thread::Builder::new()
+                    .name(format!("port{i}-reader"))
+                    .spawn(move || read_loop(reader, t, p, s, epoch))
+                    .expect("spawn port reader"),
             );
             ports.push(port);
         }
-        Connection { ports, active: 0, rx, epoch, stop, threads, _backing: backing }
+        Connection {
+            ports,
+            active: 0,
+            rx,
+            epoch,
+            stop,
+            threads,
+            _backing: backing,
+        }
     }
 
     /// Sends a heartbeat on each port that has been quiet for `period`, so
@@ -109,7 +129,9 @@ impl Connection {
     }
 
     pub fn send(&mut self, msg: &Message) -> anyhow::Result<()> {
-        self.ports[self.active].write_frame(msg, self.epoch).map_err(|e| anyhow::anyhow!("writing to the chain: {e}"))
+        self.ports[self.active]
+            .write_frame(msg, self.epoch)
+            .map_err(|e| anyhow::anyhow!("writing to the chain: {e}"))
     }
 
     /// The next incoming item, or `None` if nothing came before `deadline`.
@@ -142,7 +164,10 @@ impl Connection {
     /// `timeout`; says whether it did.
     pub fn switch_to_spare(&mut self, timeout: Duration) -> bool {
         let spare = self.active + 1;
-        let heard = self.ports.get(spare).is_some_and(|p| p.heard_ms.load(Ordering::Relaxed) != NEVER);
+        let heard = self
+            .ports
+            .get(spare)
+            .is_some_and(|p| p.heard_ms.load(Ordering::Relaxed) != NEVER);
         if heard && self.silence_of(spare) <= timeout {
             self.active = spare;
             return true;
@@ -162,7 +187,10 @@ impl Connection {
 
     /// Frames dropped on all host ports.
     pub fn frames_dropped(&self) -> u64 {
-        self.ports.iter().map(|p| p.counters.frames_dropped.load(Ordering::Relaxed)).sum()
+        self.ports
+            .iter()
+            .map(|p| p.counters.frames_dropped.load(Ordering::Relaxed))
+            .sum()
     }
 }
 
@@ -175,7 +203,13 @@ impl Drop for Connection {
     }
 }
 
-fn read_loop(mut port: Box<dyn Read + Send>, tx: mpsc::Sender<Incoming>, shared: Arc<Port>, stop: Arc<AtomicBool>, epoch: Instant) {
+fn read_loop(
+    mut port: Box<dyn Read + Send>,
+    tx: mpsc::Sender<Incoming>,
+    shared: Arc<Port>,
+    stop: Arc<AtomicBool>,
+    epoch: Instant,
+) {
     let mut decoder = Decoder::new();
     let mut buf = [0u8; 4096];
     let counters = &shared.counters;
@@ -186,7 +220,14 @@ fn read_loop(mut port: Box<dyn Read + Send>, tx: mpsc::Sender<Incoming>, shared:
                 return;
             }
             Ok(n) => n,
-            Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted) => continue,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted
+                ) =>
+            {
+                continue
+            }
             Err(e) => {
                 let _ = tx.send(Incoming::Closed(format!("reading the port: {e}")));
                 return;
@@ -196,13 +237,18 @@ fn read_loop(mut port: Box<dyn Read + Send>, tx: mpsc::Sender<Incoming>, shared:
         for &b in &buf[..n] {
             let item = match decoder.push(b) {
                 Some(Event::Message(m)) => {
-                    shared.heard_ms.store(epoch.elapsed().as_millis() as u64, Ordering::Relaxed);
+                    shared
+                        .heard_ms
+                        .store(epoch.elapsed().as_millis() as u64, Ordering::Relaxed);
                     if m == Message::Heartbeat {
                         continue;
                     }
                     Incoming::Message(m)
                 }
-                Some(Event::Dropped { reason: DropReason::Undecodable, payload }) => {
+                Some(Event::Dropped {
+                    reason: DropReason::Undecodable,
+                    payload,
+                }) => {
                     counters.frames_dropped.fetch_add(1, Ordering::Relaxed);
                     match foreign_node_info(payload) {
                         Some((id, protocol)) => Incoming::ForeignNode { id, protocol },

@@ -8,13 +8,17 @@ use host_tool::output::{write_png, Preview};
 use host_tool::qemu::{Machine, QemuConfig};
 use host_tool::scene::Scene;
 use host_tool::{connect, run_render, RenderSettings, Target};
+use protocol::PixelEncoding;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Duration;
-use protocol::PixelEncoding;
 
 #[derive(Parser)]
-#[command(name = "raychain", version, about = "The 1987 transputer ray tracer, on a chain of microcontrollers")]
+#[command(
+    name = "raychain",
+    version,
+    about = "The 1987 transputer ray tracer, on a chain of microcontrollers"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -239,8 +243,14 @@ impl ChainArgs {
     fn timing(&self) -> Option<LinkTiming> {
         let d = |ms: Option<u64>, default: Duration| ms.map_or(default, Duration::from_millis);
         (self.heartbeat_ms.is_some() || self.timeout_ms.is_some()).then(|| {
-            let base = LinkTiming { heartbeat: Duration::from_millis(25), timeout: Duration::from_millis(250) };
-            LinkTiming { heartbeat: d(self.heartbeat_ms, base.heartbeat), timeout: d(self.timeout_ms, base.timeout) }
+            let base = LinkTiming {
+                heartbeat: Duration::from_millis(25),
+                timeout: Duration::from_millis(250),
+            };
+            LinkTiming {
+                heartbeat: d(self.heartbeat_ms, base.heartbeat),
+                timeout: d(self.timeout_ms, base.timeout),
+            }
         })
     }
 
@@ -254,13 +264,18 @@ impl ChainArgs {
             return Target::Qemu(cfg);
         }
         match &self.port {
-            Some(path) => Target::Serial { path: path.clone(), baud: self.baud },
+            Some(path) => Target::Serial {
+                path: path.clone(),
+                baud: self.baud,
+            },
             None => {
                 let nodes = self.sim.unwrap_or_else(|| {
                     eprintln!("no --port given: using 4 simulated boards");
                     4
                 });
-                Target::Sim(ChainConfig { nodes, baud: self.baud, 
+                Target::Sim(ChainConfig {
+                    nodes,
+                    baud: self.baud,
                     slowdown: self.sim_slowdown.max(1.0),
                     bypass: self.bypass,
                     faults: self.fault.clone(),
@@ -389,7 +404,9 @@ impl CreditArgs {
 }
 
 fn parse_size(s: &str) -> Result<(u16, u16), String> {
-    let (w, h) = s.split_once(['x', 'X']).ok_or_else(|| format!("expected WxH, like 64x64, got {s:?}"))?;
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("expected WxH, like 64x64, got {s:?}"))?;
     let w: u16 = w.parse().map_err(|_| format!("bad width in {s:?}"))?;
     let h: u16 = h.parse().map_err(|_| format!("bad height in {s:?}"))?;
     if w == 0 || h == 0 {
@@ -424,7 +441,12 @@ fn render(args: RenderArgs) -> Result<()> {
         scene.set_size(w, h);
     }
     let output = args.output.clone().unwrap_or_else(|| {
-        PathBuf::from(args.scene.file_stem().map_or("render".into(), |s| s.to_string_lossy().into_owned())).with_extension("png")
+        PathBuf::from(
+            args.scene
+                .file_stem()
+                .map_or("render".into(), |s| s.to_string_lossy().into_owned()),
+        )
+        .with_extension("png")
     });
     if output.extension().is_none_or(|e| !e.eq_ignore_ascii_case("png")) {
         bail!("output {} must end in .png", output.display());
@@ -434,7 +456,15 @@ fn render(args: RenderArgs) -> Result<()> {
         Number::Fixed => Some(protocol::NumberFormat::Fixed16),
         Number::Auto => None,
     };
-    let mut settings = RenderSettings { patch: args.patch, order: args.order, seed: args.seed, timing: args.chain.timing(), number, target: args.target, ..RenderSettings::default() };
+    let mut settings = RenderSettings {
+        patch: args.patch,
+        order: args.order,
+        seed: args.seed,
+        timing: args.chain.timing(),
+        number,
+        target: args.target,
+        ..RenderSettings::default()
+    };
     args.credits.apply(&mut settings, args.chain.baud);
     settings.timeouts.stall = Duration::from_secs_f64(args.stall_timeout.max(0.1));
     let mut connected = connect(&args.chain.target())?;
@@ -461,7 +491,12 @@ fn render(args: RenderArgs) -> Result<()> {
     if args.object_ids {
         // The nodes' own tracer and number format, run on the host: the same ids they saw.
         let ids = host_tool::quality::object_ids(&rendered.world, false)?;
-        host_tool::output::write_gray_png(&host_tool::quality::ids_path(&output), rendered.width, rendered.height, &ids)?;
+        host_tool::output::write_gray_png(
+            &host_tool::quality::ids_path(&output),
+            rendered.width,
+            rendered.height,
+            &ids,
+        )?;
     }
     rendered.stats.print_table(&mut std::io::stdout().lock())?;
     println!("rendered in {:?}; wrote {}", rendered.world.number, output.display());
@@ -475,9 +510,13 @@ fn render(args: RenderArgs) -> Result<()> {
 fn scan(args: ChainArgs) -> Result<()> {
     let mut connected = connect(&args.target())?;
     let timing = args.timing().unwrap_or(connected.timing);
-    let nodes = host_tool::control::enumerate(&mut connected.conn, timing, 2, host_tool::Timeouts::default().enumerate)?;
+    let nodes =
+        host_tool::control::enumerate(&mut connected.conn, timing, 2, host_tool::Timeouts::default().enumerate)?;
     println!("{} node(s)", nodes.len());
-    println!("{:>4} {:>12} {:>8} {:>8} {:>5} {:>9}  capacity", "id", "board", "firmware", "protocol", "slots", "tick Hz");
+    println!(
+        "{:>4} {:>12} {:>8} {:>8} {:>5} {:>9}  capacity",
+        "id", "board", "firmware", "protocol", "slots", "tick Hz"
+    );
     for n in &nodes {
         let c = &n.capacity;
         println!(
@@ -503,7 +542,10 @@ fn scan(args: ChainArgs) -> Result<()> {
 fn sizes() -> Result<()> {
     const RP2040_FLASH: u64 = 2 * 1024 * 1024;
     const RP2040_RAM: u64 = 264 * 1024;
-    println!("{:<30} {:>12} {:>12}   (RP2040: 2048 KiB flash, 264 KiB RAM)", "build", "flash", "static RAM");
+    println!(
+        "{:<30} {:>12} {:>12}   (RP2040: 2048 KiB flash, 264 KiB RAM)",
+        "build", "flash", "static RAM"
+    );
     for (board, target) in host_tool::boards::BUILDS {
         let elf = host_tool::boards::firmware(board, target)?;
         let fp = host_tool::sizes::footprint(&elf)?;
@@ -534,7 +576,12 @@ fn reference(args: ReferenceArgs) -> Result<()> {
     write_png(&args.output, world.width, world.height, &rgb)?;
     if args.object_ids {
         let ids = host_tool::quality::object_ids(&world, true)?;
-        host_tool::output::write_gray_png(&host_tool::quality::ids_path(&args.output), world.width, world.height, &ids)?;
+        host_tool::output::write_gray_png(
+            &host_tool::quality::ids_path(&args.output),
+            world.width,
+            world.height,
+            &ids,
+        )?;
     }
     println!("wrote the f64 reference {}", args.output.display());
     Ok(())
@@ -544,15 +591,31 @@ fn compare(args: CompareArgs) -> Result<()> {
     let (w1, h1, a) = host_tool::output::read_png(&args.reference)?;
     let (w2, h2, b) = host_tool::output::read_png(&args.other)?;
     if (w1, h1) != (w2, h2) {
-        bail!("{} is {w1}x{h1} but {} is {w2}x{h2}", args.reference.display(), args.other.display());
+        bail!(
+            "{} is {w1}x{h1} but {} is {w2}x{h2}",
+            args.reference.display(),
+            args.other.display()
+        );
     }
-    let (ia, ib) = (host_tool::quality::ids_path(&args.reference), host_tool::quality::ids_path(&args.other));
+    let (ia, ib) = (
+        host_tool::quality::ids_path(&args.reference),
+        host_tool::quality::ids_path(&args.other),
+    );
     let ids = match (ia.exists(), ib.exists()) {
-        (true, true) => Some((host_tool::output::read_gray_png(&ia)?, host_tool::output::read_gray_png(&ib)?)),
+        (true, true) => Some((
+            host_tool::output::read_gray_png(&ia)?,
+            host_tool::output::read_gray_png(&ib)?,
+        )),
         _ => None,
     };
     let c = host_tool::quality::compare(&a, &b, ids.as_ref().map(|(x, y)| (x.as_slice(), y.as_slice())))?;
-    println!("PSNR {:.2} dB, max abs {}, mean abs {:.4}, {:.3}% of pixels off by more than 2", c.psnr_db, c.max_abs, c.mean_abs, c.off_by_more_than_2 * 100.0);
+    println!(
+        "PSNR {:.2} dB, max abs {}, mean abs {:.4}, {:.3}% of pixels off by more than 2",
+        c.psnr_db,
+        c.max_abs,
+        c.mean_abs,
+        c.off_by_more_than_2 * 100.0
+    );
     match c.wrong_object {
         Some(w) => println!("{:.3}% of pixels see another object first", w * 100.0),
         None => println!("wrong object: unknown (render both with --object-ids)"),
@@ -569,11 +632,16 @@ fn chart(args: ChartArgs) -> Result<()> {
     host_tool::chart::load_font()?;
     let scenes = scenes_or_bundled(&args.scenes)?;
     let mut points = Vec::new();
-    println!("{:<14} {:<8} {:<22} {:>14} {:>9}", "scene", "method", "target", "instr/pixel", "PSNR dB");
+    println!(
+        "{:<14} {:<8} {:<22} {:>14} {:>9}",
+        "scene", "method", "target", "instr/pixel", "PSNR dB"
+    );
     for path in &scenes {
         let mut scene = Scene::load(path)?;
         scene.set_size(args.size.0, args.size.1);
-        let name = path.file_stem().map_or(String::new(), |s| s.to_string_lossy().into_owned());
+        let name = path
+            .file_stem()
+            .map_or(String::new(), |s| s.to_string_lossy().into_owned());
         let truth = host_tool::quality::reference(&scene.world(NumberFormat::F32)?)?;
         for (number, method) in [(NumberFormat::F32, "f32"), (NumberFormat::Fixed16, "fixed")] {
             if let Err(e) = scene.number_format(Some(number), host_tool::fit::DEFAULT_TARGET, false) {
@@ -584,14 +652,33 @@ fn chart(args: ChartArgs) -> Result<()> {
                 let cfg = QemuConfig::new(1, machine);
                 let target = format!("{} ({})", cfg.target, machine.qemu_name());
                 let mut c = connect(&Target::Qemu(cfg.clone()))?;
-                let settings = RenderSettings { number: Some(number), ..RenderSettings::default() };
+                let settings = RenderSettings {
+                    number: Some(number),
+                    ..RenderSettings::default()
+                };
                 let r = run_render(&mut c, &scene, &settings, |_, _, _| {})?;
-                let ipp = r.stats.instructions_per_pixel.context("QEMU reported no instruction counts")?;
+                let ipp = r
+                    .stats
+                    .instructions_per_pixel
+                    .context("QEMU reported no instruction counts")?;
                 let psnr = host_tool::quality::compare(&truth, &r.rgb, None)?.psnr_db;
                 let psnr_db = psnr.is_finite().then_some(psnr);
-                println!("{name:<14} {method:<8} {target:<22} {ipp:>14.0} {:>9}", psnr_db.map_or("identical".into(), |p| format!("{p:.2}")));
-                let short = if cfg.target.starts_with("thumbv6m") { "thumbv6m (M0+, no FPU)" } else { "thumbv7em-hf (M4F)" };
-                points.push(Point { scene: name.clone(), method: method.into(), target: short.into(), instructions_per_pixel: ipp, psnr_db });
+                println!(
+                    "{name:<14} {method:<8} {target:<22} {ipp:>14.0} {:>9}",
+                    psnr_db.map_or("identical".into(), |p| format!("{p:.2}"))
+                );
+                let short = if cfg.target.starts_with("thumbv6m") {
+                    "thumbv6m (M0+, no FPU)"
+                } else {
+                    "thumbv7em-hf (M4F)"
+                };
+                points.push(Point {
+                    scene: name.clone(),
+                    method: method.into(),
+                    target: short.into(),
+                    instructions_per_pixel: ipp,
+                    psnr_db,
+                });
             }
         }
     }
@@ -607,10 +694,18 @@ fn serve(args: ServeArgs) -> Result<()> {
     if args.sim == 0 {
         bail!("--sim needs at least one node");
     }
-    let cfg = ChainConfig { nodes: args.sim, baud: args.baud, ..ChainConfig::default() };
+    let cfg = ChainConfig {
+        nodes: args.sim,
+        baud: args.baud,
+        ..ChainConfig::default()
+    };
     let served = board_sim::pty::serve_pty(&cfg).context("opening a pseudo-terminal")?;
     println!("{}", served.path());
-    eprintln!("serving {} simulated board(s) on {}; Ctrl-C stops", args.sim, served.path());
+    eprintln!(
+        "serving {} simulated board(s) on {}; Ctrl-C stops",
+        args.sim,
+        served.path()
+    );
     use std::io::Write as _;
     std::io::stdout().flush()?;
     loop {
@@ -647,19 +742,58 @@ fn bench_scaling(args: ScalingArgs) -> Result<()> {
         byte_cycles: args.byte_cycles,
         ..VirtualSettings::default()
     };
-    println!("{} {}x{} {number:?}, patch {}, {} baud, {:?}{}", args.scene.display(), scene.width(), scene.height(), args.patch, args.baud, base.encoding, if args.patches.shrink_tail { ", shrunk tail" } else { "" });
-    println!("{:>5} {:>8} {:>5} {:>10} {:>8} {:>6} {:>7} {:>9} {:>9} {:>9} {:>10}", "nodes", "buffered", "slots", "virtual s", "speedup", "eff", "(N+1)/2", "link bnd", "bytes/px", "overhead", "least busy");
+    println!(
+        "{} {}x{} {number:?}, patch {}, {} baud, {:?}{}",
+        args.scene.display(),
+        scene.width(),
+        scene.height(),
+        args.patch,
+        args.baud,
+        base.encoding,
+        if args.patches.shrink_tail { ", shrunk tail" } else { "" }
+    );
+    println!(
+        "{:>5} {:>8} {:>5} {:>10} {:>8} {:>6} {:>7} {:>9} {:>9} {:>9} {:>10}",
+        "nodes",
+        "buffered",
+        "slots",
+        "virtual s",
+        "speedup",
+        "eff",
+        "(N+1)/2",
+        "link bnd",
+        "bytes/px",
+        "overhead",
+        "least busy"
+    );
     let slots = (!args.no_buffer).then_some(args.slots);
     let points = scaling(&scene, &base, &args.nodes, slots, !args.buffered_only, |p| {
         println!(
             "{:>5} {:>8} {:>5} {:>10.3} {:>8.2} {:>6.3} {:>7.1} {:>9.1} {:>9.3} {:>8.1}% {:>10.3}",
-            p.nodes, p.buffered, p.slots, p.virtual_s, p.speedup, p.efficiency, (p.nodes as f64 + 1.0) / 2.0, p.link_bound, p.bytes_per_pixel, p.overhead * 100.0, p.least_busy
+            p.nodes,
+            p.buffered,
+            p.slots,
+            p.virtual_s,
+            p.speedup,
+            p.efficiency,
+            (p.nodes as f64 + 1.0) / 2.0,
+            p.link_bound,
+            p.bytes_per_pixel,
+            p.overhead * 100.0,
+            p.least_busy
         );
     })?;
     if let Some(path) = &args.json {
         write_json(path, serde_json::to_string_pretty(&points)?)?;
     }
-    let title = format!("{} {}x{}, {number:?}, patch {}, {} baud", args.scene.file_stem().unwrap_or_default().to_string_lossy(), scene.width(), scene.height(), args.patch, args.baud);
+    let title = format!(
+        "{} {}x{}, {number:?}, patch {}, {} baud",
+        args.scene.file_stem().unwrap_or_default().to_string_lossy(),
+        scene.width(),
+        scene.height(),
+        args.patch,
+        args.baud
+    );
     let png = host_tool::chart::draw_scaling(&points, &title, &args.output)?;
     println!("wrote {} and {}", args.output.display(), png.display());
     Ok(())
@@ -685,10 +819,15 @@ fn bench_calibrate(args: CalibrateArgs) -> Result<()> {
     for path in scenes_or_bundled(&args.scenes)? {
         let mut scene = Scene::load(&path)?;
         scene.set_size(args.size.0, args.size.1);
-        runs.push(host_tool::bench::CalibrationRun { name: path.file_stem().unwrap_or_default().to_string_lossy().into_owned(), scene });
+        runs.push(host_tool::bench::CalibrationRun {
+            name: path.file_stem().unwrap_or_default().to_string_lossy().into_owned(),
+            scene,
+        });
     }
     let mut model = host_tool::bench::calibrate(&runs, args.patch, |line| println!("{line}"))?;
-    model.command = std::env::args().skip(1).fold("raychain".to_string(), |a, b| a + " " + &b);
+    model.command = std::env::args()
+        .skip(1)
+        .fold("raychain".to_string(), |a, b| a + " " + &b);
     write_json(&args.output, serde_json::to_string_pretty(&model)?)?;
     println!("wrote {}", args.output.display());
     Ok(())
@@ -703,14 +842,35 @@ fn bench_ratio(args: RatioArgs) -> Result<()> {
     if let Some((w, h)) = args.size {
         scene.set_size(w, h);
     }
-    let base = host_tool::bench::VirtualSettings { patch: args.patch, ..Default::default() };
-    println!("{} {}x{}, patch {}: one slot a node, 2n requests (the paper's unbuffered chain)", args.scene.display(), scene.width(), scene.height(), args.patch);
+    let base = host_tool::bench::VirtualSettings {
+        patch: args.patch,
+        ..Default::default()
+    };
+    println!(
+        "{} {}x{}, patch {}: one slot a node, 2n requests (the paper's unbuffered chain)",
+        args.scene.display(),
+        scene.width(),
+        scene.height(),
+        args.patch
+    );
     if !(args.ratio > 0.0 && args.ratio < 100.0) {
         bail!("--ratio must be above 0 and below 100, got {}", args.ratio);
     }
-    println!("{:>5} {:>12} {:>14} {:>8} {:>7} {:>9} {:>17}", "nodes", "host wait ms", "compute/trip", "speedup", "(N+1)/2", "deviation", "1+(N-1)r/(1+r)");
+    println!(
+        "{:>5} {:>12} {:>14} {:>8} {:>7} {:>9} {:>17}",
+        "nodes", "host wait ms", "compute/trip", "speedup", "(N+1)/2", "deviation", "1+(N-1)r/(1+r)"
+    );
     let points = host_tool::bench::unbuffered_ratio(&scene, &base, &args.nodes, args.ratio, |p| {
-        println!("{:>5} {:>12.0} {:>14.3} {:>8.2} {:>7.1} {:>+8.1}% {:>17.2}", p.nodes, p.latency_ms, p.compute_over_round_trip, p.speedup, p.paper, p.deviation * 100.0, p.model);
+        println!(
+            "{:>5} {:>12.0} {:>14.3} {:>8.2} {:>7.1} {:>+8.1}% {:>17.2}",
+            p.nodes,
+            p.latency_ms,
+            p.compute_over_round_trip,
+            p.speedup,
+            p.paper,
+            p.deviation * 100.0,
+            p.model
+        );
     })?;
     let worst = points.iter().map(|p| p.deviation.abs()).fold(0.0, f64::max);
     println!("worst deviation from (N+1)/2: {:.1}%", worst * 100.0);

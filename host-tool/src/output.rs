@@ -37,10 +37,19 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 
 /// Writes through a temporary file beside `path` and renames it into place.
 fn write_via_temp(path: &Path, write: impl FnOnce(std::fs::File) -> Result<()>) -> Result<()> {
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().context("output path has no file name")?.to_string_lossy();
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .context("output path has no file name")?
+        .to_string_lossy();
     let tmp = dir.join(format!(".{name}.partial"));
-    let result = std::fs::File::create(&tmp).map_err(anyhow::Error::from).and_then(write).and_then(|()| Ok(std::fs::rename(&tmp, path)?));
+    let result = std::fs::File::create(&tmp)
+        .map_err(anyhow::Error::from)
+        .and_then(write)
+        .and_then(|()| Ok(std::fs::rename(&tmp, path)?));
     if result.is_err() {
         let _ = std::fs::remove_file(&tmp);
     }
@@ -52,15 +61,22 @@ pub fn read_png(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
     let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
     let mut dec = png::Decoder::new(std::io::BufReader::new(file));
     dec.set_transformations(png::Transformations::EXPAND);
-    let mut reader = dec.read_info().with_context(|| format!("{}: not a PNG", path.display()))?;
+    let mut reader = dec
+        .read_info()
+        .with_context(|| format!("{}: not a PNG", path.display()))?;
     let mut buf = vec![0; reader.output_buffer_size().context("image too large")?];
-    let info = reader.next_frame(&mut buf).with_context(|| format!("{}: damaged PNG", path.display()))?;
+    let info = reader
+        .next_frame(&mut buf)
+        .with_context(|| format!("{}: damaged PNG", path.display()))?;
     let channels = match info.color_type {
         png::ColorType::Rgb => 3,
         png::ColorType::Rgba => 4,
         other => anyhow::bail!("{}: expected an RGB image, found {other:?}", path.display()),
     };
-    let rgb = buf[..info.buffer_size()].chunks_exact(channels).flat_map(|p| [p[0], p[1], p[2]]).collect();
+    let rgb = buf[..info.buffer_size()]
+        .chunks_exact(channels)
+        .flat_map(|p| [p[0], p[1], p[2]])
+        .collect();
     Ok((info.width, info.height, rgb))
 }
 
@@ -85,7 +101,15 @@ impl Preview {
         // Fit both ways; each character cell shows two pixel rows.
         let by_rows = (term_rows.saturating_sub(3) * 2 * width) / height.max(1);
         let cols = width.min(term_cols.saturating_sub(1)).min(by_rows).max(1);
-        Preview { width, height, cols, lines_drawn: 0, last: None, started: Instant::now(), picture }
+        Preview {
+            width,
+            height,
+            cols,
+            lines_drawn: 0,
+            last: None,
+            started: Instant::now(),
+            picture,
+        }
     }
 
     pub fn update(&mut self, rgb: &[u8], done: usize, total: usize, pixels: u64) {
@@ -110,7 +134,10 @@ impl Preview {
                         (rgb[i], rgb[i + 1], rgb[i + 2])
                     };
                     let (t, b) = (at(r), at((r + 1).min(rows - 1)));
-                    out.push_str(&format!("\x1b[38;2;{};{};{}m\x1b[48;2;{};{};{}m▀", t.0, t.1, t.2, b.0, b.1, b.2));
+                    out.push_str(&format!(
+                        "\x1b[38;2;{};{};{}m\x1b[48;2;{};{};{}m▀",
+                        t.0, t.1, t.2, b.0, b.1, b.2
+                    ));
                 }
                 out.push_str("\x1b[0m\n");
                 lines += 1;
@@ -177,24 +204,65 @@ pub struct Stats {
 
 impl Stats {
     pub fn print_table(&self, out: &mut impl Write) -> std::io::Result<()> {
-        writeln!(out, "rendered {} pixels in {:.2} s ({:.0} pixels/s)", self.pixels, self.wall_s, self.pixels_per_s)?;
+        writeln!(
+            out,
+            "rendered {} pixels in {:.2} s ({:.0} pixels/s)",
+            self.pixels, self.wall_s, self.pixels_per_s
+        )?;
         if let Some(i) = self.instructions_per_pixel {
             writeln!(out, "{i:.0} instructions per pixel over the image")?;
         }
         let with_instr = self.nodes.iter().any(|n| n.instructions.is_some());
-        write!(out, "{:>5} {:>12} {:>8} {:>9} {:>6} {:>6}", "node", "board", "patches", "pixels", "busy", "idle")?;
-        writeln!(out, "{}", if with_instr { format!(" {:>12}", "instr/pixel") } else { String::new() })?;
+        write!(
+            out,
+            "{:>5} {:>12} {:>8} {:>9} {:>6} {:>6}",
+            "node", "board", "patches", "pixels", "busy", "idle"
+        )?;
+        writeln!(
+            out,
+            "{}",
+            if with_instr {
+                format!(" {:>12}", "instr/pixel")
+            } else {
+                String::new()
+            }
+        )?;
         for n in &self.nodes {
-            write!(out, "{:>5} {:>12} {:>8} {:>9} {:>5.1}% {:>5.1}%", format!("{}{}", n.id, if n.lost { "x" } else { "" }), n.board, n.patches, n.pixels, n.busy * 100.0, n.idle * 100.0)?;
-            writeln!(out, "{}", n.instructions.map_or(String::new(), |i| format!(" {i:>12.0}")))?;
+            write!(
+                out,
+                "{:>5} {:>12} {:>8} {:>9} {:>5.1}% {:>5.1}%",
+                format!("{}{}", n.id, if n.lost { "x" } else { "" }),
+                n.board,
+                n.patches,
+                n.pixels,
+                n.busy * 100.0,
+                n.idle * 100.0
+            )?;
+            writeln!(
+                out,
+                "{}",
+                n.instructions.map_or(String::new(), |i| format!(" {i:>12.0}"))
+            )?;
         }
-        writeln!(out, "{:>6} {:>6} {:>12} {:>12} {:>8}", "from", "to", "bytes down", "bytes up", "dropped")?;
+        writeln!(
+            out,
+            "{:>6} {:>6} {:>12} {:>12} {:>8}",
+            "from", "to", "bytes down", "bytes up", "dropped"
+        )?;
         for l in &self.links {
-            writeln!(out, "{:>6} {:>6} {:>12} {:>12} {:>8}", l.from, l.to, l.bytes_down, l.bytes_up, l.frames_dropped)?;
+            writeln!(
+                out,
+                "{:>6} {:>6} {:>12} {:>12} {:>8}",
+                l.from, l.to, l.bytes_down, l.bytes_up, l.frames_dropped
+            )?;
         }
         let f = &self.faults;
         if f.detected + f.patches_reissued + f.duplicates_dropped + f.rendered_by_host > 0 || f.frames_dropped > 0 {
-            write!(out, "faults: {} node(s) lost {:?}, {} patch(es) reissued, {} duplicate(s) dropped, {} frame(s) dropped", f.detected, f.lost, f.patches_reissued, f.duplicates_dropped, f.frames_dropped)?;
+            write!(
+                out,
+                "faults: {} node(s) lost {:?}, {} patch(es) reissued, {} duplicate(s) dropped, {} frame(s) dropped",
+                f.detected, f.lost, f.patches_reissued, f.duplicates_dropped, f.frames_dropped
+            )?;
             if let Some(ms) = f.detect_ms {
                 write!(out, ", detected within {ms:.0} ms")?;
             }
@@ -207,11 +275,12 @@ impl Stats {
     }
 }
 
-
 /// Reads an 8-bit greyscale PNG (object ids).
 pub fn read_gray_png(path: &Path) -> Result<Vec<u8>> {
     let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
-    let mut reader = png::Decoder::new(std::io::BufReader::new(file)).read_info().with_context(|| format!("{}: not a PNG", path.display()))?;
+    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .with_context(|| format!("{}: not a PNG", path.display()))?;
     let mut buf = vec![0; reader.output_buffer_size().context("image too large")?];
     let info = reader.next_frame(&mut buf)?;
     if info.color_type != png::ColorType::Grayscale {

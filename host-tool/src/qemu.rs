@@ -50,13 +50,24 @@ pub struct QemuConfig {
 
 impl QemuConfig {
     pub fn new(nodes: usize, machine: Machine) -> Self {
-        QemuConfig { nodes, machine, target: machine.default_target().into(), firmware: None }
+        QemuConfig {
+            nodes,
+            machine,
+            target: machine.default_target().into(),
+            firmware: None,
+        }
     }
 }
 
 /// Is everything there to run QEMU boards of this target? Says what is missing.
 pub fn missing_tools(target: &str) -> Option<String> {
-    if Command::new("qemu-system-arm").arg("--version").stdout(Stdio::null()).stderr(Stdio::null()).status().is_err() {
+    if Command::new("qemu-system-arm")
+        .arg("--version")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_err()
+    {
         return Some("qemu-system-arm is not installed (apt-get install qemu-system-arm)".into());
     }
     crate::boards::missing_target(target)
@@ -98,7 +109,11 @@ impl QemuChain {
             bail!("--qemu needs at least one board");
         }
         if cfg.machine == Machine::An385 && cfg.target.ends_with("eabihf") {
-            bail!("{} has no FPU: the {} build would fault at its first float instruction; use --qemu-machine an386", cfg.machine.qemu_name(), cfg.target);
+            bail!(
+                "{} has no FPU: the {} build would fault at its first float instruction; use --qemu-machine an386",
+                cfg.machine.qemu_name(),
+                cfg.target
+            );
         }
         let elf = match &cfg.firmware {
             Some(p) => p.clone(),
@@ -110,8 +125,14 @@ impl QemuChain {
             }
         };
         stop_on_interrupt();
-        let dir = tempfile::Builder::new().prefix("raychain-qemu-").tempdir().context("making a folder for the board sockets")?;
-        let mut chain = QemuChain { children: Vec::new(), dir };
+        let dir = tempfile::Builder::new()
+            .prefix("raychain-qemu-")
+            .tempdir()
+            .context("making a folder for the board sockets")?;
+        let mut chain = QemuChain {
+            children: Vec::new(),
+            dir,
+        };
         for i in (0..cfg.nodes).rev() {
             let child = chain.spawn_board(cfg, &elf, i)?;
             if let Ok(mut running) = RUNNING.lock() {
@@ -136,14 +157,28 @@ impl QemuChain {
     fn spawn_board(&self, cfg: &QemuConfig, elf: &Path, i: usize) -> Result<Child> {
         let d = self.dir.path().display();
         let mut cmd = Command::new("qemu-system-arm");
-        cmd.args(["-M", cfg.machine.qemu_name(), "-display", "none", "-monitor", "none", "-nodefaults"])
-            .args(["-semihosting-config", "enable=on,target=native"])
-            // One instruction, one virtual nanosecond: SysTick counts instructions.
-            .args(["-icount", "shift=0"])
-            .args(["-chardev", &format!("file,id=con,path={d}/con{i}.log")])
-            .args(["-chardev", &format!("socket,id=up,path={d}/link{i}.sock,server=on,wait=off")]);
+        cmd.args([
+            "-M",
+            cfg.machine.qemu_name(),
+            "-display",
+            "none",
+            "-monitor",
+            "none",
+            "-nodefaults",
+        ])
+        .args(["-semihosting-config", "enable=on,target=native"])
+        // One instruction, one virtual nanosecond: SysTick counts instructions.
+        .args(["-icount", "shift=0"])
+        .args(["-chardev", &format!("file,id=con,path={d}/con{i}.log")])
+        .args([
+            "-chardev",
+            &format!("socket,id=up,path={d}/link{i}.sock,server=on,wait=off"),
+        ]);
         let down = if i + 1 < cfg.nodes {
-            cmd.args(["-chardev", &format!("socket,id=down,path={d}/link{}.sock,reconnect=1", i + 1)]);
+            cmd.args([
+                "-chardev",
+                &format!("socket,id=down,path={d}/link{}.sock,reconnect=1", i + 1),
+            ]);
             "chardev:down"
         } else {
             "null"
@@ -197,7 +232,14 @@ impl QemuChain {
             let board = n - 1 - k;
             if let Ok(Some(status)) = child.try_wait() {
                 let err = std::fs::read_to_string(self.dir.path().join(format!("qemu{board}.err"))).unwrap_or_default();
-                return Some(format!("QEMU board {board} exited ({status}){}", if err.trim().is_empty() { String::new() } else { format!(": {}", err.trim()) }));
+                return Some(format!(
+                    "QEMU board {board} exited ({status}){}",
+                    if err.trim().is_empty() {
+                        String::new()
+                    } else {
+                        format!(": {}", err.trim())
+                    }
+                ));
             }
         }
         None

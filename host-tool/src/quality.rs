@@ -23,7 +23,9 @@ pub fn host_render(world: &World) -> Result<Vec<u8>> {
 /// Renders `world` in f32 on the host with the textbook sphere test instead
 /// of the robust one, to show what the robust one is for.
 pub fn naive_f32_render(world: &World) -> Result<Vec<u8>> {
-    let t = Tracer::<f32>::new(world).map_err(|e| anyhow::anyhow!("the world model is unusable: {e:?}"))?.naive();
+    let t = Tracer::<f32>::new(world)
+        .map_err(|e| anyhow::anyhow!("the world model is unusable: {e:?}"))?
+        .naive();
     Ok(render_with(world, |x, y| t.pixel(x, y)))
 }
 
@@ -87,7 +89,11 @@ pub struct Comparison {
 
 pub fn compare(reference: &[u8], other: &[u8], ids: Option<(&[u8], &[u8])>) -> Result<Comparison> {
     if reference.len() != other.len() || !reference.len().is_multiple_of(3) {
-        bail!("the pictures differ in size ({} and {} bytes)", reference.len(), other.len());
+        bail!(
+            "the pictures differ in size ({} and {} bytes)",
+            reference.len(),
+            other.len()
+        );
     }
     let n = reference.len();
     let (mut sq, mut sum, mut max) = (0u64, 0u64, 0u8);
@@ -104,13 +110,25 @@ pub fn compare(reference: &[u8], other: &[u8], ids: Option<(&[u8], &[u8])>) -> R
         off += (worst > 2) as usize;
     }
     let mse = sq as f64 / n as f64;
-    let psnr_db = if mse == 0.0 { f64::INFINITY } else { 10.0 * (255.0f64 * 255.0 / mse).log10() };
+    let psnr_db = if mse == 0.0 {
+        f64::INFINITY
+    } else {
+        10.0 * (255.0f64 * 255.0 / mse).log10()
+    };
     let wrong_object = match ids {
-        Some((a, b)) if a.len() == b.len() && a.len() * 3 == n => Some(a.iter().zip(b).filter(|(x, y)| x != y).count() as f64 / a.len() as f64),
+        Some((a, b)) if a.len() == b.len() && a.len() * 3 == n => {
+            Some(a.iter().zip(b).filter(|(x, y)| x != y).count() as f64 / a.len() as f64)
+        }
         Some(_) => bail!("the object-id buffers do not match the pictures in size"),
         None => None,
     };
-    Ok(Comparison { psnr_db, max_abs: max, mean_abs: sum as f64 / n as f64, off_by_more_than_2: off as f64 * 3.0 / n as f64, wrong_object })
+    Ok(Comparison {
+        psnr_db,
+        max_abs: max,
+        mean_abs: sum as f64 / n as f64,
+        off_by_more_than_2: off as f64 * 3.0 / n as f64,
+        wrong_object,
+    })
 }
 
 /// Where the object ids of picture `png` are kept: `X.png` has `X.ids.png`.

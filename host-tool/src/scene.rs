@@ -89,7 +89,16 @@ pub struct MaterialSpec {
 
 impl Default for MaterialSpec {
     fn default() -> Self {
-        MaterialSpec { color: [1.0; 3], diffuse: 0.8, specular: 0.0, shininess: 32, reflect: 0.0, transmit: 0.0, ior: 1.5, checker: None }
+        MaterialSpec {
+            color: [1.0; 3],
+            diffuse: 0.8,
+            specular: 0.0,
+            shininess: 32,
+            reflect: 0.0,
+            transmit: 0.0,
+            ior: 1.5,
+            checker: None,
+        }
     }
 }
 
@@ -192,13 +201,22 @@ impl Scene {
                 message: inner.message().to_owned(),
             }
         })?;
-        let scene = Scene { path: path.to_owned(), file, text };
+        let scene = Scene {
+            path: path.to_owned(),
+            file,
+            text,
+        };
         scene.validate()?;
         Ok(scene)
     }
 
     fn err(&self, span: &Range<usize>, field: String, message: String) -> SceneError {
-        SceneError { file: self.path.clone(), line: line_of(&self.text, span), field: Some(field), message }
+        SceneError {
+            file: self.path.clone(),
+            line: line_of(&self.text, span),
+            field: Some(field),
+            message,
+        }
     }
 
     fn validate(&self) -> Result<(), SceneError> {
@@ -209,40 +227,72 @@ impl Scene {
             }
         }
         if !(1..=16).contains(f.image.samples.get_ref()) {
-            return Err(self.err(&f.image.samples.span(), "image.samples".into(), format!("must be 1 to 16, got {}", f.image.samples.get_ref())));
+            return Err(self.err(
+                &f.image.samples.span(),
+                "image.samples".into(),
+                format!("must be 1 to 16, got {}", f.image.samples.get_ref()),
+            ));
         }
         let adaptive = *f.image.adaptive.get_ref();
         if !(0.0..=1.0).contains(&adaptive) {
-            return Err(self.err(&f.image.adaptive.span(), "image.adaptive".into(), format!("must be 0 (off) to 1, got {adaptive}")));
+            return Err(self.err(
+                &f.image.adaptive.span(),
+                "image.adaptive".into(),
+                format!("must be 0 (off) to 1, got {adaptive}"),
+            ));
         }
         let fov = *f.camera.fov.get_ref();
         if !(fov > 0.0 && fov < 180.0) {
-            return Err(self.err(&f.camera.fov.span(), "camera.fov".into(), format!("must be between 0 and 180 degrees, got {fov}")));
+            return Err(self.err(
+                &f.camera.fov.span(),
+                "camera.fov".into(),
+                format!("must be between 0 and 180 degrees, got {fov}"),
+            ));
         }
         let forward = sub(*f.camera.look_at.get_ref(), f.camera.eye);
         if norm(forward) == 0.0 {
-            return Err(self.err(&f.camera.look_at.span(), "camera.look_at".into(), "must differ from camera.eye".into()));
+            return Err(self.err(
+                &f.camera.look_at.span(),
+                "camera.look_at".into(),
+                "must differ from camera.eye".into(),
+            ));
         }
         if norm(cross(*f.camera.up.get_ref(), forward)) < 1e-9 * norm(forward) {
-            return Err(self.err(&f.camera.up.span(), "camera.up".into(), "must not be parallel to the view direction".into()));
+            return Err(self.err(
+                &f.camera.up.span(),
+                "camera.up".into(),
+                "must not be parallel to the view direction".into(),
+            ));
         }
         for (name, m) in &f.materials {
             if let Some(c) = &m.checker {
                 if !(*c.size.get_ref() > 0.0) {
-                    return Err(self.err(&c.size.span(), format!("materials.{name}.checker.size"), format!("must be positive, got {}", c.size.get_ref())));
+                    return Err(self.err(
+                        &c.size.span(),
+                        format!("materials.{name}.checker.size"),
+                        format!("must be positive, got {}", c.size.get_ref()),
+                    ));
                 }
             }
         }
         for (i, s) in f.sphere.iter().enumerate() {
             if !(*s.radius.get_ref() > 0.0) {
-                return Err(self.err(&s.radius.span(), format!("sphere[{i}].radius"), format!("must be positive, got {}", s.radius.get_ref())));
+                return Err(self.err(
+                    &s.radius.span(),
+                    format!("sphere[{i}].radius"),
+                    format!("must be positive, got {}", s.radius.get_ref()),
+                ));
             }
             self.check_material(&s.material, format!("sphere[{i}].material"))?;
         }
         for (i, p) in f.plane.iter().enumerate() {
             let n = p.normal.get_ref();
             if n.iter().all(|&c| c == 0.0) {
-                return Err(self.err(&p.normal.span(), format!("plane[{i}].normal"), "must not be zero".into()));
+                return Err(self.err(
+                    &p.normal.span(),
+                    format!("plane[{i}].normal"),
+                    "must not be zero".into(),
+                ));
             }
             self.check_material(&p.material, format!("plane[{i}].material"))?;
         }
@@ -254,7 +304,11 @@ impl Scene {
             return Ok(());
         }
         let known: Vec<&str> = self.file.materials.keys().map(|k| k.as_str()).collect();
-        Err(self.err(&name.span(), field, format!("no material named {:?} (defined: {})", name.get_ref(), known.join(", "))))
+        Err(self.err(
+            &name.span(),
+            field,
+            format!("no material named {:?} (defined: {})", name.get_ref(), known.join(", ")),
+        ))
     }
 
     pub fn width(&self) -> u16 {
@@ -319,7 +373,12 @@ impl Scene {
     /// Materials that objects use, in a fixed order; unused ones are not sent.
     fn used_materials(&self) -> Vec<&String> {
         let f = &self.file;
-        let mut names: Vec<&String> = f.sphere.iter().map(|s| s.material.get_ref()).chain(f.plane.iter().map(|p| p.material.get_ref())).collect();
+        let mut names: Vec<&String> = f
+            .sphere
+            .iter()
+            .map(|s| s.material.get_ref())
+            .chain(f.plane.iter().map(|p| p.material.get_ref()))
+            .collect();
         names.sort();
         names.dedup();
         names
@@ -329,7 +388,12 @@ impl Scene {
     /// (with `None`) the cheapest that does; a scene no format can render
     /// within the target is refused, saying why.
     /// `hard_float` says whether f32 is the cheaper format on the chain.
-    pub fn number_format(&self, wanted: Option<NumberFormat>, target: f64, hard_float: bool) -> anyhow::Result<NumberFormat> {
+    pub fn number_format(
+        &self,
+        wanted: Option<NumberFormat>,
+        target: f64,
+        hard_float: bool,
+    ) -> anyhow::Result<NumberFormat> {
         let m = self.metrics();
         let checked = match wanted {
             Some(n) => crate::fit::check(n, &m, target).map(|_| n),
@@ -374,13 +438,25 @@ impl Scene {
             angular = angular.max(norm(sub(f.camera.eye, s.center.map(f64::from))) / *s.radius.get_ref() as f64);
         }
         for p in &f.plane {
-            let Some(size) = f.materials.get(p.material.get_ref()).and_then(|m| m.checker.as_ref()).map(|c| *c.size.get_ref() as f64) else { continue };
+            let Some(size) = f
+                .materials
+                .get(p.material.get_ref())
+                .and_then(|m| m.checker.as_ref())
+                .map(|c| *c.size.get_ref() as f64)
+            else {
+                continue;
+            };
             let n = p.normal.get_ref().map(f64::from);
             let h = sub(f.camera.eye, p.point.map(f64::from));
             angular = angular.max((h[0] * n[0] + h[1] * n[1] + h[2] * n[2]).abs() / norm(n) / size);
         }
         let sample_span = self.width().max(self.height()) as u32 * *f.image.samples.get_ref() as u32;
-        crate::fit::Metrics { bounds: self.fit_box(), smallest_feature: self.smallest_feature(), angular_ratio: angular, sample_span }
+        crate::fit::Metrics {
+            bounds: self.fit_box(),
+            smallest_feature: self.smallest_feature(),
+            angular_ratio: angular,
+            sample_span,
+        }
     }
 
     /// The smallest length the picture depends on: a radius, a checker
@@ -423,23 +499,43 @@ impl Scene {
                     reflect: m.reflect,
                     transmit: m.transmit,
                     ior: m.ior,
-                    checker: m.checker.as_ref().map(|c| Checker { color: c.color, size: *c.size.get_ref() }),
+                    checker: m.checker.as_ref().map(|c| Checker {
+                        color: c.color,
+                        size: *c.size.get_ref(),
+                    }),
                 })
                 .map_err(|_| full("materials"))?;
         }
         let mut spheres = HVec::new();
         for s in &f.sphere {
-            spheres.push(Sphere { center: s.center, radius: *s.radius.get_ref(), material: index(s.material.get_ref()) }).map_err(|_| full("spheres"))?;
+            spheres
+                .push(Sphere {
+                    center: s.center,
+                    radius: *s.radius.get_ref(),
+                    material: index(s.material.get_ref()),
+                })
+                .map_err(|_| full("spheres"))?;
         }
         let mut planes = HVec::new();
         for p in &f.plane {
             let n = p.normal.get_ref().map(f64::from);
             let n = scale(n, 1.0 / norm(n)).map(|c| c as f32);
-            planes.push(Plane { point: p.point, normal: n, material: index(p.material.get_ref()) }).map_err(|_| full("planes"))?;
+            planes
+                .push(Plane {
+                    point: p.point,
+                    normal: n,
+                    material: index(p.material.get_ref()),
+                })
+                .map_err(|_| full("planes"))?;
         }
         let mut lights = HVec::new();
         for l in &f.light {
-            lights.push(Light { position: l.position, color: l.color }).map_err(|_| full("lights"))?;
+            lights
+                .push(Light {
+                    position: l.position,
+                    color: l.color,
+                })
+                .map_err(|_| full("lights"))?;
         }
         Ok(World {
             number,
@@ -469,9 +565,13 @@ impl Scene {
         let half_h = (c.fov.get_ref().to_radians() / 2.0).tan();
         let half_w = half_h * self.width() as f64 / self.height() as f64;
         let f32s = |v: [f64; 3]| v.map(|x| x as f32);
-        Camera { eye: f32s(c.eye), forward: f32s(forward), right: f32s(scale(right, half_w)), up: f32s(scale(up, half_h)) }
+        Camera {
+            eye: f32s(c.eye),
+            forward: f32s(forward),
+            right: f32s(scale(right, half_w)),
+            up: f32s(scale(up, half_h)),
+        }
     }
-
 }
 
 pub(crate) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
@@ -481,7 +581,11 @@ fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
     a.map(|c| c * s)
 }
 fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 pub(crate) fn norm(a: [f64; 3]) -> f64 {
     (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
@@ -530,7 +634,10 @@ position = [5, 5, -5]
         let e = parse(&bad).err().unwrap();
         assert_eq!(e.line, Some(11), "{e}");
         assert_eq!(e.field.as_deref(), Some("sphere[0].radius"), "{e}");
-        assert!(e.to_string().starts_with("t.toml:11: sphere[0].radius: invalid type"), "{e}");
+        assert!(
+            e.to_string().starts_with("t.toml:11: sphere[0].radius: invalid type"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -544,9 +651,19 @@ position = [5, 5, -5]
     #[test]
     fn semantic_errors_name_line_and_field() {
         let e = parse(&GOOD.replace("radius = 1", "radius = -1")).err().unwrap();
-        assert_eq!((e.line, e.field.as_deref()), (Some(11), Some("sphere[0].radius")), "{e}");
-        let e = parse(&GOOD.replace("material = \"red\"", "material = \"blue\"")).err().unwrap();
-        assert_eq!((e.line, e.field.as_deref()), (Some(12), Some("sphere[0].material")), "{e}");
+        assert_eq!(
+            (e.line, e.field.as_deref()),
+            (Some(11), Some("sphere[0].radius")),
+            "{e}"
+        );
+        let e = parse(&GOOD.replace("material = \"red\"", "material = \"blue\""))
+            .err()
+            .unwrap();
+        assert_eq!(
+            (e.line, e.field.as_deref()),
+            (Some(12), Some("sphere[0].material")),
+            "{e}"
+        );
         assert!(e.message.contains("\"blue\"") && e.message.contains("red"), "{e}");
     }
 

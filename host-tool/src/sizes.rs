@@ -21,11 +21,14 @@ pub fn footprint(elf: &Path) -> Result<Footprint> {
     let file = object::File::parse(&*data).with_context(|| format!("{}: not an ELF file", elf.display()))?;
     let mut fp = Footprint { flash: 0, ram: 0 };
     for s in file.sections() {
-        let SectionFlags::Elf { sh_flags } = s.flags() else { continue };
+        let SectionFlags::Elf { sh_flags } = s.flags() else {
+            continue;
+        };
         if sh_flags & SHF_ALLOC == 0 || s.size() == 0 {
             continue;
         }
-        let is_nobits = s.kind() == object::SectionKind::UninitializedData || s.kind() == object::SectionKind::UninitializedTls;
+        let is_nobits =
+            s.kind() == object::SectionKind::UninitializedData || s.kind() == object::SectionKind::UninitializedTls;
         if sh_flags & SHF_WRITE != 0 {
             fp.ram += s.size();
             if !is_nobits {

@@ -4,7 +4,11 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn raychain(args: &[&str], dir: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_raychain")).args(args).current_dir(dir).output().expect("raychain runs")
+    Command::new(env!("CARGO_BIN_EXE_raychain"))
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .expect("raychain runs")
 }
 
 fn scenes() -> PathBuf {
@@ -19,11 +23,24 @@ fn text(b: &[u8]) -> String {
 fn readme_render_command_writes_the_picture_and_figures() {
     let dir = tempfile::tempdir().unwrap();
     let scene = scenes().join("whitted.toml");
-    let out = raychain(&["render", scene.to_str().unwrap(), "--sim", "8", "-o", "whitted.png", "--stats-json", "stats.json"], dir.path());
+    let out = raychain(
+        &[
+            "render",
+            scene.to_str().unwrap(),
+            "--sim",
+            "8",
+            "-o",
+            "whitted.png",
+            "--stats-json",
+            "stats.json",
+        ],
+        dir.path(),
+    );
     assert!(out.status.success(), "{}", text(&out.stderr));
     let (w, h, rgb) = host_tool::output::read_png(&dir.path().join("whitted.png")).unwrap();
     assert_eq!((w, h, rgb.len()), (320, 240, 320 * 240 * 3));
-    let stats: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("stats.json")).unwrap()).unwrap();
+    let stats: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("stats.json")).unwrap()).unwrap();
     assert_eq!(stats["pixels"], 320 * 240);
     assert!(stats["wall_s"].as_f64().unwrap() > 0.0);
     let nodes = stats["nodes"].as_array().unwrap();
@@ -39,7 +56,11 @@ fn readme_render_command_writes_the_picture_and_figures() {
     let table = text(&out.stdout);
     assert!(table.contains("patches") && table.contains("bytes up"), "{table}");
     // Nothing half-written is left beside the output.
-    let leftovers: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).filter(|n| n.to_string_lossy().contains("partial")).collect();
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .filter(|n| n.to_string_lossy().contains("partial"))
+        .collect();
     assert!(leftovers.is_empty(), "{leftovers:?}");
 }
 
@@ -49,7 +70,11 @@ fn scan_lists_the_chain() {
     assert!(out.status.success(), "{}", text(&out.stderr));
     let stdout = text(&out.stdout);
     assert!(stdout.starts_with("5 node(s)"), "{stdout}");
-    let ids: Vec<&str> = stdout.lines().skip(2).map(|l| l.split_whitespace().next().unwrap()).collect();
+    let ids: Vec<&str> = stdout
+        .lines()
+        .skip(2)
+        .map(|l| l.split_whitespace().next().unwrap())
+        .collect();
     assert_eq!(ids, ["0", "1", "2", "3", "4"]);
 }
 
@@ -63,7 +88,10 @@ fn bad_scene_file_names_file_line_and_field() {
     let out = raychain(&["render", "bad.toml", "--sim", "1", "-o", "bad.png"], dir.path());
     assert_eq!(out.status.code(), Some(1));
     let err = text(&out.stderr);
-    assert!(err.contains(&format!("bad.toml:{line}: sphere[0].radius: must be positive")), "{err}");
+    assert!(
+        err.contains(&format!("bad.toml:{line}: sphere[0].radius: must be positive")),
+        "{err}"
+    );
     assert!(!dir.path().join("bad.png").exists(), "no output for a bad scene");
 }
 
@@ -71,19 +99,46 @@ fn bad_scene_file_names_file_line_and_field() {
 fn missing_scene_file_is_a_clear_error() {
     let out = raychain(&["render", "nope.toml", "--sim", "1"], Path::new("."));
     assert_eq!(out.status.code(), Some(1));
-    assert!(text(&out.stderr).contains("nope.toml: cannot read"), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stderr).contains("nope.toml: cannot read"),
+        "{}",
+        text(&out.stderr)
+    );
 }
 
 #[test]
 fn progressive_png_leaves_a_complete_file() {
     let dir = tempfile::tempdir().unwrap();
     let scene = scenes().join("whitted.toml");
-    let args = ["render", scene.to_str().unwrap(), "--sim", "2", "--size", "48x32", "--progressive-png"];
+    let args = [
+        "render",
+        scene.to_str().unwrap(),
+        "--sim",
+        "2",
+        "--size",
+        "48x32",
+        "--progressive-png",
+    ];
     let out = raychain(&[&args[..], &["-o", "p.png"]].concat(), dir.path());
     assert!(out.status.success(), "{}", text(&out.stderr));
-    let plain = raychain(&["render", scene.to_str().unwrap(), "--sim", "1", "--size", "48x32", "-o", "q.png"], dir.path());
+    let plain = raychain(
+        &[
+            "render",
+            scene.to_str().unwrap(),
+            "--sim",
+            "1",
+            "--size",
+            "48x32",
+            "-o",
+            "q.png",
+        ],
+        dir.path(),
+    );
     assert!(plain.status.success());
-    assert_eq!(std::fs::read(dir.path().join("p.png")).unwrap(), std::fs::read(dir.path().join("q.png")).unwrap());
+    assert_eq!(
+        std::fs::read(dir.path().join("p.png")).unwrap(),
+        std::fs::read(dir.path().join("q.png")).unwrap()
+    );
 }
 
 #[test]
@@ -96,12 +151,26 @@ fn serve_then_render_over_the_port() {
         .spawn()
         .unwrap();
     let mut path = String::new();
-    std::io::BufReader::new(server.stdout.take().unwrap()).read_line(&mut path).unwrap();
+    std::io::BufReader::new(server.stdout.take().unwrap())
+        .read_line(&mut path)
+        .unwrap();
     let path = path.trim().to_owned();
     let dir = tempfile::tempdir().unwrap();
     let scan = raychain(&["scan", "--port", &path], dir.path());
     let scene = scenes().join("whitted.toml");
-    let render = raychain(&["render", scene.to_str().unwrap(), "--port", &path, "--size", "32x24", "-o", "p.png"], dir.path());
+    let render = raychain(
+        &[
+            "render",
+            scene.to_str().unwrap(),
+            "--port",
+            &path,
+            "--size",
+            "32x24",
+            "-o",
+            "p.png",
+        ],
+        dir.path(),
+    );
     let _ = server.kill();
     let _ = server.wait();
     assert!(scan.status.success(), "{}", text(&scan.stderr));
@@ -114,7 +183,22 @@ fn serve_then_render_over_the_port() {
 fn bench_scaling_writes_one_json_object_a_run_and_a_chart() {
     let dir = tempfile::tempdir().unwrap();
     let scene = scenes().join("whitted.toml");
-    let out = raychain(&["bench", "scaling", scene.to_str().unwrap(), "--size", "48x32", "--nodes", "1,2,4", "--json", "s.json", "-o", "s.svg"], dir.path());
+    let out = raychain(
+        &[
+            "bench",
+            "scaling",
+            scene.to_str().unwrap(),
+            "--size",
+            "48x32",
+            "--nodes",
+            "1,2,4",
+            "--json",
+            "s.json",
+            "-o",
+            "s.svg",
+        ],
+        dir.path(),
+    );
     let chart_font = host_tool::chart::load_font().is_ok();
     if !chart_font {
         // Without the font the chart is refused, after the figures are written.
@@ -123,7 +207,8 @@ fn bench_scaling_writes_one_json_object_a_run_and_a_chart() {
         assert!(out.status.success(), "{}", text(&out.stderr));
         assert!(std::fs::metadata(dir.path().join("s.png")).unwrap().len() > 1000);
     }
-    let runs: Vec<serde_json::Value> = serde_json::from_slice(&std::fs::read(dir.path().join("s.json")).unwrap()).unwrap();
+    let runs: Vec<serde_json::Value> =
+        serde_json::from_slice(&std::fs::read(dir.path().join("s.json")).unwrap()).unwrap();
     // Buffered and unbuffered, three chain sizes each.
     assert_eq!(runs.len(), 6);
     for r in &runs {
@@ -136,6 +221,13 @@ fn bench_scaling_writes_one_json_object_a_run_and_a_chart() {
     }
     assert_eq!(runs.iter().filter(|r| r["buffered"] == true).count(), 3);
     // A bad chain size is refused with a reason.
-    let bad = raychain(&["bench", "scaling", scene.to_str().unwrap(), "--nodes", "0,2"], dir.path());
-    assert!(!bad.status.success() && text(&bad.stderr).contains("--nodes"), "{}", text(&bad.stderr));
+    let bad = raychain(
+        &["bench", "scaling", scene.to_str().unwrap(), "--nodes", "0,2"],
+        dir.path(),
+    );
+    assert!(
+        !bad.status.success() && text(&bad.stderr).contains("--nodes"),
+        "{}",
+        text(&bad.stderr)
+    );
 }

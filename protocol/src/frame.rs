@@ -89,7 +89,10 @@ pub enum Event<'a> {
     Message(Message),
     /// A frame was dropped. For [`DropReason::Undecodable`] the CRC-checked
     /// payload is given so a caller can still read a version prefix.
-    Dropped { reason: DropReason, payload: &'a [u8] },
+    Dropped {
+        reason: DropReason,
+        payload: &'a [u8],
+    },
 }
 
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
@@ -118,7 +121,16 @@ impl Default for Decoder {
 
 impl Decoder {
     pub const fn new() -> Self {
-        Self { buf: [0; MAX_FRAME], len: 0, overflow: false, stats: DecoderStats { frames: 0, dropped: 0, bytes: 0 } }
+        Self {
+            buf: [0; MAX_FRAME],
+            len: 0,
+            overflow: false,
+            stats: DecoderStats {
+                frames: 0,
+                dropped: 0,
+                bytes: 0,
+            },
+        }
     }
 
     /// Forgets any partial frame (for instance after a link reset).
@@ -168,7 +180,10 @@ impl Decoder {
 
     fn dropped(&mut self, reason: DropReason, payload_len: usize) -> Event<'_> {
         self.stats.dropped = self.stats.dropped.wrapping_add(1);
-        Event::Dropped { reason, payload: &self.buf[..payload_len] }
+        Event::Dropped {
+            reason,
+            payload: &self.buf[..payload_len],
+        }
     }
 }
 
@@ -223,7 +238,16 @@ mod tests {
         for i in 0..MAX_PIXEL_BYTES {
             data.push((i % 7) as u8).unwrap();
         }
-        Message::Pixels(Pixels { job: 1, patch: 99, node: 3, encoding: PixelEncoding::Rgb888, idle: u32::MAX, elapsed: u32::MAX, ticks: u32::MAX, data })
+        Message::Pixels(Pixels {
+            job: 1,
+            patch: 99,
+            node: 3,
+            encoding: PixelEncoding::Rgb888,
+            idle: u32::MAX,
+            elapsed: u32::MAX,
+            ticks: u32::MAX,
+            data,
+        })
     }
 
     #[test]
@@ -238,7 +262,17 @@ mod tests {
 
     #[test]
     fn any_chunking_decodes_the_same() {
-        let msgs = [Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: 20, timeout_ms: 200, slots: 2 }, big_pixels(), Message::Report];
+        let msgs = [
+            Message::Enumerate {
+                next_id: 0,
+                protocol: PROTOCOL_VERSION,
+                heartbeat_ms: 20,
+                timeout_ms: 200,
+                slots: 2,
+            },
+            big_pixels(),
+            Message::Report,
+        ];
         let mut stream: std::vec::Vec<u8> = std::vec::Vec::new();
         for m in &msgs {
             stream.extend_from_slice(&frame(m));
@@ -272,7 +306,15 @@ mod tests {
 
     #[test]
     fn every_single_byte_flip_is_caught() {
-        let good = frame(&Message::Render(Patch { job: 7, patch: 1234, to: crate::ANY_NODE, x: 16, y: 32, w: 8, h: 8 }));
+        let good = frame(&Message::Render(Patch {
+            job: 7,
+            patch: 1234,
+            to: crate::ANY_NODE,
+            x: 16,
+            y: 32,
+            w: 8,
+            h: 8,
+        }));
         for i in 0..good.len() - 1 {
             for bit in 0..8 {
                 let mut bad = good.clone();

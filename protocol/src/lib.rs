@@ -13,6 +13,6 @@ pub mod message;
 pub mod pixels;
 pub mod world;
 
-pub use frame::{checksum, encode, DropReason, Decoder, DecoderStats, EncodeError, Event, MAX_FRAME, MAX_PAYLOAD};
+pub use frame::{checksum, encode, Decoder, DecoderStats, DropReason, EncodeError, Event, MAX_FRAME, MAX_PAYLOAD};
 pub use message::*;
 pub use world::*;

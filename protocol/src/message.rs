@@ -48,16 +48,31 @@ pub enum Message {
     /// neighbour silent for `timeout_ms` is taken as failed. Each node
     /// takes up to `slots` patches at once (clamped to 1..=[`MAX_SLOTS`]):
     /// the paper's throughput buffer is `slots = 2`, none is 1.
-    Enumerate { next_id: NodeId, protocol: u16, heartbeat_ms: u16, timeout_ms: u16, slots: u8 },
+    Enumerate {
+        next_id: NodeId,
+        protocol: u16,
+        heartbeat_ms: u16,
+        timeout_ms: u16,
+        slots: u8,
+    },
     /// Up. One node describing itself.
     NodeInfo(NodeInfo),
     /// Up. From the last node: the chain holds `nodes` nodes.
     EnumerateEnd { nodes: u16 },
     /// Down. A new world model of `len` bytes with CRC-32C `checksum`
     /// follows; the job's pixels come back in `encoding`.
-    SceneBegin { job: u16, len: u32, checksum: u32, encoding: PixelEncoding },
+    SceneBegin {
+        job: u16,
+        len: u32,
+        checksum: u32,
+        encoding: PixelEncoding,
+    },
     /// Down. Bytes `offset..offset+data.len()` of the world model.
-    SceneSegment { job: u16, offset: u32, data: Vec<u8, SEGMENT_BYTES> },
+    SceneSegment {
+        job: u16,
+        offset: u32,
+        data: Vec<u8, SEGMENT_BYTES>,
+    },
     /// Up. The node holds the whole world model; `checksum` is what it computed.
     SceneAck { node: NodeId, job: u16, checksum: u32 },
     /// Down. One patch to render: the paper's "two words" of position, plus size.
@@ -75,11 +90,19 @@ pub enum Message {
     /// Up. `reporter` stopped hearing its downstream neighbour `node`.
     /// With `bypassed` it now reaches the node after `node` over its spare
     /// link; without, every node beyond `reporter` is cut off.
-    NodeLost { reporter: NodeId, node: NodeId, bypassed: bool },
+    NodeLost {
+        reporter: NodeId,
+        node: NodeId,
+        bypassed: bool,
+    },
     /// Down. Every node answers with [`Message::Holding`].
     Audit { seq: u16 },
     /// Up. The patches `node` holds (rendering and buffered) for audit `seq`.
-    Holding { node: NodeId, seq: u16, patches: Vec<u32, MAX_SLOTS> },
+    Holding {
+        node: NodeId,
+        seq: u16,
+        patches: Vec<u32, MAX_SLOTS>,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

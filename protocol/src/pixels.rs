@@ -87,7 +87,12 @@ pub fn encode(rgb: Vec<u8, MAX_PIXEL_BYTES>, encoding: PixelEncoding) -> Vec<u8,
 
 /// Decodes `data` into exactly `pixels` RGB888 pixels, handed to `put` in
 /// order. Malformed data is an error, never a panic.
-pub fn decode(data: &[u8], encoding: PixelEncoding, pixels: usize, mut put: impl FnMut(usize, [u8; 3])) -> Result<(), PixelsError> {
+pub fn decode(
+    data: &[u8],
+    encoding: PixelEncoding,
+    pixels: usize,
+    mut put: impl FnMut(usize, [u8; 3]),
+) -> Result<(), PixelsError> {
     let wrong = |got| PixelsError::WrongCount { expected: pixels, got };
     match encoding {
         PixelEncoding::Rgb888 => {
@@ -110,9 +115,15 @@ pub fn decode(data: &[u8], encoding: PixelEncoding, pixels: usize, mut put: impl
             let (mut at, mut n) = (0, 0);
             while at < data.len() {
                 let h = data[at] as usize;
-                let (count, literal) = if h < LITERAL_MAX { (h + 1, true) } else { (h - 126, false) };
+                let (count, literal) = if h < LITERAL_MAX {
+                    (h + 1, true)
+                } else {
+                    (h - 126, false)
+                };
                 let bytes = if literal { count * 2 } else { 2 };
-                let Some(body) = data.get(at + 1..at + 1 + bytes) else { return Err(PixelsError::Truncated { at }) };
+                let Some(body) = data.get(at + 1..at + 1 + bytes) else {
+                    return Err(PixelsError::Truncated { at });
+                };
                 if n + count > pixels {
                     return Err(wrong(n + count));
                 }
@@ -141,7 +152,10 @@ mod tests {
     fn round_trip(rgb: &[u8], e: PixelEncoding) -> StdVec<u8> {
         let out = encode(Vec::from_slice(rgb).unwrap(), e);
         let mut back = std::vec![0u8; rgb.len()];
-        decode(&out, e, rgb.len() / 3, |i, p| back[i * 3..i * 3 + 3].copy_from_slice(&p)).unwrap();
+        decode(&out, e, rgb.len() / 3, |i, p| {
+            back[i * 3..i * 3 + 3].copy_from_slice(&p)
+        })
+        .unwrap();
         back
     }
 
@@ -149,7 +163,10 @@ mod tests {
     fn every_encoding_round_trips_what_it_keeps() {
         let rgb: StdVec<u8> = (0..MAX_PATCH_PIXELS * 3).map(|i| ((i * 37) % 256) as u8).collect();
         assert_eq!(round_trip(&rgb, PixelEncoding::Rgb888), rgb);
-        let in565: StdVec<u8> = rgb.chunks(3).flat_map(|c| from_565(to_565([c[0], c[1], c[2]]))).collect();
+        let in565: StdVec<u8> = rgb
+            .chunks(3)
+            .flat_map(|c| from_565(to_565([c[0], c[1], c[2]])))
+            .collect();
         assert_eq!(round_trip(&rgb, PixelEncoding::Rgb565), in565);
         assert_eq!(round_trip(&rgb, PixelEncoding::Rgb565Rle), in565);
     }
@@ -162,7 +179,10 @@ mod tests {
         let out = encode(Vec::from_slice(&flat).unwrap(), PixelEncoding::Rgb565Rle);
         // 256 equal pixels: two runs of at most 129, 3 bytes each.
         assert_eq!(out.len(), 6);
-        assert_eq!(round_trip(&flat, PixelEncoding::Rgb565Rle), round_trip(&flat, PixelEncoding::Rgb565));
+        assert_eq!(
+            round_trip(&flat, PixelEncoding::Rgb565Rle),
+            round_trip(&flat, PixelEncoding::Rgb565)
+        );
     }
 
     proptest::proptest! {

@@ -69,8 +69,14 @@ fn main() -> ! {
     let (up_regs, down_regs) = unsafe { (Registers::new(UART1), Registers::new(UART2)) };
     up_regs.enable(BAUDDIV);
     down_regs.enable(BAUDDIV);
-    let mut up = QueuedLink { tx: Tx(up_regs), rx: &UP_RX };
-    let mut down = QueuedLink { tx: Tx(down_regs), rx: &DOWN_RX };
+    let mut up = QueuedLink {
+        tx: Tx(up_regs),
+        rx: &UP_RX,
+    };
+    let mut down = QueuedLink {
+        tx: Tx(down_regs),
+        rx: &DOWN_RX,
+    };
     // SAFETY: the handlers below only touch their own UART and queue.
     unsafe {
         cp.NVIC.set_priority(Irq(IRQ_UART1_RX as u16), 0);
@@ -90,15 +96,23 @@ fn main() -> ! {
     let node: &'static mut Node = cortex_m::singleton!(: Node = Node::new(config)).unwrap_or_else(|| fail());
     let clock = SysTickClock;
     // No LED on an emulated board: its state shows in the host's figures.
-    firmware::board::run(node, &mut up, &mut down, &clock, SYSCLK_HZ as u64 / 1000, |_| {}, || {
-        // Sleep unless a byte came in since the poll; a pending interrupt
-        // wakes WFI even with interrupts masked.
-        cortex_m::interrupt::free(|_| {
-            if UP_RX.is_empty() && DOWN_RX.is_empty() {
-                cortex_m::asm::wfi();
-            }
-        })
-    })
+    firmware::board::run(
+        node,
+        &mut up,
+        &mut down,
+        &clock,
+        SYSCLK_HZ as u64 / 1000,
+        |_| {},
+        || {
+            // Sleep unless a byte came in since the poll; a pending interrupt
+            // wakes WFI even with interrupts masked.
+            cortex_m::interrupt::free(|_| {
+                if UP_RX.is_empty() && DOWN_RX.is_empty() {
+                    cortex_m::asm::wfi();
+                }
+            })
+        },
+    )
 }
 
 #[derive(Clone, Copy)]

@@ -52,8 +52,14 @@ const fn parse_baud(s: &str) -> u32 {
     v
 }
 
-type UpPins = (Pin<bank0::Gpio0, FunctionUart, PullDown>, Pin<bank0::Gpio1, FunctionUart, PullDown>);
-type DownPins = (Pin<bank0::Gpio4, FunctionUart, PullDown>, Pin<bank0::Gpio5, FunctionUart, PullDown>);
+type UpPins = (
+    Pin<bank0::Gpio0, FunctionUart, PullDown>,
+    Pin<bank0::Gpio1, FunctionUart, PullDown>,
+);
+type DownPins = (
+    Pin<bank0::Gpio4, FunctionUart, PullDown>,
+    Pin<bank0::Gpio5, FunctionUart, PullDown>,
+);
 
 static UP_RX: RxQueue<RX_QUEUE> = RxQueue::new();
 static DOWN_RX: RxQueue<RX_QUEUE> = RxQueue::new();
@@ -74,21 +80,33 @@ fn main() -> ! {
     let mut pac = pac::Peripherals::take().unwrap();
     let mut core = pac::CorePeripherals::take().unwrap();
     let mut watchdog = Watchdog::new(pac.WATCHDOG);
-    let clocks = init_clocks_and_plls(XTAL_HZ, pac.XOSC, pac.CLOCKS, pac.PLL_SYS, pac.PLL_USB, &mut pac.RESETS, &mut watchdog)
-        .ok()
-        .unwrap();
+    let clocks = init_clocks_and_plls(
+        XTAL_HZ,
+        pac.XOSC,
+        pac.CLOCKS,
+        pac.PLL_SYS,
+        pac.PLL_USB,
+        &mut pac.RESETS,
+        &mut watchdog,
+    )
+    .ok()
+    .unwrap();
     let sio = Sio::new(pac.SIO);
     let pins = hal::gpio::Pins::new(pac.IO_BANK0, pac.PADS_BANK0, sio.gpio_bank0, &mut pac.RESETS);
     let config = UartConfig::new(BAUD.Hz(), DataBits::Eight, None, StopBits::One);
 
     let up_pins: UpPins = (pins.gpio0.into_function(), pins.gpio1.into_function());
-    let mut up = UartPeripheral::new(pac.UART0, up_pins, &mut pac.RESETS).enable(config, clocks.peripheral_clock.freq()).unwrap();
+    let mut up = UartPeripheral::new(pac.UART0, up_pins, &mut pac.RESETS)
+        .enable(config, clocks.peripheral_clock.freq())
+        .unwrap();
     up.enable_rx_interrupt();
     let (up_reader, up_writer) = up.split();
 
     let config = UartConfig::new(BAUD.Hz(), DataBits::Eight, None, StopBits::One);
     let down_pins: DownPins = (pins.gpio4.into_function(), pins.gpio5.into_function());
-    let mut down = UartPeripheral::new(pac.UART1, down_pins, &mut pac.RESETS).enable(config, clocks.peripheral_clock.freq()).unwrap();
+    let mut down = UartPeripheral::new(pac.UART1, down_pins, &mut pac.RESETS)
+        .enable(config, clocks.peripheral_clock.freq())
+        .unwrap();
     down.enable_rx_interrupt();
     let (down_reader, down_writer) = down.split();
 
@@ -102,7 +120,8 @@ fn main() -> ! {
         pac::NVIC::unmask(pac::Interrupt::UART1_IRQ);
     }
     // A millisecond tick, only to wake WFI for the node's timers.
-    core.SYST.set_clock_source(cortex_m::peripheral::syst::SystClkSource::Core);
+    core.SYST
+        .set_clock_source(cortex_m::peripheral::syst::SystClkSource::Core);
     core.SYST.set_reload(clocks.system_clock.freq().to_Hz() / 1000 - 1);
     core.SYST.clear_current();
     core.SYST.enable_interrupt();
@@ -119,8 +138,14 @@ fn main() -> ! {
     };
     defmt::info!("raychain node on rp2040-pico at {=u32} baud", BAUD);
     let node: &'static mut Node = cortex_m::singleton!(: Node = Node::new(config)).unwrap();
-    let mut up = QueuedLink { tx: up_writer, rx: &UP_RX };
-    let mut down = QueuedLink { tx: down_writer, rx: &DOWN_RX };
+    let mut up = QueuedLink {
+        tx: up_writer,
+        rx: &UP_RX,
+    };
+    let mut down = QueuedLink {
+        tx: down_writer,
+        rx: &DOWN_RX,
+    };
     let show = |lit: bool| {
         let _ = if lit { led.set_high() } else { led.set_low() };
     };
