@@ -3,14 +3,13 @@
 
 use host_tool::control::{self, Order};
 use host_tool::{connect, run_render, RenderSettings, Target};
-use std::sync::atomic::Ordering;
 use system_tests::*;
 
 #[test]
 fn scan_counts_five_nodes() {
     let _serial = one_chain_at_a_time();
     let mut c = connect(&Target::Sim(sim(5))).unwrap();
-    let nodes = control::enumerate(&mut c.conn, c.timing, 2, host_tool::Timeouts::default().enumerate).unwrap();
+    let nodes = control::enumerate(c.conn.as_mut(), c.timing, 2, host_tool::Timeouts::default().enumerate).unwrap();
     let ids: Vec<u16> = nodes.iter().map(|n| n.id).collect();
     assert_eq!(ids, [0, 1, 2, 3, 4]);
     for n in &nodes {
@@ -21,7 +20,7 @@ fn scan_counts_five_nodes() {
         assert_ne!(n.formats & protocol::NumberFormat::F32.bit(), 0);
     }
     // A second count over the same chain gives the same answer.
-    let again = control::enumerate(&mut c.conn, c.timing, 2, host_tool::Timeouts::default().enumerate).unwrap();
+    let again = control::enumerate(c.conn.as_mut(), c.timing, 2, host_tool::Timeouts::default().enumerate).unwrap();
     assert_eq!(again.len(), 5);
 }
 
@@ -178,7 +177,7 @@ fn over_capacity_scene_is_refused_before_anything_is_sent() {
     // Heartbeats are all that may follow it: each is a frame of its own.
     let mut hb = [0u8; 16];
     let hb = protocol::encode(&protocol::Message::Heartbeat, &mut hb).unwrap() as u64;
-    let sent = c.conn.counters().bytes_tx.load(Ordering::Relaxed) - enumerate as u64;
+    let sent = c.conn.counts().bytes_tx - enumerate as u64;
     assert_eq!(sent % hb, 0, "{sent} bytes beyond the enumeration");
 }
 

@@ -3,19 +3,20 @@
 //! [`board_sim::VirtualChain`], whose boards cost what the calibrated model
 //! says. Deterministic, so figures from one run compare exactly.
 
-use crate::control::{self, Balance, Credits, Order, RenderJob};
+use crate::control::{self, Credits, Order, RenderJob};
 use crate::cost::CostModel;
 use crate::link::Incoming;
+use crate::transport::{LinkCounts, Steppable, Stepped, Transport};
 use crate::scene::Scene;
 use anyhow::{anyhow, bail, Result};
 use board_sim::{PixelModel, VirtualChain, VirtualConfig};
-use protocol::{Message, NodeInfo, NumberFormat, PixelEncoding, MAX_WORLD_BYTES};
+use protocol::{Message, NumberFormat, PixelEncoding, MAX_WORLD_BYTES};
 use serde::Serialize;
 use std::sync::Arc;
 use std::time::Duration;
 
-/// RP2040's clock.
-pub const RP2040_HZ: u32 = 133_000_000;
+/// The RP2040's clock as the Pico runs it by default (and rp2040js counts it).
+pub const RP2040_HZ: u32 = 125_000_000;
 
 /// One virtual run's settings.
 #[derive(Debug, Clone)]
@@ -114,10 +115,11 @@ pub fn scene_cost(scene: &Scene, s: &VirtualSettings) -> Result<SceneCost> {
     })
 }
 
-/// Renders `scene` on a virtual chain whose boards cost `cost` (from [`scene_cost`]).
+/// Renders `scene` on a virtual chain whose boards cost `cost` (from
+/// [`scene_cost`]), driven by the host's own enumeration, scene load and
+/// render over a [`Stepped`] transport.
 pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Result<VirtualRun> {
     let world = scene.world(s.number)?;
-    let (width, height) = (world.width, world.height);
     let config = VirtualConfig {
         nodes: s.nodes,
         baud: s.baud,
@@ -126,55 +128,23 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         byte_cycles: s.byte_cycles,
         neighbour_timeout_ms: 50,
     };
-    let mut chain = VirtualChain::new(config);
+    let mut host = Stepped::new(VirtualLink { chain: VirtualChain::new(config), latency_ns: 0 }, Vec::new());
     // Generous: a slow host (see `host_latency`) must not look like a failure.
     let timing = control::LinkTiming {
         heartbeat: Duration::from_millis(100),
         timeout: Duration::from_secs(10).max(s.host_latency * 3),
     };
-    let mut host = VirtualHost {
-        chain: &mut chain,
-        heartbeat_ns: timing.heartbeat.as_nanos() as u64,
-        last_sent: 0,
-        latency_ns: 0,
-    };
-    // The count.
-    host.send(&control::enumeration(timing, s.credits.asked_slots(s.slots)));
-    let mut infos: Vec<NodeInfo> = Vec::new();
-    let deadline = host.after(Duration::from_secs(5));
-    loop {
-        match host.recv(deadline) {
-            Some(Message::NodeInfo(i)) => infos.push(i),
-            Some(Message::EnumerateEnd { nodes }) if nodes as usize == s.nodes => break,
-            Some(_) => {}
-            None => bail!(
-                "the virtual chain did not finish its count ({} of {} nodes answered)",
-                infos.len(),
-                s.nodes
-            ),
-        }
+    host.keep_alive(timing.heartbeat);
+    let infos = control::enumerate(&mut host, timing, s.credits.asked_slots(s.slots), Duration::from_secs(5))?;
+    if infos.len() != s.nodes {
+        bail!("the virtual chain counted {} of {} nodes", infos.len(), s.nodes);
     }
-    infos.sort_by_key(|n| n.id);
-    // The scene.
     let mut buf = vec![0u8; MAX_WORLD_BYTES * 2];
     let bytes = world
         .to_bytes(&mut buf)
         .map_err(|e| anyhow!("encoding the world model: {e}"))?;
     let job = 1;
-    for m in control::scene_messages(job, bytes, s.encoding) {
-        host.send(&m);
-    }
-    let mut acked = 0;
-    let deadline = host.after(Duration::from_secs(30));
-    while acked < s.nodes {
-        match host.recv(deadline) {
-            Some(Message::SceneAck { job: 1, .. }) => acked += 1,
-            Some(Message::Error { node, code }) => bail!("node {node} refused the scene: {code:?}"),
-            Some(_) => {}
-            None => bail!("only {acked} of {} nodes acknowledged the scene", s.nodes),
-        }
-    }
-    // The render.
+    control::load_scene(&mut host, s.nodes, job, bytes, s.encoding, Duration::from_secs(30))?;
     let render_job = RenderJob {
         job,
         world: &world,
@@ -185,110 +155,71 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         split_costly: s.split_costly,
         credits: s.credits,
         timing,
+        // Nothing is lost in virtual time: no audits, and silence for a
+        // virtual minute is a bug.
         patch_deadline: Duration::MAX,
-        stall_timeout: Duration::MAX,
+        stall_timeout: Duration::from_secs(60) + s.host_latency * 2,
     };
-    let mut b = Balance::new(
-        control::job_patches(&render_job, control::first_credits(&infos, s.credits)),
-        width,
-        height,
-        &infos,
-        s.credits,
-        |_, _, _| {},
-    );
-    let start = host.chain.now_ns();
-    host.latency_ns = s.host_latency.as_nanos() as u64;
-    let up_before = host.chain.counters().host_bytes_up;
-    let (mut payload, mut pixel_frames) = (0u64, 0u64);
-    let mut frame = [0u8; protocol::MAX_FRAME];
-    let since = |host: &VirtualHost| Duration::from_nanos(host.chain.now_ns() - start);
-    while !b.finished() {
-        let now = since(&host);
-        b.send_patches(job, now, &mut |m| {
-            host.send(m);
-            Ok(())
-        })?;
-        // Nothing is lost in virtual time, so silence for a virtual minute is a bug.
-        let deadline = host.after(Duration::from_secs(60) + s.host_latency * 2);
-        let Some(m) = host.recv(deadline) else {
-            bail!(
-                "the virtual chain stopped answering with {} of {} patches back",
-                b.records.len(),
-                b.list.len()
-            )
-        };
-        if let Message::Pixels(px) = &m {
-            payload += px.data.len() as u64;
-            pixel_frames += protocol::encode(&m, &mut frame).map_or(0, |n| n as u64);
-        }
-        b.handle(Incoming::Message(m), job, since(&host))?;
-    }
+    host.chain.latency_ns = s.host_latency.as_nanos() as u64;
+    let up_before = host.counts().bytes_rx;
+    let outcome = control::render(&mut host, &infos, &render_job, |_, _, _| {})?;
     // Nothing corrupts bytes in virtual time: a dropped frame is a bug.
-    let dropped = host.chain.counters().host_frames_dropped;
+    let dropped = host.frames_dropped();
     if dropped > 0 {
         bail!("{dropped} frame(s) reached the host damaged in virtual time");
     }
-    let span = host.chain.now_ns() - start;
-    let return_bytes = host.chain.counters().host_bytes_up - up_before;
+    let span = outcome.wall.as_secs_f64();
     let hz = s.cpu_hz as f64;
+    let records = outcome.records;
     let busy = infos
         .iter()
         .map(|n| {
-            b.records
-                .iter()
-                .filter(|r| r.node == Some(n.id))
-                .map(|r| r.ticks as f64)
-                .fold(0.0, |a, t| a + t)
-                / hz
-                / (span as f64 / 1e9)
+            let ticks: f64 = records.iter().filter(|r| r.node == Some(n.id)).map(|r| r.ticks as f64).sum();
+            ticks / hz / span
         })
         .collect();
     Ok(VirtualRun {
         nodes: s.nodes,
-        virtual_s: span as f64 / 1e9,
-        pixels: b.records.iter().map(|r| r.pixels as u64).sum(),
-        patches: b.records.len(),
-        return_bytes,
-        payload_bytes: payload,
-        pixel_frame_bytes: pixel_frames,
+        virtual_s: span,
+        pixels: records.iter().map(|r| r.pixels as u64).sum(),
+        patches: records.len(),
+        return_bytes: host.counts().bytes_rx - up_before,
+        payload_bytes: records.iter().map(|r| r.data_bytes as u64).sum(),
+        pixel_frame_bytes: records.iter().map(|r| r.frame_bytes as u64).sum(),
         busy,
-        rgb: b.rgb,
-        records: b.records,
+        rgb: outcome.rgb,
+        records,
     })
 }
 
-/// The host's end of a virtual chain: keeps node 0's link alive like
-/// [`crate::link::Connection`] does.
-struct VirtualHost<'a> {
-    chain: &'a mut VirtualChain,
-    heartbeat_ns: u64,
-    last_sent: u64,
-    latency_ns: u64,
+/// The virtual chain as the host's transport sees it.
+pub struct VirtualLink {
+    pub chain: VirtualChain,
+    /// How long the host takes to answer (see [`VirtualSettings::host_latency`]).
+    pub latency_ns: u64,
 }
 
-impl VirtualHost<'_> {
-    fn send(&mut self, m: &Message) {
-        self.chain.send_after(m, self.latency_ns);
-        self.last_sent = self.chain.now_ns();
+impl Steppable for VirtualLink {
+    fn send(&mut self, msg: &Message) -> Result<()> {
+        self.chain.send_after(msg, self.latency_ns);
+        Ok(())
     }
 
-    fn after(&self, d: Duration) -> u64 {
-        self.chain.now_ns() + d.as_nanos() as u64
+    fn recv(&mut self, until_ns: u64) -> Option<Incoming> {
+        self.chain.recv(until_ns).map(Incoming::Message)
     }
 
-    fn recv(&mut self, deadline: u64) -> Option<Message> {
-        loop {
-            let beat = self.last_sent + self.heartbeat_ns;
-            if let Some(m) = self.chain.recv(beat.min(deadline)) {
-                return Some(m);
-            }
-            if self.chain.now_ns() >= deadline || beat >= deadline {
-                return None;
-            }
-            // Virtual time stands still between events: move it to the beat.
-            self.chain.advance_to(beat);
-            self.send(&Message::Heartbeat);
-        }
+    fn advance_to(&mut self, t_ns: u64) {
+        self.chain.advance_to(t_ns);
+    }
+
+    fn now_ns(&self) -> u64 {
+        self.chain.now_ns()
+    }
+
+    fn counts(&self) -> LinkCounts {
+        let c = self.chain.counters();
+        LinkCounts { bytes_tx: 0, bytes_rx: c.host_bytes_up, frames_dropped: c.host_frames_dropped }
     }
 }
 
@@ -417,24 +348,24 @@ pub struct CalibrationRun {
     pub scene: Scene,
 }
 
-/// Renders each scene on one emulated Cortex-M board (the thumbv6m build,
-/// as an RP2040 runs it) in each number format, and fits the operation
-/// weights to the instructions each patch took.
-pub fn calibrate(runs: &[CalibrationRun], patch: u8, mut log: impl FnMut(&str)) -> Result<CostModel> {
+/// Renders each scene on one emulated board of `target` (the thumbv6m build
+/// under QEMU, or an emulated RP2040) in each number format, and fits the
+/// operation weights to the work (instructions or cycles) each patch took.
+pub fn calibrate(
+    target: &crate::Target,
+    measured_on: &str,
+    runs: &[CalibrationRun],
+    patch: u8,
+    mut log: impl FnMut(&str),
+) -> Result<CostModel> {
     use crate::cost::{count_ops, fit_weights, patch_ops, predict, FitQuality, FormatModel};
-    use crate::qemu::{Machine, QemuConfig};
-    let cfg = QemuConfig::new(1, Machine::An385);
-    let measured_on = format!(
-        "{} firmware on QEMU {} (-icount shift=0)",
-        cfg.target,
-        Machine::An385.qemu_name()
-    );
+    let measured_on = measured_on.to_string();
     let mut models = Vec::new();
     for number in [NumberFormat::F32, NumberFormat::Fixed16] {
         let mut rows = Vec::new();
         let mut per_run = Vec::new();
         for run in runs {
-            let mut c = crate::connect(&crate::Target::Qemu(cfg.clone()))?;
+            let mut c = crate::connect(target)?;
             let settings = crate::RenderSettings {
                 number: Some(number),
                 patch,
@@ -442,8 +373,9 @@ pub fn calibrate(runs: &[CalibrationRun], patch: u8, mut log: impl FnMut(&str)) 
             };
             let r = crate::run_render(&mut c, &run.scene, &settings, |_, _, _| {})?;
             let ips = c
-                .instructions_per_second
-                .ok_or_else(|| anyhow!("QEMU reported no instruction counts"))?;
+                .ticks
+                .work_per_second()
+                .ok_or_else(|| anyhow!("{measured_on}: the nodes' clocks count no work"))?;
             let hz = r.chain[0].tick_hz.max(1) as f64;
             let ops = count_ops(&r.world)?;
             let list = control::patches(r.width, r.height, patch, settings.order, settings.seed);
@@ -456,7 +388,7 @@ pub fn calibrate(runs: &[CalibrationRun], patch: u8, mut log: impl FnMut(&str)) 
             }
             per_run.push((run.name.clone(), start..rows.len()));
             log(&format!(
-                "{} {number:?}: {} patches, {:.0} instructions/pixel",
+                "{} {number:?}: {} patches, {:.0} per pixel",
                 run.name,
                 r.records.len(),
                 rows[start..].iter().map(|r| r.1).sum::<f64>() / (r.width as f64 * r.height as f64)

@@ -3,14 +3,15 @@
 //! scheme while the picture is assembled, regenerating whatever a failed
 //! node or a damaged frame lost.
 
-use crate::link::{Connection, Incoming};
+use crate::link::Incoming;
+use crate::transport::Transport;
 use anyhow::{anyhow, bail, Context, Result};
 use firmware::trace::Tracer;
 use protocol::{
     ErrorCode, Message, NodeInfo, NodeStats, Patch, PixelEncoding, Pixels, World, PROTOCOL_VERSION, SEGMENT_BYTES,
 };
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// Link timing for a run: heartbeats on quiet links, and how long a silent
 /// neighbour is given before it is taken as failed.
@@ -22,7 +23,7 @@ pub struct LinkTiming {
 
 /// Counts the chain: the paper's count, incremented by every node and
 /// turned around by the last. Tries again if the count comes back garbled.
-pub fn enumerate(conn: &mut Connection, timing: LinkTiming, slots: u8, timeout: Duration) -> Result<Vec<NodeInfo>> {
+pub fn enumerate(conn: &mut dyn Transport, timing: LinkTiming, slots: u8, timeout: Duration) -> Result<Vec<NodeInfo>> {
     let mut last = anyhow!("no attempt");
     for _ in 0..4 {
         match enumerate_once(conn, timing, slots, timeout) {
@@ -56,10 +57,10 @@ pub fn enumeration(timing: LinkTiming, slots: u8) -> Message {
     }
 }
 
-fn enumerate_once(conn: &mut Connection, timing: LinkTiming, slots: u8, timeout: Duration) -> Result<Vec<NodeInfo>> {
+fn enumerate_once(conn: &mut dyn Transport, timing: LinkTiming, slots: u8, timeout: Duration) -> Result<Vec<NodeInfo>> {
     conn.drain();
     conn.send(&enumeration(timing, slots))?;
-    let deadline = Instant::now() + timeout;
+    let deadline = conn.now() + timeout;
     let mut nodes: Vec<NodeInfo> = Vec::new();
     let mut foreign = Vec::new();
     let total = loop {
@@ -99,7 +100,7 @@ fn enumerate_once(conn: &mut Connection, timing: LinkTiming, slots: u8, timeout:
 /// acknowledged it with the right checksum. A damaged segment makes a node
 /// refuse the model, so it is sent again, a few times at most.
 pub fn load_scene(
-    conn: &mut Connection,
+    conn: &mut dyn Transport,
     nodes: usize,
     job: u16,
     world: &[u8],
@@ -113,7 +114,7 @@ pub fn load_scene(
         for m in scene_messages(job, world, encoding) {
             conn.send(&m)?;
         }
-        let deadline = Instant::now() + timeout;
+        let deadline = conn.now() + timeout;
         let mut acked = vec![false; nodes];
         last_err = loop {
             if acked.iter().all(|&a| a) {
@@ -171,9 +172,9 @@ pub fn scene_messages(job: u16, world: &[u8], encoding: PixelEncoding) -> Vec<Me
 
 /// Asks every reachable node for its counters; those that do not answer
 /// within `timeout` are left out.
-pub fn report(conn: &mut Connection, reachable: &[u16], timeout: Duration) -> Result<Vec<NodeStats>> {
+pub fn report(conn: &mut dyn Transport, reachable: &[u16], timeout: Duration) -> Result<Vec<NodeStats>> {
     conn.send(&Message::Report)?;
-    let deadline = Instant::now() + timeout;
+    let deadline = conn.now() + timeout;
     let mut stats: BTreeMap<u16, NodeStats> = BTreeMap::new();
     while stats.len() < reachable.len() {
         match conn.recv_until(deadline) {
@@ -232,6 +233,9 @@ pub struct PatchRecord {
     pub idle: u32,
     pub elapsed: u32,
     pub ticks: u32,
+    /// Pixel bytes as sent, and the whole frame that carried them.
+    pub data_bytes: u32,
+    pub frame_bytes: u32,
     /// When the host had it, since the render started.
     pub received: Duration,
 }
@@ -264,7 +268,8 @@ pub struct FaultFigures {
 
 pub struct RenderOutcome {
     pub rgb: Vec<u8>,
-    pub started: Instant,
+    /// When the render started, on the transport's clock.
+    pub started: Duration,
     pub records: Vec<PatchRecord>,
     pub wall: Duration,
     /// Most patches out at once: never more than the credits.
@@ -547,6 +552,8 @@ impl<'a> Balance<'a> {
             idle: px.idle,
             elapsed: px.elapsed,
             ticks: px.ticks,
+            data_bytes: px.data.len() as u32,
+            frame_bytes: frame_len(px),
             received: now,
         });
         (self.on_patch)(&self.rgb, self.records.len(), self.list.len());
@@ -619,7 +626,7 @@ impl<'a> Balance<'a> {
     /// every outstanding patch that nobody holds and that did not come back.
     /// Requests travel ahead of the audit on the same links, so each answer
     /// accounts for every patch sent before it.
-    fn audit(&mut self, conn: &mut Connection, job: u16, timing: LinkTiming, started: Instant) -> Result<()> {
+    fn audit(&mut self, conn: &mut dyn Transport, job: u16, timing: LinkTiming, started: Duration) -> Result<()> {
         self.faults.audits += 1;
         self.audit_seq = self.audit_seq.wrapping_add(1);
         let seq = self.audit_seq;
@@ -627,7 +634,7 @@ impl<'a> Balance<'a> {
         conn.send(&Message::Audit { seq })?;
         let mut held = BTreeSet::new();
         let mut answered = BTreeSet::new();
-        let deadline = Instant::now() + timing.timeout * 2 + self.slowest.min(Duration::from_secs(5));
+        let deadline = conn.now() + timing.timeout * 2 + self.slowest.min(Duration::from_secs(5));
         loop {
             let expected: BTreeSet<u16> = (0..self.reachable.len() as u16)
                 .filter(|&n| self.reachable[n as usize])
@@ -642,11 +649,11 @@ impl<'a> Balance<'a> {
                     held.extend(patches.iter().map(|&p| p as usize));
                 }
                 other => {
-                    self.handle(other, job, started.elapsed())?;
+                    self.handle(other, job, conn.now() - started)?;
                 }
             }
         }
-        let now = started.elapsed();
+        let now = conn.now() - started;
         for i in asked {
             if held.contains(&i) {
                 // Alive and well: restart its deadline.
@@ -697,6 +704,8 @@ impl<'a> Balance<'a> {
                 idle: 0,
                 elapsed: 0,
                 ticks: 0,
+                data_bytes: 0,
+                frame_bytes: 0,
                 received: now,
             });
             (self.on_patch)(&self.rgb, self.records.len(), self.list.len());
@@ -803,7 +812,7 @@ pub fn job_patches(job: &RenderJob, credits: usize) -> Vec<(u16, u16, u8, u8)> {
 /// frame was damaged), an audit finds what was lost and it is sent again;
 /// results are deduplicated by patch id, so the picture is the same.
 pub fn render<'a>(
-    conn: &mut Connection,
+    conn: &mut dyn Transport,
     chain: &[NodeInfo],
     job: &RenderJob,
     on_patch: impl FnMut(&[u8], usize, usize) + 'a,
@@ -816,36 +825,37 @@ pub fn render<'a>(
         job.credits,
         on_patch,
     );
-    let started = Instant::now();
-    let mut last_heard = Instant::now();
-    let mut last_audit = Instant::now();
+    let started = conn.now();
+    let since = |conn: &dyn Transport| conn.now().saturating_sub(started);
+    let (mut last_heard, mut last_audit) = (started, started);
     while !b.finished() {
         if b.capacity() == 0 {
-            b.render_locally(job.world, started.elapsed())?;
+            b.render_locally(job.world, since(conn))?;
             break;
         }
-        b.send_patches(job.job, started.elapsed(), &mut |m| conn.send(m))?;
-        let tick = Instant::now() + job.timing.heartbeat;
+        b.send_patches(job.job, since(conn), &mut |m| conn.send(m))?;
+        let tick = conn.now() + job.timing.heartbeat;
         let mut suspect = false;
         if let Some(item) = conn.recv_until(tick) {
-            last_heard = Instant::now();
-            suspect = b.handle(item, job.job, started.elapsed())?;
+            last_heard = conn.now();
+            suspect = b.handle(item, job.job, since(conn))?;
+            conn.progress(b.records.len() as f64 / b.list.len().max(1) as f64);
         }
         // The host's own neighbour: node 0, or node 1 over the spare link.
         if conn.silence() > job.timing.timeout && b.capacity() > 0 {
             let first = if conn.on_spare() { 1 } else { 0 };
             let bypassed = !conn.on_spare() && conn.switch_to_spare(job.timing.timeout);
-            b.lose(first, bypassed, started.elapsed());
+            b.lose(first, bypassed, since(conn));
             suspect = true;
         }
         let deadline = job.patch_deadline.max(b.slowest * 4);
-        let now = started.elapsed();
+        let now = since(conn);
         let overdue = b.outstanding.values().any(|&(t, _)| now.saturating_sub(t) > deadline);
-        if suspect || (overdue && last_audit.elapsed() > job.timing.timeout) {
+        if suspect || (overdue && conn.now().saturating_sub(last_audit) > job.timing.timeout) {
             b.audit(conn, job.job, job.timing, started)?;
-            last_audit = Instant::now();
+            last_audit = conn.now();
         }
-        if last_heard.elapsed() > job.stall_timeout {
+        if conn.now().saturating_sub(last_heard) > job.stall_timeout {
             bail!(
                 "no result for {:?} with {} patch(es) outstanding: the chain has stopped answering",
                 job.stall_timeout,
@@ -858,12 +868,18 @@ pub fn render<'a>(
         rgb: b.rgb,
         records: b.records,
         started,
-        wall: started.elapsed(),
+        wall: since(conn),
         max_outstanding: b.max_outstanding,
         refused: b.refused,
         faults: b.faults,
         reachable,
     })
+}
+
+/// The bytes a result takes on the wire, framing included.
+fn frame_len(px: &Pixels) -> u32 {
+    let mut frame = [0u8; protocol::MAX_FRAME];
+    protocol::encode(&Message::Pixels(px.clone()), &mut frame).map_or(0, |n| n as u32)
 }
 
 /// Decodes a patch's pixels whole before touching the picture, so a bad
@@ -894,7 +910,7 @@ mod tests {
     };
 
     /// A peer that answers with recorded `frames` once the host has spoken, then hangs up.
-    fn replay(frames: &[Vec<u8>]) -> Connection {
+    fn replay(frames: &[Vec<u8>]) -> crate::link::Connection {
         use std::sync::atomic::{AtomicBool, Ordering};
         use std::sync::Arc;
         struct Answer(std::io::Cursor<Vec<u8>>, Arc<AtomicBool>);
@@ -919,7 +935,7 @@ mod tests {
         }
         let spoken = Arc::new(AtomicBool::new(false));
         let answer = Answer(std::io::Cursor::new(frames.concat()), spoken.clone());
-        Connection::new((Box::new(answer), Box::new(Ear(spoken))), None, Box::new(()))
+        crate::link::Connection::new((Box::new(answer), Box::new(Ear(spoken))), None, Box::new(()))
     }
 
     fn frame(m: &Message) -> Vec<u8> {
@@ -1024,7 +1040,7 @@ mod tests {
             crate::link::READ_POLL,
         );
         let (r, w) = links.primary;
-        let mut c = Connection::new((Box::new(r), Box::new(w)), None, Box::new(()));
+        let mut c = crate::link::Connection::new((Box::new(r), Box::new(w)), None, Box::new(()));
         let e = enumerate(&mut c, TIMING, 2, Duration::from_millis(200))
             .unwrap_err()
             .to_string();

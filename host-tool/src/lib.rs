@@ -11,11 +11,15 @@ pub mod control;
 pub mod cost;
 pub mod fit;
 pub mod link;
+pub mod lockstep;
 pub mod output;
+pub mod processes;
 pub mod qemu;
 pub mod quality;
+pub mod rp2040;
 pub mod scene;
 pub mod sizes;
+pub mod transport;
 
 use anyhow::{bail, Context, Result};
 use board_sim::{Chain, ChainConfig};
@@ -34,20 +38,61 @@ pub enum Target {
     Sim(ChainConfig),
     Serial { path: String, baud: u32 },
     Qemu(qemu::QemuConfig),
+    Rp2040(rp2040::Rp2040Config),
+}
+
+/// What a node's clock ticks stand for.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Ticks {
+    /// Time only.
+    Time,
+    /// Instructions: under QEMU `-icount shift=0` a virtual second is 1e9 of them.
+    Instructions { per_second: f64 },
+    /// Cycles of the chip: an emulated RP2040's timer runs at 1 MHz of a 125 MHz core.
+    Cycles { hz: f64 },
+}
+
+impl Ticks {
+    /// Units of work (instructions or cycles) a second of node time, where counted.
+    pub fn work_per_second(self) -> Option<f64> {
+        match self {
+            Ticks::Time => None,
+            Ticks::Instructions { per_second } => Some(per_second),
+            Ticks::Cycles { hz } => Some(hz),
+        }
+    }
 }
 
 /// An open chain and what is known about its clocks.
 pub struct Connected {
-    pub conn: Connection,
-    /// Set where the nodes' clocks count instructions: under QEMU
-    /// `-icount shift=0` a virtual second is 1e9 instructions.
-    pub instructions_per_second: Option<f64>,
+    pub conn: Box<dyn transport::Transport>,
+    pub ticks: Ticks,
     /// The simulated chain, for injecting faults (dropped after `conn`).
     pub sim: Option<Arc<Chain>>,
     /// The QEMU boards, when the chain is emulated (dropped after `conn`).
     pub qemu: Option<qemu::QemuChain>,
+    /// Where `conn` keeps wall time: its epoch, to place the sim's faults on its clock.
+    pub wall_epoch: Option<std::time::Instant>,
     /// Link timing that suits this kind of chain.
     pub timing: LinkTiming,
+}
+
+impl Connected {
+    fn wall(conn: Connection, timing: LinkTiming) -> Connected {
+        Connected {
+            wall_epoch: Some(conn.epoch()),
+            conn: Box::new(conn),
+            ticks: Ticks::Time,
+            sim: None,
+            qemu: None,
+            timing,
+        }
+    }
+
+    /// Whether times are emulated (the host runs in lockstep with the chain).
+    pub fn emulated(&self) -> bool {
+        self.wall_epoch.is_none()
+    }
 }
 
 pub fn connect(target: &Target) -> Result<Connected> {
@@ -65,11 +110,8 @@ pub fn connect(target: &Target) -> Result<Connected> {
                 |(r, w): (board_sim::HostReader, board_sim::HostWriter)| -> link::Halves { (Box::new(r), Box::new(w)) };
             let conn = Connection::new(halves(links.primary), links.spare.map(halves), Box::new(()));
             Ok(Connected {
-                conn,
-                instructions_per_second: None,
                 sim: Some(Arc::new(chain)),
-                qemu: None,
-                timing: sim_timing,
+                ..Connected::wall(conn, sim_timing)
             })
         }
         Target::Serial { path, baud } => {
@@ -86,13 +128,7 @@ pub fn connect(target: &Target) -> Result<Connected> {
                 heartbeat: Duration::from_millis(100),
                 timeout: Duration::from_secs(2),
             };
-            Ok(Connected {
-                conn,
-                instructions_per_second: None,
-                sim: None,
-                qemu: None,
-                timing,
-            })
+            Ok(Connected::wall(conn, timing))
         }
         Target::Qemu(cfg) => {
             let (chain, stream) = qemu::QemuChain::start(cfg)?;
@@ -105,11 +141,20 @@ pub fn connect(target: &Target) -> Result<Connected> {
                 timeout: Duration::from_secs(2),
             };
             Ok(Connected {
-                conn,
-                instructions_per_second: Some(1e9),
-                sim: None,
+                ticks: Ticks::Instructions { per_second: 1e9 },
                 qemu: Some(chain),
-                timing,
+                ..Connected::wall(conn, timing)
+            })
+        }
+        Target::Rp2040(cfg) => {
+            let chain = rp2040::Rp2040Chain::start(cfg)?;
+            Ok(Connected {
+                conn: Box::new(transport::Stepped::new(chain, cfg.faults.clone())),
+                ticks: Ticks::Cycles { hz: rp2040::CPU_HZ },
+                sim: None,
+                qemu: None,
+                wall_epoch: None,
+                timing: rp2040::TIMING,
             })
         }
     }
@@ -215,7 +260,7 @@ pub fn run_render(
     let timing = settings.timing.unwrap_or(c.timing);
     c.conn.keep_alive(timing.heartbeat);
     let chain = control::enumerate(
-        &mut c.conn,
+        c.conn.as_mut(),
         timing,
         settings.credits.asked_slots(settings.slots),
         settings.timeouts.enumerate,
@@ -237,13 +282,20 @@ pub fn run_render(
     if bytes.len() > smallest as usize {
         bail!("{}: the world model takes {} bytes, but the nodes hold at most {smallest} (capacity reported at enumeration); nothing was sent", scene.path.display(), bytes.len());
     }
-    let job = (std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(1, |d| d.as_millis())
-        % 65_000) as u16
-        + 1;
+    // Real boards keep their state between runs: a new job id tells this
+    // run's replies from an earlier one's. An emulated chain starts afresh,
+    // and a fixed id keeps its frames, and so its timing, the same each run.
+    let job = if c.emulated() {
+        1
+    } else {
+        (std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(1, |d| d.as_millis())
+            % 65_000) as u16
+            + 1
+    };
     control::load_scene(
-        &mut c.conn,
+        c.conn.as_mut(),
         chain.len(),
         job,
         bytes,
@@ -267,14 +319,15 @@ pub fn run_render(
     if let Some(s) = &sim {
         s.arm();
     }
-    let outcome = control::render(&mut c.conn, &chain, &render_job, |rgb, done, total| {
+    c.conn.arm();
+    let outcome = control::render(c.conn.as_mut(), &chain, &render_job, |rgb, done, total| {
         on_patch(rgb, done, total);
         if let Some(s) = &sim {
             s.progress(done as f64 / total as f64);
         }
     })?;
     let node_stats = control::report(
-        &mut c.conn,
+        c.conn.as_mut(),
         &outcome.reachable,
         settings.timeouts.scene.min(timing.timeout * 4),
     )?;
@@ -298,7 +351,6 @@ fn figures(
     outcome: &control::RenderOutcome,
     node_stats: &[protocol::NodeStats],
 ) -> Stats {
-    use std::sync::atomic::Ordering::Relaxed;
     let wall_s = outcome.wall.as_secs_f64();
     let mut per_node: BTreeMap<u16, Vec<&control::PatchRecord>> = BTreeMap::new();
     for r in &outcome.records {
@@ -306,6 +358,14 @@ fn figures(
             per_node.entry(n).or_default().push(r);
         }
     }
+    // Work per pixel, where the nodes' clocks count work of `kind`.
+    let per_pixel = |kind: Ticks, seconds: f64, pixels: u64| {
+        let same_kind = std::mem::discriminant(&kind) == std::mem::discriminant(&c.ticks);
+        c.ticks
+            .work_per_second()
+            .filter(|_| same_kind && pixels > 0)
+            .map(|per_s| seconds * per_s / pixels as f64)
+    };
     let nodes: Vec<NodeFigures> = chain
         .iter()
         .map(|info| {
@@ -333,21 +393,19 @@ fn figures(
                 } else {
                     0.0
                 },
-                instructions: c
-                    .instructions_per_second
-                    .filter(|_| pixels > 0)
-                    .map(|ips| ticks as f64 / hz * ips / pixels as f64),
+                instructions: per_pixel(Ticks::Instructions { per_second: 0.0 }, ticks as f64 / hz, pixels),
+                cycles: per_pixel(Ticks::Cycles { hz: 0.0 }, ticks as f64 / hz, pixels),
                 lost: !outcome.reachable.contains(&info.id),
             }
         })
         .collect();
-    let host = c.conn.counters();
+    let host = c.conn.counts();
     let mut links = vec![LinkFigures {
         from: "host".into(),
         to: "node0".into(),
-        bytes_down: host.bytes_tx.load(Relaxed),
-        bytes_up: host.bytes_rx.load(Relaxed),
-        frames_dropped: host.frames_dropped.load(Relaxed)
+        bytes_down: host.bytes_tx,
+        bytes_up: host.bytes_rx,
+        frames_dropped: host.frames_dropped
             + node_stats
                 .iter()
                 .find(|s| s.node == 0)
@@ -363,35 +421,41 @@ fn figures(
         });
     }
     let pixels = outcome.records.iter().map(|r| r.pixels as u64).sum();
-    let instructions_per_pixel = c.instructions_per_second.filter(|_| pixels > 0).map(|ips| {
-        let hz = |node: u16| {
-            chain
-                .iter()
-                .find(|n| n.id == node)
-                .map_or(1.0, |n| n.tick_hz.max(1) as f64)
-        };
-        outcome
-            .records
+    let hz = |node: u16| {
+        chain
             .iter()
-            .filter_map(|r| r.node.map(|n| r.ticks as f64 / hz(n) * ips))
-            .sum::<f64>()
-            / pixels as f64
-    });
+            .find(|n| n.id == node)
+            .map_or(1.0, |n| n.tick_hz.max(1) as f64)
+    };
+    let seconds: f64 = outcome
+        .records
+        .iter()
+        .filter_map(|r| r.node.map(|n| r.ticks as f64 / hz(n)))
+        .sum();
+    let instructions_per_pixel = per_pixel(Ticks::Instructions { per_second: 0.0 }, seconds, pixels);
+    let cycles_per_pixel = per_pixel(Ticks::Cycles { hz: 0.0 }, seconds, pixels);
     let mut faults = outcome.faults.clone();
     faults.frames_dropped = c.conn.frames_dropped()
         + node_stats
             .iter()
             .map(|s| (s.up.frames_dropped + s.down.frames_dropped) as u64)
             .sum::<u64>();
-    if let Some(sim) = &c.sim {
-        faults.detect_ms = detect_ms(&sim.fired(), outcome.started, &faults.detections);
+    let mut fired = c.conn.fired();
+    if let (Some(sim), Some(epoch)) = (&c.sim, c.wall_epoch) {
+        fired.extend(sim.fired().into_iter().map(|(fault, at)| transport::Fired {
+            fault,
+            at: at.saturating_duration_since(epoch),
+        }));
     }
+    faults.detect_ms = detect_ms(&fired, outcome.started, &faults.detections);
     Stats {
         wall_s,
         pixels,
         pixels_per_s: if wall_s > 0.0 { pixels as f64 / wall_s } else { 0.0 },
         patches: outcome.records.len(),
         instructions_per_pixel,
+        cycles_per_pixel,
+        clock: if c.emulated() { "emulated" } else { "wall" },
         nodes,
         links,
         faults,
@@ -399,11 +463,7 @@ fn figures(
 }
 
 /// Worst delay from an injected fault to the detection of a node it took out.
-fn detect_ms(
-    fired: &[(board_sim::Fault, std::time::Instant)],
-    started: std::time::Instant,
-    detections: &[(u16, Duration)],
-) -> Option<f64> {
+fn detect_ms(fired: &[transport::Fired], started: Duration, detections: &[(u16, Duration)]) -> Option<f64> {
     use board_sim::Fault;
     detections
         .iter()
@@ -412,16 +472,16 @@ fn detect_ms(
             let n = node as usize;
             fired
                 .iter()
-                .filter(|(f, at)| {
-                    *at <= found
-                        && match *f {
+                .filter(|f| {
+                    f.at <= found
+                        && match f.fault {
                             Fault::Kill { node, .. } | Fault::Stall { node, .. } => node == n,
                             Fault::Cut { a, b, .. } => a == n || b == n,
                             Fault::Reboot { node, .. } => node == n,
                             Fault::Noise { .. } => false,
                         }
                 })
-                .map(|(_, at)| found.duration_since(*at).as_secs_f64() * 1000.0)
+                .map(|f| (found - f.at).as_secs_f64() * 1000.0)
                 .reduce(f64::min)
         })
         .reduce(f64::max)

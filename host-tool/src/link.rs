@@ -3,6 +3,7 @@
 //! messages, heartbeats on quiet ports, and a record of when each port was
 //! last heard. With bypass wiring the host has a spare port to node 1.
 
+use crate::transport::{LinkCounts, Transport};
 use protocol::{encode, Decoder, DropReason, Event, Message, MAX_FRAME};
 use std::io::{ErrorKind, Read, Write};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -105,9 +106,21 @@ impl Connection {
         }
     }
 
-    /// Sends a heartbeat on each port that has been quiet for `period`, so
-    /// node 0 (and node 1 on the spare) never take the host for dead.
-    pub fn keep_alive(&mut self, period: Duration) {
+    /// When this connection's clock started: its times count from here.
+    pub fn epoch(&self) -> Instant {
+        self.epoch
+    }
+
+    fn silence_of(&self, port: usize) -> Duration {
+        let now = self.epoch.elapsed().as_millis() as u64;
+        let heard = self.ports[port].heard_ms.load(Ordering::Relaxed);
+        Duration::from_millis(now.saturating_sub(if heard == NEVER { 0 } else { heard }))
+    }
+}
+
+impl Transport for Connection {
+    /// A thread sends the heartbeats, on each port (node 1 on the spare too).
+    fn keep_alive(&mut self, period: Duration) {
         let (ports, stop, epoch) = (self.ports.clone(), self.stop.clone(), self.epoch);
         let ms = period.as_millis().max(1) as u64;
         self.threads.push(
@@ -128,15 +141,14 @@ impl Connection {
         );
     }
 
-    pub fn send(&mut self, msg: &Message) -> anyhow::Result<()> {
+    fn send(&mut self, msg: &Message) -> anyhow::Result<()> {
         self.ports[self.active]
             .write_frame(msg, self.epoch)
             .map_err(|e| anyhow::anyhow!("writing to the chain: {e}"))
     }
 
-    /// The next incoming item, or `None` if nothing came before `deadline`.
-    pub fn recv_until(&self, deadline: Instant) -> Option<Incoming> {
-        let wait = deadline.saturating_duration_since(Instant::now());
+    fn recv_until(&mut self, deadline: Duration) -> Option<Incoming> {
+        let wait = (self.epoch + deadline).saturating_duration_since(Instant::now());
         match self.rx.recv_timeout(wait) {
             Ok(m) => Some(m),
             Err(RecvTimeoutError::Timeout) => None,
@@ -144,25 +156,20 @@ impl Connection {
         }
     }
 
-    /// Drops anything already received (stale replies from an earlier phase).
-    pub fn drain(&self) {
+    fn now(&self) -> Duration {
+        self.epoch.elapsed()
+    }
+
+    fn drain(&mut self) {
         while self.rx.try_recv().is_ok() {}
     }
 
-    /// How long the port in use has been silent (since connecting, if never heard).
-    pub fn silence(&self) -> Duration {
+    /// Since connecting, if never heard.
+    fn silence(&self) -> Duration {
         self.silence_of(self.active)
     }
 
-    fn silence_of(&self, port: usize) -> Duration {
-        let now = self.epoch.elapsed().as_millis() as u64;
-        let heard = self.ports[port].heard_ms.load(Ordering::Relaxed);
-        Duration::from_millis(now.saturating_sub(if heard == NEVER { 0 } else { heard }))
-    }
-
-    /// Moves to the spare port if there is one and it was heard within
-    /// `timeout`; says whether it did.
-    pub fn switch_to_spare(&mut self, timeout: Duration) -> bool {
+    fn switch_to_spare(&mut self, timeout: Duration) -> bool {
         let spare = self.active + 1;
         let heard = self
             .ports
@@ -175,18 +182,21 @@ impl Connection {
         false
     }
 
-    /// Whether the spare port is in use (node 0 is bypassed).
-    pub fn on_spare(&self) -> bool {
+    fn on_spare(&self) -> bool {
         self.active > 0
     }
 
-    /// Counters of the link to node 0.
-    pub fn counters(&self) -> &HostCounters {
-        &self.ports[0].counters
+    /// Of the link to node 0.
+    fn counts(&self) -> LinkCounts {
+        let c = &self.ports[0].counters;
+        LinkCounts {
+            bytes_tx: c.bytes_tx.load(Ordering::Relaxed),
+            bytes_rx: c.bytes_rx.load(Ordering::Relaxed),
+            frames_dropped: c.frames_dropped.load(Ordering::Relaxed),
+        }
     }
 
-    /// Frames dropped on all host ports.
-    pub fn frames_dropped(&self) -> u64 {
+    fn frames_dropped(&self) -> u64 {
         self.ports
             .iter()
             .map(|p| p.counters.frames_dropped.load(Ordering::Relaxed))
@@ -270,7 +280,7 @@ fn read_loop(
 
 /// Reads the version-stable prefix of a `NodeInfo` (variant 1, then the
 /// protocol version and the id) from a payload the current format rejects.
-fn foreign_node_info(payload: &[u8]) -> Option<(u16, u16)> {
+pub(crate) fn foreign_node_info(payload: &[u8]) -> Option<(u16, u16)> {
     let (variant, rest) = postcard::take_from_bytes::<u32>(payload).ok()?;
     if variant != 1 {
         return None;

@@ -6,6 +6,7 @@ use clap::{Args, Parser, Subcommand};
 use host_tool::control::{LinkTiming, Order};
 use host_tool::output::{write_png, Preview};
 use host_tool::qemu::{Machine, QemuConfig};
+use host_tool::rp2040::Rp2040Config;
 use host_tool::scene::Scene;
 use host_tool::{connect, run_render, RenderSettings, Target};
 use protocol::PixelEncoding;
@@ -59,6 +60,30 @@ enum BenchCommand {
     /// patch's compute time equals the wait for the next request: its
     /// speedup against the paper's (N+1)/2.
     Ratio(RatioArgs),
+    /// The virtual chain against the lockstep emulated Pico chain: the same
+    /// scene, settings and baud on both; render times and their ratio.
+    Chain(ChainCheckArgs),
+}
+
+#[derive(Args)]
+struct ChainCheckArgs {
+    scene: PathBuf,
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4")]
+    nodes: Vec<usize>,
+    #[arg(long, value_name = "WxH", value_parser = parse_size)]
+    size: Option<(u16, u16)>,
+    #[arg(long, default_value_t = 8)]
+    patch: u8,
+    #[arg(long, value_enum, default_value_t = Number::F32)]
+    number: Number,
+    /// The link rate the Pico firmware was built for.
+    #[arg(long, default_value_t = 1_000_000)]
+    baud: u32,
+    /// The RP2040 boot ROM (or RAYCHAIN_RP2040_BOOTROM).
+    #[arg(long, value_name = "FILE")]
+    rp2040_bootrom: Option<PathBuf>,
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -89,6 +114,19 @@ struct CalibrateArgs {
     /// Where the model goes (the one raychain is built with by default).
     #[arg(short, long, default_value = "host-tool/cost-model.json")]
     output: PathBuf,
+    /// The board measured: an emulated RP2040 (cycles) or QEMU's Cortex-M3
+    /// running the thumbv6m build (instructions).
+    #[arg(long, value_enum, default_value_t = CalibrateOn::Qemu)]
+    on: CalibrateOn,
+    /// The RP2040 boot ROM, for `--on rp2040` (or RAYCHAIN_RP2040_BOOTROM).
+    #[arg(long, value_name = "FILE")]
+    rp2040_bootrom: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum CalibrateOn {
+    Rp2040,
+    Qemu,
 }
 
 #[derive(Args)]
@@ -204,8 +242,14 @@ struct ChainArgs {
     #[arg(long, value_name = "DEV", conflicts_with = "qemu")]
     port: Option<String>,
     /// Run the real firmware on N emulated MPS2 boards in QEMU.
-    #[arg(long, value_name = "N", conflicts_with = "sim")]
+    #[arg(long, value_name = "N", conflicts_with_all = ["sim", "rp2040"])]
     qemu: Option<usize>,
+    /// Run the real Pico firmware on N emulated RP2040s (rp2040js), in lockstep and emulated time.
+    #[arg(long, value_name = "N", conflicts_with_all = ["sim", "port"])]
+    rp2040: Option<usize>,
+    /// The RP2040 boot ROM image for --rp2040 (or RAYCHAIN_RP2040_BOOTROM); not shipped with raychain.
+    #[arg(long, value_name = "FILE", requires = "rp2040")]
+    rp2040_bootrom: Option<PathBuf>,
     /// The QEMU board: an385 (Cortex-M3, thumbv6m build) or an386 (Cortex-M4F, hard float).
     #[arg(long, value_enum, default_value_t = Machine::An385)]
     qemu_machine: Machine,
@@ -216,9 +260,10 @@ struct ChainArgs {
     #[arg(long, value_name = "ELF")]
     firmware: Option<PathBuf>,
     /// Inject a fault into the simulated chain (repeatable): kill:K@T,
-    /// cut:A-B@T, noise:P or stall:K@T+D; T in seconds (1.5) or a share of
-    /// patches returned (40%).
-    #[arg(long, value_name = "SPEC", requires = "sim")]
+    /// cut:A-B@T, noise:P, stall:K@T+D or reboot:K@T; T in seconds (1.5)
+    /// or a share of patches returned (40%). On --rp2040, kill:K@T (a
+    /// power cut, T in emulated seconds).
+    #[arg(long, value_name = "SPEC")]
     fault: Vec<board_sim::Fault>,
     /// Wire the spare links of the simulated chain (each node, and the
     /// host, also to the node after next) so a failed node is bypassed.
@@ -254,16 +299,33 @@ impl ChainArgs {
         })
     }
 
-    fn target(&self) -> Target {
+    fn target(&self) -> Result<Target> {
+        let only_sim = |what: &str| format!("{what} needs --sim (or kill faults on --rp2040)");
+        let kills_only = self.fault.iter().all(|f| matches!(f, board_sim::Fault::Kill { .. }));
+        if let Some(nodes) = self.rp2040 {
+            if !kills_only || self.bypass {
+                bail!("{}", only_sim("--bypass and faults other than kill"));
+            }
+            return Ok(Target::Rp2040(Rp2040Config {
+                bootrom: self.rp2040_bootrom.clone(),
+                firmware: self.firmware.clone(),
+                faults: self.fault.clone(),
+                baud: self.baud,
+                ..Rp2040Config::new(nodes)
+            }));
+        }
+        if self.sim.is_none() && (!self.fault.is_empty() || self.bypass) {
+            bail!("{}", only_sim("--fault and --bypass"));
+        }
         if let Some(nodes) = self.qemu {
             let mut cfg = QemuConfig::new(nodes, self.qemu_machine);
             if let Some(t) = &self.qemu_target {
                 cfg.target = t.clone();
             }
             cfg.firmware = self.firmware.clone();
-            return Target::Qemu(cfg);
+            return Ok(Target::Qemu(cfg));
         }
-        match &self.port {
+        Ok(match &self.port {
             Some(path) => Target::Serial {
                 path: path.clone(),
                 baud: self.baud,
@@ -282,7 +344,7 @@ impl ChainArgs {
                     ..ChainConfig::default()
                 })
             }
-        }
+        })
     }
 }
 
@@ -428,6 +490,7 @@ fn main() {
         Command::Bench(BenchCommand::Scaling(args)) => bench_scaling(args),
         Command::Bench(BenchCommand::Calibrate(args)) => bench_calibrate(args),
         Command::Bench(BenchCommand::Ratio(args)) => bench_ratio(args),
+        Command::Bench(BenchCommand::Chain(args)) => bench_chain(args),
     };
     if let Err(e) = result {
         eprintln!("raychain: {e:#}");
@@ -467,7 +530,7 @@ fn render(args: RenderArgs) -> Result<()> {
     };
     args.credits.apply(&mut settings, args.chain.baud);
     settings.timeouts.stall = Duration::from_secs_f64(args.stall_timeout.max(0.1));
-    let mut connected = connect(&args.chain.target())?;
+    let mut connected = connect(&args.chain.target()?)?;
     let live = !args.no_preview && std::io::stderr().is_terminal();
     let picture = live && std::io::stdout().is_terminal();
     let mut preview = live.then(|| Preview::new(scene.width(), scene.height(), picture));
@@ -508,10 +571,10 @@ fn render(args: RenderArgs) -> Result<()> {
 }
 
 fn scan(args: ChainArgs) -> Result<()> {
-    let mut connected = connect(&args.target())?;
+    let mut connected = connect(&args.target()?)?;
     let timing = args.timing().unwrap_or(connected.timing);
     let nodes =
-        host_tool::control::enumerate(&mut connected.conn, timing, 2, host_tool::Timeouts::default().enumerate)?;
+        host_tool::control::enumerate(connected.conn.as_mut(), timing, 2, host_tool::Timeouts::default().enumerate)?;
     println!("{} node(s)", nodes.len());
     println!(
         "{:>4} {:>12} {:>8} {:>8} {:>5} {:>9}  capacity",
@@ -824,7 +887,22 @@ fn bench_calibrate(args: CalibrateArgs) -> Result<()> {
             scene,
         });
     }
-    let mut model = host_tool::bench::calibrate(&runs, args.patch, |line| println!("{line}"))?;
+    let (target, measured_on) = match args.on {
+        CalibrateOn::Qemu => {
+            let cfg = QemuConfig::new(1, Machine::An385);
+            let on = format!("{} firmware on QEMU {} (-icount shift=0)", cfg.target, Machine::An385.qemu_name());
+            (Target::Qemu(cfg), on)
+        }
+        CalibrateOn::Rp2040 => {
+            let cfg = Rp2040Config {
+                bootrom: args.rp2040_bootrom.clone(),
+                ..Rp2040Config::new(1)
+            };
+            let on = format!("rp2040 firmware ({}) on rp2040js, cycles at 125 MHz", host_tool::rp2040::TARGET);
+            (Target::Rp2040(cfg), on)
+        }
+    };
+    let mut model = host_tool::bench::calibrate(&target, &measured_on, &runs, args.patch, |line| println!("{line}"))?;
     model.command = std::env::args()
         .skip(1)
         .fold("raychain".to_string(), |a, b| a + " " + &b);
@@ -876,6 +954,60 @@ fn bench_ratio(args: RatioArgs) -> Result<()> {
     println!("worst deviation from (N+1)/2: {:.1}%", worst * 100.0);
     if let Some(path) = &args.json {
         write_json(path, serde_json::to_string_pretty(&points)?)?;
+    }
+    Ok(())
+}
+
+fn bench_chain(args: ChainCheckArgs) -> Result<()> {
+    let mut scene = Scene::load(&args.scene)?;
+    if let Some((w, h)) = args.size {
+        scene.set_size(w, h);
+    }
+    let number = match args.number {
+        Number::F32 => protocol::NumberFormat::F32,
+        Number::Fixed => protocol::NumberFormat::Fixed16,
+        Number::Auto => bail!("--number auto is not a setting both chains can share; give f32 or fixed"),
+    };
+    if args.nodes.is_empty() || args.nodes.contains(&0) {
+        bail!("--nodes needs chain sizes of at least 1, like 1,2,4");
+    }
+    let base = host_tool::bench::VirtualSettings {
+        baud: args.baud,
+        patch: args.patch,
+        number,
+        ..host_tool::bench::VirtualSettings::default()
+    };
+    let pico = Rp2040Config {
+        bootrom: args.rp2040_bootrom.clone(),
+        baud: args.baud,
+        ..Rp2040Config::new(1)
+    };
+    println!(
+        "{} {}x{} {number:?}, patch {}, {} baud",
+        args.scene.display(),
+        scene.width(),
+        scene.height(),
+        args.patch,
+        args.baud
+    );
+    println!(
+        "{:>5} {:>11} {:>10} {:>8} {:>14} {:>14} {:>8}",
+        "nodes", "emulated s", "virtual s", "ratio", "emul cyc/px", "model cyc/px", "picture"
+    );
+    let checks = host_tool::lockstep::check(&scene, &pico, &base, &args.nodes, |c| {
+        println!(
+            "{:>5} {:>11.4} {:>10.4} {:>8.4} {:>14.0} {:>14.0} {:>8}",
+            c.nodes,
+            c.emulated_s,
+            c.virtual_s,
+            c.ratio,
+            c.emulated_cycles_per_pixel,
+            c.model_cycles_per_pixel,
+            if c.same_picture { "same" } else { "DIFFERS" }
+        );
+    })?;
+    if let Some(path) = &args.json {
+        write_json(path, serde_json::to_string_pretty(&checks)?)?;
     }
     Ok(())
 }

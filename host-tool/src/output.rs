@@ -174,6 +174,9 @@ pub struct NodeFigures {
     /// Instructions per pixel, where the node's clock counts instructions (QEMU -icount).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub instructions: Option<f64>,
+    /// Cycles per pixel, where the node's clock is the chip's (the emulated RP2040's timer).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cycles: Option<f64>,
     /// Found failed, or cut off, during the render.
     pub lost: bool,
 }
@@ -197,6 +200,12 @@ pub struct Stats {
     /// instructions: the same whichever node rendered which patch.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub instructions_per_pixel: Option<f64>,
+    /// Cycles per pixel over the whole image, where nodes count cycles.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cycles_per_pixel: Option<f64>,
+    /// What `wall_s` was measured on: "wall", or "emulated" where the
+    /// host ran in lockstep with an emulated chain.
+    pub clock: &'static str,
     pub nodes: Vec<NodeFigures>,
     pub links: Vec<LinkFigures>,
     pub faults: crate::control::FaultFigures,
@@ -204,15 +213,21 @@ pub struct Stats {
 
 impl Stats {
     pub fn print_table(&self, out: &mut impl Write) -> std::io::Result<()> {
+        let of = if self.clock == "wall" { "" } else { " of emulated time" };
         writeln!(
             out,
-            "rendered {} pixels in {:.2} s ({:.0} pixels/s)",
+            "rendered {} pixels in {:.2} s{of} ({:.0} pixels/s)",
             self.pixels, self.wall_s, self.pixels_per_s
         )?;
         if let Some(i) = self.instructions_per_pixel {
             writeln!(out, "{i:.0} instructions per pixel over the image")?;
         }
-        let with_instr = self.nodes.iter().any(|n| n.instructions.is_some());
+        if let Some(c) = self.cycles_per_pixel {
+            writeln!(out, "{c:.0} cycles per pixel over the image")?;
+        }
+        let cost = |n: &NodeFigures| n.instructions.or(n.cycles);
+        let with_instr = self.nodes.iter().any(|n| cost(n).is_some());
+        let cost_label = if self.cycles_per_pixel.is_some() { "cycles/pixel" } else { "instr/pixel" };
         write!(
             out,
             "{:>5} {:>12} {:>8} {:>9} {:>6} {:>6}",
@@ -222,7 +237,7 @@ impl Stats {
             out,
             "{}",
             if with_instr {
-                format!(" {:>12}", "instr/pixel")
+                format!(" {cost_label:>12}")
             } else {
                 String::new()
             }
@@ -241,7 +256,7 @@ impl Stats {
             writeln!(
                 out,
                 "{}",
-                n.instructions.map_or(String::new(), |i| format!(" {i:>12.0}"))
+                cost(n).map_or(String::new(), |i| format!(" {i:>12.0}"))
             )?;
         }
         writeln!(

@@ -8,10 +8,8 @@
 
 use anyhow::{bail, Context, Result};
 use std::os::unix::net::UnixStream;
-use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::{Mutex, Once};
 use std::time::{Duration, Instant};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -78,24 +76,6 @@ pub fn firmware_elf(target: &str) -> Result<PathBuf> {
     crate::boards::firmware("mps2", target)
 }
 
-/// PIDs and folders to clean up if raychain is interrupted.
-static RUNNING: Mutex<Vec<(u32, PathBuf)>> = Mutex::new(Vec::new());
-
-fn stop_on_interrupt() {
-    static ONCE: Once = Once::new();
-    ONCE.call_once(|| {
-        let _ = ctrlc::set_handler(|| {
-            for (pid, dir) in RUNNING.lock().map(|g| g.clone()).unwrap_or_default() {
-                // SAFETY: kill(2) on a child we started; a stale pid is harmless here.
-                unsafe { libc::kill(pid as i32, libc::SIGKILL) };
-                let _ = std::fs::remove_dir_all(dir);
-            }
-            eprintln!("\nraychain: interrupted; stopped the QEMU boards");
-            std::process::exit(130);
-        });
-    });
-}
-
 /// A running chain of QEMU boards.
 pub struct QemuChain {
     children: Vec<Child>,
@@ -124,7 +104,6 @@ impl QemuChain {
                 firmware_elf(&cfg.target)?
             }
         };
-        stop_on_interrupt();
         let dir = tempfile::Builder::new()
             .prefix("raychain-qemu-")
             .tempdir()
@@ -135,9 +114,7 @@ impl QemuChain {
         };
         for i in (0..cfg.nodes).rev() {
             let child = chain.spawn_board(cfg, &elf, i)?;
-            if let Ok(mut running) = RUNNING.lock() {
-                running.push((child.id(), chain.dir.path().to_owned()));
-            }
+            crate::processes::register(child.id(), chain.dir.path().to_owned());
             chain.children.push(child);
             chain.wait_for(&chain.sock(i), i)?;
         }
@@ -189,13 +166,7 @@ impl QemuChain {
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(std::fs::File::create(self.dir.path().join(format!("qemu{i}.err")))?);
-        // SAFETY: prctl is async-signal-safe; it only asks for SIGKILL when we die.
-        unsafe {
-            cmd.pre_exec(|| {
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-                Ok(())
-            });
-        }
+        crate::processes::die_with_parent(&mut cmd);
         cmd.spawn().context("starting qemu-system-arm")
     }
 
@@ -259,9 +230,6 @@ impl Drop for QemuChain {
             let _ = child.kill();
             let _ = child.wait();
         }
-        if let Ok(mut running) = RUNNING.lock() {
-            let pids: Vec<u32> = self.children.iter().map(|c| c.id()).collect();
-            running.retain(|(pid, _)| !pids.contains(pid));
-        }
+        crate::processes::unregister(&self.children.iter().map(|c| c.id()).collect::<Vec<_>>());
     }
 }
