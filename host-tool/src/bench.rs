@@ -6,8 +6,8 @@
 use crate::control::{self, Credits, Order, RenderJob};
 use crate::cost::CostModel;
 use crate::link::Incoming;
-use crate::transport::{LinkCounts, Steppable, Stepped, Transport};
 use crate::scene::Scene;
+use crate::transport::{LinkCounts, Steppable, Stepped, Transport};
 use anyhow::{anyhow, bail, Result};
 use board_sim::{PixelModel, VirtualChain, VirtualConfig};
 use protocol::{Message, NumberFormat, PixelEncoding, MAX_WORLD_BYTES};
@@ -128,14 +128,25 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         byte_cycles: s.byte_cycles,
         neighbour_timeout_ms: 50,
     };
-    let mut host = Stepped::new(VirtualLink { chain: VirtualChain::new(config), latency_ns: 0 }, Vec::new());
+    let mut host = Stepped::new(
+        VirtualLink {
+            chain: VirtualChain::new(config),
+            latency_ns: 0,
+        },
+        Vec::new(),
+    );
     // Generous: a slow host (see `host_latency`) must not look like a failure.
     let timing = control::LinkTiming {
         heartbeat: Duration::from_millis(100),
         timeout: Duration::from_secs(10).max(s.host_latency * 3),
     };
     host.keep_alive(timing.heartbeat);
-    let infos = control::enumerate(&mut host, timing, s.credits.asked_slots(s.slots), Duration::from_secs(5))?;
+    let infos = control::enumerate(
+        &mut host,
+        timing,
+        s.credits.asked_slots(s.slots),
+        Duration::from_secs(5),
+    )?;
     if infos.len() != s.nodes {
         bail!("the virtual chain counted {} of {} nodes", infos.len(), s.nodes);
     }
@@ -174,7 +185,11 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
     let busy = infos
         .iter()
         .map(|n| {
-            let ticks: f64 = records.iter().filter(|r| r.node == Some(n.id)).map(|r| r.ticks as f64).sum();
+            let ticks: f64 = records
+                .iter()
+                .filter(|r| r.node == Some(n.id))
+                .map(|r| r.ticks as f64)
+                .sum();
             ticks / hz / span
         })
         .collect();
@@ -219,7 +234,11 @@ impl Steppable for VirtualLink {
 
     fn counts(&self) -> LinkCounts {
         let c = self.chain.counters();
-        LinkCounts { bytes_tx: 0, bytes_rx: c.host_bytes_up, frames_dropped: c.host_frames_dropped }
+        LinkCounts {
+            bytes_tx: 0,
+            bytes_rx: c.host_bytes_up,
+            frames_dropped: c.host_frames_dropped,
+        }
     }
 }
 

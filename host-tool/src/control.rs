@@ -360,6 +360,9 @@ impl Credits {
     }
 }
 
+/// Shown the growing picture after each patch: the picture, patches done, patches in all.
+type OnPatch<'a> = Box<dyn FnMut(&[u8], usize, usize) + 'a>;
+
 /// The render's bookkeeping, sans-IO: the paper's loadBalance plus
 /// regeneration. Times are since the render started, so the same code runs
 /// against real links and in virtual time.
@@ -385,7 +388,7 @@ pub struct Balance<'a> {
     pub refused: u32,
     pub faults: FaultFigures,
     audit_seq: u16,
-    on_patch: Box<dyn FnMut(&[u8], usize, usize) + 'a>,
+    on_patch: OnPatch<'a>,
 }
 
 impl<'a> Balance<'a> {
@@ -480,12 +483,12 @@ impl<'a> Balance<'a> {
         }
         loop {
             let mut sent = false;
-            for j in 0..held.len() {
-                if held[j] < self.credits_of(j) {
+            for (j, h) in held.iter_mut().enumerate() {
+                if *h < self.credits_of(j) {
                     if !self.send_next(job, j as u16, now, send)? {
                         return Ok(());
                     }
-                    held[j] += 1;
+                    *h += 1;
                     sent = true;
                 }
             }

@@ -333,11 +333,12 @@ fn solve(mut a: Vec<Vec<f64>>) -> Result<Vec<f64>> {
             bail!("the calibration cannot tell the operation kinds apart");
         }
         a.swap(c, p);
-        for r in 0..n {
+        let pivot = a[c].clone();
+        for (r, row) in a.iter_mut().enumerate() {
             if r != c {
-                let f = a[r][c] / a[c][c];
-                for k in c..=n {
-                    a[r][k] -= f * a[c][k];
+                let f = row[c] / pivot[c];
+                for (x, pv) in row.iter_mut().zip(&pivot).skip(c) {
+                    *x -= f * pv;
                 }
             }
         }

@@ -53,9 +53,9 @@ impl Bounds {
         Bounds { lo: p, hi: p }
     }
     pub fn add(&mut self, p: [f64; 3]) {
-        for i in 0..3 {
-            self.lo[i] = self.lo[i].min(p[i]);
-            self.hi[i] = self.hi[i].max(p[i]);
+        for (i, v) in p.into_iter().enumerate() {
+            self.lo[i] = self.lo[i].min(v);
+            self.hi[i] = self.hi[i].max(v);
         }
     }
     pub fn center(&self) -> [f64; 3] {

@@ -13,6 +13,9 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// What the reader threads hand over.
+// Moved once per frame; boxing the message would cost an allocation a frame
+// and a deref in every match on it.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 pub enum Incoming {
     Message(Message),

@@ -53,14 +53,28 @@ pub fn check(
     mut progress: impl FnMut(&ChainCheck),
 ) -> Result<Vec<ChainCheck>> {
     if pico.baud != base.baud {
-        bail!("the emulated chain runs at {} baud but the model at {}", pico.baud, base.baud);
+        bail!(
+            "the emulated chain runs at {} baud but the model at {}",
+            pico.baud,
+            base.baud
+        );
     }
     let cost = scene_cost(scene, base)?;
     let pixels = scene.width() as f64 * scene.height() as f64;
     let mut out = Vec::new();
     for &n in nodes {
-        let v = run_virtual(scene, &VirtualSettings { nodes: n, ..base.clone() }, &cost)?;
-        let mut c = connect(&Target::Rp2040(Rp2040Config { nodes: n, ..pico.clone() }))?;
+        let v = run_virtual(
+            scene,
+            &VirtualSettings {
+                nodes: n,
+                ..base.clone()
+            },
+            &cost,
+        )?;
+        let mut c = connect(&Target::Rp2040(Rp2040Config {
+            nodes: n,
+            ..pico.clone()
+        }))?;
         let e = run_render(&mut c, scene, &render_settings(base), |_, _, _| {})?;
         let check = ChainCheck {
             nodes: n,

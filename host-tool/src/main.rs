@@ -105,7 +105,8 @@ struct RatioArgs {
 
 #[derive(Args)]
 struct CalibrateArgs {
-    /// Scenes to calibrate on; every bundled scene when none is given.
+    /// Scenes to calibrate on (SCENE@WxH for a size of its own); every
+    /// bundled scene when none is given.
     scenes: Vec<PathBuf>,
     #[arg(long, value_name = "WxH", value_parser = parse_size, default_value = "48x48")]
     size: (u16, u16),
@@ -573,8 +574,12 @@ fn render(args: RenderArgs) -> Result<()> {
 fn scan(args: ChainArgs) -> Result<()> {
     let mut connected = connect(&args.target()?)?;
     let timing = args.timing().unwrap_or(connected.timing);
-    let nodes =
-        host_tool::control::enumerate(connected.conn.as_mut(), timing, 2, host_tool::Timeouts::default().enumerate)?;
+    let nodes = host_tool::control::enumerate(
+        connected.conn.as_mut(),
+        timing,
+        2,
+        host_tool::Timeouts::default().enumerate,
+    )?;
     println!("{} node(s)", nodes.len());
     println!(
         "{:>4} {:>12} {:>8} {:>8} {:>5} {:>9}  capacity",
@@ -879,9 +884,20 @@ fn scenes_or_bundled(asked: &[PathBuf]) -> Result<Vec<PathBuf>> {
 
 fn bench_calibrate(args: CalibrateArgs) -> Result<()> {
     let mut runs = Vec::new();
-    for path in scenes_or_bundled(&args.scenes)? {
+    // SCENE@WxH gives a scene its own size: a heavy scene can be measured smaller.
+    let mut sized = Vec::new();
+    for asked in &args.scenes {
+        let text = asked.to_string_lossy();
+        match text.rsplit_once('@') {
+            Some((path, size)) => sized.push((PathBuf::from(path), parse_size(size).map_err(anyhow::Error::msg)?)),
+            None => sized.push((asked.clone(), args.size)),
+        }
+    }
+    let paths: Vec<PathBuf> = sized.iter().map(|(p, _)| p.clone()).collect();
+    for path in scenes_or_bundled(&paths)? {
+        let size = sized.iter().find(|(p, _)| *p == path).map_or(args.size, |&(_, s)| s);
         let mut scene = Scene::load(&path)?;
-        scene.set_size(args.size.0, args.size.1);
+        scene.set_size(size.0, size.1);
         runs.push(host_tool::bench::CalibrationRun {
             name: path.file_stem().unwrap_or_default().to_string_lossy().into_owned(),
             scene,
@@ -890,7 +906,11 @@ fn bench_calibrate(args: CalibrateArgs) -> Result<()> {
     let (target, measured_on) = match args.on {
         CalibrateOn::Qemu => {
             let cfg = QemuConfig::new(1, Machine::An385);
-            let on = format!("{} firmware on QEMU {} (-icount shift=0)", cfg.target, Machine::An385.qemu_name());
+            let on = format!(
+                "{} firmware on QEMU {} (-icount shift=0)",
+                cfg.target,
+                Machine::An385.qemu_name()
+            );
             (Target::Qemu(cfg), on)
         }
         CalibrateOn::Rp2040 => {
@@ -898,7 +918,10 @@ fn bench_calibrate(args: CalibrateArgs) -> Result<()> {
                 bootrom: args.rp2040_bootrom.clone(),
                 ..Rp2040Config::new(1)
             };
-            let on = format!("rp2040 firmware ({}) on rp2040js, cycles at 125 MHz", host_tool::rp2040::TARGET);
+            let on = format!(
+                "rp2040 firmware ({}) on rp2040js, cycles at 125 MHz",
+                host_tool::rp2040::TARGET
+            );
             (Target::Rp2040(cfg), on)
         }
     };

@@ -227,7 +227,11 @@ impl Stats {
         }
         let cost = |n: &NodeFigures| n.instructions.or(n.cycles);
         let with_instr = self.nodes.iter().any(|n| cost(n).is_some());
-        let cost_label = if self.cycles_per_pixel.is_some() { "cycles/pixel" } else { "instr/pixel" };
+        let cost_label = if self.cycles_per_pixel.is_some() {
+            "cycles/pixel"
+        } else {
+            "instr/pixel"
+        };
         write!(
             out,
             "{:>5} {:>12} {:>8} {:>9} {:>6} {:>6}",
@@ -253,11 +257,7 @@ impl Stats {
                 n.busy * 100.0,
                 n.idle * 100.0
             )?;
-            writeln!(
-                out,
-                "{}",
-                cost(n).map_or(String::new(), |i| format!(" {i:>12.0}"))
-            )?;
+            writeln!(out, "{}", cost(n).map_or(String::new(), |i| format!(" {i:>12.0}")))?;
         }
         writeln!(
             out,

@@ -78,7 +78,10 @@ pub fn bootrom(asked: Option<&Path>) -> Result<PathBuf> {
         Some(p) => {
             let len = std::fs::metadata(&p)?.len();
             if len != 16 * 1024 {
-                bail!("{} has {len} bytes, but the RP2040 boot ROM has 16384: it should be {what}", p.display());
+                bail!(
+                    "{} has {len} bytes, but the RP2040 boot ROM has 16384: it should be {what}",
+                    p.display()
+                );
             }
             Ok(p)
         }
@@ -106,10 +109,7 @@ pub fn missing_tools() -> Option<String> {
     }
     let dir = tool_dir();
     if !dir.join("node_modules/rp2040js").is_dir() {
-        return Some(format!(
-            "rp2040js is not installed: run `npm ci` in {}",
-            dir.display()
-        ));
+        return Some(format!("rp2040js is not installed: run `npm ci` in {}", dir.display()));
     }
     None
 }
@@ -168,7 +168,13 @@ impl Rp2040Chain {
             .arg(&elf)
             .arg("--bootrom")
             .arg(&bootrom)
-            .args(["--boards", &cfg.nodes.to_string(), "--baud", &cfg.baud.to_string(), "--stdio"])
+            .args([
+                "--boards",
+                &cfg.nodes.to_string(),
+                "--baud",
+                &cfg.baud.to_string(),
+                "--stdio",
+            ])
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(std::fs::File::create(&log)?);

@@ -266,7 +266,7 @@ impl Scene {
         }
         for (name, m) in &f.materials {
             if let Some(c) = &m.checker {
-                if !(*c.size.get_ref() > 0.0) {
+                if !c.size.get_ref().is_finite() || *c.size.get_ref() <= 0.0 {
                     return Err(self.err(
                         &c.size.span(),
                         format!("materials.{name}.checker.size"),
@@ -276,7 +276,7 @@ impl Scene {
             }
         }
         for (i, s) in f.sphere.iter().enumerate() {
-            if !(*s.radius.get_ref() > 0.0) {
+            if !s.radius.get_ref().is_finite() || *s.radius.get_ref() <= 0.0 {
                 return Err(self.err(
                     &s.radius.span(),
                     format!("sphere[{i}].radius"),

@@ -124,13 +124,18 @@ impl<C: Steppable> Stepped<C> {
             When::Seconds(s) => since.as_secs_f64() >= s,
             When::Share(s) => share >= s,
         };
-        let (now_due, later): (Vec<_>, Vec<_>) =
-            self.faults.drain(..).partition(|f| matches!(f, Fault::Kill { at, .. } if due(at)));
+        let (now_due, later): (Vec<_>, Vec<_>) = self
+            .faults
+            .drain(..)
+            .partition(|f| matches!(f, Fault::Kill { at, .. } if due(at)));
         self.faults = later;
         for f in now_due {
             if let Fault::Kill { node, .. } = f {
                 if self.chain.kill(node) {
-                    self.fired.push(Fired { fault: f, at: Duration::from_nanos(now) });
+                    self.fired.push(Fired {
+                        fault: f,
+                        at: Duration::from_nanos(now),
+                    });
                 }
             }
         }

@@ -1,0 +1,277 @@
+// One emulated RP2040 running the firmware, with its two UARTs wired to
+// Wire objects (lib/wire.js) instead of rp2040js's untimed byte callbacks.
+import { RP2040, Simulator } from 'rp2040js';
+import { loadSegments, FLASH_BASE } from './image.js';
+import { SINK } from './wire.js';
+
+const NS_PER_CYCLE = 8; // rp2040js counts cycles at a fixed 125 MHz
+const UARTDR = 0x00;
+const UARTRSR = 0x04; // receive status; written, it is UARTECR (error clear)
+const UARTIFLS = 0x48; // FIFO interrupt levels
+// UARTFR bits (PL011)
+const BUSY = 1 << 3;
+const RXFE = 1 << 4;
+const TXFF = 1 << 5;
+const RXFF = 1 << 6;
+const TXFE = 1 << 7;
+const TX_FIFO = 32;
+const B_SELF = 0xe7fe; // `b .`: a core spinning on itself (cortex-m-rt's default handlers)
+const EXC_HARDFAULT = 3;
+
+/** rp2040js logs to the console (stdout for info/debug): send it to stderr, once per message. */
+function makeLogger(tag, verbose) {
+  const seen = new Set();
+  const say = (level, component, msg) => {
+    const line = `${tag}: [${component}] ${msg}`;
+    if (seen.has(line) || seen.size > 50) return;
+    seen.add(line);
+    process.stderr.write(`${level} ${line}\n`);
+  };
+  return {
+    debug: (c, m) => verbose && say('debug', c, m),
+    info: (c, m) => verbose && say('info', c, m),
+    warn: (c, m) => say('warn', c, m),
+    // rp2040js's own logger throws on errors too (e.g. an unaligned read): the
+    // board's step loop catches it and reports the board as faulted.
+    error: (c, m) => {
+      throw new Error(`[${c}] ${m}`);
+    },
+  };
+}
+
+/*
+ * rp2040js's 32-bit bus access looks up the peripheral table before it
+ * tries SRAM on every store, and tests the boot ROM before flash and SRAM on
+ * every load: a sixth of the run time. These go straight to SRAM, flash
+ * and the ROM for aligned words there and leave everything else to rp2040js, so they
+ * change nothing but speed. One function shared by every board (not a
+ * closure each) keeps the core's call to it monomorphic, so V8 inlines it.
+ */
+const SRAM = 0x20000000;
+const SRAM_END = SRAM + 264 * 1024;
+const FLASH = 0x10000000;
+const FLASH_END = FLASH + 16 * 1024 * 1024; // rp2040js's flash array; XIP aliases go the slow way
+const BOOTROM_END = 16 * 1024;
+const slowRead32 = RP2040.prototype.readUint32;
+const slowWrite32 = RP2040.prototype.writeUint32;
+function fastRead32(address) {
+  address >>>= 0;
+  if ((address & 3) === 0) {
+    if (address >= SRAM && address < SRAM_END) return this.sramView.getUint32(address - SRAM, true);
+    if (address >= FLASH && address < FLASH_END) return this.flashView.getUint32(address - FLASH, true);
+    if (address < BOOTROM_END) return this.bootrom[address >>> 2]; // the float routines run from here
+  }
+  return slowRead32.call(this, address);
+}
+function fastWrite32(address, value) {
+  address >>>= 0;
+  if ((address & 3) === 0 && address >= SRAM && address < SRAM_END) this.sramView.setUint32(address - SRAM, value, true);
+  else slowWrite32.call(this, address, value);
+}
+function fastMemory(rp) {
+  if (rp.sram.length !== SRAM_END - SRAM || rp.flash.length !== FLASH_END - FLASH || rp.bootrom.length * 4 !== BOOTROM_END) return; // another rp2040js: leave it be
+  rp.readUint32 = fastRead32;
+  rp.writeUint32 = fastWrite32;
+}
+
+export class Board {
+  /**
+   * @param {number} index place in the chain, 0 nearest the host
+   * @param {Uint32Array} bootrom
+   * @param {{paddr:number,data:Uint8Array}[]} segments the firmware
+   * @param {{baud:number, verbose?:boolean}} opts
+   */
+  constructor(index, bootrom, segments, opts) {
+    this.index = index;
+    this.baud = opts.baud;
+    const sim = new Simulator();
+    this.rp = sim.rp2040;
+    this.core = this.rp.core;
+    this.clock = sim.clock;
+    this.rp.logger = makeLogger(`board ${index}`, !!opts.verbose);
+    fastMemory(this.rp);
+    this.rp.loadBootrom(bootrom); // resets the chip, blanking flash: load the firmware after
+    loadSegments(this.rp, segments);
+    this.core.PC = FLASH_BASE; // boot2, which maps flash and jumps to the vector table
+    this.rp.onBreak = (code) => this.fault(`breakpoint (BKPT/UDF 0x${code.toString(16)})`, this.core.PC - this.core.breakRewind);
+    this.dead = false; // lost power ('K') or faulted: never stepped again
+    this.out = [null, null]; // Wire from UART n's TX
+    this.in = [null, null]; // Wire into UART n's RX
+    this.bauds = [0, 0]; // as the firmware programmed UARTIBRD/FBRD
+    this.baudWarned = false;
+  }
+
+  /** Total cycles executed (sleep in WFI is not counted). */
+  get cycles() {
+    return this.core.cycles;
+  }
+
+  get now() {
+    return this.clock.nanosCounter;
+  }
+
+  /**
+   * Wires UART n: its TX into `out`, `inWire` into its RX. UARTFR is
+   * overridden on this instance so the firmware sees the TX FIFO as the
+   * wire paces it (rp2040js always says "TX FIFO empty").
+   */
+  connect(n, out, inWire) {
+    const uart = this.rp.uart[n];
+    const clock = this.clock;
+    this.out[n] = out;
+    this.in[n] = inWire;
+    const depth = () => (uart.fifosEnabled ? TX_FIFO : 1);
+    Object.defineProperty(uart, 'flags', {
+      configurable: true,
+      get() {
+        const ns = clock.nanosCounter;
+        const rx = uart.rxFIFO;
+        const queued = out.queued(ns);
+        return (
+          (rx.full ? RXFF : 0) |
+          (rx.empty ? RXFE : 0) |
+          (queued >= depth() ? TXFF : 0) |
+          (queued === 0 ? TXFE : 0) |
+          (out.busy(ns) ? BUSY : 0)
+        );
+      },
+    });
+    uart.onByte = (byte) => {
+      if (!this.baudWarned) this.checkBaud(n);
+      out.write(byte, clock.nanosCounter, depth());
+    };
+    uart.onBaudRateChange = (baud) => {
+      this.bauds[n] = baud;
+    };
+    if (inWire) {
+      inWire.rx = {
+        // A disabled UART hears nothing; a full RX FIFO holds the wire.
+        accept(byte) {
+          if (!uart.enabled || !uart.rxEnabled) return true;
+          if (uart.rxFIFO.full) return false;
+          uart.feedByte(byte);
+          return true;
+        },
+      };
+    }
+    // Two registers rp2040js leaves out. UARTRSR would read 0xffffffff, every
+    // error flag set, so the HAL would take an IRQ with an empty FIFO for an
+    // overrun; here no byte is ever lost, so it reads 0. UARTIFLS only sets
+    // levels rp2040js does not model (it interrupts on every byte): keep the value.
+    let ifls = 0x12;
+    const read = uart.readUint32.bind(uart);
+    uart.readUint32 = (offset) => {
+      if (offset === UARTRSR) return 0;
+      if (offset === UARTIFLS) return ifls;
+      const value = read(offset);
+      if (offset === UARTDR && inWire?.held) inWire.release(clock.nanosCounter);
+      return value;
+    };
+    const write = uart.writeUint32.bind(uart);
+    uart.writeUint32 = (offset, value) => {
+      if (offset === UARTRSR) return;
+      if (offset === UARTIFLS) ifls = value & 0x3f;
+      else write(offset, value);
+    };
+  }
+
+  /** Once: say so if the firmware's UART runs at another rate than the links. */
+  checkBaud(n) {
+    this.baudWarned = true;
+    const b = this.bauds[n];
+    if (b && Math.abs(b - this.baud) > this.baud * 0.05) {
+      process.stderr.write(
+        `board ${this.index}: UART${n} is programmed for ${b} baud but the links run at ${this.baud} ` +
+          `(rebuild with RAYCHAIN_BAUD=${this.baud} or pass --baud ${b})\n`,
+      );
+    }
+  }
+
+  /**
+   * Runs this board until its clock reaches `target` ns, handing it the
+   * bytes that arrive on its RX wires at their times. While the core sleeps
+   * in WFI, time jumps to the next alarm (SysTick, TIMER) or arrival instead
+   * of executing. rp2040js's SysTick only flags `interruptsUpdated` without
+   * waking the core, so a sleeping core is woken here by checking interrupts
+   * whenever that flag is set.
+   */
+  runTo(target) {
+    if (this.dead) return;
+    try {
+      this.step(target);
+    } catch (e) {
+      this.fault(`emulator error: ${e.message}`, this.core.PC);
+    }
+    if (!this.dead && !this.core.waiting) this.checkStuck();
+  }
+
+  step(target) {
+    const { core, clock } = this;
+    const in0 = this.in[0];
+    const in1 = this.in[1];
+    for (;;) {
+      const now = clock.nanosCounter;
+      let next = target;
+      if (in0) {
+        in0.deliver(now);
+        const a = in0.nextArrival();
+        if (a < next) next = a;
+      }
+      if (in1) {
+        in1.deliver(now);
+        const a = in1.nextArrival();
+        if (a < next) next = a;
+      }
+      if (now >= target || this.dead) return;
+      if (core.waiting) {
+        if (core.interruptsUpdated && core.checkForInterrupts()) {
+          core.waiting = false;
+          continue;
+        }
+        const alarm = clock.nextAlarm;
+        if (alarm && alarm.nanos < next) next = alarm.nanos;
+        clock.tick(next - now); // fires the alarms due by then
+        continue;
+      }
+      // The hot loop: nothing but instructions until the next event. The
+      // clock's tick() is only needed when an alarm falls due; otherwise
+      // moving its counter is the same thing, for less.
+      do {
+        const t = clock.nanosCounter + core.executeInstruction() * NS_PER_CYCLE;
+        const alarm = clock.nextAlarm;
+        if (alarm !== null && alarm.nanos <= t) clock.tick(t - clock.nanosCounter);
+        else clock.nanosCounter = t;
+      } while (clock.nanosCounter < next && !core.waiting && !this.dead);
+    }
+  }
+
+  /** A core that can never leave where it is: report it once and stop it. */
+  checkStuck() {
+    const { core } = this;
+    if (core.IPSR === EXC_HARDFAULT) this.fault('HardFault', core.PC);
+    else if (this.rp.readUint16(core.PC) === B_SELF) this.fault(`locked up (spinning on itself, IPSR ${core.IPSR})`, core.PC);
+  }
+
+  fault(what, pc) {
+    if (this.dead) return;
+    process.stderr.write(
+      `board ${this.index}: ${what} at PC 0x${(pc >>> 0).toString(16).padStart(8, '0')}, ` +
+        `${(this.now / 1e6).toFixed(3)} ms emulated; it is stopped\n`,
+    );
+    this.powerOff();
+  }
+
+  /** Power lost: never stepped again, TX stops, bytes sent to it vanish. */
+  powerOff() {
+    if (this.dead) return;
+    this.dead = true;
+    const ns = this.now;
+    for (const w of this.out) if (w) w.cut(ns);
+    for (const w of this.in) {
+      if (w) {
+        w.rx = SINK;
+        w.held = false;
+      }
+    }
+  }
+}

@@ -1,0 +1,98 @@
+// N boards in a row, stepped in lockstep on one emulated clock.
+//
+//   host ── board 0 ── board 1 ── ... ── board N-1 ── (nothing)
+//         UART0   UART1 UART0           UART0   UART1
+import { Board } from './board.js';
+import { SINK, Wire } from './wire.js';
+
+const FIFO = 32;
+
+export class Chain {
+  /**
+   * @param {{bootrom:Uint32Array, segments:object[], boards:number, baud:number, verbose?:boolean}} o
+   */
+  constructor(o) {
+    // 8N1: a start bit, 8 data bits and a stop bit on the wire per byte.
+    this.byteNs = Math.round(10e9 / o.baud);
+    // The quantum: how far one board may run ahead of the others. A byte
+    // written at t reaches the other end no sooner than t + byteNs, so with
+    // a quantum of at most one byte time every byte that arrives during a
+    // quantum was already on the wire when the quantum began: each board can
+    // run its whole quantum alone and still be handed every byte at its exact
+    // arrival time. Any larger and a byte could be due before it was sent;
+    // any smaller only adds overhead.
+    this.quantum = this.byteNs;
+    this.now = 0; // ns, the time every live board has reached
+    this.fromHost = []; // bytes board 0 sent to the host, not yet collected
+    this.frameEnds = 0; // 0x00 bytes among them (each ends a frame)
+    this.boards = [];
+    for (let i = 0; i < o.boards; i++) {
+      this.boards.push(new Board(i, o.bootrom, o.segments, { baud: o.baud, verbose: o.verbose }));
+    }
+    // up[i]: board i's UART0 TX, towards the host; down[i]: its UART1 TX.
+    this.toHost = null;
+    this.hostTx = new Wire('host TX', this.byteNs, Infinity); // the host's adapter has no FIFO limit
+    const up = this.boards.map((_, i) => new Wire(`board ${i} UART0 TX`, this.byteNs, FIFO));
+    const down = this.boards.map((_, i) => new Wire(`board ${i} UART1 TX`, this.byteNs, FIFO));
+    this.boards.forEach((b, i) => {
+      b.connect(0, up[i], i === 0 ? this.hostTx : down[i - 1]);
+      b.connect(1, down[i], i + 1 < o.boards ? up[i + 1] : null); // the last UART1 RX hears nothing
+    });
+    // The last board's UART1 TX keeps the default sink: an unconnected pin.
+    this.toHost = up[0];
+    up[0].rx = {
+      accept: (byte) => {
+        this.fromHost.push(byte);
+        if (byte === 0) this.frameEnds++;
+        return true;
+      },
+    };
+    this.wires = [this.hostTx, ...up, ...down];
+  }
+
+  /** Bytes from the host into board 0's UART0 RX, from now on, after any still queued. */
+  send(bytes) {
+    for (const b of bytes) this.hostTx.write(b, this.now);
+  }
+
+  /** Everything board 0 has sent the host so far, and forgets it. */
+  collect() {
+    const out = Buffer.from(this.fromHost);
+    this.fromHost.length = 0;
+    this.frameEnds = 0;
+    return out;
+  }
+
+  kill(i) {
+    this.boards[i].powerOff();
+  }
+
+  /**
+   * Runs every live board until `deadline` ns, or, with `untilFrameEnd`,
+   * until the moment a 0x00 has reached the host if that is sooner. Returns
+   * whether it stopped for a frame end.
+   */
+  run(deadline, untilFrameEnd = false) {
+    const { boards, wires, toHost } = this;
+    while (this.now < deadline) {
+      if (untilFrameEnd && this.frameEnds > 0) return true;
+      const t = this.now;
+      // Put every byte whose start bit is due by t on its wire, so arrivals
+      // in [t, t + quantum) are all known before any board runs.
+      for (const w of wires) w.advance(t);
+      let end = t + this.quantum;
+      if (end > deadline) end = deadline;
+      if (untilFrameEnd) {
+        const z = toHost.arrivalOf(0);
+        if (z < end) end = z; // stop on the very nanosecond the frame ended
+      }
+      for (const b of boards) b.runTo(end);
+      this.now = end;
+      toHost.deliver(end);
+      // Wires into nothing (the last UART1, a dead board) have no board to
+      // take their bytes: let them fall off the end.
+      for (const w of wires) if (w.rx === SINK) w.deliver(end);
+    }
+    return untilFrameEnd && this.frameEnds > 0;
+  }
+}

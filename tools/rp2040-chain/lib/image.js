@@ -1,0 +1,75 @@
+// Reading the two images a board needs: the boot ROM and the firmware ELF.
+// Errors are thrown as ImageError naming the file, so the CLI can say which
+// file is wrong and exit 2.
+import { readFileSync } from 'node:fs';
+
+export const FLASH_BASE = 0x10000000;
+export const FLASH_SIZE = 16 * 1024 * 1024; // rp2040js's flash array
+export const SRAM_BASE = 0x20000000;
+export const SRAM_SIZE = 264 * 1024;
+const BOOTROM_BYTES = 16 * 1024;
+
+export class ImageError extends Error {}
+
+function readFile(path, what) {
+  try {
+    return readFileSync(path);
+  } catch (e) {
+    throw new ImageError(`${what} ${path}: ${e.code === 'ENOENT' ? 'no such file' : e.message}`);
+  }
+}
+
+/** The 16 KiB boot ROM as the Uint32Array rp2040js loads (little endian words). */
+export function readBootrom(path) {
+  const buf = readFile(path, 'boot ROM');
+  if (buf.length !== BOOTROM_BYTES) {
+    throw new ImageError(`boot ROM ${path}: ${buf.length} bytes, expected ${BOOTROM_BYTES} (the RP2040 B1 ROM image)`);
+  }
+  const words = new Uint32Array(BOOTROM_BYTES / 4);
+  for (let i = 0; i < words.length; i++) words[i] = buf.readUInt32LE(i * 4);
+  return words;
+}
+
+/**
+ * The loadable parts of a 32-bit little-endian ARM ELF: every PT_LOAD with
+ * bytes in the file, placed by its physical (load) address, which is where
+ * the image sits in flash (.data's p_vaddr is in RAM; its p_paddr in flash).
+ */
+export function readElf(path) {
+  const buf = readFile(path, 'firmware ELF');
+  const bad = (why) => new ImageError(`firmware ELF ${path}: ${why}`);
+  if (buf.length < 52 || buf.readUInt32BE(0) !== 0x7f454c46) throw bad('not an ELF file');
+  if (buf[4] !== 1) throw bad('not a 32-bit ELF');
+  if (buf[5] !== 1) throw bad('not little endian');
+  if (buf.readUInt16LE(18) !== 40) throw bad('not an ARM ELF (e_machine is not EM_ARM)');
+  const phoff = buf.readUInt32LE(28);
+  const phentsize = buf.readUInt16LE(42);
+  const phnum = buf.readUInt16LE(44);
+  if (phentsize < 32 || phoff + phnum * phentsize > buf.length) throw bad('program headers out of the file');
+  const segments = [];
+  for (let i = 0; i < phnum; i++) {
+    const h = phoff + i * phentsize;
+    const type = buf.readUInt32LE(h);
+    const offset = buf.readUInt32LE(h + 4);
+    const paddr = buf.readUInt32LE(h + 12);
+    const filesz = buf.readUInt32LE(h + 16);
+    if (type !== 1 || filesz === 0) continue; // PT_LOAD with file bytes only
+    if (offset + filesz > buf.length) throw bad(`segment ${i} runs past the end of the file`);
+    const inFlash = paddr >= FLASH_BASE && paddr + filesz <= FLASH_BASE + FLASH_SIZE;
+    const inSram = paddr >= SRAM_BASE && paddr + filesz <= SRAM_BASE + SRAM_SIZE;
+    if (!inFlash && !inSram) throw bad(`segment ${i} at 0x${paddr.toString(16)} is outside flash and SRAM`);
+    segments.push({ paddr, data: buf.subarray(offset, offset + filesz) });
+  }
+  if (!segments.some((s) => s.paddr === FLASH_BASE)) {
+    throw bad('nothing loads at 0x10000000 (no boot2): not an RP2040 flash image');
+  }
+  return segments;
+}
+
+/** Copies the segments into one rp2040js RP2040's flash (or SRAM). */
+export function loadSegments(rp2040, segments) {
+  for (const { paddr, data } of segments) {
+    if (paddr >= SRAM_BASE) rp2040.sram.set(data, paddr - SRAM_BASE);
+    else rp2040.flash.set(data, paddr - FLASH_BASE);
+  }
+}
