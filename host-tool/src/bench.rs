@@ -33,8 +33,6 @@ pub struct VirtualSettings {
     pub seed: u64,
     pub number: NumberFormat,
     pub cpu_hz: u32,
-    /// Cycles per instruction of the modelled core over the counted ones.
-    pub cycles_per_instruction: f64,
     pub frame_cycles: u64,
     pub byte_cycles: u64,
     /// How long the host takes to answer a result (0: at once).
@@ -56,7 +54,6 @@ impl Default for VirtualSettings {
             seed: 0x5eed,
             number: NumberFormat::F32,
             cpu_hz: RP2040_HZ,
-            cycles_per_instruction: 1.0,
             // Decoding, routing and re-encoding a frame, and each byte's
             // interrupt, COBS and CRC (estimates for a Cortex-M0+).
             frame_cycles: 2_000,
@@ -98,12 +95,8 @@ pub struct SceneCost {
 pub fn scene_cost(scene: &Scene, s: &VirtualSettings) -> Result<SceneCost> {
     let world = scene.world(s.number)?;
     let width = world.width as usize;
-    let cpi = s.cycles_per_instruction;
-    let map: Vec<u64> = CostModel::calibrated()?
-        .pixel_instructions(&world)?
-        .into_iter()
-        .map(|i| (i as f64 * cpi).round() as u64)
-        .collect();
+    // The model counts what it was fitted to: an RP2040's cycles.
+    let map: Vec<u64> = CostModel::calibrated()?.pixel_cost(&world)?;
     let cycles = map.iter().sum();
     let map = Arc::new(map);
     Ok(SceneCost {

@@ -1,6 +1,7 @@
 //! What a pixel costs a board, without the board: the tracer run on a
 //! counting number type, its operations weighted by a model calibrated
-//! against the real firmware's instruction counts under QEMU `-icount`.
+//! against the real firmware's cycle counts on an emulated RP2040 (or its
+//! instruction counts under QEMU `-icount`).
 //!
 //! The virtual-time chain charges each pixel this cost, so its figures
 //! follow the work each patch actually does (a mirror costs more than sky).
@@ -210,8 +211,9 @@ impl CostModel {
         }
     }
 
-    /// Instructions of every pixel of `world`, row by row.
-    pub fn pixel_instructions(&self, world: &World) -> Result<Vec<u64>> {
+    /// What every pixel of `world` costs, row by row, in the unit the model
+    /// was fitted to (cycles of an RP2040).
+    pub fn pixel_cost(&self, world: &World) -> Result<Vec<u64>> {
         let w = self.format(world.number).weights;
         Ok(count_ops(world)?
             .iter()
@@ -424,7 +426,7 @@ mod shipped {
     #[test]
     fn the_shipped_model_was_calibrated_and_fits() {
         let m = CostModel::calibrated().unwrap();
-        assert!(m.measured_on.contains("QEMU") && m.command.contains("calibrate"));
+        assert!(m.measured_on.contains("rp2040js") && m.command.contains("calibrate --on rp2040"));
         for f in [&m.f32, &m.fixed16] {
             assert!(
                 f.fit.patches >= 64 && f.fit.r_squared > 0.999 && f.fit.worst_error < 0.05,

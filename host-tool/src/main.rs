@@ -53,8 +53,8 @@ enum BenchCommand {
     /// Speedup and efficiency against chain size, with and without the
     /// throughput buffer, on a virtual chain of RP2040-class boards.
     Scaling(ScalingArgs),
-    /// Fit the virtual boards' cost model to the real firmware's
-    /// instruction counts per patch under QEMU.
+    /// Fit the virtual boards' cost model to the real firmware's cycles per
+    /// patch on an emulated RP2040 (or its instructions under QEMU).
     Calibrate(CalibrateArgs),
     /// The paper's unbuffered chain with the host's replies delayed until a
     /// patch's compute time equals the wait for the next request: its
@@ -117,7 +117,7 @@ struct CalibrateArgs {
     output: PathBuf,
     /// The board measured: an emulated RP2040 (cycles) or QEMU's Cortex-M3
     /// running the thumbv6m build (instructions).
-    #[arg(long, value_enum, default_value_t = CalibrateOn::Qemu)]
+    #[arg(long, value_enum, default_value_t = CalibrateOn::Rp2040)]
     on: CalibrateOn,
     /// The RP2040 boot ROM, for `--on rp2040` (or RAYCHAIN_RP2040_BOOTROM).
     #[arg(long, value_name = "FILE")]
@@ -926,9 +926,17 @@ fn bench_calibrate(args: CalibrateArgs) -> Result<()> {
         }
     };
     let mut model = host_tool::bench::calibrate(&target, &measured_on, &runs, args.patch, |line| println!("{line}"))?;
-    model.command = std::env::args()
-        .skip(1)
-        .fold("raychain".to_string(), |a, b| a + " " + &b);
+    // The ROM's path is this machine's, not part of how the model was made.
+    let mut words = std::env::args().skip(1).peekable();
+    let mut command = "raychain".to_string();
+    while let Some(w) = words.next() {
+        if w == "--rp2040-bootrom" {
+            words.next();
+        } else if !w.starts_with("--rp2040-bootrom=") {
+            command = command + " " + &w;
+        }
+    }
+    model.command = command;
     write_json(&args.output, serde_json::to_string_pretty(&model)?)?;
     println!("wrote {}", args.output.display());
     Ok(())
