@@ -15,6 +15,9 @@ const TXFF = 1 << 5;
 const RXFF = 1 << 6;
 const TXFE = 1 << 7;
 const TX_FIFO = 32;
+const TXINTR = 1 << 5; // UARTRIS/UARTIMSC: transmit
+// UARTIFLS.TXIFLSEL: the TX interrupt asserts while the FIFO holds at most this many.
+const TX_LEVELS = [4, 8, 16, 24, 28];
 const B_SELF = 0xe7fe; // `b .`: a core spinning on itself (cortex-m-rt's default handlers)
 const EXC_HARDFAULT = 3;
 
@@ -98,6 +101,7 @@ export class Board {
     this.out = [null, null]; // Wire from UART n's TX
     this.in = [null, null]; // Wire into UART n's RX
     this.bauds = [0, 0]; // as the firmware programmed UARTIBRD/FBRD
+    this.txLevel = [null, null]; // per UART: re-evaluates its TX interrupt (see connect)
     this.baudWarned = false;
   }
 
@@ -139,6 +143,7 @@ export class Board {
     uart.onByte = (byte) => {
       if (!this.baudWarned) this.checkBaud(n);
       out.write(byte, clock.nanosCounter, depth());
+      if (uart.interruptMask & TXINTR) uart.checkInterrupts();
     };
     uart.onBaudRateChange = (baud) => {
       this.bauds[n] = baud;
@@ -159,6 +164,21 @@ export class Board {
     // overrun; here no byte is ever lost, so it reads 0. UARTIFLS only sets
     // levels rp2040js does not model (it interrupts on every byte): keep the value.
     let ifls = 0x12;
+    // rp2040js raises the TX interrupt always; the PL011 raises it while its
+    // TX FIFO holds no more than the UARTIFLS level, which is what lets a
+    // driver refill the FIFO by interrupt instead of polling it.
+    const txInterrupt = () => {
+      const level = TX_LEVELS[ifls & 7] ?? 16;
+      if (out.queued(clock.nanosCounter) <= level) uart.interruptStatus |= TXINTR;
+      else uart.interruptStatus &= ~TXINTR;
+      uart.rp2040.setInterrupt(uart.irq, !!(uart.interruptStatus & uart.interruptMask));
+    };
+    uart.checkInterrupts = txInterrupt;
+    // The FIFO drains with time, not with instructions: step() looks again
+    // at every event (at least once a byte time) while the interrupt is enabled.
+    this.txLevel[n] = () => {
+      if (uart.interruptMask & TXINTR) txInterrupt();
+    };
     const read = uart.readUint32.bind(uart);
     uart.readUint32 = (offset) => {
       if (offset === UARTRSR) return 0;
@@ -222,6 +242,8 @@ export class Board {
         const a = in1.nextArrival();
         if (a < next) next = a;
       }
+      this.txLevel[0]?.();
+      this.txLevel[1]?.();
       if (now >= target || this.dead) return;
       if (core.waiting) {
         if (core.interruptsUpdated && core.checkForInterrupts()) {
