@@ -1,4 +1,4 @@
-//! Framing: COBS over the postcard bytes plus a CRC, ended by `0x00`.
+//! Framing: COBS (the `cobs` crate) over the postcard bytes plus a CRC, ended by `0x00`.
 //!
 //! The CRC is CRC-32C (Castagnoli). Frames run up to about a kilobyte and
 //! links may flip or drop bytes at rates near 1e-4; a 16-bit check would let
@@ -43,30 +43,20 @@ pub fn encode(msg: &Message, out: &mut [u8]) -> Result<usize, EncodeError> {
 }
 
 /// COBS-encodes `src` into `dst` without the trailing delimiter.
+///
+/// Where `src` ends in a full block (a multiple of 254 non-zero bytes after
+/// its last zero), the crate stops after that block; the encoder of the COBS
+/// paper, and this one before the crate, closes it with an empty block (one
+/// `0x01`). That byte is kept so the wire stays what it was (see
+/// tests/frames.rs); decoders read either form alike.
 fn cobs_encode(src: &[u8], dst: &mut [u8]) -> Option<usize> {
-    let mut code_at = 0;
-    let mut out = 1;
-    let mut code: u8 = 1;
-    for &b in src {
-        if b == 0 {
-            *dst.get_mut(code_at)? = code;
-            code_at = out;
-            out += 1;
-            code = 1;
-        } else {
-            *dst.get_mut(out)? = b;
-            out += 1;
-            code += 1;
-            if code == 0xFF {
-                *dst.get_mut(code_at)? = code;
-                code_at = out;
-                out += 1;
-                code = 1;
-            }
-        }
+    let mut n = cobs::try_encode(src, dst).ok()?;
+    let tail = src.iter().rev().take_while(|&&b| b != 0).count();
+    if tail > 0 && tail % 254 == 0 {
+        *dst.get_mut(n)? = 1;
+        n += 1;
     }
-    *dst.get_mut(code_at)? = code;
-    Some(out)
+    Some(n)
 }
 
 /// Why a frame was dropped.
@@ -188,26 +178,9 @@ impl Decoder {
 }
 
 /// Decodes COBS in place; returns the decoded length, or `None` if broken.
+/// `buf` holds no zero: the decoder stops each frame at its delimiter.
 fn cobs_decode_in_place(buf: &mut [u8]) -> Option<usize> {
-    let mut read = 0;
-    let mut write = 0;
-    while read < buf.len() {
-        let code = buf[read] as usize;
-        if code == 0 || read + code > buf.len() {
-            return None;
-        }
-        read += 1;
-        for _ in 1..code {
-            buf[write] = buf[read];
-            write += 1;
-            read += 1;
-        }
-        if code != 0xFF && read < buf.len() {
-            buf[write] = 0;
-            write += 1;
-        }
-    }
-    Some(write)
+    cobs::decode_in_place(buf).ok()
 }
 
 #[cfg(test)]
@@ -360,6 +333,7 @@ mod tests {
     }
 
     extern crate std;
+    use proptest::strategy::Strategy;
     proptest::proptest! {
         #[test]
         fn never_panics_and_resyncs(garbage in proptest::collection::vec(proptest::num::u8::ANY, 0..3000)) {
@@ -371,13 +345,48 @@ mod tests {
             proptest::prop_assert_eq!(m.as_slice(), &[Message::Report]);
         }
 
+        /// Runs of non-zero bytes between zeros, many of them a block long
+        /// or one off, where COBS encoders can differ.
         #[test]
-        fn cobs_roundtrips(data in proptest::collection::vec(proptest::num::u8::ANY, 0..1100)) {
+        fn cobs_roundtrips(runs in proptest::collection::vec(proptest::prop_oneof![
+            0usize..600,
+            (1isize..=3, -1isize..=1).prop_map(|(k, d)| (k * 254 + d) as usize),
+        ], 1..4), zero_last in proptest::bool::ANY) {
+            let mut data = std::vec::Vec::new();
+            for (i, &run) in runs.iter().enumerate() {
+                if i > 0 {
+                    data.push(0);
+                }
+                data.extend((0..run).map(|j| (j % 255 + 1) as u8));
+            }
+            if zero_last || data.is_empty() {
+                data.push(0);
+            }
             let mut enc = std::vec![0u8; data.len() + data.len() / 254 + 2];
             let n = cobs_encode(&data, &mut enc).unwrap();
             proptest::prop_assert!(!enc[..n].contains(&0));
+            proptest::prop_assert_eq!(&enc[..n], &paper_encode(&data)[..]);
             let n = cobs_decode_in_place(&mut enc[..n]).unwrap();
             proptest::prop_assert_eq!(&enc[..n], &data[..]);
         }
+    }
+
+    /// The COBS paper's encoder (Cheshire and Baker, 1999), as the framing
+    /// used before the crate: the reference for byte-identical frames.
+    fn paper_encode(src: &[u8]) -> std::vec::Vec<u8> {
+        let mut out = std::vec![0u8];
+        let mut code_at = 0;
+        for &b in src {
+            if b != 0 {
+                out.push(b);
+            }
+            if b == 0 || out.len() - code_at == 0xFF {
+                out[code_at] = (out.len() - code_at) as u8;
+                code_at = out.len();
+                out.push(0);
+            }
+        }
+        out[code_at] = (out.len() - code_at) as u8;
+        out
     }
 }
