@@ -1,0 +1,205 @@
+//! The host's requests other than patches: the count (enumeration), the
+//! scene, and the Report and Audit every node answers before passing them on.
+
+use super::{Downstream, Node, Scene, Side, FORMATS};
+use heapless::{String, Vec};
+use protocol::{
+    checksum, ErrorCode, Message, NodeId, NodeInfo, NodeStats, PixelEncoding, World, MAX_SLOTS, MAX_WORLD_BYTES,
+    PROTOCOL_VERSION,
+};
+
+/// The world model as it arrives in segments.
+pub(super) struct SceneStore {
+    job: u16,
+    len: usize,
+    checksum: u32,
+    received: usize,
+    failed: bool,
+    bytes: [u8; MAX_WORLD_BYTES],
+}
+
+impl SceneStore {
+    /// Holds no scene: segments are ignored until a scene begins.
+    pub(super) const fn new() -> Self {
+        SceneStore {
+            job: 0,
+            len: 0,
+            checksum: 0,
+            received: 0,
+            failed: true,
+            bytes: [0; MAX_WORLD_BYTES],
+        }
+    }
+}
+
+impl Node {
+    fn info(&self) -> NodeInfo {
+        let mut board = String::new();
+        for c in self.config.board.chars() {
+            if board.push(c).is_err() {
+                break;
+            }
+        }
+        NodeInfo {
+            protocol: PROTOCOL_VERSION,
+            id: self.id,
+            firmware: crate::FIRMWARE_VERSION,
+            board,
+            capacity: Self::capacity(),
+            formats: FORMATS,
+            slots: self.slots,
+            hard_float: self.config.hard_float,
+            tick_hz: self.config.tick_hz,
+        }
+    }
+
+    /// Tells the host what went wrong here.
+    pub(super) fn error(&mut self, code: ErrorCode, now: u64) {
+        warn!("node error");
+        let node = self.id;
+        self.up().send(&Message::Error { node, code }, now);
+    }
+
+    /// The paper's count: take `next_id`, say who this node is, pass
+    /// `next_id + 1` on and wait to hear whether anyone is below.
+    pub(super) fn enumerate(
+        &mut self,
+        next_id: NodeId,
+        protocol: u16,
+        heartbeat_ms: u16,
+        timeout_ms: u16,
+        slots: u8,
+        now: u64,
+    ) {
+        self.id = next_id;
+        self.slots = slots.clamp(1, MAX_SLOTS as u8);
+        self.host_protocol = protocol;
+        let hz = self.config.tick_hz as u64;
+        self.heartbeat = hz * heartbeat_ms.max(1) as u64 / 1000;
+        self.timeout = hz * timeout_ms.max(1) as u64 / 1000;
+        for p in &mut self.ports {
+            p.lost = false;
+        }
+        (self.active_up, self.active_down) = (Side::Up, Side::Down);
+        info!("enumerated as node {}", next_id);
+        let me = Message::NodeInfo(self.info());
+        self.up().send(&me, now);
+        let next = Message::Enumerate {
+            next_id: next_id.wrapping_add(1),
+            protocol,
+            heartbeat_ms,
+            timeout_ms,
+            slots,
+        };
+        self.down().send(&next, now);
+        self.downstream = Downstream::Probing {
+            deadline: now.saturating_add(self.config.neighbour_timeout),
+        };
+    }
+
+    /// Enumeration's end of chain: nobody answered below, so this node is
+    /// the last and turns the count around, as the paper's last transputer.
+    pub(super) fn end_count_if_last(&mut self, now: u64) {
+        if let Downstream::Probing { deadline } = self.downstream {
+            if now >= deadline {
+                self.downstream = Downstream::Absent;
+                let nodes = self.id.wrapping_add(1);
+                info!("last node; chain of {}", nodes);
+                self.up().send(&Message::EnumerateEnd { nodes }, now);
+            }
+        }
+    }
+
+    /// A new world model follows: forget the last job and its work.
+    pub(super) fn begin_scene(&mut self, job: u16, len: u32, checksum: u32, encoding: PixelEncoding, now: u64) {
+        if self.host_protocol != PROTOCOL_VERSION {
+            return self.error(ErrorCode::ProtocolMismatch, now);
+        }
+        let fits = (len as usize) <= MAX_WORLD_BYTES;
+        let s = &mut self.store;
+        (s.job, s.len, s.checksum, s.received, s.failed) = (job, len as usize, checksum, 0, !fits);
+        self.scene = None;
+        self.encoding = encoding;
+        self.rendering = None;
+        self.waiting.clear();
+        (self.patches, self.busy_ticks, self.render_since, self.last_result) = (0, 0, None, None);
+        if !fits {
+            self.error(ErrorCode::SceneInvalid, now);
+        }
+    }
+
+    /// Stores one segment; the last one checked, decoded and acknowledged.
+    pub(super) fn store_segment(&mut self, job: u16, offset: usize, data: &[u8], now: u64) {
+        let s = &mut self.store;
+        if s.failed || job != s.job {
+            return;
+        }
+        // Links are FIFO, so a gap means a segment was lost: wait for a resend.
+        let end = offset + data.len();
+        if offset != s.received || end > s.len {
+            s.failed = true;
+            return self.error(ErrorCode::SceneInvalid, now);
+        }
+        s.bytes[offset..end].copy_from_slice(data);
+        s.received = end;
+        if s.received < s.len {
+            return;
+        }
+        let got = checksum(&s.bytes[..s.len]);
+        if got != s.checksum {
+            s.failed = true;
+            return self.error(ErrorCode::SceneChecksum, now);
+        }
+        let world = match World::from_bytes(&s.bytes[..s.len]) {
+            Ok(w) => w,
+            Err(_) => return self.error(ErrorCode::SceneInvalid, now),
+        };
+        match Scene::new(&world) {
+            Ok(t) => {
+                self.scene = Some((job, t));
+                let node = self.id;
+                self.up().send(
+                    &Message::SceneAck {
+                        node,
+                        job,
+                        checksum: got,
+                    },
+                    now,
+                );
+            }
+            Err(_) => self.error(ErrorCode::SceneInvalid, now),
+        }
+    }
+
+    /// This node's figures up, the request on down.
+    pub(super) fn report(&mut self, now: u64) {
+        let stats = NodeStats {
+            node: self.id,
+            up: self.ports[self.active_up as usize].counters,
+            down: self.ports[self.active_down as usize].counters,
+            patches: self.patches,
+            busy_ticks: self.busy_ticks,
+            elapsed_ticks: self.render_since.map_or(0, |t| now.wrapping_sub(t)),
+        };
+        self.up().send(&Message::NodeStats(stats), now);
+        self.down().send(&Message::Report, now);
+    }
+
+    /// The patches held here (rendering and waiting) up, the audit on down,
+    /// so the host can hand out again what a lost node took with it.
+    pub(super) fn audit(&mut self, seq: u16, now: u64) {
+        let mut patches = Vec::new();
+        for p in self
+            .rendering
+            .as_ref()
+            .map(|w| w.patch.patch)
+            .into_iter()
+            .chain(self.waiting.iter().map(|p| p.patch))
+        {
+            let _ = patches.push(p);
+        }
+        let node = self.id;
+        self.up().send(&Message::Holding { node, seq, patches }, now);
+        self.down().send(&Message::Audit { seq }, now);
+    }
+}

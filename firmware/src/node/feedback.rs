@@ -1,0 +1,64 @@
+//! The paper's `feedback`: everything bound for the host goes up, whether it
+//! comes from the nodes below or from this node's own `render`.
+
+use super::{Clock, Downstream, Node, Side, Work};
+use protocol::{Message, Pixels};
+
+impl Node {
+    /// Results and answers from further down: pass them up.
+    pub(super) fn feedback_from_below(&mut self, side: Side, mut msg: Message, now: u64) {
+        if side == Side::Down && self.downstream != Downstream::Absent {
+            self.downstream = Downstream::Present;
+        }
+        // A neighbour that has forgotten its id is still the one below.
+        if let Message::Error { node, .. } = &mut msg {
+            if *node == protocol::UNCOUNTED {
+                *node = self.id.wrapping_add(if side == Side::Down { 1 } else { 2 });
+            }
+        }
+        match msg {
+            Message::NodeInfo(_)
+            | Message::EnumerateEnd { .. }
+            | Message::SceneAck { .. }
+            | Message::Pixels(_)
+            | Message::Error { .. }
+            | Message::NodeStats(_)
+            | Message::NodeLost { .. }
+            | Message::Holding { .. } => {
+                self.up().send(&msg, now);
+            }
+            // Heartbeats end here; requests never travel up.
+            _ => {}
+        }
+    }
+
+    /// This node's finished patch, once the link up has room for it; then
+    /// the next waiting patch goes to `render`.
+    pub(super) fn feedback_local<C: Clock>(&mut self, clock: &C) {
+        let Some(work) = &self.rendering else { return };
+        if !work.done() || !self.ports[self.active_up as usize].has_room() || !clock.render_ready() {
+            return;
+        }
+        let Some(work) = self.rendering.take() else { return };
+        let now = clock.now();
+        let elapsed = now.wrapping_sub(work.start);
+        let data = protocol::pixels::encode(work.pixels, self.encoding);
+        let msg = Message::Pixels(Pixels {
+            job: work.patch.job,
+            patch: work.patch.patch,
+            node: self.id,
+            encoding: self.encoding,
+            idle: work.idle.min(u32::MAX as u64) as u32,
+            elapsed: elapsed.min(u32::MAX as u64) as u32,
+            ticks: work.ticks.min(u32::MAX as u64) as u32,
+            data,
+        });
+        self.up().send(&msg, now);
+        self.last_result = Some(now);
+        self.patches = self.patches.wrapping_add(1);
+        self.busy_ticks = self.busy_ticks.wrapping_add(work.ticks);
+        if let Some(next) = self.waiting.pop_front() {
+            self.rendering = Some(Work::new(next));
+        }
+    }
+}

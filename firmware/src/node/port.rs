@@ -1,0 +1,273 @@
+//! The links under the paper's processes: a [`Port`] per link frames what
+//! goes out into a queue, decodes what comes in, counts both, and keeps the
+//! link alive with heartbeats; the node loses a neighbour gone silent and
+//! switches to its spare link.
+
+use super::{Downstream, Node};
+use embedded_io::{ErrorType, Read, ReadReady, Write, WriteReady};
+use heapless::Deque;
+use protocol::{encode, Decoder, Event, LinkCounters, Message, MAX_FRAME};
+
+/// Output queue per link: room for a frame being sent plus two waiting.
+const TX_QUEUE: usize = 3 * MAX_FRAME;
+/// Bytes taken from a UART per read call.
+const RX_CHUNK: usize = 32;
+
+/// A link as the node needs it. Every embedded-io UART is one.
+pub trait Link: Read + ReadReady + Write + WriteReady {}
+impl<T: Read + ReadReady + Write + WriteReady> Link for T {}
+
+/// A spare link that is not wired: reads nothing, swallows writes.
+pub struct NoLink;
+
+impl ErrorType for NoLink {
+    type Error = core::convert::Infallible;
+}
+impl ReadReady for NoLink {
+    fn read_ready(&mut self) -> Result<bool, Self::Error> {
+        Ok(false)
+    }
+}
+impl Read for NoLink {
+    fn read(&mut self, _: &mut [u8]) -> Result<usize, Self::Error> {
+        Ok(0)
+    }
+}
+impl WriteReady for NoLink {
+    fn write_ready(&mut self) -> Result<bool, Self::Error> {
+        Ok(true)
+    }
+}
+impl Write for NoLink {
+    fn write(&mut self, buf: &[u8]) -> Result<usize, Self::Error> {
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> Result<(), Self::Error> {
+        Ok(())
+    }
+}
+
+/// The node's links: to the previous and next node, and the spares to the
+/// node before the previous and after the next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Side {
+    Up = 0,
+    Down = 1,
+    UpSpare = 2,
+    DownSpare = 3,
+}
+
+pub(super) struct Port {
+    decoder: Decoder,
+    chunk: [u8; RX_CHUNK],
+    chunk_len: usize,
+    chunk_pos: usize,
+    pub(super) tx: Deque<u8, TX_QUEUE>,
+    pub(super) counters: LinkCounters,
+    /// When a frame last arrived, once one has.
+    heard: Option<u64>,
+    /// When a frame was last queued.
+    sent: u64,
+    /// Silent past the timeout; nothing more is sent here this job.
+    pub(super) lost: bool,
+}
+
+impl Port {
+    pub(super) const fn new() -> Self {
+        Port {
+            decoder: Decoder::new(),
+            chunk: [0; RX_CHUNK],
+            chunk_len: 0,
+            chunk_pos: 0,
+            tx: Deque::new(),
+            counters: LinkCounters {
+                bytes_rx: 0,
+                bytes_tx: 0,
+                frames_dropped: 0,
+            },
+            heard: None,
+            sent: 0,
+            lost: false,
+        }
+    }
+
+    pub(super) fn has_room(&self) -> bool {
+        TX_QUEUE - self.tx.len() >= MAX_FRAME
+    }
+
+    fn alive(&self) -> bool {
+        self.heard.is_some() && !self.lost
+    }
+
+    /// Queues `msg` as one frame. Callers check [`Port::has_room`] first, so
+    /// a `false` here only means a message that could never be encoded.
+    pub(super) fn send(&mut self, msg: &Message, now: u64) -> bool {
+        if self.lost {
+            return false;
+        }
+        let mut frame = [0u8; MAX_FRAME];
+        let Ok(n) = encode(msg, &mut frame) else { return false };
+        if TX_QUEUE - self.tx.len() < n {
+            return false;
+        }
+        for &b in &frame[..n] {
+            let _ = self.tx.push_back(b);
+        }
+        self.sent = now;
+        true
+    }
+
+    /// Marks the neighbour lost and forgets what was queued for it.
+    fn lose(&mut self) {
+        self.lost = true;
+        self.tx.clear();
+    }
+
+    /// Next received frame, if one completes from bytes the link has ready.
+    fn receive<L: Link>(&mut self, link: &mut L, now: u64) -> Option<Message> {
+        loop {
+            if self.chunk_pos == self.chunk_len {
+                if !link.read_ready().unwrap_or(false) {
+                    return None;
+                }
+                match link.read(&mut self.chunk) {
+                    Ok(n) if n > 0 => {
+                        self.chunk_len = n;
+                        self.chunk_pos = 0;
+                        self.counters.bytes_rx = self.counters.bytes_rx.wrapping_add(n as u32);
+                    }
+                    // A UART error (overrun, framing) has lost bytes mid-frame.
+                    Err(_) => {
+                        self.decoder.reset();
+                        self.counters.frames_dropped = self.counters.frames_dropped.wrapping_add(1);
+                        return None;
+                    }
+                    Ok(_) => return None,
+                }
+            }
+            let byte = self.chunk[self.chunk_pos];
+            self.chunk_pos += 1;
+            match self.decoder.push(byte) {
+                Some(Event::Message(m)) => {
+                    self.heard = Some(now);
+                    return Some(m);
+                }
+                Some(Event::Dropped { .. }) => {
+                    self.counters.frames_dropped = self.counters.frames_dropped.wrapping_add(1);
+                }
+                None => {}
+            }
+        }
+    }
+
+    fn transmit<L: Link>(&mut self, link: &mut L) {
+        while !self.tx.is_empty() && link.write_ready().unwrap_or(false) {
+            let (front, _) = self.tx.as_slices();
+            match link.write(front) {
+                Ok(n) if n > 0 => {
+                    for _ in 0..n {
+                        self.tx.pop_front();
+                    }
+                    self.counters.bytes_tx = self.counters.bytes_tx.wrapping_add(n as u32);
+                }
+                _ => return,
+            }
+        }
+    }
+}
+
+impl Node {
+    pub(super) fn transmit_all<U: Link, D: Link, U2: Link, D2: Link>(
+        &mut self,
+        up: &mut U,
+        down: &mut D,
+        up2: &mut U2,
+        down2: &mut D2,
+    ) {
+        self.ports[Side::Up as usize].transmit(up);
+        self.ports[Side::Down as usize].transmit(down);
+        self.ports[Side::UpSpare as usize].transmit(up2);
+        self.ports[Side::DownSpare as usize].transmit(down2);
+    }
+
+    fn port(&mut self, side: Side) -> &mut Port {
+        &mut self.ports[side as usize]
+    }
+
+    /// The link answers go up: to the previous node, or its spare.
+    pub(super) fn up(&mut self) -> &mut Port {
+        let s = self.active_up;
+        self.port(s)
+    }
+
+    /// The link requests go down: to the next node, or past it.
+    pub(super) fn down(&mut self) -> &mut Port {
+        let s = self.active_down;
+        self.port(s)
+    }
+
+    /// Room for whatever one incoming frame can make the node send.
+    fn room_for(&self, from: Side) -> bool {
+        let up = self.ports[self.active_up as usize].has_room();
+        match from {
+            Side::Up | Side::UpSpare => up && self.ports[self.active_down as usize].has_room(),
+            Side::Down | Side::DownSpare => up,
+        }
+    }
+
+    /// Takes every frame `link` has ready, as long as what it may make the
+    /// node send has room: requests from above, results from below.
+    pub(super) fn receive_from<L: Link>(&mut self, side: Side, link: &mut L, now: u64) {
+        while self.room_for(side) {
+            let Some(msg) = self.ports[side as usize].receive(link, now) else {
+                break;
+            };
+            match side {
+                Side::Up | Side::UpSpare => self.on_upstream(side, msg, now),
+                Side::Down | Side::DownSpare => self.feedback_from_below(side, msg, now),
+            }
+        }
+    }
+
+    /// Neighbours gone silent, and heartbeats on quiet links.
+    pub(super) fn check_links(&mut self, now: u64) {
+        let silent = |p: &Port, timeout: u64| p.heard.is_some_and(|t| now.saturating_sub(t) > timeout) && !p.lost;
+        // The upstream neighbour: switch to the spare if that one lives.
+        if silent(&self.ports[self.active_up as usize], self.timeout) {
+            let s = self.active_up;
+            self.port(s).lose();
+            let other = if s == Side::Up { Side::UpSpare } else { Side::Up };
+            if self.ports[other as usize].alive() {
+                self.active_up = other;
+            }
+        }
+        // The downstream neighbour: report it, bypass it if the spare lives.
+        if self.downstream == Downstream::Present && silent(&self.ports[self.active_down as usize], self.timeout) {
+            let s = self.active_down;
+            self.port(s).lose();
+            let lost = self.id.wrapping_add(if s == Side::Down { 1 } else { 2 });
+            let bypassed = s == Side::Down && self.ports[Side::DownSpare as usize].alive();
+            if bypassed {
+                self.active_down = Side::DownSpare;
+            } else {
+                self.downstream = Downstream::Absent;
+            }
+            warn!("lost downstream node {}", lost);
+            let reporter = self.id;
+            self.up().send(
+                &Message::NodeLost {
+                    reporter,
+                    node: lost,
+                    bypassed,
+                },
+                now,
+            );
+        }
+        // Keep quiet links alive.
+        for p in &mut self.ports {
+            if p.tx.is_empty() && now.saturating_sub(p.sent) >= self.heartbeat {
+                p.send(&Message::Heartbeat, now);
+            }
+        }
+    }
+}

@@ -1,0 +1,96 @@
+//! The paper's `render`, at low priority: the loaded scene, and the patch
+//! being traced one pixel a poll so that routing never waits for a patch.
+
+use super::{Clock, Node};
+use crate::scalar::Q16;
+use crate::trace::Tracer;
+use heapless::Vec;
+use protocol::{NumberFormat, Patch, World};
+
+/// The loaded world, ready to trace in the number format the host chose.
+pub enum Scene {
+    F32(Tracer<f32>),
+    Fixed16(Tracer<Q16>),
+}
+
+impl Scene {
+    pub fn new(world: &World) -> Result<Scene, crate::trace::WorldError> {
+        Ok(match world.number {
+            NumberFormat::F32 => Scene::F32(Tracer::new(world)?),
+            NumberFormat::Fixed16 => Scene::Fixed16(Tracer::new(world)?),
+        })
+    }
+
+    pub fn pixel(&self, px: u16, py: u16) -> [u8; 3] {
+        match self {
+            Scene::F32(t) => t.pixel(px, py),
+            Scene::Fixed16(t) => t.pixel(px, py),
+        }
+    }
+
+    pub fn first_hit(&self, px: u16, py: u16) -> u8 {
+        match self {
+            Scene::F32(t) => t.first_hit(px, py),
+            Scene::Fixed16(t) => t.first_hit(px, py),
+        }
+    }
+
+    pub(super) fn size(&self) -> (u16, u16) {
+        match self {
+            Scene::F32(t) => (t.width(), t.height()),
+            Scene::Fixed16(t) => (t.width(), t.height()),
+        }
+    }
+}
+
+/// The patch render is working on.
+pub(super) struct Work {
+    pub(super) patch: Patch,
+    /// Clock at the first pixel.
+    pub(super) start: u64,
+    /// Ticks waited for this patch before its first pixel.
+    pub(super) idle: u64,
+    /// Ticks spent computing its pixels.
+    pub(super) ticks: u64,
+    pub(super) pixels: Vec<u8, { protocol::MAX_PIXEL_BYTES }>,
+}
+
+impl Work {
+    pub(super) fn new(patch: Patch) -> Work {
+        Work {
+            patch,
+            start: 0,
+            idle: 0,
+            ticks: 0,
+            pixels: Vec::new(),
+        }
+    }
+
+    pub(super) fn done(&self) -> bool {
+        self.pixels.len() == self.patch.pixels() * 3
+    }
+}
+
+impl Node {
+    /// Traces the next pixel of the patch in hand, if there is one.
+    pub(super) fn render_pixel<C: Clock>(&mut self, clock: &C) {
+        let (Some(work), Some((_, scene))) = (&mut self.rendering, &self.scene) else {
+            return;
+        };
+        if work.done() || !clock.render_ready() {
+            return;
+        }
+        let i = work.pixels.len() / 3;
+        let p = work.patch;
+        let (px, py) = (p.x + (i % p.w as usize) as u16, p.y + (i / p.w as usize) as u16);
+        if i == 0 {
+            work.start = clock.now();
+            let since = self.last_result.or(self.render_since).unwrap_or(work.start);
+            work.idle = work.start.saturating_sub(since);
+        }
+        // Only the pixel is counted, so the cost does not depend on traffic.
+        let (rgb, ticks) = clock.measure((px, py), || scene.pixel(px, py));
+        work.ticks = work.ticks.wrapping_add(ticks);
+        let _ = work.pixels.extend_from_slice(&rgb);
+    }
+}

@@ -1,0 +1,566 @@
+//! The node against in-memory links: routing, the paper's processes and
+//! what bad input does to them.
+
+extern crate std;
+use super::*;
+use core::cell::Cell;
+use embedded_io::{Read, ReadReady, Write, WriteReady};
+use heapless::Vec;
+use protocol::{checksum, encode, Camera, Decoder, ErrorCode, Event, Material, Pixels, Sphere, World, MAX_FRAME};
+use std::collections::VecDeque;
+use std::vec::Vec as StdVec;
+
+/// An in-memory UART: bytes pushed into `rx` are read by the node,
+/// bytes the node writes land in `tx`.
+#[derive(Default)]
+struct Pipe {
+    rx: VecDeque<u8>,
+    tx: StdVec<u8>,
+}
+impl embedded_io::ErrorType for Pipe {
+    type Error = core::convert::Infallible;
+}
+impl ReadReady for Pipe {
+    fn read_ready(&mut self) -> Result<bool, Self::Error> {
+        Ok(!self.rx.is_empty())
+    }
+}
+impl Read for Pipe {
+    fn read(&mut self, buf: &mut [u8]) -> Result<usize, Self::Error> {
+        let n = buf.len().min(self.rx.len());
+        for b in buf.iter_mut().take(n) {
+            *b = self.rx.pop_front().unwrap();
+        }
+        Ok(n)
+    }
+}
+impl WriteReady for Pipe {
+    fn write_ready(&mut self) -> Result<bool, Self::Error> {
+        Ok(true)
+    }
+}
+impl Write for Pipe {
+    fn write(&mut self, buf: &[u8]) -> Result<usize, Self::Error> {
+        self.tx.extend_from_slice(buf);
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> Result<(), Self::Error> {
+        Ok(())
+    }
+}
+impl Pipe {
+    fn push(&mut self, m: &Message) {
+        let mut f = [0u8; MAX_FRAME];
+        let n = encode(m, &mut f).unwrap();
+        self.rx.extend(&f[..n]);
+    }
+    fn take(&mut self) -> StdVec<Message> {
+        let mut d = Decoder::new();
+        let mut out = StdVec::new();
+        for b in self.tx.drain(..) {
+            if let Some(Event::Message(m)) = d.push(b) {
+                out.push(m);
+            }
+        }
+        out
+    }
+}
+
+struct TestClock(Cell<u64>);
+impl Clock for TestClock {
+    fn now(&self) -> u64 {
+        self.0.get()
+    }
+}
+
+fn world() -> World {
+    let mut w = World {
+        number: NumberFormat::F32,
+        width: 32,
+        height: 32,
+        camera: Camera {
+            eye: [0.0, 0.0, -5.0],
+            forward: [0.0, 0.0, 1.0],
+            right: [0.5, 0.0, 0.0],
+            up: [0.0, 0.5, 0.0],
+        },
+        samples: 1,
+        adaptive: 0.0,
+        max_depth: 6,
+        epsilon: 1e-4,
+        epsilon_rel: 0.0,
+        background: [0.0, 0.0, 0.5],
+        ambient: [0.1; 3],
+        materials: Vec::new(),
+        spheres: Vec::new(),
+        planes: Vec::new(),
+        lights: Vec::new(),
+    };
+    w.materials
+        .push(Material {
+            color: [1.0, 0.0, 0.0],
+            diffuse: 0.8,
+            specular: 0.0,
+            shininess: 1,
+            reflect: 0.0,
+            transmit: 0.0,
+            ior: 1.0,
+            checker: None,
+        })
+        .unwrap();
+    w.spheres
+        .push(Sphere {
+            center: [0.0; 3],
+            radius: 1.0,
+            material: 0,
+        })
+        .unwrap();
+    w
+}
+
+struct Rig {
+    node: Node,
+    up: Pipe,
+    down: Pipe,
+    clock: TestClock,
+}
+
+impl Rig {
+    fn new() -> Rig {
+        let config = Config {
+            board: "test",
+            tick_hz: 1_000_000,
+            hard_float: true,
+            neighbour_timeout: 1000,
+        };
+        Rig {
+            node: Node::new(config),
+            up: Pipe::default(),
+            down: Pipe::default(),
+            clock: TestClock(Cell::new(0)),
+        }
+    }
+    /// Counted as node 0 with `slots` slots; the count goes on below.
+    fn with_slots(slots: u8) -> Rig {
+        let mut r = Rig::new();
+        r.up.push(&Message::Enumerate {
+            next_id: 0,
+            protocol: PROTOCOL_VERSION,
+            heartbeat_ms: 25,
+            timeout_ms: 250,
+            slots,
+        });
+        r.poll();
+        r.up.take();
+        r.down.take();
+        r
+    }
+    fn poll(&mut self) {
+        for _ in 0..4 {
+            self.node.poll(&mut self.up, &mut self.down, &self.clock);
+        }
+    }
+    fn load(&mut self, job: u16) {
+        let mut buf = [0u8; MAX_WORLD_BYTES];
+        let bytes = world().to_bytes(&mut buf).unwrap().to_vec();
+        self.up.push(&Message::SceneBegin {
+            job,
+            len: bytes.len() as u32,
+            checksum: checksum(&bytes),
+            encoding: PixelEncoding::Rgb888,
+        });
+        for (i, c) in bytes.chunks(protocol::SEGMENT_BYTES).enumerate() {
+            self.up.push(&Message::SceneSegment {
+                job,
+                offset: (i * protocol::SEGMENT_BYTES) as u32,
+                data: Vec::from_slice(c).unwrap(),
+            });
+        }
+        self.poll();
+    }
+}
+
+fn render(job: u16, patch: u32) -> Message {
+    Message::Render(Patch {
+        job,
+        patch,
+        to: protocol::ANY_NODE,
+        x: 0,
+        y: 0,
+        w: 4,
+        h: 4,
+    })
+}
+
+#[test]
+fn last_node_turns_the_count_around() {
+    let mut r = Rig::new();
+    r.up.push(&Message::Enumerate {
+        next_id: 3,
+        protocol: PROTOCOL_VERSION,
+        heartbeat_ms: 25,
+        timeout_ms: 250,
+        slots: 2,
+    });
+    r.poll();
+    assert_eq!(
+        r.down.take(),
+        [Message::Enumerate {
+            next_id: 4,
+            protocol: PROTOCOL_VERSION,
+            heartbeat_ms: 25,
+            timeout_ms: 250,
+            slots: 2
+        }]
+    );
+    let up = r.up.take();
+    assert!(matches!(&up[..], [Message::NodeInfo(i)] if i.id == 3 && i.slots == 2 && i.protocol == PROTOCOL_VERSION));
+    // Silence from below until the timeout: this node is the last.
+    r.clock.0.set(999);
+    r.poll();
+    assert!(r.up.take().is_empty());
+    r.clock.0.set(1000);
+    r.poll();
+    assert_eq!(r.up.take(), [Message::EnumerateEnd { nodes: 4 }]);
+}
+
+#[test]
+fn a_node_that_hears_from_below_is_not_last() {
+    let mut r = Rig::new();
+    r.up.push(&Message::Enumerate {
+        next_id: 0,
+        protocol: PROTOCOL_VERSION,
+        heartbeat_ms: 25,
+        timeout_ms: 250,
+        slots: 2,
+    });
+    r.poll();
+    r.up.take();
+    r.down.push(&Message::EnumerateEnd { nodes: 2 });
+    r.clock.0.set(5000);
+    r.poll();
+    assert_eq!(
+        r.up.take(),
+        [Message::EnumerateEnd { nodes: 2 }],
+        "passed up, and no second end of its own"
+    );
+}
+
+#[test]
+fn scene_is_stored_forwarded_and_acknowledged() {
+    let mut r = Rig::new();
+    r.load(9);
+    let up = r.up.take();
+    assert!(matches!(&up[..], [Message::SceneAck { job: 9, .. }]), "{up:?}");
+    let down = r.down.take();
+    assert!(matches!(down[0], Message::SceneBegin { job: 9, .. }) && down.len() >= 2);
+}
+
+#[test]
+fn throughput_keeps_its_slots_and_forwards_the_rest() {
+    for kept in [1, 2, 5] {
+        let mut r = Rig::with_slots(kept as u8);
+        r.load(1);
+        r.up.take();
+        r.down.take();
+        for p in 0..6 {
+            r.up.push(&render(1, p));
+        }
+        r.node.poll(&mut r.up, &mut r.down, &r.clock);
+        let forwarded: StdVec<u32> = r
+            .down
+            .take()
+            .iter()
+            .filter_map(|m| {
+                if let Message::Render(p) = m {
+                    Some(p.patch)
+                } else {
+                    None
+                }
+            })
+            .collect();
+        assert_eq!(forwarded, (kept..6).collect::<StdVec<_>>(), "slots={kept}");
+        // The kept patches come back, in order, from this node.
+        for _ in 0..600 {
+            r.node.poll(&mut r.up, &mut r.down, &r.clock);
+        }
+        let done: StdVec<u32> =
+            r.up.take()
+                .iter()
+                .filter_map(|m| {
+                    if let Message::Pixels(p) = m {
+                        Some(p.patch)
+                    } else {
+                        None
+                    }
+                })
+                .collect();
+        assert_eq!(done, (0..kept).collect::<StdVec<_>>());
+    }
+}
+
+#[test]
+fn a_patch_for_another_node_passes_on_even_with_room() {
+    let mut r = Rig::with_slots(2);
+    r.load(1);
+    r.up.take();
+    r.down.take();
+    let to = |patch, to| {
+        Message::Render(Patch {
+            job: 1,
+            patch,
+            to,
+            x: 0,
+            y: 0,
+            w: 4,
+            h: 4,
+        })
+    };
+    r.up.push(&to(0, 1));
+    r.up.push(&to(1, 0));
+    r.node.poll(&mut r.up, &mut r.down, &r.clock);
+    let forwarded: StdVec<u32> = r
+        .down
+        .take()
+        .iter()
+        .filter_map(|m| {
+            if let Message::Render(p) = m {
+                Some(p.patch)
+            } else {
+                None
+            }
+        })
+        .collect();
+    assert_eq!(forwarded, [0], "node 0 keeps only its own");
+}
+
+#[test]
+fn routing_does_not_wait_for_a_patch_in_progress() {
+    let mut r = Rig::new();
+    r.load(1);
+    r.up.take();
+    r.down.take();
+    r.up.push(&render(1, 0));
+    r.up.push(&render(1, 1));
+    r.node.poll(&mut r.up, &mut r.down, &r.clock);
+    // Rendering has begun; a third request and a result from below pass at once.
+    r.up.push(&render(1, 2));
+    let mut px = Vec::new();
+    px.extend_from_slice(&[1, 2, 3]).unwrap();
+    let from_below = Message::Pixels(Pixels {
+        job: 1,
+        patch: 7,
+        node: 1,
+        encoding: PixelEncoding::Rgb888,
+        idle: 0,
+        elapsed: 0,
+        ticks: 0,
+        data: px,
+    });
+    r.down.push(&from_below);
+    r.node.poll(&mut r.up, &mut r.down, &r.clock);
+    assert_eq!(r.down.take(), [render(1, 2)]);
+    assert_eq!(r.up.take(), [from_below]);
+}
+
+#[test]
+fn last_node_keeps_the_surplus_and_refuses_only_past_its_limit() {
+    let mut r = Rig::new();
+    r.up.push(&Message::Enumerate {
+        next_id: 0,
+        protocol: PROTOCOL_VERSION,
+        heartbeat_ms: 25,
+        timeout_ms: 250,
+        slots: 1,
+    });
+    r.poll();
+    r.clock.0.set(2000);
+    r.poll();
+    r.load(1);
+    r.up.take();
+    for p in 0..=MAX_SLOTS as u32 {
+        r.up.push(&render(1, p));
+    }
+    r.node.poll(&mut r.up, &mut r.down, &r.clock);
+    let errors: StdVec<Message> =
+        r.up.take()
+            .into_iter()
+            .filter(|m| matches!(m, Message::Error { .. }))
+            .collect();
+    assert_eq!(
+        errors,
+        [Message::Error {
+            node: 0,
+            code: ErrorCode::NoRoom {
+                patch: MAX_SLOTS as u32
+            }
+        }]
+    );
+}
+
+#[test]
+fn bad_requests_get_errors_not_panics() {
+    let mut r = Rig::new();
+    r.up.push(&render(1, 0));
+    r.up.push(&render(1, 1));
+    r.poll();
+    // Said once, and the requests go on to nodes that may hold the scene.
+    assert_eq!(
+        r.up.take(),
+        [Message::Error {
+            node: protocol::UNCOUNTED,
+            code: ErrorCode::NoScene
+        }]
+    );
+    assert_eq!(r.down.take(), [render(1, 0), render(1, 1)]);
+    r.load(1);
+    r.up.take();
+    for bad in [
+        Patch {
+            job: 1,
+            patch: 0,
+            to: protocol::ANY_NODE,
+            x: 30,
+            y: 0,
+            w: 4,
+            h: 4,
+        },
+        Patch {
+            job: 1,
+            patch: 0,
+            to: protocol::ANY_NODE,
+            x: 0,
+            y: 0,
+            w: 0,
+            h: 4,
+        },
+        Patch {
+            job: 1,
+            patch: 0,
+            to: protocol::ANY_NODE,
+            x: 0,
+            y: 0,
+            w: 17,
+            h: 1,
+        },
+    ] {
+        r.up.push(&Message::Render(bad));
+        r.poll();
+        assert_eq!(
+            r.up.take(),
+            [Message::Error {
+                node: protocol::UNCOUNTED,
+                code: ErrorCode::BadPatch
+            }],
+            "{bad:?}"
+        );
+    }
+}
+
+#[test]
+fn wrong_checksum_is_reported() {
+    let mut r = Rig::new();
+    let mut buf = [0u8; MAX_WORLD_BYTES];
+    let bytes = world().to_bytes(&mut buf).unwrap().to_vec();
+    r.up.push(&Message::SceneBegin {
+        job: 1,
+        len: bytes.len() as u32,
+        checksum: checksum(&bytes) ^ 1,
+        encoding: PixelEncoding::Rgb888,
+    });
+    for (i, c) in bytes.chunks(protocol::SEGMENT_BYTES).enumerate() {
+        r.up.push(&Message::SceneSegment {
+            job: 1,
+            offset: (i * protocol::SEGMENT_BYTES) as u32,
+            data: Vec::from_slice(c).unwrap(),
+        });
+    }
+    r.poll();
+    assert_eq!(
+        r.up.take(),
+        [Message::Error {
+            node: protocol::UNCOUNTED,
+            code: ErrorCode::SceneChecksum
+        }]
+    );
+}
+
+/// Random messages that decode: random bytes postcard happens to accept,
+/// so every variant and field value gets tried, not only garbage.
+fn random_frames(seeds: &[StdVec<u8>]) -> StdVec<u8> {
+    let mut out = StdVec::new();
+    for bytes in seeds {
+        if let Ok(m) = postcard::from_bytes::<Message>(bytes) {
+            let mut f = [0u8; MAX_FRAME];
+            if let Ok(n) = encode(&m, &mut f) {
+                out.extend_from_slice(&f[..n]);
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn random_frames_cover_most_message_kinds() {
+    let mut s = 12345u64;
+    let seeds: StdVec<StdVec<u8>> = (0..2000)
+        .map(|_| {
+            (0..24)
+                .map(|_| {
+                    s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    ((s >> 33) % 16) as u8
+                })
+                .collect()
+        })
+        .collect();
+    let mut d = Decoder::new();
+    let mut kinds = std::collections::HashSet::new();
+    for b in random_frames(&seeds) {
+        if let Some(Event::Message(m)) = d.push(b) {
+            kinds.insert(core::mem::discriminant(&m));
+        }
+    }
+    assert!(kinds.len() >= 10, "only {} kinds of message generated", kinds.len());
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+    #[test]
+    fn any_valid_message_sequence_never_wedges(
+        up in proptest::collection::vec(proptest::collection::vec(0u8..16, 1..40), 0..200),
+        down in proptest::collection::vec(proptest::collection::vec(0u8..20, 1..40), 0..200),
+        ticks in proptest::collection::vec(0u64..400_000, 1..20),
+    ) {
+        let mut r = Rig::new();
+        r.load(1);
+        r.up.rx.extend(random_frames(&up));
+        r.down.rx.extend(random_frames(&down));
+        for t in ticks {
+            r.clock.0.set(r.clock.0.get() + t);
+            r.poll();
+            r.up.take();
+            r.down.take();
+        }
+        r.up.push(&Message::Enumerate { next_id: 7, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250, slots: 2 });
+        r.poll();
+        let answered = r.up.take().iter().any(|m| matches!(m, Message::NodeInfo(i) if i.id == 7));
+        proptest::prop_assert!(answered);
+    }
+
+    #[test]
+    fn garbage_on_either_link_never_wedges(up in proptest::collection::vec(proptest::num::u8::ANY, 0..4000),
+                                            down in proptest::collection::vec(proptest::num::u8::ANY, 0..4000)) {
+        let mut r = Rig::new();
+        r.load(1);
+        r.up.rx.extend(&up);
+        r.down.rx.extend(&down);
+        r.poll();
+        r.up.take();
+        // A delimiter ends whatever partial frame the garbage left.
+        r.up.rx.push_back(0);
+        r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250, slots: 2 });
+        r.poll();
+        let answered = r.up.take().iter().any(|m| matches!(m, Message::NodeInfo(_)));
+        proptest::prop_assert!(answered);
+    }
+}
