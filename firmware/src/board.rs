@@ -1,9 +1,33 @@
-//! The main loop every board runs, so a board crate only wires its
-//! peripherals: poll the node, show its state, sleep when there is nothing
-//! to do.
+//! What every board does alike, so a board crate only wires its
+//! peripherals: the main loop (poll the node, show its state, sleep when
+//! there is nothing to do), the LED's meaning, and the baud rate it is
+//! built for.
 
 use crate::node::{Clock, Link, Node, Status};
 use crate::Activity;
+
+/// A decimal baud rate from a build-time variable (`RAYCHAIN_BAUD`), at
+/// compile time: `const BAUD: u32 = parse_baud(env!("RAYCHAIN_BAUD"));`
+/// fails the build, rather than the board, on anything but digits or a
+/// rate that does not fit a `u32`.
+pub const fn parse_baud(s: &str) -> u32 {
+    let b = s.as_bytes();
+    assert!(!b.is_empty(), "RAYCHAIN_BAUD must be a number");
+    let mut i = 0;
+    let mut v: u32 = 0;
+    while i < b.len() {
+        assert!(b[i].is_ascii_digit(), "RAYCHAIN_BAUD must be a number");
+        let Some(next) = v.checked_mul(10) else {
+            panic!("RAYCHAIN_BAUD is too large")
+        };
+        let Some(next) = next.checked_add((b[i] - b'0') as u32) else {
+            panic!("RAYCHAIN_BAUD is too large")
+        };
+        v = next;
+        i += 1;
+    }
+    v
+}
 
 /// Whether the status LED is lit `ms` milliseconds into the run: a slow
 /// blink when idle, steady while rendering, a fast flicker after a fault.
@@ -33,5 +57,37 @@ pub fn run<U: Link, D: Link, C: Clock>(
         if activity == Activity::Idle {
             sleep();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn baud_rates_parse() {
+        const BAUD: u32 = parse_baud("1000000");
+        assert_eq!(BAUD, 1_000_000);
+        assert_eq!(parse_baud("460800"), 460_800);
+        assert_eq!(parse_baud("4294967295"), u32::MAX);
+    }
+
+    #[test]
+    #[should_panic(expected = "must be a number")]
+    fn a_baud_rate_is_digits() {
+        parse_baud("1M");
+    }
+
+    #[test]
+    #[should_panic(expected = "too large")]
+    fn a_baud_rate_fits() {
+        parse_baud("4294967296");
+    }
+
+    #[test]
+    fn the_led_says_what_the_node_does() {
+        assert!(led_lit(Status::Rendering, 250) && led_lit(Status::Rendering, 750));
+        assert!(led_lit(Status::Idle, 250) && !led_lit(Status::Idle, 750));
+        assert!(led_lit(Status::Fault, 50) && !led_lit(Status::Fault, 150));
     }
 }

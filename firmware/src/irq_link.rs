@@ -1,12 +1,59 @@
 //! A UART link whose receive side is filled by an interrupt handler: the
-//! portable half of every board's UART glue. A board's RX interrupt calls
-//! [`RxQueue::fill`] with its UART's read; the main loop hands the node a
-//! [`QueuedLink`] made of the queue and the UART's transmit half.
+//! portable half of every board's UART glue. A board hands its UART's
+//! receive half to an [`IrqRx`] in a static, whose RX interrupt calls
+//! [`IrqRx::on_interrupt`] to drain the UART into an [`RxQueue`]; the main
+//! loop hands the node a [`QueuedLink`] made of that queue and the UART's
+//! transmit half.
 
 use core::cell::RefCell;
 use critical_section::Mutex;
 use embedded_io::{ErrorType, Read, ReadReady, Write, WriteReady};
 use heapless::Deque;
+
+/// One link's receive side on a board: the UART's receive half, which main
+/// hands over before it unmasks the interrupt and only the interrupt then
+/// touches, and the queue that interrupt fills.
+///
+/// The queue is a static of its own: a receive half whose `None` is not all
+/// zero bytes (rp-hal's is not) would otherwise take the queue's kilobytes
+/// from `.bss` into `.data`, and a copy of them into flash.
+pub struct IrqRx<R, const N: usize> {
+    reader: Mutex<RefCell<Option<R>>>,
+    queue: &'static RxQueue<N>,
+}
+
+impl<R, const N: usize> IrqRx<R, N> {
+    pub const fn new(queue: &'static RxQueue<N>) -> Self {
+        IrqRx {
+            reader: Mutex::new(RefCell::new(None)),
+            queue,
+        }
+    }
+
+    /// From main, before the interrupt is unmasked: the receive half the
+    /// handler will read.
+    pub fn install(&self, reader: R) {
+        critical_section::with(|cs| {
+            self.reader.borrow_ref_mut(cs).replace(reader);
+        });
+    }
+
+    /// From the RX interrupt: drains the UART into the queue with `read`,
+    /// which puts what the UART holds into the buffer and says how many
+    /// bytes (0 when it is empty). Before [`IrqRx::install`], does nothing.
+    pub fn on_interrupt(&self, mut read: impl FnMut(&mut R, &mut [u8]) -> usize) {
+        critical_section::with(|cs| {
+            if let Some(r) = self.reader.borrow_ref_mut(cs).as_mut() {
+                self.queue.fill(|buf| read(r, buf));
+            }
+        });
+    }
+
+    /// The link the node reads this queue through and writes `tx` through.
+    pub fn link<W>(&self, tx: W) -> QueuedLink<W, N> {
+        QueuedLink { tx, rx: self.queue }
+    }
+}
 
 /// Received bytes, shared between an interrupt handler and the main loop.
 pub struct RxQueue<const N: usize> {
@@ -137,5 +184,30 @@ mod tests {
         assert_eq!(&out[..8], &[0, 1, 2, 3, 4, 5, 6, 7]);
         assert_eq!(Q.overruns(), 4);
         assert!(Q.is_empty());
+    }
+
+    #[test]
+    fn the_interrupt_reads_only_once_a_reader_is_installed() {
+        static QUEUE: RxQueue<8> = RxQueue::new();
+        static RX: IrqRx<heapless::Vec<u8, 4>, 8> = IrqRx::new(&QUEUE);
+        let drain = |r: &mut heapless::Vec<u8, 4>, buf: &mut [u8]| {
+            let n = r.len().min(buf.len());
+            buf[..n].copy_from_slice(&r[..n]);
+            r.clear();
+            n
+        };
+        RX.on_interrupt(drain);
+        assert!(QUEUE.is_empty());
+        RX.install(heapless::Vec::from_slice(&[7, 8, 9]).unwrap());
+        RX.on_interrupt(drain);
+        let mut link = RX.link(NoWrite);
+        let mut out = [0u8; 8];
+        assert_eq!(link.read(&mut out), Ok(3));
+        assert_eq!(&out[..3], &[7, 8, 9]);
+    }
+
+    struct NoWrite;
+    impl ErrorType for NoWrite {
+        type Error = core::convert::Infallible;
     }
 }
