@@ -1,32 +1,34 @@
 //! defmt's global logger, writing its frames to UART0 (the console).
 //! Read them with `defmt-print -e <elf> < con.log`.
 
-use cmsdk_uart::Registers;
+use cmsdk_uart::{Tx, Uart};
 use core::sync::atomic::{AtomicBool, Ordering};
 
-static mut CONSOLE: Option<Registers> = None;
+static mut CONSOLE: Option<Tx> = None;
 static TAKEN: AtomicBool = AtomicBool::new(false);
 static mut RESTORE: critical_section::RestoreState = critical_section::RestoreState::invalid();
 static mut ENCODER: defmt::Encoder = defmt::Encoder::new();
 
-pub fn init(regs: Registers, bauddiv: u32) {
-    regs.enable(bauddiv);
+/// Takes UART0 for the log; its receive half is not used.
+pub fn init(mut uart: Uart, bauddiv: u32) {
+    uart.enable(bauddiv);
+    let (_, tx) = uart.split();
     critical_section::with(|_| {
         // SAFETY: written once, before any log, inside a critical section.
-        unsafe { CONSOLE = Some(regs) };
+        unsafe { CONSOLE = Some(tx) };
     });
 }
 
 fn write(bytes: &[u8]) {
     // SAFETY: called only between acquire and release, inside their critical section.
-    if let Some(regs) = unsafe { (*core::ptr::addr_of!(CONSOLE)).as_ref() } {
+    if let Some(tx) = unsafe { (*core::ptr::addr_of_mut!(CONSOLE)).as_mut() } {
         for &b in bytes {
             // A console that is not drained must not stall the node: bounded wait.
             let mut spins = 0u32;
-            while !regs.tx_ready() && spins < 10_000 {
+            while !tx.ready() && spins < 10_000 {
                 spins += 1;
             }
-            regs.write_byte(b);
+            tx.write_byte(b);
         }
     }
 }

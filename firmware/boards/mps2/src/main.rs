@@ -9,13 +9,12 @@
 
 mod console;
 
-use cmsdk_uart::{Registers, Tx};
+use cmsdk_uart::{Rx, Uart};
 use core::sync::atomic::{AtomicU32, Ordering};
-use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::debug;
-use firmware::irq_link::{QueuedLink, RxQueue};
-use firmware::node::{Clock, Config, Node};
+use firmware::irq_link::{IrqRx, RxQueue};
+use firmware::node::{Clock, Config};
 
 const SYSCLK_HZ: u32 = 25_000_000;
 /// SysTick wraps every millisecond, which also wakes WFI for the timers.
@@ -30,8 +29,10 @@ const IRQ_UART1_RX: i16 = 2;
 const IRQ_UART2_RX: i16 = 4;
 const RX_QUEUE: usize = 2048;
 
-static UP_RX: RxQueue<RX_QUEUE> = RxQueue::new();
-static DOWN_RX: RxQueue<RX_QUEUE> = RxQueue::new();
+static UP_QUEUE: RxQueue<RX_QUEUE> = RxQueue::new();
+static UP_RX: IrqRx<Rx, RX_QUEUE> = IrqRx::new(&UP_QUEUE);
+static DOWN_QUEUE: RxQueue<RX_QUEUE> = RxQueue::new();
+static DOWN_RX: IrqRx<Rx, RX_QUEUE> = IrqRx::new(&DOWN_QUEUE);
 static MILLIS: AtomicU32 = AtomicU32::new(0);
 
 struct SysTickClock;
@@ -58,26 +59,18 @@ impl Clock for SysTickClock {
 #[entry]
 fn main() -> ! {
     let mut cp = cortex_m::Peripherals::take().unwrap_or_else(|| fail());
-    cp.SYST.set_clock_source(SystClkSource::Core);
-    cp.SYST.set_reload(SYSTICK_RELOAD);
-    cp.SYST.clear_current();
-    cp.SYST.enable_interrupt();
-    cp.SYST.enable_counter();
+    raychain_board::start_systick(&mut cp.SYST, SYSTICK_RELOAD);
 
-    // SAFETY: the three UART addresses are this board's, each driven only here.
-    console::init(unsafe { Registers::new(UART0) }, BAUDDIV);
-    let (up_regs, down_regs) = unsafe { (Registers::new(UART1), Registers::new(UART2)) };
-    up_regs.enable(BAUDDIV);
-    down_regs.enable(BAUDDIV);
-    let mut up = QueuedLink {
-        tx: Tx(up_regs),
-        rx: &UP_RX,
-    };
-    let mut down = QueuedLink {
-        tx: Tx(down_regs),
-        rx: &DOWN_RX,
-    };
-    // SAFETY: the handlers below only touch their own UART and queue.
+    // SAFETY: the three UART addresses are this board's, each made once, here.
+    let (console, mut up, mut down) = unsafe { (Uart::new(UART0), Uart::new(UART1), Uart::new(UART2)) };
+    console::init(console, BAUDDIV);
+    up.enable(BAUDDIV);
+    down.enable(BAUDDIV);
+    // Each receive half goes to its interrupt, each transmit half to the node.
+    let ((up_rx, up_tx), (down_rx, down_tx)) = (up.split(), down.split());
+    UP_RX.install(up_rx);
+    DOWN_RX.install(down_rx);
+    // SAFETY: the handlers below only touch their own receive half and queue.
     unsafe {
         cp.NVIC.set_priority(Irq(IRQ_UART1_RX as u16), 0);
         cp.NVIC.set_priority(Irq(IRQ_UART2_RX as u16), 0);
@@ -92,27 +85,10 @@ fn main() -> ! {
         neighbour_timeout: SYSCLK_HZ as u64 / 20,
     };
     defmt::info!("raychain node on {=str}", config.board);
-    // In a static, so the node's buffers show in the RAM figures of `raychain sizes`.
-    let node: &'static mut Node = cortex_m::singleton!(: Node = Node::new(config)).unwrap_or_else(|| fail());
-    let clock = SysTickClock;
+    let node = raychain_board::node(config).unwrap_or_else(|| fail());
+    let (up, down) = (UP_RX.link(up_tx), DOWN_RX.link(down_tx));
     // No LED on an emulated board: its state shows in the host's figures.
-    firmware::board::run(
-        node,
-        &mut up,
-        &mut down,
-        &clock,
-        SYSCLK_HZ as u64 / 1000,
-        |_| {},
-        || {
-            // Sleep unless a byte came in since the poll; a pending interrupt
-            // wakes WFI even with interrupts masked.
-            cortex_m::interrupt::free(|_| {
-                if UP_RX.is_empty() && DOWN_RX.is_empty() {
-                    cortex_m::asm::wfi();
-                }
-            })
-        },
-    )
+    raychain_board::run(node, up, down, &SysTickClock, SYSCLK_HZ as u64 / 1000, |_| {})
 }
 
 #[derive(Clone, Copy)]
@@ -134,15 +110,8 @@ fn SysTick() {
 #[exception]
 unsafe fn DefaultHandler(irqn: i16) {
     match irqn {
-        // SAFETY: only the RX path of each UART is touched from here.
-        IRQ_UART1_RX => {
-            let regs = unsafe { Registers::new(UART1) };
-            UP_RX.fill(|buf| regs.read_into(buf));
-        }
-        IRQ_UART2_RX => {
-            let regs = unsafe { Registers::new(UART2) };
-            DOWN_RX.fill(|buf| regs.read_into(buf));
-        }
+        IRQ_UART1_RX => UP_RX.on_interrupt(|rx, buf| rx.read_into(buf)),
+        IRQ_UART2_RX => DOWN_RX.on_interrupt(|rx, buf| rx.read_into(buf)),
         _ => {}
     }
 }

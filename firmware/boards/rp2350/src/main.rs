@@ -14,13 +14,12 @@
 #![no_std]
 #![no_main]
 
-use core::cell::RefCell;
 use cortex_m_rt::exception;
-use critical_section::Mutex;
 use defmt_rtt as _;
 use embedded_hal::digital::OutputPin;
-use firmware::irq_link::{QueuedLink, RxQueue};
-use firmware::node::{Clock, Config, Node};
+use firmware::board::parse_baud;
+use firmware::irq_link::{IrqRx, RxQueue};
+use firmware::node::{Clock, Config};
 use fugit::RateExtU32;
 use panic_probe as _;
 use rp235x_hal::{
@@ -42,18 +41,6 @@ const XTAL_HZ: u32 = 12_000_000;
 const BAUD: u32 = parse_baud(env!("RAYCHAIN_BAUD"));
 const RX_QUEUE: usize = 2048;
 
-const fn parse_baud(s: &str) -> u32 {
-    let b = s.as_bytes();
-    let mut i = 0;
-    let mut v: u32 = 0;
-    while i < b.len() {
-        assert!(b[i].is_ascii_digit(), "RAYCHAIN_BAUD must be a number");
-        v = v * 10 + (b[i] - b'0') as u32;
-        i += 1;
-    }
-    v
-}
-
 type UpPins = (
     Pin<bank0::Gpio0, FunctionUart, PullDown>,
     Pin<bank0::Gpio1, FunctionUart, PullDown>,
@@ -63,10 +50,10 @@ type DownPins = (
     Pin<bank0::Gpio5, FunctionUart, PullDown>,
 );
 
-static UP_RX: RxQueue<RX_QUEUE> = RxQueue::new();
-static DOWN_RX: RxQueue<RX_QUEUE> = RxQueue::new();
-static UP_READER: Mutex<RefCell<Option<Reader<pac::UART0, UpPins>>>> = Mutex::new(RefCell::new(None));
-static DOWN_READER: Mutex<RefCell<Option<Reader<pac::UART1, DownPins>>>> = Mutex::new(RefCell::new(None));
+static UP_QUEUE: RxQueue<RX_QUEUE> = RxQueue::new();
+static UP_RX: IrqRx<Reader<pac::UART0, UpPins>, RX_QUEUE> = IrqRx::new(&UP_QUEUE);
+static DOWN_QUEUE: RxQueue<RX_QUEUE> = RxQueue::new();
+static DOWN_RX: IrqRx<Reader<pac::UART1, DownPins>, RX_QUEUE> = IrqRx::new(&DOWN_QUEUE);
 
 /// Microseconds from the RP2350's 64-bit TIMER0.
 struct TimerClock(Timer<CopyableTimer0>);
@@ -103,6 +90,7 @@ fn main() -> ! {
         .unwrap();
     up.enable_rx_interrupt();
     let (up_reader, up_writer) = up.split();
+    UP_RX.install(up_reader);
 
     let config = UartConfig::new(BAUD.Hz(), DataBits::Eight, None, StopBits::One);
     let down_pins: DownPins = (pins.gpio4.into_function(), pins.gpio5.into_function());
@@ -111,23 +99,15 @@ fn main() -> ! {
         .unwrap();
     down.enable_rx_interrupt();
     let (down_reader, down_writer) = down.split();
+    DOWN_RX.install(down_reader);
 
-    critical_section::with(|cs| {
-        UP_READER.borrow_ref_mut(cs).replace(up_reader);
-        DOWN_READER.borrow_ref_mut(cs).replace(down_reader);
-    });
     // SAFETY: the handlers only touch their reader and queue, behind critical sections.
     unsafe {
         cortex_m::peripheral::NVIC::unmask(pac::Interrupt::UART0_IRQ);
         cortex_m::peripheral::NVIC::unmask(pac::Interrupt::UART1_IRQ);
     }
     // A millisecond tick, only to wake WFI for the node's timers.
-    core.SYST
-        .set_clock_source(cortex_m::peripheral::syst::SystClkSource::Core);
-    core.SYST.set_reload(clocks.system_clock.freq().to_Hz() / 1000 - 1);
-    core.SYST.clear_current();
-    core.SYST.enable_interrupt();
-    core.SYST.enable_counter();
+    raychain_board::start_systick(&mut core.SYST, clocks.system_clock.freq().to_Hz() / 1000 - 1);
 
     let mut led = pins.gpio25.into_push_pull_output();
     let clock = TimerClock(Timer::new_timer0(pac.TIMER0, &mut pac.RESETS, &clocks));
@@ -139,45 +119,22 @@ fn main() -> ! {
         neighbour_timeout: 50_000,
     };
     defmt::info!("raychain node on rp2350-pico2 at {=u32} baud", BAUD);
-    let node: &'static mut Node = cortex_m::singleton!(: Node = Node::new(config)).unwrap();
-    let mut up = QueuedLink {
-        tx: up_writer,
-        rx: &UP_RX,
-    };
-    let mut down = QueuedLink {
-        tx: down_writer,
-        rx: &DOWN_RX,
-    };
+    let node = raychain_board::node(config).unwrap();
+    let (up, down) = (UP_RX.link(up_writer), DOWN_RX.link(down_writer));
     let show = |lit: bool| {
         let _ = if lit { led.set_high() } else { led.set_low() };
     };
-    firmware::board::run(node, &mut up, &mut down, &clock, 1000, show, || {
-        // Sleep unless a byte came in since the poll; a pending interrupt
-        // wakes WFI even with interrupts masked.
-        cortex_m::interrupt::free(|_| {
-            if UP_RX.is_empty() && DOWN_RX.is_empty() {
-                cortex_m::asm::wfi();
-            }
-        })
-    })
+    raychain_board::run(node, up, down, &clock, 1000, show)
 }
 
 #[interrupt]
 fn UART0_IRQ() {
-    critical_section::with(|cs| {
-        if let Some(r) = UP_READER.borrow_ref_mut(cs).as_mut() {
-            UP_RX.fill(|buf| r.read_raw(buf).unwrap_or(0));
-        }
-    });
+    UP_RX.on_interrupt(|r, buf| r.read_raw(buf).unwrap_or(0));
 }
 
 #[interrupt]
 fn UART1_IRQ() {
-    critical_section::with(|cs| {
-        if let Some(r) = DOWN_READER.borrow_ref_mut(cs).as_mut() {
-            DOWN_RX.fill(|buf| r.read_raw(buf).unwrap_or(0));
-        }
-    });
+    DOWN_RX.on_interrupt(|r, buf| r.read_raw(buf).unwrap_or(0));
 }
 
 #[exception]

@@ -1,8 +1,12 @@
 //! The Arm CMSDK APB UART, the chip side of an MPS2 board: it provides the
 //! UART, the board decides what each one is for.
 //!
-//! [`Tx`] is the transmit half as an embedded-io writer; the receive half is
-//! read by the board's RX interrupt ([`Registers::read_into`]) into a queue.
+//! [`Uart`] owns one UART until it is set up, then [`Uart::split`] gives
+//! it away as two halves that own disjoint parts of it, as rp-hal's
+//! `split()` does: [`Rx`], for the board's RX interrupt to drain into a
+//! queue, and [`Tx`], an embedded-io writer for the node's link. The halves
+//! share only the read-only STATE register and DATA, which the receiver only
+//! reads and the transmitter only writes, so each may live in its own context.
 #![no_std]
 
 use core::convert::Infallible;
@@ -29,20 +33,15 @@ fn spin_until(mut ready: impl FnMut() -> bool) -> bool {
     (0..SPIN_LIMIT).any(|_| ready())
 }
 
-/// One UART's registers.
-pub struct Registers {
+/// Register access at `base`, for the types below, which own their registers.
+struct Regs {
     base: usize,
 }
 
-impl Registers {
-    /// # Safety
-    /// `base` must be the address of a CMSDK APB UART that nothing else drives.
-    pub const unsafe fn new(base: usize) -> Self {
-        Registers { base }
-    }
-
+impl Regs {
     fn read(&self, offset: usize) -> u32 {
-        // SAFETY: `new`'s contract: `base + offset` is a register of this UART.
+        // SAFETY: `Uart::new`'s contract: `base + offset` is a register of
+        // this UART, and the type holding `self` owns that register.
         unsafe { core::ptr::read_volatile((self.base + offset) as *const u32) }
     }
 
@@ -50,24 +49,51 @@ impl Registers {
         // SAFETY: as in `read`.
         unsafe { core::ptr::write_volatile((self.base + offset) as *mut u32, value) }
     }
+}
+
+/// One whole UART, before it is split.
+pub struct Uart {
+    regs: Regs,
+}
+
+impl Uart {
+    /// # Safety
+    /// `base` must be the address of a CMSDK APB UART that nothing else
+    /// drives, and only one `Uart` may be made for it.
+    pub const unsafe fn new(base: usize) -> Self {
+        Uart { regs: Regs { base } }
+    }
 
     /// Turns on transmit and receive, with the receive interrupt.
     /// `bauddiv` must be at least 16.
-    pub fn enable(&self, bauddiv: u32) {
-        self.write(BAUDDIV, bauddiv.max(16));
-        self.write(CTRL, CTRL_TX_EN | CTRL_RX_EN | CTRL_RX_INT_EN);
+    pub fn enable(&mut self, bauddiv: u32) {
+        self.regs.write(BAUDDIV, bauddiv.max(16));
+        self.regs.write(CTRL, CTRL_TX_EN | CTRL_RX_EN | CTRL_RX_INT_EN);
     }
 
-    pub fn try_read(&self) -> Option<u8> {
-        (self.read(STATE) & STATE_RX_FULL != 0).then(|| self.read(DATA) as u8)
+    /// The receive and transmit halves; the setup registers are not reachable after.
+    pub fn split(self) -> (Rx, Tx) {
+        let base = self.regs.base;
+        (Rx { regs: Regs { base } }, Tx { regs: Regs { base } })
+    }
+}
+
+/// The receive half: reads DATA, clears the receive interrupt.
+pub struct Rx {
+    regs: Regs,
+}
+
+impl Rx {
+    pub fn try_read(&mut self) -> Option<u8> {
+        (self.regs.read(STATE) & STATE_RX_FULL != 0).then(|| self.regs.read(DATA) as u8)
     }
 
     /// From the RX interrupt: the bytes waiting, into `buf`. The interrupt
     /// is cleared first, so a byte landing after the last read raises it
     /// again; cleared after, it would be lost, and QEMU, holding that byte
     /// until it is read, would stall the link.
-    pub fn read_into(&self, buf: &mut [u8]) -> usize {
-        self.clear_rx_interrupt();
+    pub fn read_into(&mut self, buf: &mut [u8]) -> usize {
+        self.clear_interrupt();
         let mut n = 0;
         while n < buf.len() {
             match self.try_read() {
@@ -81,22 +107,28 @@ impl Registers {
         n
     }
 
-    pub fn tx_ready(&self) -> bool {
-        self.read(STATE) & STATE_TX_FULL == 0
-    }
-
-    pub fn write_byte(&self, b: u8) {
-        self.write(DATA, b as u32);
-    }
-
-    pub fn clear_rx_interrupt(&self) {
-        self.write(INTSTATUS, INT_RX);
+    pub fn clear_interrupt(&mut self) {
+        self.regs.write(INTSTATUS, INT_RX);
     }
 }
 
-/// The transmit half, for the node's link (its receive half is an
+/// The transmit half, for the node's link (its receive half feeds an
 /// interrupt-fed queue the board keeps).
-pub struct Tx(pub Registers);
+pub struct Tx {
+    regs: Regs,
+}
+
+impl Tx {
+    /// Room in the transmitter for a byte.
+    pub fn ready(&self) -> bool {
+        self.regs.read(STATE) & STATE_TX_FULL == 0
+    }
+
+    /// Writes `b` without looking: call after [`Tx::ready`].
+    pub fn write_byte(&mut self, b: u8) {
+        self.regs.write(DATA, b as u32);
+    }
+}
 
 impl embedded_io::ErrorType for Tx {
     type Error = Infallible;
@@ -104,29 +136,29 @@ impl embedded_io::ErrorType for Tx {
 
 impl embedded_io::WriteReady for Tx {
     fn write_ready(&mut self) -> Result<bool, Infallible> {
-        Ok(self.0.tx_ready())
+        Ok(self.ready())
     }
 }
 
 impl embedded_io::Write for Tx {
     /// Writes what the transmitter takes now, waiting (boundedly) only for the first byte.
     fn write(&mut self, buf: &[u8]) -> Result<usize, Infallible> {
-        if buf.is_empty() || !spin_until(|| self.0.tx_ready()) {
+        if buf.is_empty() || !spin_until(|| self.ready()) {
             return Ok(0);
         }
         let mut n = 0;
         for &b in buf {
-            if n > 0 && !self.0.tx_ready() {
+            if n > 0 && !self.ready() {
                 break;
             }
-            self.0.write_byte(b);
+            self.write_byte(b);
             n += 1;
         }
         Ok(n)
     }
 
     fn flush(&mut self) -> Result<(), Infallible> {
-        spin_until(|| self.0.tx_ready());
+        spin_until(|| self.ready());
         Ok(())
     }
 }
