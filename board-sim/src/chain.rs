@@ -186,13 +186,16 @@ pub struct HostLinks {
     pub spare: Option<(HostReader, HostWriter)>,
 }
 
+/// Both wires of a primary link (one each way), keyed by (upstream node,
+/// downstream node).
+type LinkWires = ((usize, usize), [Arc<Wire>; 2]);
+
 /// A running chain; dropping it stops every node thread.
 pub struct Chain {
     stop: Arc<AtomicBool>,
     threads: Vec<JoinHandle<()>>,
     control: Vec<Arc<NodeControl>>,
-    /// Both wires of each primary link, keyed by (upstream node, downstream node).
-    links: Vec<((usize, usize), [Arc<Wire>; 2])>,
+    links: Vec<LinkWires>,
     all_wires: Vec<Arc<Wire>>,
     waiting: Mutex<Vec<Fault>>,
     fired: Arc<Mutex<Vec<(Fault, Instant)>>>,

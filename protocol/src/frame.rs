@@ -74,6 +74,9 @@ pub enum DropReason {
 }
 
 /// One thing the decoder found in the byte stream.
+// The message is handed over by value: without alloc it cannot be boxed,
+// and it is moved once, to the caller.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 pub enum Event<'a> {
     Message(Message),

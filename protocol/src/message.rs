@@ -112,13 +112,13 @@ pub struct NodeInfo {
     pub firmware: [u8; 3],
     pub board: String<BOARD_NAME_LEN>,
     pub capacity: SceneCapacity,
-    /// The [`NumberFormat`]s this node renders, as a bit set of `1 << format`.
+    /// The [`NumberFormat`](crate::NumberFormat)s this node renders, as a bit set of `1 << format`.
     pub formats: u8,
     /// Patches the node accepts at once, as granted from the host's request.
     pub slots: u8,
     /// f32 runs in hardware here; without, fixed point is the cheaper format.
     pub hard_float: bool,
-    /// Rate of the clock behind [`Pixels::start`] and [`Pixels::ticks`].
+    /// Rate of the clock behind [`Pixels::idle`], [`Pixels::elapsed`] and [`Pixels::ticks`].
     pub tick_hz: u32,
 }
 
