@@ -143,13 +143,7 @@ impl Rig {
     /// Counted as node 0 with `slots` slots; the count goes on below.
     fn with_slots(slots: u8) -> Rig {
         let mut r = Rig::new();
-        r.up.push(&Message::Enumerate {
-            next_id: 0,
-            protocol: PROTOCOL_VERSION,
-            heartbeat_ms: 25,
-            timeout_ms: 250,
-            slots,
-        });
+        r.up.push(&enumerate(0, slots));
         r.poll();
         r.up.take();
         r.down.take();
@@ -161,27 +155,65 @@ impl Rig {
         }
     }
     fn load(&mut self, job: u16) {
-        let mut buf = [0u8; MAX_WORLD_BYTES];
-        let bytes = world().to_bytes(&mut buf).unwrap().to_vec();
-        self.up.push(&Message::SceneBegin {
-            job,
-            len: bytes.len() as u32,
-            checksum: checksum(&bytes),
-            encoding: PixelEncoding::Rgb888,
-        });
-        for (i, c) in bytes.chunks(protocol::SEGMENT_BYTES).enumerate() {
-            self.up.push(&Message::SceneSegment {
-                job,
-                offset: (i * protocol::SEGMENT_BYTES) as u32,
-                data: Vec::from_slice(c).unwrap(),
-            });
+        for m in scene(job, false) {
+            self.up.push(&m);
         }
         self.poll();
     }
+    /// With job `job`'s scene loaded and what that said taken off both links.
+    fn loaded(mut self, job: u16) -> Rig {
+        self.load(job);
+        self.up.take();
+        self.down.take();
+        self
+    }
 }
 
-fn render(job: u16, patch: u32) -> Message {
-    Message::Render(Patch {
+/// The host's count as it reaches the node counted `next_id`.
+fn enumerate(next_id: u16, slots: u8) -> Message {
+    Message::Enumerate {
+        next_id,
+        protocol: PROTOCOL_VERSION,
+        heartbeat_ms: 25,
+        timeout_ms: 250,
+        slots,
+    }
+}
+
+/// The scene of [`world`] for `job`, as the host sends it; `corrupt` spoils its checksum.
+fn scene(job: u16, corrupt: bool) -> StdVec<Message> {
+    let mut buf = [0u8; MAX_WORLD_BYTES];
+    let bytes = world().to_bytes(&mut buf).unwrap().to_vec();
+    let mut out = std::vec![Message::SceneBegin {
+        job,
+        len: bytes.len() as u32,
+        checksum: checksum(&bytes) ^ corrupt as u32,
+        encoding: PixelEncoding::Rgb888,
+    }];
+    for (i, c) in bytes.chunks(protocol::SEGMENT_BYTES).enumerate() {
+        out.push(Message::SceneSegment {
+            job,
+            offset: (i * protocol::SEGMENT_BYTES) as u32,
+            data: Vec::from_slice(c).unwrap(),
+        });
+    }
+    out
+}
+
+/// The patch numbers of the render requests (`Render`), or with `results`
+/// of the results (`Pixels`), among `msgs`.
+fn patches(msgs: &[Message], results: bool) -> StdVec<u32> {
+    let number = |m: &Message| match m {
+        Message::Render(p) if !results => Some(p.patch),
+        Message::Pixels(p) if results => Some(p.patch),
+        _ => None,
+    };
+    msgs.iter().filter_map(number).collect()
+}
+
+/// A 4×4 patch in the image's corner, for any node.
+fn corner(job: u16, patch: u32) -> Patch {
+    Patch {
         job,
         patch,
         to: protocol::ANY_NODE,
@@ -189,30 +221,19 @@ fn render(job: u16, patch: u32) -> Message {
         y: 0,
         w: 4,
         h: 4,
-    })
+    }
+}
+
+fn render(job: u16, patch: u32) -> Message {
+    Message::Render(corner(job, patch))
 }
 
 #[test]
 fn last_node_turns_the_count_around() {
     let mut r = Rig::new();
-    r.up.push(&Message::Enumerate {
-        next_id: 3,
-        protocol: PROTOCOL_VERSION,
-        heartbeat_ms: 25,
-        timeout_ms: 250,
-        slots: 2,
-    });
+    r.up.push(&enumerate(3, 2));
     r.poll();
-    assert_eq!(
-        r.down.take(),
-        [Message::Enumerate {
-            next_id: 4,
-            protocol: PROTOCOL_VERSION,
-            heartbeat_ms: 25,
-            timeout_ms: 250,
-            slots: 2
-        }]
-    );
+    assert_eq!(r.down.take(), [enumerate(4, 2)]);
     let up = r.up.take();
     assert!(matches!(&up[..], [Message::NodeInfo(i)] if i.id == 3 && i.slots == 2 && i.protocol == PROTOCOL_VERSION));
     // Silence from below until the timeout: this node is the last.
@@ -227,13 +248,7 @@ fn last_node_turns_the_count_around() {
 #[test]
 fn a_node_that_hears_from_below_is_not_last() {
     let mut r = Rig::new();
-    r.up.push(&Message::Enumerate {
-        next_id: 0,
-        protocol: PROTOCOL_VERSION,
-        heartbeat_ms: 25,
-        timeout_ms: 250,
-        slots: 2,
-    });
+    r.up.push(&enumerate(0, 2));
     r.poll();
     r.up.take();
     r.down.push(&Message::EnumerateEnd { nodes: 2 });
@@ -259,87 +274,37 @@ fn scene_is_stored_forwarded_and_acknowledged() {
 #[test]
 fn throughput_keeps_its_slots_and_forwards_the_rest() {
     for kept in [1, 2, 5] {
-        let mut r = Rig::with_slots(kept as u8);
-        r.load(1);
-        r.up.take();
-        r.down.take();
+        let mut r = Rig::with_slots(kept as u8).loaded(1);
         for p in 0..6 {
             r.up.push(&render(1, p));
         }
         r.node.poll(&mut r.up, &mut r.down, &r.clock);
-        let forwarded: StdVec<u32> = r
-            .down
-            .take()
-            .iter()
-            .filter_map(|m| {
-                if let Message::Render(p) = m {
-                    Some(p.patch)
-                } else {
-                    None
-                }
-            })
-            .collect();
-        assert_eq!(forwarded, (kept..6).collect::<StdVec<_>>(), "slots={kept}");
+        assert_eq!(
+            patches(&r.down.take(), false),
+            (kept..6).collect::<StdVec<_>>(),
+            "slots={kept}"
+        );
         // The kept patches come back, in order, from this node.
         for _ in 0..600 {
             r.node.poll(&mut r.up, &mut r.down, &r.clock);
         }
-        let done: StdVec<u32> =
-            r.up.take()
-                .iter()
-                .filter_map(|m| {
-                    if let Message::Pixels(p) = m {
-                        Some(p.patch)
-                    } else {
-                        None
-                    }
-                })
-                .collect();
-        assert_eq!(done, (0..kept).collect::<StdVec<_>>());
+        assert_eq!(patches(&r.up.take(), true), (0..kept).collect::<StdVec<_>>());
     }
 }
 
 #[test]
 fn a_patch_for_another_node_passes_on_even_with_room() {
-    let mut r = Rig::with_slots(2);
-    r.load(1);
-    r.up.take();
-    r.down.take();
-    let to = |patch, to| {
-        Message::Render(Patch {
-            job: 1,
-            patch,
-            to,
-            x: 0,
-            y: 0,
-            w: 4,
-            h: 4,
-        })
-    };
+    let mut r = Rig::with_slots(2).loaded(1);
+    let to = |patch, to| Message::Render(Patch { to, ..corner(1, patch) });
     r.up.push(&to(0, 1));
     r.up.push(&to(1, 0));
     r.node.poll(&mut r.up, &mut r.down, &r.clock);
-    let forwarded: StdVec<u32> = r
-        .down
-        .take()
-        .iter()
-        .filter_map(|m| {
-            if let Message::Render(p) = m {
-                Some(p.patch)
-            } else {
-                None
-            }
-        })
-        .collect();
-    assert_eq!(forwarded, [0], "node 0 keeps only its own");
+    assert_eq!(patches(&r.down.take(), false), [0], "node 0 keeps only its own");
 }
 
 #[test]
 fn routing_does_not_wait_for_a_patch_in_progress() {
-    let mut r = Rig::new();
-    r.load(1);
-    r.up.take();
-    r.down.take();
+    let mut r = Rig::new().loaded(1);
     r.up.push(&render(1, 0));
     r.up.push(&render(1, 1));
     r.node.poll(&mut r.up, &mut r.down, &r.clock);
@@ -366,13 +331,7 @@ fn routing_does_not_wait_for_a_patch_in_progress() {
 #[test]
 fn last_node_keeps_the_surplus_and_refuses_only_past_its_limit() {
     let mut r = Rig::new();
-    r.up.push(&Message::Enumerate {
-        next_id: 0,
-        protocol: PROTOCOL_VERSION,
-        heartbeat_ms: 25,
-        timeout_ms: 250,
-        slots: 1,
-    });
+    r.up.push(&enumerate(0, 1));
     r.poll();
     r.clock.0.set(2000);
     r.poll();
@@ -415,34 +374,11 @@ fn bad_requests_get_errors_not_panics() {
     assert_eq!(r.down.take(), [render(1, 0), render(1, 1)]);
     r.load(1);
     r.up.take();
+    let good = corner(1, 0);
     for bad in [
-        Patch {
-            job: 1,
-            patch: 0,
-            to: protocol::ANY_NODE,
-            x: 30,
-            y: 0,
-            w: 4,
-            h: 4,
-        },
-        Patch {
-            job: 1,
-            patch: 0,
-            to: protocol::ANY_NODE,
-            x: 0,
-            y: 0,
-            w: 0,
-            h: 4,
-        },
-        Patch {
-            job: 1,
-            patch: 0,
-            to: protocol::ANY_NODE,
-            x: 0,
-            y: 0,
-            w: 17,
-            h: 1,
-        },
+        Patch { x: 30, ..good },
+        Patch { w: 0, ..good },
+        Patch { w: 17, h: 1, ..good },
     ] {
         r.up.push(&Message::Render(bad));
         r.poll();
@@ -460,20 +396,8 @@ fn bad_requests_get_errors_not_panics() {
 #[test]
 fn wrong_checksum_is_reported() {
     let mut r = Rig::new();
-    let mut buf = [0u8; MAX_WORLD_BYTES];
-    let bytes = world().to_bytes(&mut buf).unwrap().to_vec();
-    r.up.push(&Message::SceneBegin {
-        job: 1,
-        len: bytes.len() as u32,
-        checksum: checksum(&bytes) ^ 1,
-        encoding: PixelEncoding::Rgb888,
-    });
-    for (i, c) in bytes.chunks(protocol::SEGMENT_BYTES).enumerate() {
-        r.up.push(&Message::SceneSegment {
-            job: 1,
-            offset: (i * protocol::SEGMENT_BYTES) as u32,
-            data: Vec::from_slice(c).unwrap(),
-        });
+    for m in scene(1, true) {
+        r.up.push(&m);
     }
     r.poll();
     assert_eq!(
@@ -541,7 +465,7 @@ proptest::proptest! {
             r.up.take();
             r.down.take();
         }
-        r.up.push(&Message::Enumerate { next_id: 7, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250, slots: 2 });
+        r.up.push(&enumerate(7, 2));
         r.poll();
         let answered = r.up.take().iter().any(|m| matches!(m, Message::NodeInfo(i) if i.id == 7));
         proptest::prop_assert!(answered);
@@ -558,7 +482,7 @@ proptest::proptest! {
         r.up.take();
         // A delimiter ends whatever partial frame the garbage left.
         r.up.rx.push_back(0);
-        r.up.push(&Message::Enumerate { next_id: 0, protocol: PROTOCOL_VERSION, heartbeat_ms: 25, timeout_ms: 250, slots: 2 });
+        r.up.push(&enumerate(0, 2));
         r.poll();
         let answered = r.up.take().iter().any(|m| matches!(m, Message::NodeInfo(_)));
         proptest::prop_assert!(answered);
