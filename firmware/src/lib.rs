@@ -1,8 +1,12 @@
 //! The calculator node of the paper, portable to any board.
 //!
-//! - [`node`]: the paper's `throughput` and `feedback` processes, which
-//!   route at high priority, and the driver of `render`.
+//! - [`node`]: the paper's `throughput`, `render` and `feedback`, a file
+//!   each, over one port per link; routing runs at high priority, `render`
+//!   a pixel at a time below it.
 //! - [`trace`]: the ray tracer (Whitted 1980), generic over [`scalar::Scalar`].
+//! - [`board`] and [`irq_link`]: what every board does alike: the main loop,
+//!   the LED's meaning, the baud rate, and links whose receive side an
+//!   interrupt fills.
 //!
 //! The node is generic over the embedded-io traits: a board supplies two
 //! UARTs and a clock and calls [`node::Node::poll`] from its main loop.
