@@ -1,4 +1,7 @@
-//! Puts memory.x on the linker path.
+//! The build script of the boards whose build needs no more than this
+//! (`build = "../common/board-build.rs"` in their Cargo.toml): puts the
+//! board's memory.x on the linker path, where cortex-m-rt's link.x looks
+//! for it, and rebuilds when the link rate, baked in, changes.
 use std::{env, fs, path::PathBuf};
 
 fn main() {
