@@ -82,6 +82,17 @@ fn smaller_encodings_and_a_shrunk_tail_keep_the_picture() {
         )
     };
     let exact = run(Rgb888, false);
+    // The default code, QOI over RGB888, is lossless and takes fewer bytes.
+    let qoi = run(Qoi, false);
+    assert_eq!(qoi.rgb, exact.rgb, "QOI loses nothing of RGB888");
+    assert_eq!(RenderSettings::default().encoding, Qoi);
+    let up_bytes = |r: &host_tool::Rendered| r.stats.links[0].bytes_up;
+    assert!(
+        up_bytes(&qoi) * 2 < up_bytes(&exact),
+        "{} {}",
+        up_bytes(&qoi),
+        up_bytes(&exact)
+    );
     let tail = run(Rgb888, true);
     assert_eq!(tail.rgb, exact.rgb, "smaller tail patches, same picture");
     assert!(tail.stats.patches > exact.stats.patches);
@@ -191,8 +202,9 @@ fn stats_account_for_every_pixel_and_link() {
     assert_eq!(s.nodes.iter().map(|n| n.patches as usize).sum::<usize>(), s.patches);
     assert_eq!(s.links.len(), 3);
     assert_eq!((s.links[0].from.as_str(), s.links[0].to.as_str()), ("host", "node0"));
-    // Every pixel crossed the host link upwards, three bytes each plus framing.
-    assert!(s.links[0].bytes_up >= 64 * 64 * 3);
+    // Every result crossed the host link upwards, framing and all.
+    let results: u64 = r.records.iter().map(|x| x.frame_bytes as u64).sum();
+    assert!(results > 64 * 64 / 4 && s.links[0].bytes_up >= results, "{results} {}", s.links[0].bytes_up);
     assert!(s.links.iter().all(|l| l.frames_dropped == 0));
     // Traffic thins out down the chain.
     assert!(s.links[0].bytes_up >= s.links[1].bytes_up && s.links[1].bytes_up >= s.links[2].bytes_up);

@@ -1,9 +1,15 @@
-//! A UART link whose receive side is filled by an interrupt handler: the
-//! portable half of every board's UART glue. A board hands its UART's
-//! receive half to an [`IrqRx`] in a static, whose RX interrupt calls
-//! [`IrqRx::on_interrupt`] to drain the UART into an [`RxQueue`]; the main
-//! loop hands the node a [`QueuedLink`] made of that queue and the UART's
-//! transmit half.
+//! A UART link driven by interrupts: the portable half of every board's
+//! UART glue. A board hands its UART's receive half to an [`IrqRx`] in a
+//! static, whose RX interrupt calls [`IrqRx::on_interrupt`] to drain the
+//! UART into an [`RxQueue`]; on a board whose link rate is real, its
+//! transmit half goes to an [`IrqTx`], whose TX interrupt refills the UART's
+//! FIFO from a [`TxQueue`] while the core renders. The main loop hands the
+//! node a [`QueuedLink`] made of the two.
+//!
+//! Transmitting by interrupt is what lets a node route at the paper's high
+//! priority: polled from the main loop, a UART's 32-byte FIFO would take one
+//! FIFO's worth a pixel, so a 200-byte result would cross each hop in seven
+//! pixels instead of at the line rate.
 
 use core::cell::RefCell;
 use critical_section::Mutex;
@@ -120,6 +126,119 @@ impl<const N: usize> RxQueue<N> {
     }
 }
 
+/// Bytes the node has queued for a UART, waiting for its TX interrupt.
+pub struct TxQueue<const N: usize> {
+    bytes: Mutex<RefCell<Deque<u8, N>>>,
+}
+
+impl<const N: usize> Default for TxQueue<N> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<const N: usize> TxQueue<N> {
+    pub const fn new() -> Self {
+        TxQueue {
+            bytes: Mutex::new(RefCell::new(Deque::new())),
+        }
+    }
+}
+
+/// One link's transmit side on a board: the UART's transmit half, which main
+/// hands over before it unmasks the interrupt, and the queue the TX
+/// interrupt empties into it. Main queues through [`TxLink`]; both it and
+/// the interrupt move bytes on with [`IrqTx::pump`].
+pub struct IrqTx<W, const N: usize> {
+    writer: Mutex<RefCell<Option<W>>>,
+    queue: &'static TxQueue<N>,
+}
+
+impl<W, const N: usize> IrqTx<W, N> {
+    pub const fn new(queue: &'static TxQueue<N>) -> Self {
+        IrqTx {
+            writer: Mutex::new(RefCell::new(None)),
+            queue,
+        }
+    }
+
+    /// From main, before the interrupt is unmasked: the transmit half.
+    pub fn install(&self, writer: W) {
+        critical_section::with(|cs| {
+            self.writer.borrow_ref_mut(cs).replace(writer);
+        });
+    }
+
+    /// From the TX interrupt, and from main after queuing: moves queued bytes
+    /// into the UART with `write` (which takes what its FIFO has room for and
+    /// says how many), then `arm`s the TX interrupt (`true`) while bytes are
+    /// left, or disarms it (`false`) once none are, so an empty queue costs
+    /// no interrupts. Before [`IrqTx::install`], does nothing.
+    pub fn pump(&self, mut write: impl FnMut(&mut W, &[u8]) -> usize, arm: impl FnOnce(&mut W, bool)) {
+        critical_section::with(|cs| {
+            let mut writer = self.writer.borrow_ref_mut(cs);
+            let Some(w) = writer.as_mut() else { return };
+            let mut q = self.queue.bytes.borrow_ref_mut(cs);
+            loop {
+                let (front, _) = q.as_slices();
+                if front.is_empty() {
+                    break;
+                }
+                let n = write(w, front).min(front.len());
+                if n == 0 {
+                    break;
+                }
+                for _ in 0..n {
+                    q.pop_front();
+                }
+            }
+            arm(w, !q.is_empty());
+        });
+    }
+
+    /// The transmit half of a [`QueuedLink`]: queues here, then calls `pump`
+    /// (the board's function that calls [`IrqTx::pump`] with its UART's write).
+    pub fn link(&'static self, pump: fn()) -> TxLink<N> {
+        TxLink {
+            queue: self.queue,
+            pump,
+        }
+    }
+}
+
+/// What the node writes a link through on a board with an [`IrqTx`].
+pub struct TxLink<const N: usize> {
+    queue: &'static TxQueue<N>,
+    pump: fn(),
+}
+
+impl<const N: usize> ErrorType for TxLink<N> {
+    type Error = core::convert::Infallible;
+}
+
+impl<const N: usize> WriteReady for TxLink<N> {
+    fn write_ready(&mut self) -> Result<bool, Self::Error> {
+        Ok(critical_section::with(|cs| !self.queue.bytes.borrow_ref(cs).is_full()))
+    }
+}
+
+impl<const N: usize> Write for TxLink<N> {
+    /// Never waits: queues what fits and starts the interrupt on it.
+    fn write(&mut self, buf: &[u8]) -> Result<usize, Self::Error> {
+        let n = critical_section::with(|cs| {
+            let mut q = self.queue.bytes.borrow_ref_mut(cs);
+            buf.iter().take_while(|&&b| q.push_back(b).is_ok()).count()
+        });
+        (self.pump)();
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> Result<(), Self::Error> {
+        (self.pump)();
+        Ok(())
+    }
+}
+
 /// A link made of an interrupt-fed [`RxQueue`] and a UART's transmit side.
 pub struct QueuedLink<W, const N: usize> {
     pub tx: W,
@@ -184,6 +303,54 @@ mod tests {
         assert_eq!(&out[..8], &[0, 1, 2, 3, 4, 5, 6, 7]);
         assert_eq!(Q.overruns(), 4);
         assert!(Q.is_empty());
+    }
+
+    /// A UART whose FIFO takes `room` bytes, and whether its interrupt is armed.
+    struct Fifo {
+        sent: heapless::Vec<u8, 64>,
+        room: usize,
+        armed: bool,
+    }
+
+    fn pump(tx: &IrqTx<Fifo, 16>) {
+        tx.pump(
+            |f, bytes| {
+                let n = bytes.len().min(f.room);
+                f.room -= n;
+                f.sent.extend_from_slice(&bytes[..n]).unwrap();
+                n
+            },
+            |f, armed| f.armed = armed,
+        );
+    }
+
+    #[test]
+    fn queued_bytes_go_out_in_order_as_the_fifo_makes_room() {
+        static QUEUE: TxQueue<16> = TxQueue::new();
+        static TX: IrqTx<Fifo, 16> = IrqTx::new(&QUEUE);
+        fn pump_tx() {
+            pump(&TX);
+        }
+        TX.install(Fifo {
+            sent: heapless::Vec::new(),
+            room: 4,
+            armed: false,
+        });
+        let mut link = TX.link(pump_tx);
+        // 20 bytes: 16 fit the queue, the FIFO takes 4 of them at once.
+        assert_eq!(link.write(&(0u8..20).collect::<heapless::Vec<u8, 20>>()).unwrap(), 16);
+        let state =
+            |f: fn(&Fifo) -> (usize, bool)| critical_section::with(|cs| f(TX.writer.borrow_ref(cs).as_ref().unwrap()));
+        assert_eq!(state(|f| (f.sent.len(), f.armed)), (4, true));
+        assert!(link.write_ready().unwrap());
+        // The interrupt, each time the FIFO drains: the rest, then disarmed.
+        for _ in 0..4 {
+            critical_section::with(|cs| TX.writer.borrow_ref_mut(cs).as_mut().unwrap().room = 4);
+            pump(&TX);
+        }
+        assert_eq!(state(|f| (f.sent.len(), f.armed)), (16, false));
+        let sent = critical_section::with(|cs| TX.writer.borrow_ref(cs).as_ref().unwrap().sent.clone());
+        assert_eq!(&sent[..], &(0u8..16).collect::<heapless::Vec<u8, 16>>()[..]);
     }
 
     #[test]

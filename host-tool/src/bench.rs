@@ -47,7 +47,7 @@ impl Default for VirtualSettings {
             patch: 8,
             slots: 2,
             credits: Credits::Shared,
-            encoding: PixelEncoding::Rgb888,
+            encoding: PixelEncoding::Qoi,
             shrink_tail: false,
             split_costly: false,
             order: Order::Random,

@@ -219,7 +219,7 @@ impl Default for RenderSettings {
             number: Some(NumberFormat::F32),
             target: fit::DEFAULT_TARGET,
             slots: 2,
-            encoding: PixelEncoding::Rgb888,
+            encoding: PixelEncoding::Qoi,
             credits: control::Credits::Shared,
             shrink_tail: false,
             split_costly: false,

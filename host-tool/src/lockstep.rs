@@ -59,6 +59,8 @@ pub fn check(
             base.baud
         );
     }
+    // Refuse a missing boot ROM before the virtual runs, not after.
+    crate::rp2040::bootrom(pico.bootrom.as_deref())?;
     let cost = scene_cost(scene, base)?;
     let pixels = scene.width() as f64 * scene.height() as f64;
     let mut out = Vec::new();

@@ -418,7 +418,7 @@ struct CreditArgs {
 struct PatchArgs {
     /// How pixels come back: rgb888 is exact; rgb565 and rgb565-rle take
     /// fewer link bytes and drop the low colour bits.
-    #[arg(long, value_enum, default_value_t = Encoding::Rgb888)]
+    #[arg(long, value_enum, default_value_t = Encoding::Qoi)]
     encoding: Encoding,
     /// Cut the last patches smaller, so no node holds up the end.
     #[arg(long)]
@@ -440,6 +440,8 @@ enum Encoding {
     Rgb888,
     Rgb565,
     Rgb565Rle,
+    /// RGB888, losslessly coded by QOI's operations per patch.
+    Qoi,
 }
 
 impl Encoding {
@@ -448,6 +450,7 @@ impl Encoding {
             Encoding::Rgb888 => PixelEncoding::Rgb888,
             Encoding::Rgb565 => PixelEncoding::Rgb565,
             Encoding::Rgb565Rle => PixelEncoding::Rgb565Rle,
+            Encoding::Qoi => PixelEncoding::Qoi,
         }
     }
 }

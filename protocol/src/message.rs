@@ -9,7 +9,7 @@ use heapless::{String, Vec};
 use serde::{Deserialize, Serialize};
 
 /// Bumped on any change to [`Message`] or [`crate::World`].
-pub const PROTOCOL_VERSION: u16 = 2;
+pub const PROTOCOL_VERSION: u16 = 3;
 
 /// Bytes of world model per [`Message::SceneSegment`].
 pub const SEGMENT_BYTES: usize = 192;
@@ -161,6 +161,11 @@ pub enum PixelEncoding {
     /// [`PixelEncoding::Rgb565`] run-length coded (see [`crate::pixels`]):
     /// the same pixels, fewer bytes where neighbours repeat.
     Rgb565Rle,
+    /// RGB888 losslessly coded by QOI's operations, per patch (see
+    /// [`crate::pixels`]): runs, a 64-entry index of recent colours, small
+    /// differences. A node falls back to [`PixelEncoding::Rgb888`] for a
+    /// patch the code would make bigger.
+    Qoi,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -42,12 +42,12 @@ impl Node {
         let Some(work) = self.rendering.take() else { return };
         let now = clock.now();
         let elapsed = now.wrapping_sub(work.start);
-        let data = protocol::pixels::encode(work.pixels, self.encoding);
+        let (encoding, data) = protocol::pixels::encode(work.pixels, self.encoding);
         let msg = Message::Pixels(Pixels {
             job: work.patch.job,
             patch: work.patch.patch,
             node: self.id,
-            encoding: self.encoding,
+            encoding,
             idle: work.idle.min(u32::MAX as u64) as u32,
             elapsed: elapsed.min(u32::MAX as u64) as u32,
             ticks: work.ticks.min(u32::MAX as u64) as u32,

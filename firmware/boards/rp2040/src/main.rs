@@ -5,7 +5,7 @@
 //!   for the first board to the PC through a 3.3 V USB-serial adapter;
 //! - UART1 (GP4 TX, GP5 RX) is the downstream link, to the next Pico;
 //! - both run at `RAYCHAIN_BAUD` (build time, 1 Mbaud by default), 8N1,
-//!   received by interrupt into fixed queues;
+//!   received and sent by interrupt through fixed queues;
 //! - the clock is the 1 MHz TIMER; SysTick wakes WFI every millisecond;
 //! - the LED (GP25) blinks slowly when idle, is lit while rendering and
 //!   flickers fast when a neighbour was lost;
@@ -17,7 +17,7 @@ use cortex_m_rt::exception;
 use defmt_rtt as _;
 use embedded_hal::digital::OutputPin;
 use firmware::board::parse_baud;
-use firmware::irq_link::{IrqRx, RxQueue};
+use firmware::irq_link::{IrqRx, IrqTx, RxQueue, TxQueue};
 use firmware::node::{Clock, Config};
 use fugit::RateExtU32;
 use panic_probe as _;
@@ -26,7 +26,7 @@ use rp2040_hal::{
     clocks::init_clocks_and_plls,
     gpio::{bank0, FunctionUart, Pin, PullDown},
     pac::{self, interrupt},
-    uart::{DataBits, Reader, StopBits, UartConfig, UartPeripheral},
+    uart::{DataBits, Reader, StopBits, UartConfig, UartDevice, UartPeripheral, ValidUartPinout, Writer},
     Clock as _, Sio, Timer, Watchdog,
 };
 
@@ -38,6 +38,8 @@ pub static BOOT2: [u8; 256] = rp2040_boot2::BOOT_LOADER_W25Q080;
 const XTAL_HZ: u32 = 12_000_000;
 const BAUD: u32 = parse_baud(env!("RAYCHAIN_BAUD"));
 const RX_QUEUE: usize = 2048;
+/// Enough to keep the 32-byte FIFO fed between two polls of the node.
+const TX_QUEUE: usize = 512;
 
 type UpPins = (
     Pin<bank0::Gpio0, FunctionUart, PullDown>,
@@ -52,6 +54,32 @@ static UP_QUEUE: RxQueue<RX_QUEUE> = RxQueue::new();
 static UP_RX: IrqRx<Reader<pac::UART0, UpPins>, RX_QUEUE> = IrqRx::new(&UP_QUEUE);
 static DOWN_QUEUE: RxQueue<RX_QUEUE> = RxQueue::new();
 static DOWN_RX: IrqRx<Reader<pac::UART1, DownPins>, RX_QUEUE> = IrqRx::new(&DOWN_QUEUE);
+static UP_TX_QUEUE: TxQueue<TX_QUEUE> = TxQueue::new();
+static UP_TX: IrqTx<Writer<pac::UART0, UpPins>, TX_QUEUE> = IrqTx::new(&UP_TX_QUEUE);
+static DOWN_TX_QUEUE: TxQueue<TX_QUEUE> = TxQueue::new();
+static DOWN_TX: IrqTx<Writer<pac::UART1, DownPins>, TX_QUEUE> = IrqTx::new(&DOWN_TX_QUEUE);
+
+/// What the FIFO took of `bytes`.
+fn write_fifo<D: UartDevice, P: ValidUartPinout<D>>(w: &mut Writer<D, P>, bytes: &[u8]) -> usize {
+    w.write_raw(bytes).map_or(0, |rest| bytes.len() - rest.len())
+}
+
+/// The TX interrupt fires while the FIFO is at most half full.
+fn arm<D: UartDevice, P: ValidUartPinout<D>>(w: &mut Writer<D, P>, on: bool) {
+    if on {
+        w.enable_tx_interrupt();
+    } else {
+        w.disable_tx_interrupt();
+    }
+}
+
+fn pump_up() {
+    UP_TX.pump(write_fifo, arm);
+}
+
+fn pump_down() {
+    DOWN_TX.pump(write_fifo, arm);
+}
 
 /// Microseconds from the RP2040's 64-bit timer.
 struct TimerClock(Timer);
@@ -89,6 +117,7 @@ fn main() -> ! {
     up.enable_rx_interrupt();
     let (up_reader, up_writer) = up.split();
     UP_RX.install(up_reader);
+    UP_TX.install(up_writer);
 
     let config = UartConfig::new(BAUD.Hz(), DataBits::Eight, None, StopBits::One);
     let down_pins: DownPins = (pins.gpio4.into_function(), pins.gpio5.into_function());
@@ -98,8 +127,9 @@ fn main() -> ! {
     down.enable_rx_interrupt();
     let (down_reader, down_writer) = down.split();
     DOWN_RX.install(down_reader);
+    DOWN_TX.install(down_writer);
 
-    // SAFETY: the handlers only touch their reader and queue, behind critical sections.
+    // SAFETY: the handlers only touch their halves and queues, behind critical sections.
     unsafe {
         pac::NVIC::unmask(pac::Interrupt::UART0_IRQ);
         pac::NVIC::unmask(pac::Interrupt::UART1_IRQ);
@@ -118,7 +148,7 @@ fn main() -> ! {
     };
     defmt::info!("raychain node on rp2040-pico at {=u32} baud", BAUD);
     let node = raychain_board::node(config).unwrap();
-    let (up, down) = (UP_RX.link(up_writer), DOWN_RX.link(down_writer));
+    let (up, down) = (UP_RX.link(UP_TX.link(pump_up)), DOWN_RX.link(DOWN_TX.link(pump_down)));
     let show = |lit: bool| {
         let _ = if lit { led.set_high() } else { led.set_low() };
     };
@@ -128,11 +158,13 @@ fn main() -> ! {
 #[interrupt]
 fn UART0_IRQ() {
     UP_RX.on_interrupt(|r, buf| r.read_raw(buf).unwrap_or(0));
+    pump_up();
 }
 
 #[interrupt]
 fn UART1_IRQ() {
     DOWN_RX.on_interrupt(|r, buf| r.read_raw(buf).unwrap_or(0));
+    pump_down();
 }
 
 #[exception]
