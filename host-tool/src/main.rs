@@ -676,13 +676,19 @@ fn compare(args: CompareArgs) -> Result<()> {
         )),
         _ => None,
     };
-    let c = host_tool::quality::compare(&a, &b, ids.as_ref().map(|(x, y)| (x.as_slice(), y.as_slice())))?;
+    let c =
+        host_tool::quality::compare_with_flip(&a, &b, w1, h1, ids.as_ref().map(|(x, y)| (x.as_slice(), y.as_slice())))?;
     println!(
         "PSNR {:.2} dB, max abs {}, mean abs {:.4}, {:.3}% of pixels off by more than 2",
         c.psnr_db,
         c.max_abs,
         c.mean_abs,
         c.off_by_more_than_2 * 100.0
+    );
+    println!(
+        "FLIP mean {:.4}, 99th percentile {:.4}",
+        c.flip_mean.unwrap_or(0.0),
+        c.flip_p99.unwrap_or(0.0)
     );
     match c.wrong_object {
         Some(w) => println!("{:.3}% of pixels see another object first", w * 100.0),
