@@ -686,7 +686,7 @@ fn compare(args: CompareArgs) -> Result<()> {
         c.off_by_more_than_2 * 100.0
     );
     println!(
-        "FLIP mean {:.4}, 99th percentile {:.4}",
+        "FLIP mean {:.6}, 99th percentile {:.6}",
         c.flip_mean.unwrap_or(0.0),
         c.flip_p99.unwrap_or(0.0)
     );
