@@ -409,11 +409,20 @@ impl Scene {
             return Err(self.err(&cam.up.span, "camera.up".into(), "must not be zero".into()));
         }
         if norm(cross(up, forward)) < 1e-9 * norm(up) * norm(forward) {
-            return Err(self.err(
-                &cam.up.span,
-                "camera.up".into(),
-                "must not be parallel to the view direction".into(),
-            ));
+            // An up the file did not write has no line: blame the view.
+            return Err(if cam.up.span.is_empty() {
+                self.err(
+                    &cam.look_at.span,
+                    "camera.look_at".into(),
+                    "must not lie straight above or below camera.eye while camera.up is its default [0, 1, 0]; set camera.up".into(),
+                )
+            } else {
+                self.err(
+                    &cam.up.span,
+                    "camera.up".into(),
+                    "must not be parallel to the view direction".into(),
+                )
+            });
         }
 
         for (name, m) in &f.materials {
@@ -1194,6 +1203,15 @@ color = [1, 1, 1]
                 panic!("{key} = {value} refused: {e}");
             }
         }
+    }
+
+    #[test]
+    fn looking_straight_down_along_the_default_up_names_a_written_line() {
+        let e = parse(&GOOD.replace("eye = [0, 1, -5]", "eye = [0, 9, 0]"))
+            .err()
+            .unwrap();
+        assert_eq!((e.line, e.field.as_deref()), (Some(4), Some("camera.look_at")), "{e}");
+        assert!(e.message.contains("set camera.up"), "{e}");
     }
 
     #[test]
