@@ -403,7 +403,7 @@ pub fn calibrate(
                 let rect = *list
                     .get(rec.patch as usize)
                     .ok_or_else(|| anyhow!("unknown patch {}", rec.patch))?;
-                rows.push((patch_ops(&ops, r.width, rect), rec.ticks as f64 / hz * ips));
+                rows.push((patch_ops(&ops, r.width, rect.into()), rec.ticks as f64 / hz * ips));
             }
             per_run.push((run.name.clone(), start..rows.len()));
             log(&format!(

@@ -1,0 +1,425 @@
+//! The paper's `sendPatches` and `loadBalance` as bookkeeping, with no I/O:
+//! which patches are pending, out and done, what came back, and what a
+//! failure cost. [`super::render`] drives it over a transport.
+
+use super::credits::NodeCredits;
+use super::{Credits, Rect};
+use crate::link::Incoming;
+use anyhow::{anyhow, bail, Context, Result};
+use firmware::trace::Tracer;
+use protocol::{ErrorCode, Message, NodeInfo, Patch, PixelEncoding, Pixels, World};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::time::Duration;
+
+/// What came back for one patch.
+#[derive(Debug, Clone)]
+pub struct PatchRecord {
+    pub patch: u32,
+    /// `None` when the host rendered it itself, having no node left.
+    pub node: Option<u16>,
+    pub pixels: u32,
+    /// Node ticks it waited for this patch ([`Pixels::idle`]).
+    pub idle: u32,
+    pub elapsed: u32,
+    pub ticks: u32,
+    /// Pixel bytes as sent, and the whole frame that carried them.
+    pub data_bytes: u32,
+    pub frame_bytes: u32,
+    /// When the host had it, since the render started.
+    pub received: Duration,
+}
+
+/// What failures the render met and what they cost.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct FaultFigures {
+    /// Nodes found failed (by a neighbour, or by the host for node 0).
+    pub detected: u32,
+    /// Patches handed out again because no live node held them.
+    pub patches_reissued: u32,
+    /// Results that came twice; the second is dropped by patch id.
+    pub duplicates_dropped: u32,
+    /// Frames dropped on every link for a bad CRC or framing.
+    pub frames_dropped: u64,
+    /// Worst time from a fault striking to its detection, where the fault
+    /// time is known (injected faults).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub detect_ms: Option<f64>,
+    /// Audits run: asking every node what it holds.
+    pub audits: u32,
+    /// Patches the host rendered itself because no node was left.
+    pub rendered_by_host: u32,
+    /// Nodes lost, in the order found.
+    pub lost: Vec<u16>,
+    #[serde(skip)]
+    /// Who was found failed, and when, since the render started.
+    pub detections: Vec<(u16, Duration)>,
+}
+
+/// Shown the growing picture after each patch: the picture, patches done, patches in all.
+type OnPatch<'a> = Box<dyn FnMut(&[u8], usize, usize) + 'a>;
+
+/// The render's bookkeeping, sans-IO: the paper's loadBalance plus
+/// regeneration. Times are since the render started, so the same code runs
+/// against real links and in virtual time.
+pub struct Balance<'a> {
+    pub list: Vec<Rect>,
+    width: usize,
+    pub rgb: Vec<u8>,
+    done: Vec<bool>,
+    pending: VecDeque<usize>,
+    /// Patches out, with when each was (last) sent or confirmed held, and
+    /// the node it was addressed to ([`protocol::ANY_NODE`] when shared).
+    outstanding: BTreeMap<usize, (Duration, u16)>,
+    credits: NodeCredits,
+    pub records: Vec<PatchRecord>,
+    slowest: Duration,
+    pub max_outstanding: usize,
+    pub refused: u32,
+    pub faults: FaultFigures,
+    audit_seq: u16,
+    on_patch: OnPatch<'a>,
+}
+
+/// One audit under way: the patches out when it was sent, and what the
+/// nodes answered.
+pub struct Audit {
+    pub seq: u16,
+    asked: BTreeSet<usize>,
+    held: BTreeSet<usize>,
+    answered: BTreeSet<u16>,
+}
+
+impl Audit {
+    /// Node `node` holds `patches`.
+    pub fn holding(&mut self, node: u16, patches: &[u32]) {
+        self.answered.insert(node);
+        self.held.extend(patches.iter().map(|&p| p as usize));
+    }
+}
+
+impl<'a> Balance<'a> {
+    pub fn new(
+        list: Vec<Rect>,
+        width: u16,
+        height: u16,
+        chain: &[NodeInfo],
+        credits: Credits,
+        on_patch: impl FnMut(&[u8], usize, usize) + 'a,
+    ) -> Self {
+        let first = list.first().map_or(0.0, |p| p.pixels() as f64 * 3.0);
+        Balance {
+            credits: NodeCredits::new(chain, credits, first + 32.0),
+            width: width as usize,
+            rgb: vec![0u8; width as usize * height as usize * 3],
+            done: vec![false; list.len()],
+            pending: (0..list.len()).collect(),
+            outstanding: BTreeMap::new(),
+            records: Vec::with_capacity(list.len()),
+            slowest: Duration::ZERO,
+            max_outstanding: 0,
+            refused: 0,
+            faults: FaultFigures::default(),
+            audit_seq: 0,
+            on_patch: Box::new(on_patch),
+            list,
+        }
+    }
+
+    /// Credits of every node still reachable: what may be out at once.
+    pub fn capacity(&self) -> usize {
+        self.credits.total()
+    }
+
+    pub fn finished(&self) -> bool {
+        self.records.len() == self.list.len()
+    }
+
+    /// The longest a patch has taken to come back so far.
+    pub fn slowest(&self) -> Duration {
+        self.slowest
+    }
+
+    /// Patches out now.
+    pub fn outstanding(&self) -> usize {
+        self.outstanding.len()
+    }
+
+    /// Whether any patch out has been out for longer than `deadline`.
+    pub fn overdue(&self, now: Duration, deadline: Duration) -> bool {
+        self.outstanding
+            .values()
+            .any(|&(t, _)| now.saturating_sub(t) > deadline)
+    }
+
+    /// The nodes still reachable, in chain order.
+    pub fn reachable(&self) -> Vec<u16> {
+        self.credits.reachable_nodes()
+    }
+
+    /// `sendPatches`: fill the free credits.
+    pub fn send_patches(
+        &mut self,
+        job: u16,
+        now: Duration,
+        send: &mut dyn FnMut(&Message) -> Result<()>,
+    ) -> Result<()> {
+        if self.credits.policy() == Credits::Shared {
+            while self.outstanding.len() < self.capacity() {
+                if !self.send_next(job, protocol::ANY_NODE, now, send)? {
+                    break;
+                }
+            }
+            return Ok(());
+        }
+        // Round and round the nodes, so that the costliest patches, first
+        // in the list, spread over the chain.
+        let mut held = vec![0usize; self.credits.nodes()];
+        for &(_, to) in self.outstanding.values() {
+            if let Some(h) = held.get_mut(to as usize) {
+                *h += 1;
+            }
+        }
+        loop {
+            let mut sent = false;
+            for (j, h) in held.iter_mut().enumerate() {
+                if *h < self.credits.of(j) {
+                    if !self.send_next(job, j as u16, now, send)? {
+                        return Ok(());
+                    }
+                    *h += 1;
+                    sent = true;
+                }
+            }
+            if !sent {
+                return Ok(());
+            }
+        }
+    }
+
+    /// Sends the next pending patch to `to`; false when none is left.
+    fn send_next(
+        &mut self,
+        job: u16,
+        to: u16,
+        now: Duration,
+        send: &mut dyn FnMut(&Message) -> Result<()>,
+    ) -> Result<bool> {
+        while let Some(i) = self.pending.pop_front() {
+            if self.done[i] {
+                continue;
+            }
+            let Rect { x, y, w, h } = self.list[i];
+            send(&Message::Render(Patch {
+                job,
+                patch: i as u32,
+                to,
+                x,
+                y,
+                w,
+                h,
+            }))?;
+            self.outstanding.insert(i, (now, to));
+            self.max_outstanding = self.max_outstanding.max(self.outstanding.len());
+            return Ok(true);
+        }
+        Ok(false)
+    }
+
+    fn accept(&mut self, px: &Pixels, now: Duration) -> Result<()> {
+        let i = px.patch as usize;
+        let Some(&rect) = self.list.get(i) else {
+            bail!("node {} returned unknown patch {i}", px.node)
+        };
+        if let Some((sent, _)) = self.outstanding.remove(&i) {
+            self.slowest = self.slowest.max(now.saturating_sub(sent));
+        }
+        self.credits.observe(px);
+        if self.done[i] {
+            self.faults.duplicates_dropped += 1;
+            return Ok(());
+        }
+        place(&mut self.rgb, self.width, px, rect).with_context(|| format!("patch {i} from node {}", px.node))?;
+        self.complete(
+            i,
+            PatchRecord {
+                patch: px.patch,
+                node: Some(px.node),
+                pixels: rect.pixels(),
+                idle: px.idle,
+                elapsed: px.elapsed,
+                ticks: px.ticks,
+                data_bytes: px.data.len() as u32,
+                frame_bytes: frame_len(px),
+                received: now,
+            },
+        );
+        Ok(())
+    }
+
+    /// Patch `i` is in the picture.
+    fn complete(&mut self, i: usize, record: PatchRecord) {
+        self.done[i] = true;
+        self.records.push(record);
+        (self.on_patch)(&self.rgb, self.records.len(), self.list.len());
+    }
+
+    /// Node `node` is found failed (and, without a bypass, all beyond it).
+    pub fn lose(&mut self, node: u16, bypassed: bool, now: Duration) {
+        if !self.credits.cut_off(node as usize, bypassed) {
+            return;
+        }
+        self.faults.detected += 1;
+        self.faults.lost.push(node);
+        self.faults.detections.push((node, now));
+    }
+
+    /// Handles one incoming item; says whether something was lost.
+    pub fn handle(&mut self, item: Incoming, job: u16, now: Duration) -> Result<bool> {
+        match item {
+            Incoming::Message(Message::Pixels(px)) if px.job == job => self.accept(&px, now)?,
+            Incoming::Message(Message::Error {
+                code: ErrorCode::NoRoom { patch },
+                ..
+            }) => {
+                self.refused += 1;
+                let i = patch as usize;
+                if self.outstanding.remove(&i).is_some() && !self.done[i] {
+                    self.pending.push_front(i);
+                }
+            }
+            Incoming::Message(Message::NodeLost { node, bypassed, .. }) => {
+                self.lose(node, bypassed, now);
+                return Ok(true);
+            }
+            // A node rebooted mid-render has no scene: it is out of this
+            // render. Uncounted, it can only be the host's own neighbour.
+            Incoming::Message(Message::Error {
+                node,
+                code: ErrorCode::NoScene,
+            }) => {
+                let node = if node == protocol::UNCOUNTED {
+                    self.reachable().first().copied().unwrap_or(0)
+                } else {
+                    node
+                };
+                self.lose(node, true, now);
+                return Ok(true);
+            }
+            Incoming::Message(Message::Error { node, code }) => {
+                bail!("node {node} reported {code:?} during the render")
+            }
+            Incoming::Closed(_) => {
+                // The port itself is gone: as if node 0 failed.
+                if self.credits.reachable(0) {
+                    self.lose(0, false, now);
+                }
+                return Ok(true);
+            }
+            _ => {}
+        }
+        Ok(false)
+    }
+
+    /// Starts an audit: asking every reachable node which patches it holds,
+    /// about every patch out now. Requests travel ahead of the audit on the
+    /// same links, so each answer accounts for every patch sent before it.
+    pub fn start_audit(&mut self) -> Audit {
+        self.faults.audits += 1;
+        self.audit_seq = self.audit_seq.wrapping_add(1);
+        Audit {
+            seq: self.audit_seq,
+            asked: self.outstanding.keys().copied().collect(),
+            held: BTreeSet::new(),
+            answered: BTreeSet::new(),
+        }
+    }
+
+    /// Whether every node still reachable has answered `audit`.
+    pub fn audit_answered(&self, audit: &Audit) -> bool {
+        self.reachable().iter().all(|n| audit.answered.contains(n))
+    }
+
+    /// Hands out again every patch asked about that nobody holds and that
+    /// did not come back meanwhile.
+    pub fn finish_audit(&mut self, audit: Audit, now: Duration) {
+        for i in audit.asked {
+            if audit.held.contains(&i) {
+                // Alive and well: restart its deadline.
+                if let Some((t, _)) = self.outstanding.get_mut(&i) {
+                    *t = now;
+                }
+            } else if self.outstanding.remove(&i).is_some() && !self.done[i] {
+                self.pending.push_front(i);
+                self.faults.patches_reissued += 1;
+            }
+        }
+    }
+
+    /// The paper's control transputer calculates too: with no node left,
+    /// the host renders the rest itself, with the nodes' own code.
+    pub fn render_locally(&mut self, world: &World, now: Duration) -> Result<()> {
+        let tracer = Tracer::<f32>::new(world).map_err(|e| anyhow!("the world model is unusable: {e:?}"))?;
+        for i in 0..self.list.len() {
+            if self.done[i] {
+                continue;
+            }
+            let rect = self.list[i];
+            let mut data = heapless::Vec::new();
+            for py in rect.y..rect.y + rect.h as u16 {
+                for px in rect.x..rect.x + rect.w as u16 {
+                    let _ = data.extend_from_slice(&tracer.pixel(px, py));
+                }
+            }
+            let pixels = Pixels {
+                job: 0,
+                patch: i as u32,
+                node: u16::MAX,
+                encoding: PixelEncoding::Rgb888,
+                idle: 0,
+                elapsed: 0,
+                ticks: 0,
+                data,
+            };
+            place(&mut self.rgb, self.width, &pixels, rect)?;
+            self.outstanding.remove(&i);
+            self.faults.rendered_by_host += 1;
+            self.complete(
+                i,
+                PatchRecord {
+                    patch: i as u32,
+                    node: None,
+                    pixels: rect.pixels(),
+                    idle: 0,
+                    elapsed: 0,
+                    ticks: 0,
+                    data_bytes: 0,
+                    frame_bytes: 0,
+                    received: now,
+                },
+            );
+        }
+        Ok(())
+    }
+}
+
+/// The bytes a result takes on the wire, framing included.
+fn frame_len(px: &Pixels) -> u32 {
+    let mut frame = [0u8; protocol::MAX_FRAME];
+    protocol::encode(&Message::Pixels(px.clone()), &mut frame).map_or(0, |n| n as u32)
+}
+
+/// Decodes a patch's pixels whole before touching the picture, so a bad
+/// result leaves no half-written patch behind.
+fn place(rgb: &mut [u8], width: usize, px: &Pixels, rect: Rect) -> Result<()> {
+    let (w, h) = (rect.w as usize, rect.h as usize);
+    let mut patch = vec![0u8; w * h * 3];
+    protocol::pixels::decode(&px.data, px.encoding, w * h, |i, p| {
+        patch[i * 3..i * 3 + 3].copy_from_slice(&p)
+    })
+    .map_err(|e| anyhow!("{e} ({w}x{h}, {:?})", px.encoding))?;
+    for (r, src) in patch.chunks_exact(w * 3).enumerate() {
+        let at = ((rect.y as usize + r) * width + rect.x as usize) * 3;
+        rgb[at..at + w * 3].copy_from_slice(src);
+    }
+    Ok(())
+}

@@ -1,0 +1,33 @@
+//! The paper's control/display transputer, on the PC: count the nodes, send
+//! the world model, then `sendPatches` and `loadBalance` under the credit
+//! scheme while the picture is assembled, regenerating whatever a failed
+//! node or a damaged frame lost.
+//!
+//! One file a phase: [count](enumerate()) the chain, send the [world
+//! model](load_scene()), cut the image into [patches](patches()), give out
+//! [credits](Credits), keep the [balance](Balance) and drive the
+//! [render](render()) over a [`Transport`](crate::transport::Transport).
+
+mod balance;
+mod count;
+mod credits;
+mod patches;
+mod render;
+mod world;
+
+pub use balance::{Audit, Balance, FaultFigures, PatchRecord};
+pub use count::{enumerate, enumeration};
+pub use credits::{first_credits, Credits};
+pub use patches::{job_patches, patches, shrink_tail, split_costly, Order, Rect, SPLIT_SHARE};
+pub use render::{render, report, RenderJob, RenderOutcome};
+pub use world::{load_scene, scene_messages};
+
+use std::time::Duration;
+
+/// Link timing for a run: heartbeats on quiet links, and how long a silent
+/// neighbour is given before it is taken as failed.
+#[derive(Debug, Clone, Copy)]
+pub struct LinkTiming {
+    pub heartbeat: Duration,
+    pub timeout: Duration,
+}

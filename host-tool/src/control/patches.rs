@@ -1,0 +1,255 @@
+//! The paper's patches: the image cut into squares, put in the order they
+//! go out, and (optionally) cut smaller where they would hold up the end.
+
+use super::RenderJob;
+use protocol::World;
+
+/// One patch of the image: its top-left pixel and its size.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Rect {
+    pub x: u16,
+    pub y: u16,
+    pub w: u8,
+    pub h: u8,
+}
+
+impl Rect {
+    pub fn pixels(self) -> u32 {
+        self.w as u32 * self.h as u32
+    }
+
+    /// The longer of its two sides.
+    pub fn longest_side(self) -> u8 {
+        self.w.max(self.h)
+    }
+
+    /// The patch cut in four (in two, or left whole, where an edge is 1).
+    pub fn quarters(self) -> impl Iterator<Item = Rect> {
+        let Rect { x, y, w, h } = self;
+        let (hw, hh) = (w.div_ceil(2), h.div_ceil(2));
+        [(0, hh), (hh, h - hh)]
+            .into_iter()
+            .flat_map(move |(dy, ph)| {
+                [(0, hw), (hw, w - hw)].into_iter().map(move |(dx, pw)| Rect {
+                    x: x + dx as u16,
+                    y: y + dy as u16,
+                    w: pw,
+                    h: ph,
+                })
+            })
+            .filter(|p| p.w > 0 && p.h > 0)
+    }
+}
+
+/// As [`crate::cost`] takes a patch.
+impl From<Rect> for (u16, u16, u8, u8) {
+    fn from(r: Rect) -> Self {
+        (r.x, r.y, r.w, r.h)
+    }
+}
+
+/// The host's estimate of each patch's cost ([`crate::cost::estimate_patches`]).
+fn estimate(world: &World, list: &[Rect]) -> Vec<f64> {
+    let tuples: Vec<(u16, u16, u8, u8)> = list.iter().map(|&r| r.into()).collect();
+    crate::cost::estimate_patches(world, &tuples)
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Order {
+    /// Pseudo-random, so a partial picture is already useful early.
+    Random,
+    Raster,
+    /// The costliest patches first (by a sparse estimate on the host), so
+    /// none is left to hold up the end: longest processing time first.
+    Costliest,
+}
+
+/// Splits the image into square patches of edge `edge` (smaller at the
+/// right and bottom borders) and orders them.
+pub fn patches(width: u16, height: u16, edge: u8, order: Order, seed: u64) -> Vec<Rect> {
+    let e = edge as u16;
+    let mut out = Vec::new();
+    for y in (0..height).step_by(e as usize) {
+        for x in (0..width).step_by(e as usize) {
+            out.push(Rect {
+                x,
+                y,
+                w: e.min(width - x) as u8,
+                h: e.min(height - y) as u8,
+            });
+        }
+    }
+    if order == Order::Random {
+        // Fisher–Yates with a fixed-seed xorshift: the same order every run.
+        let mut s = seed | 1;
+        for i in (1..out.len()).rev() {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            out.swap(i, (s % (i as u64 + 1)) as usize);
+        }
+    }
+    out
+}
+
+/// Cuts the last patches of `list` into quarters, and the last of those
+/// again, down to edge 2: as the picture nears completion every node gets
+/// shorter work, so none holds up the end with a big patch while the rest
+/// wait. `credits` patches are out at any time, so that many are cut at
+/// each level.
+pub fn shrink_tail(list: Vec<Rect>, credits: usize) -> Vec<Rect> {
+    let mut list = list;
+    let mut tail_at = list.len().saturating_sub(credits);
+    loop {
+        let tail = list.split_off(tail_at);
+        if tail.iter().all(|p| p.longest_side() <= 2) {
+            list.extend(tail);
+            return list;
+        }
+        let pieces: Vec<Rect> = tail
+            .into_iter()
+            .flat_map(|p| {
+                if p.longest_side() <= 2 {
+                    vec![p]
+                } else {
+                    p.quarters().collect()
+                }
+            })
+            .collect();
+        // The next level cuts the last of the pieces just made.
+        tail_at = list.len() + pieces.len().saturating_sub(credits);
+        list.extend(pieces);
+    }
+}
+
+/// Cuts every patch whose estimated cost exceeds `1/share` of a credit's
+/// fair share into quarters (and those again), in place, so that no patch
+/// is long next to the render: the end of a render can then not wait long
+/// on one node. Returns each patch with its estimate.
+pub fn split_costly(world: &World, list: Vec<Rect>, credits: usize, share: usize) -> Vec<(f64, Rect)> {
+    let cost = estimate(world, &list);
+    let budget = cost.iter().sum::<f64>() / (credits.max(1) * share) as f64;
+    let too_costly = |c: f64, p: Rect| c > budget && p.longest_side() > 1;
+    let mut out = Vec::with_capacity(list.len());
+    for (c, p) in cost.into_iter().zip(list) {
+        if !too_costly(c, p) {
+            out.push((c, p));
+            continue;
+        }
+        // Depth first, so the pieces stay where their patch stood.
+        let mut stack = vec![(c, p)];
+        while let Some((c, p)) = stack.pop() {
+            if too_costly(c, p) {
+                let parts: Vec<Rect> = p.quarters().collect();
+                stack.extend(estimate(world, &parts).into_iter().zip(parts).rev());
+            } else {
+                out.push((c, p));
+            }
+        }
+    }
+    out
+}
+
+/// [`split_costly`] keeps every patch under a sixteenth of a credit's share.
+pub const SPLIT_SHARE: usize = 16;
+
+/// The patches of a job in the order they go out.
+pub fn job_patches(job: &RenderJob, credits: usize) -> Vec<Rect> {
+    let list = patches(job.world.width, job.world.height, job.patch, job.order, job.seed);
+    let mut list = match (job.order, job.split_costly) {
+        (Order::Costliest, split) => {
+            let mut ranked = if split {
+                split_costly(job.world, list, credits, SPLIT_SHARE)
+            } else {
+                estimate(job.world, &list).into_iter().zip(list).collect()
+            };
+            ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
+            ranked.into_iter().map(|(_, p)| p).collect()
+        }
+        (_, true) => split_costly(job.world, list, credits, SPLIT_SHARE)
+            .into_iter()
+            .map(|(_, p)| p)
+            .collect(),
+        (_, false) => list,
+    };
+    if job.shrink_tail {
+        list = shrink_tail(list, credits);
+    }
+    list
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// How many patches of `list` cover each pixel of a `w`×`h` image.
+    fn coverage(w: u16, h: u16, list: &[Rect]) -> Vec<u8> {
+        let mut seen = vec![0u8; w as usize * h as usize];
+        for p in list {
+            for y in p.y..p.y + p.h as u16 {
+                for x in p.x..p.x + p.w as u16 {
+                    seen[y as usize * w as usize + x as usize] += 1;
+                }
+            }
+        }
+        seen
+    }
+
+    #[test]
+    fn both_orders_cover_every_pixel_once() {
+        for (w, h, e) in [(320, 240, 8), (64, 64, 16), (37, 23, 5), (1, 1, 16), (100, 3, 16)] {
+            for order in [Order::Raster, Order::Random] {
+                let list = patches(w, h, e, order, 42);
+                assert!(list.iter().all(|p| p.w >= 1 && p.h >= 1 && p.longest_side() <= e));
+                assert!(
+                    coverage(w, h, &list).iter().all(|&c| c == 1),
+                    "{w}x{h} edge {e} {order:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_shrunk_tail_still_covers_every_pixel_once_and_ends_small() {
+        for (w, h, e, credits) in [(320, 240, 16, 16), (64, 48, 8, 6), (37, 23, 5, 4), (3, 3, 16, 100)] {
+            let list = shrink_tail(patches(w, h, e, Order::Random, 1), credits);
+            assert!(coverage(w, h, &list).iter().all(|&c| c == 1), "{w}x{h} edge {e}");
+            assert!(
+                list.iter()
+                    .rev()
+                    .take(credits.min(list.len()))
+                    .all(|p| p.longest_side() <= 2),
+                "{w}x{h}: the last patches are the smallest"
+            );
+        }
+        // The front of the order is left as it was.
+        assert_eq!(
+            shrink_tail(patches(320, 240, 16, Order::Raster, 1), 16)[..200],
+            patches(320, 240, 16, Order::Raster, 1)[..200]
+        );
+    }
+
+    #[test]
+    fn quarters_cover_their_patch_once() {
+        for p in [
+            Rect { x: 3, y: 5, w: 8, h: 8 },
+            Rect { x: 0, y: 0, w: 5, h: 3 },
+            Rect { x: 7, y: 1, w: 1, h: 4 },
+            Rect { x: 2, y: 2, w: 1, h: 1 },
+        ] {
+            let parts: Vec<Rect> = p.quarters().collect();
+            assert_eq!(coverage(16, 16, &parts), coverage(16, 16, &[p]), "{p:?} -> {parts:?}");
+            assert_eq!(parts.len(), p.w.min(2) as usize * p.h.min(2) as usize, "{p:?}");
+        }
+    }
+
+    #[test]
+    fn random_order_is_a_fixed_shuffle() {
+        let a = patches(320, 240, 8, Order::Random, 7);
+        assert_eq!(a, patches(320, 240, 8, Order::Random, 7));
+        assert_ne!(a, patches(320, 240, 8, Order::Raster, 7));
+        // Early patches come from all over the image, not just the top rows.
+        let first: Vec<u16> = a.iter().take(40).map(|p| p.y).collect();
+        assert!(first.iter().any(|&y| y > 120) && first.iter().any(|&y| y < 120));
+    }
+}

@@ -1,0 +1,152 @@
+//! The render over a transport: [`super::Balance`]'s `sendPatches` and
+//! `loadBalance` driven by what comes back, audits when something is lost,
+//! and the nodes' counters at the end.
+
+use super::balance::{Balance, FaultFigures, PatchRecord};
+use super::{first_credits, job_patches, Credits, LinkTiming, Order};
+use crate::link::Incoming;
+use crate::transport::Transport;
+use anyhow::{bail, Result};
+use protocol::{Message, NodeInfo, NodeStats, World};
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+pub struct RenderJob<'a> {
+    pub job: u16,
+    pub world: &'a World,
+    pub patch: u8,
+    pub order: Order,
+    pub seed: u64,
+    /// Fight the tail: hand out the last patches smaller (see [`super::shrink_tail`]).
+    pub shrink_tail: bool,
+    /// Cut costly patches down before the render (see [`super::split_costly`]).
+    pub split_costly: bool,
+    pub credits: Credits,
+    pub timing: LinkTiming,
+    /// A patch out longer than this (or 4x the slowest seen) triggers an audit.
+    pub patch_deadline: Duration,
+    /// Give up when nothing at all comes back for this long.
+    pub stall_timeout: Duration,
+}
+
+pub struct RenderOutcome {
+    pub rgb: Vec<u8>,
+    /// When the render started, on the transport's clock.
+    pub started: Duration,
+    pub records: Vec<PatchRecord>,
+    pub wall: Duration,
+    /// Most patches out at once: never more than the credits.
+    pub max_outstanding: usize,
+    /// Requests bounced with `NoRoom` (none while the credits are right).
+    pub refused: u32,
+    pub faults: FaultFigures,
+    /// Nodes still reachable at the end.
+    pub reachable: Vec<u16>,
+}
+
+/// `sendPatches` + `loadBalance`: every node's slots are filled at first
+/// (2 per node with the throughput buffer), then one patch goes out for
+/// each one that comes back. When a node is lost, or a patch is overdue (a
+/// frame was damaged), an audit finds what was lost and it is sent again;
+/// results are deduplicated by patch id, so the picture is the same.
+pub fn render<'a>(
+    conn: &mut dyn Transport,
+    chain: &[NodeInfo],
+    job: &RenderJob,
+    on_patch: impl FnMut(&[u8], usize, usize) + 'a,
+) -> Result<RenderOutcome> {
+    let mut b = Balance::new(
+        job_patches(job, first_credits(chain, job.credits)),
+        job.world.width,
+        job.world.height,
+        chain,
+        job.credits,
+        on_patch,
+    );
+    let started = conn.now();
+    let since = |conn: &dyn Transport| conn.now().saturating_sub(started);
+    let (mut last_heard, mut last_audit) = (started, started);
+    while !b.finished() {
+        if b.capacity() == 0 {
+            b.render_locally(job.world, since(conn))?;
+            break;
+        }
+        b.send_patches(job.job, since(conn), &mut |m| conn.send(m))?;
+        let tick = conn.now() + job.timing.heartbeat;
+        let mut suspect = false;
+        if let Some(item) = conn.recv_until(tick) {
+            last_heard = conn.now();
+            suspect = b.handle(item, job.job, since(conn))?;
+            conn.progress(b.records.len() as f64 / b.list.len().max(1) as f64);
+        }
+        // The host's own neighbour: node 0, or node 1 over the spare link.
+        if conn.silence() > job.timing.timeout && b.capacity() > 0 {
+            let first = if conn.on_spare() { 1 } else { 0 };
+            let bypassed = !conn.on_spare() && conn.switch_to_spare(job.timing.timeout);
+            b.lose(first, bypassed, since(conn));
+            suspect = true;
+        }
+        let overdue = b.overdue(since(conn), job.patch_deadline.max(b.slowest() * 4));
+        if suspect || (overdue && conn.now().saturating_sub(last_audit) > job.timing.timeout) {
+            audit(&mut b, conn, job.job, job.timing, started)?;
+            last_audit = conn.now();
+        }
+        if conn.now().saturating_sub(last_heard) > job.stall_timeout {
+            bail!(
+                "no result for {:?} with {} patch(es) outstanding: the chain has stopped answering",
+                job.stall_timeout,
+                b.outstanding()
+            );
+        }
+    }
+    Ok(RenderOutcome {
+        reachable: b.reachable(),
+        rgb: b.rgb,
+        records: b.records,
+        started,
+        wall: since(conn),
+        max_outstanding: b.max_outstanding,
+        refused: b.refused,
+        faults: b.faults,
+    })
+}
+
+/// Asks every reachable node which patches it holds, and hands out again
+/// every outstanding patch that nobody holds and that did not come back.
+fn audit(b: &mut Balance, conn: &mut dyn Transport, job: u16, timing: LinkTiming, started: Duration) -> Result<()> {
+    let mut audit = b.start_audit();
+    conn.send(&Message::Audit { seq: audit.seq })?;
+    let deadline = conn.now() + timing.timeout * 2 + b.slowest().min(Duration::from_secs(5));
+    while !b.audit_answered(&audit) {
+        let Some(item) = conn.recv_until(deadline) else { break };
+        match item {
+            Incoming::Message(Message::Holding { node, seq, patches }) if seq == audit.seq => {
+                audit.holding(node, &patches)
+            }
+            other => {
+                b.handle(other, job, conn.now() - started)?;
+            }
+        }
+    }
+    b.finish_audit(audit, conn.now() - started);
+    Ok(())
+}
+
+/// Asks every reachable node for its counters; those that do not answer
+/// within `timeout` are left out.
+pub fn report(conn: &mut dyn Transport, reachable: &[u16], timeout: Duration) -> Result<Vec<NodeStats>> {
+    conn.send(&Message::Report)?;
+    let deadline = conn.now() + timeout;
+    let mut stats: BTreeMap<u16, NodeStats> = BTreeMap::new();
+    while stats.len() < reachable.len() {
+        match conn.recv_until(deadline) {
+            None => break,
+            Some(Incoming::Message(Message::NodeStats(s))) if reachable.contains(&s.node) => {
+                stats.insert(s.node, s);
+            }
+            Some(Incoming::Closed(_)) => break,
+            Some(_) => {}
+        }
+    }
+    Ok(stats.into_values().collect())
+}
