@@ -213,14 +213,42 @@ mod tests {
 
     proptest::proptest! {
         #![proptest_config(proptest::prelude::ProptestConfig::with_cases(32))]
-        /// Garbage from the port, even garbage with real frames inside, gives
-        /// an answer or an error, never a crash.
+        /// Garbage from the port, around real frames, never crashes the
+        /// host, and costs it exactly the frames it runs into: node 0's
+        /// NodeInfo is found, and the count of one node succeeds, precisely
+        /// when the garbage before it is none or ends with a frame
+        /// delimiter (a zero byte), where the decoder starts afresh. Garbage
+        /// running on into the frame spoils its checksum, so that node is
+        /// missing from the count and enumeration fails.
         #[test]
-        fn garbage_from_the_port_is_survived(junk in proptest::collection::vec(proptest::num::u8::ANY, 0..5000), split in 0usize..5000) {
+        fn garbage_from_the_port_is_survived(
+            junk in proptest::collection::vec(proptest::num::u8::ANY, 0..5000),
+            split in 0usize..5000,
+            delimited: bool,
+        ) {
             let at = split.min(junk.len());
-            let frames = [junk[..at].to_vec(), frame(&info(0, PROTOCOL_VERSION)), junk[at..].to_vec(), vec![0], frame(&Message::EnumerateEnd { nodes: 1 })];
-            if let Ok(nodes) = enumerate_replayed(&frames, Duration::from_millis(300)) {
-                proptest::prop_assert_eq!(nodes.len(), 1);
+            let mut before = junk[..at].to_vec();
+            if let Some(last) = before.last_mut() {
+                if delimited {
+                    *last = 0;
+                } else if *last == 0 {
+                    *last = 1;
+                }
+            }
+            let clean = before.last().is_none_or(|&b| b == 0);
+            let frames = [
+                before,
+                frame(&info(0, PROTOCOL_VERSION)),
+                junk[at..].to_vec(),
+                vec![0],
+                frame(&Message::EnumerateEnd { nodes: 1 }),
+            ];
+            match enumerate_replayed(&frames, Duration::from_millis(300)) {
+                Ok(nodes) => {
+                    proptest::prop_assert!(clean, "a NodeInfo with garbage run into it was taken as good");
+                    proptest::prop_assert_eq!(nodes.iter().map(|n| n.id).collect::<Vec<_>>(), vec![0]);
+                }
+                Err(e) => proptest::prop_assert!(!clean, "the clean NodeInfo was lost: {:#}", e),
             }
         }
     }
