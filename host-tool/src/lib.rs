@@ -4,22 +4,22 @@
 //! a serial port), [`run_render`] drives one render end to end and gathers
 //! its figures.
 
-pub mod bench;
 pub mod boards;
-pub mod chart;
 pub mod control;
 pub mod cost;
 pub mod fit;
 pub mod link;
-pub mod lockstep;
 pub mod output;
 pub mod processes;
 pub mod qemu;
 pub mod quality;
 pub mod rp2040;
 pub mod scene;
-pub mod sizes;
+pub mod tools;
 pub mod transport;
+
+/// Where they stood before the tools had a module of their own.
+pub use tools::{bench, sizes};
 
 use anyhow::{bail, Context, Result};
 use board_sim::{Chain, ChainConfig};

@@ -145,7 +145,7 @@ struct ScalingArgs {
     /// (the paper's 2), or round-trip for credits per node sized to its
     /// round trip, with addressed requests.
     #[arg(long, default_value = "2")]
-    slots: host_tool::bench::Slots,
+    slots: host_tool::tools::bench::Slots,
     /// Only the unbuffered series (one slot per node).
     #[arg(long)]
     no_buffer: bool,
@@ -164,9 +164,9 @@ struct ScalingArgs {
     #[arg(long, value_name = "WxH", value_parser = parse_size)]
     size: Option<(u16, u16)>,
     /// Routing cost per frame and per byte, in cycles.
-    #[arg(long, default_value_t = host_tool::bench::VirtualSettings::default().frame_cycles)]
+    #[arg(long, default_value_t = host_tool::tools::bench::VirtualSettings::default().frame_cycles)]
     frame_cycles: u64,
-    #[arg(long, default_value_t = host_tool::bench::VirtualSettings::default().byte_cycles)]
+    #[arg(long, default_value_t = host_tool::tools::bench::VirtualSettings::default().byte_cycles)]
     byte_cycles: u64,
     /// Write every run as JSON.
     #[arg(long, value_name = "FILE")]
@@ -605,31 +605,8 @@ fn scan(args: ChainArgs) -> Result<()> {
     Ok(())
 }
 
-/// Builds every board for its targets and prints flash and RAM use against
-/// the RP2040's, the smallest chip targeted.
 fn sizes() -> Result<()> {
-    const RP2040_FLASH: u64 = 2 * 1024 * 1024;
-    const RP2040_RAM: u64 = 264 * 1024;
-    println!(
-        "{:<30} {:>12} {:>12}   (RP2040: 2048 KiB flash, 264 KiB RAM)",
-        "build", "flash", "static RAM"
-    );
-    for (board, target) in host_tool::boards::BUILDS {
-        let elf = host_tool::boards::firmware(board, target)?;
-        let fp = host_tool::sizes::footprint(&elf)?;
-        println!(
-            "{:<30} {:>8.1} KiB {:>8.1} KiB   {:.1}% / {:.1}%",
-            format!("{board} {target}"),
-            fp.flash as f64 / 1024.0,
-            fp.ram as f64 / 1024.0,
-            fp.flash as f64 * 100.0 / RP2040_FLASH as f64,
-            fp.ram as f64 * 100.0 / RP2040_RAM as f64
-        );
-        if fp.flash > RP2040_FLASH || fp.ram > RP2040_RAM {
-            bail!("{board} {target} does not fit an RP2040");
-        }
-    }
-    Ok(())
+    host_tool::sizes::print_table()
 }
 
 fn reference(args: ReferenceArgs) -> Result<()> {
@@ -695,9 +672,9 @@ fn compare(args: CompareArgs) -> Result<()> {
 }
 
 fn chart(args: ChartArgs) -> Result<()> {
-    use host_tool::chart::Point;
+    use host_tool::tools::chart::Point;
     use protocol::NumberFormat;
-    host_tool::chart::load_font()?;
+    host_tool::tools::chart::load_font()?;
     let scenes = scenes_or_bundled(&args.scenes)?;
     let mut points = Vec::new();
     println!(
@@ -750,7 +727,7 @@ fn chart(args: ChartArgs) -> Result<()> {
             }
         }
     }
-    let png = host_tool::chart::draw(&points, &args.output)?;
+    let png = host_tool::tools::chart::draw(&points, &args.output)?;
     println!("wrote {} and {}", args.output.display(), png.display());
     if let Some(path) = &args.json {
         write_json(path, serde_json::to_string_pretty(&points)?)?;
@@ -782,7 +759,7 @@ fn serve(args: ServeArgs) -> Result<()> {
 }
 
 fn bench_scaling(args: ScalingArgs) -> Result<()> {
-    use host_tool::bench::{scaling, VirtualSettings};
+    use host_tool::tools::bench::{scaling, VirtualSettings};
     let mut scene = Scene::load(&args.scene)?;
     if let Some((w, h)) = args.size {
         scene.set_size(w, h);
@@ -862,7 +839,7 @@ fn bench_scaling(args: ScalingArgs) -> Result<()> {
         args.patch,
         args.baud
     );
-    let png = host_tool::chart::draw_scaling(&points, &title, &args.output)?;
+    let png = host_tool::tools::chart::draw_scaling(&points, &title, &args.output)?;
     println!("wrote {} and {}", args.output.display(), png.display());
     Ok(())
 }
@@ -898,7 +875,7 @@ fn bench_calibrate(args: CalibrateArgs) -> Result<()> {
         let size = sized.iter().find(|(p, _)| *p == path).map_or(args.size, |&(_, s)| s);
         let mut scene = Scene::load(&path)?;
         scene.set_size(size.0, size.1);
-        runs.push(host_tool::bench::CalibrationRun {
+        runs.push(host_tool::tools::calibrate::CalibrationRun {
             name: path.file_stem().unwrap_or_default().to_string_lossy().into_owned(),
             scene,
         });
@@ -925,7 +902,8 @@ fn bench_calibrate(args: CalibrateArgs) -> Result<()> {
             (Target::Rp2040(cfg), on)
         }
     };
-    let mut model = host_tool::bench::calibrate(&target, &measured_on, &runs, args.patch, |line| println!("{line}"))?;
+    let mut model =
+        host_tool::tools::calibrate::calibrate(&target, &measured_on, &runs, args.patch, |line| println!("{line}"))?;
     model.command = std::env::args()
         .skip(1)
         .fold("raychain".to_string(), |a, b| a + " " + &b);
@@ -943,7 +921,7 @@ fn bench_ratio(args: RatioArgs) -> Result<()> {
     if let Some((w, h)) = args.size {
         scene.set_size(w, h);
     }
-    let base = host_tool::bench::VirtualSettings {
+    let base = host_tool::tools::bench::VirtualSettings {
         patch: args.patch,
         ..Default::default()
     };
@@ -961,7 +939,7 @@ fn bench_ratio(args: RatioArgs) -> Result<()> {
         "{:>5} {:>12} {:>14} {:>8} {:>7} {:>9} {:>17}",
         "nodes", "host wait ms", "compute/trip", "speedup", "(N+1)/2", "deviation", "1+(N-1)r/(1+r)"
     );
-    let points = host_tool::bench::unbuffered_ratio(&scene, &base, &args.nodes, args.ratio, |p| {
+    let points = host_tool::tools::ratio::unbuffered_ratio(&scene, &base, &args.nodes, args.ratio, |p| {
         println!(
             "{:>5} {:>12.0} {:>14.3} {:>8.2} {:>7.1} {:>+8.1}% {:>17.2}",
             p.nodes,
@@ -994,11 +972,11 @@ fn bench_chain(args: ChainCheckArgs) -> Result<()> {
     if args.nodes.is_empty() || args.nodes.contains(&0) {
         bail!("--nodes needs chain sizes of at least 1, like 1,2,4");
     }
-    let base = host_tool::bench::VirtualSettings {
+    let base = host_tool::tools::bench::VirtualSettings {
         baud: args.baud,
         patch: args.patch,
         number,
-        ..host_tool::bench::VirtualSettings::default()
+        ..host_tool::tools::bench::VirtualSettings::default()
     };
     let pico = Rp2040Config {
         bootrom: args.rp2040_bootrom.clone(),
@@ -1017,7 +995,7 @@ fn bench_chain(args: ChainCheckArgs) -> Result<()> {
         "{:>5} {:>11} {:>10} {:>8} {:>14} {:>14} {:>8}",
         "nodes", "emulated s", "virtual s", "ratio", "emul cyc/px", "model cyc/px", "picture"
     );
-    let checks = host_tool::lockstep::check(&scene, &pico, &base, &args.nodes, |c| {
+    let checks = host_tool::tools::lockstep::check(&scene, &pico, &base, &args.nodes, |c| {
         println!(
             "{:>5} {:>11.4} {:>10.4} {:>8.4} {:>14.0} {:>14.0} {:>8}",
             c.nodes,

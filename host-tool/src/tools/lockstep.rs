@@ -3,7 +3,7 @@
 //! both, one priced by the cost model, the other running the real image
 //! with every byte taking its bit times.
 
-use crate::bench::{run_virtual, scene_cost, VirtualSettings};
+use super::bench::{run_virtual, scene_cost, VirtualSettings};
 use crate::rp2040::Rp2040Config;
 use crate::scene::Scene;
 use crate::{connect, run_render, RenderSettings, Target};

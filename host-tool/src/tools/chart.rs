@@ -2,7 +2,7 @@
 //! cost measured as instructions per pixel under QEMU `-icount` and
 //! accuracy as PSNR against the f64 reference.
 
-use crate::bench::ScalingPoint;
+use super::bench::ScalingPoint;
 use anyhow::{Context, Result};
 use plotters::prelude::*;
 use serde::Serialize;

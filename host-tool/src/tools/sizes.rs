@@ -1,6 +1,8 @@
-//! Flash and RAM use of firmware builds, read from their ELF sections.
+//! Flash and RAM use of firmware builds, read from their ELF sections, and
+//! `raychain sizes`: every build against the RP2040's, the smallest chip
+//! targeted.
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use object::{Object, ObjectSection, SectionFlags};
 use std::path::Path;
 
@@ -40,4 +42,37 @@ pub fn footprint(elf: &Path) -> Result<Footprint> {
         }
     }
     Ok(fp)
+}
+
+/// The RP2040's flash (the Pico's 2 MiB chip) and RAM.
+pub const RP2040_FLASH: u64 = 2 * 1024 * 1024;
+pub const RP2040_RAM: u64 = 264 * 1024;
+
+/// Builds every board for its targets and prints flash and RAM use against
+/// the RP2040's; fails if a build does not fit.
+pub fn print_table() -> Result<()> {
+    println!(
+        "{:<30} {:>12} {:>12}   (RP2040: {} KiB flash, {} KiB RAM)",
+        "build",
+        "flash",
+        "static RAM",
+        RP2040_FLASH / 1024,
+        RP2040_RAM / 1024
+    );
+    for (board, target) in crate::boards::BUILDS {
+        let elf = crate::boards::firmware(board, target)?;
+        let fp = footprint(&elf)?;
+        println!(
+            "{:<30} {:>8.1} KiB {:>8.1} KiB   {:.1}% / {:.1}%",
+            format!("{board} {target}"),
+            fp.flash as f64 / 1024.0,
+            fp.ram as f64 / 1024.0,
+            fp.flash as f64 * 100.0 / RP2040_FLASH as f64,
+            fp.ram as f64 * 100.0 / RP2040_RAM as f64
+        );
+        if fp.flash > RP2040_FLASH || fp.ram > RP2040_RAM {
+            bail!("{board} {target} does not fit an RP2040");
+        }
+    }
+    Ok(())
 }

@@ -1,7 +1,9 @@
 //! Benchmarks in virtual time: the host's own controller (enumeration,
 //! scene load, `sendPatches` and `loadBalance`) driving
 //! [`board_sim::VirtualChain`], whose boards cost what the calibrated model
-//! says. Deterministic, so figures from one run compare exactly.
+//! says. Deterministic, so figures from one run compare exactly. Here the
+//! virtual run and the scaling sweep; the ratio study is in
+//! [`super::ratio`], the model's calibration in [`super::calibrate`].
 
 use crate::control::{self, Credits, Order, RenderJob};
 use crate::cost::CostModel;
@@ -289,16 +291,9 @@ pub struct ScalingPoint {
     pub least_busy: f64,
 }
 
-/// Speedups over one buffered node, for each chain size, with the slot
-/// policy given (and without the buffer when `unbuffered`).
-pub fn scaling(
-    scene: &Scene,
-    base: &VirtualSettings,
-    nodes: &[usize],
-    slots: Option<Slots>,
-    unbuffered: bool,
-    mut progress: impl FnMut(&ScalingPoint),
-) -> Result<Vec<ScalingPoint>> {
+/// Prices `scene` and renders it on one node with the paper's buffer (2
+/// slots), the run every speedup is taken over.
+pub fn baseline(scene: &Scene, base: &VirtualSettings) -> Result<(SceneCost, VirtualRun)> {
     let cost = scene_cost(scene, base)?;
     let one = run_virtual(
         scene,
@@ -309,6 +304,20 @@ pub fn scaling(
         },
         &cost,
     )?;
+    Ok((cost, one))
+}
+
+/// Speedups over one buffered node, for each chain size, with the slot
+/// policy given (and without the buffer when `unbuffered`).
+pub fn scaling(
+    scene: &Scene,
+    base: &VirtualSettings,
+    nodes: &[usize],
+    slots: Option<Slots>,
+    unbuffered: bool,
+    mut progress: impl FnMut(&ScalingPoint),
+) -> Result<Vec<ScalingPoint>> {
+    let (cost, one) = baseline(scene, base)?;
     let t1 = one.virtual_s;
     let mut series: Vec<(bool, Slots)> = Vec::new();
     if let Some(s) = slots {
@@ -357,235 +366,6 @@ pub fn scaling(
             progress(&p);
             out.push(p);
         }
-    }
-    Ok(out)
-}
-
-/// One calibration run: a scene rendered by the real firmware under QEMU.
-pub struct CalibrationRun {
-    pub name: String,
-    pub scene: Scene,
-}
-
-/// Renders each scene on one emulated board of `target` (the thumbv6m build
-/// under QEMU, or an emulated RP2040) in each number format, and fits the
-/// operation weights to the work (instructions or cycles) each patch took.
-pub fn calibrate(
-    target: &crate::Target,
-    measured_on: &str,
-    runs: &[CalibrationRun],
-    patch: u8,
-    mut log: impl FnMut(&str),
-) -> Result<CostModel> {
-    use crate::cost::{count_ops, fit_weights, patch_ops, predict, FitQuality, FormatModel};
-    let measured_on = measured_on.to_string();
-    let mut models = Vec::new();
-    for number in [NumberFormat::F32, NumberFormat::Fixed16] {
-        let mut rows = Vec::new();
-        let mut per_run = Vec::new();
-        for run in runs {
-            let mut c = crate::connect(target)?;
-            let settings = crate::RenderSettings {
-                number: Some(number),
-                patch,
-                ..crate::RenderSettings::default()
-            };
-            let r = crate::run_render(&mut c, &run.scene, &settings, |_, _, _| {})?;
-            let ips = c
-                .ticks
-                .work_per_second()
-                .ok_or_else(|| anyhow!("{measured_on}: the nodes' clocks count no work"))?;
-            let hz = r.chain[0].tick_hz.max(1) as f64;
-            let ops = count_ops(&r.world)?;
-            let list = control::patches(r.width, r.height, patch, settings.order, settings.seed);
-            let start = rows.len();
-            for rec in &r.records {
-                let rect = *list
-                    .get(rec.patch as usize)
-                    .ok_or_else(|| anyhow!("unknown patch {}", rec.patch))?;
-                rows.push((patch_ops(&ops, r.width, rect.into()), rec.ticks as f64 / hz * ips));
-            }
-            per_run.push((run.name.clone(), start..rows.len()));
-            log(&format!(
-                "{} {number:?}: {} patches, {:.0} per pixel",
-                run.name,
-                r.records.len(),
-                rows[start..].iter().map(|r| r.1).sum::<f64>() / (r.width as f64 * r.height as f64)
-            ));
-        }
-        // Relative errors, not absolute: the heavy scene must not drown the
-        // light ones, whose patches are the ones a tail is made of.
-        let relative: Vec<([f64; 8], f64)> = rows
-            .iter()
-            .map(|(o, y)| (o.features().map(|v| v / y.max(1.0)), 1.0))
-            .collect();
-        let weights = fit_weights(&relative)?;
-        let predicted: Vec<f64> = rows.iter().map(|(o, _)| predict(&weights, o)).collect();
-        let mean = rows.iter().map(|r| r.1).sum::<f64>() / rows.len() as f64;
-        let ss_res: f64 = rows.iter().zip(&predicted).map(|(r, p)| (r.1 - p).powi(2)).sum();
-        let ss_tot: f64 = rows.iter().map(|r| (r.1 - mean).powi(2)).sum();
-        let mut errors: Vec<f64> = rows
-            .iter()
-            .zip(&predicted)
-            .map(|(r, p)| ((p - r.1) / r.1).abs())
-            .collect();
-        errors.sort_by(f64::total_cmp);
-        let total_error = per_run
-            .into_iter()
-            .map(|(name, range)| {
-                let measured: f64 = rows[range.clone()].iter().map(|r| r.1).sum();
-                let model: f64 = predicted[range].iter().sum();
-                (name, model / measured - 1.0)
-            })
-            .collect();
-        let fit = FitQuality {
-            patches: rows.len(),
-            r_squared: 1.0 - ss_res / ss_tot.max(1e-12),
-            median_error: errors[errors.len() / 2],
-            worst_error: *errors.last().unwrap_or(&0.0),
-            total_error,
-        };
-        log(&format!(
-            "{number:?} fit: R² {:.4}, patch error median {:.1}% worst {:.1}%",
-            fit.r_squared,
-            fit.median_error * 100.0,
-            fit.worst_error * 100.0
-        ));
-        models.push(FormatModel { weights, fit });
-    }
-    let fixed16 = models.pop().ok_or_else(|| anyhow!("no fixed-point fit"))?;
-    let f32 = models.pop().ok_or_else(|| anyhow!("no f32 fit"))?;
-    Ok(CostModel {
-        measured_on,
-        command: String::new(),
-        f32,
-        fixed16,
-    })
-}
-
-/// One unbuffered run of the ratio study.
-#[derive(Debug, Clone, Serialize)]
-pub struct RatioPoint {
-    /// The host's reply latency.
-    pub latency_ms: f64,
-    pub nodes: usize,
-    /// Steady speed ([`steady_rate`]) over one buffered node's.
-    pub speedup: f64,
-    /// The paper's unbuffered law, (N+1)/2, and how far the run is from it.
-    pub paper: f64,
-    pub deviation: f64,
-    /// A patch's compute time over the round trip for its next request:
-    /// mean patch ticks over the mean gap before a node's next patch.
-    pub compute_over_round_trip: f64,
-    /// The mechanism's prediction, 1 + (N-1)·r/(1+r): the last node never
-    /// waits, the others wait one round trip a patch.
-    pub model: f64,
-}
-
-/// Pixels a second between the return of the first and the last tenth of
-/// the patches: the chain's speed once started and before its tail, as the
-/// paper's speed law describes it.
-pub fn steady_rate(run: &VirtualRun) -> f64 {
-    let mut recs: Vec<&control::PatchRecord> = run.records.iter().collect();
-    recs.sort_by_key(|r| r.received);
-    let (a, b) = (recs.len() / 10, recs.len() * 9 / 10);
-    if b <= a + 1 {
-        return run.pixels as f64 / run.virtual_s;
-    }
-    let pixels: u64 = recs[a + 1..=b].iter().map(|r| r.pixels as u64).sum();
-    pixels as f64 / (recs[b].received - recs[a].received).as_secs_f64()
-}
-
-/// Mean compute time of a patch over the mean wait for the next one, over
-/// the nodes before the last (which hold one patch, so that wait is the
-/// whole round trip); infinite with no such node.
-pub fn compute_over_round_trip(run: &VirtualRun, hz: f64) -> f64 {
-    let (mut compute, mut gaps, mut n_gaps, mut patches) = (0.0, 0.0, 0usize, 0usize);
-    for node in 0..run.busy.len().saturating_sub(1) as u16 {
-        let recs: Vec<&control::PatchRecord> = run.records.iter().filter(|p| p.node == Some(node)).collect();
-        compute += recs.iter().map(|p| p.ticks as f64 / hz).sum::<f64>();
-        patches += recs.len();
-        for p in recs.iter().skip(1) {
-            gaps += p.idle as f64 / hz;
-            n_gaps += 1;
-        }
-    }
-    if gaps <= 0.0 || patches == 0 {
-        return f64::INFINITY;
-    }
-    (compute / patches as f64) / (gaps / n_gaps.max(1) as f64)
-}
-
-/// The paper's unbuffered chain (one slot a node, 2n requests out, the
-/// surplus held by the last node), made to wait: for each chain size the
-/// host's reply latency is searched (bisection) until a patch's compute
-/// time is `target` times the wait for the next request (1: equal; one
-/// node is simply given a latency of a patch time over `target`). Speedup is steady speed over
-/// one buffered node's, against (N+1)/2.
-pub fn unbuffered_ratio(
-    scene: &Scene,
-    base: &VirtualSettings,
-    nodes: &[usize],
-    target: f64,
-    mut progress: impl FnMut(&RatioPoint),
-) -> Result<Vec<RatioPoint>> {
-    let cost = scene_cost(scene, base)?;
-    let one = run_virtual(
-        scene,
-        &VirtualSettings {
-            nodes: 1,
-            slots: 2,
-            ..base.clone()
-        },
-        &cost,
-    )?;
-    let patch_s = one.virtual_s / one.patches.max(1) as f64;
-    let rate1 = one.pixels as f64 / one.virtual_s;
-    let run = |n: usize, latency_s: f64| -> Result<(VirtualRun, f64)> {
-        let s = VirtualSettings {
-            nodes: n,
-            slots: 1,
-            credits: Credits::Paper,
-            host_latency: Duration::from_secs_f64(latency_s),
-            ..base.clone()
-        };
-        let r = run_virtual(scene, &s, &cost)?;
-        let ratio = compute_over_round_trip(&r, base.cpu_hz as f64);
-        Ok((r, ratio))
-    };
-    let mut out = Vec::new();
-    for &n in nodes {
-        let (lo, hi) = (0.0, 8.0 * patch_s);
-        let latency = if n == 1 {
-            patch_s / target
-        } else {
-            let (mut lo, mut hi) = (lo, hi);
-            for _ in 0..14 {
-                let mid = (lo + hi) / 2.0;
-                if run(n, mid)?.1 > target {
-                    lo = mid;
-                } else {
-                    hi = mid;
-                }
-            }
-            (lo + hi) / 2.0
-        };
-        let (r, ratio) = run(n, latency)?;
-        let speedup = steady_rate(&r) / rate1;
-        let paper = (n as f64 + 1.0) / 2.0;
-        let e = ratio.min(1e9) / (1.0 + ratio.min(1e9));
-        let model = 1.0 + (n as f64 - 1.0) * e;
-        let p = RatioPoint {
-            latency_ms: latency * 1e3,
-            nodes: n,
-            speedup,
-            paper,
-            deviation: speedup / paper - 1.0,
-            compute_over_round_trip: ratio,
-            model,
-        };
-        progress(&p);
-        out.push(p);
     }
     Ok(out)
 }
