@@ -1,0 +1,373 @@
+//! `raychain bench …`: benchmarks in virtual time, the cost model's
+//! calibration, and the virtual chain checked against the emulated one.
+
+use super::{load_sized, parse_size, scenes_or_bundled, write_json, Number, PatchArgs};
+use anyhow::{bail, Result};
+use clap::{Args, Subcommand};
+use host_tool::control::Order;
+use host_tool::qemu::{Machine, QemuConfig};
+use host_tool::rp2040::Rp2040Config;
+use host_tool::scene::Scene;
+use host_tool::Target;
+use std::path::PathBuf;
+
+#[derive(Subcommand)]
+pub enum BenchCommand {
+    /// Speedup and efficiency against chain size, with and without the
+    /// throughput buffer, on a virtual chain of RP2040-class boards.
+    Scaling(ScalingArgs),
+    /// Fit the virtual boards' cost model to the real firmware's
+    /// instruction counts per patch under QEMU.
+    Calibrate(CalibrateArgs),
+    /// The paper's unbuffered chain with the host's replies delayed until a
+    /// patch's compute time equals the wait for the next request: its
+    /// speedup against the paper's (N+1)/2.
+    Ratio(RatioArgs),
+    /// The virtual chain against the lockstep emulated Pico chain: the same
+    /// scene, settings and baud on both; render times and their ratio.
+    Chain(ChainCheckArgs),
+}
+
+pub fn run(command: BenchCommand) -> Result<()> {
+    match command {
+        BenchCommand::Scaling(args) => scaling(args),
+        BenchCommand::Calibrate(args) => calibrate(args),
+        BenchCommand::Ratio(args) => ratio(args),
+        BenchCommand::Chain(args) => chain(args),
+    }
+}
+
+#[derive(Args)]
+pub struct ChainCheckArgs {
+    scene: PathBuf,
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4")]
+    nodes: Vec<usize>,
+    #[arg(long, value_name = "WxH", value_parser = parse_size)]
+    size: Option<(u16, u16)>,
+    #[arg(long, default_value_t = 8)]
+    patch: u8,
+    #[arg(long, value_enum, default_value_t = Number::F32)]
+    number: Number,
+    /// The link rate the Pico firmware was built for.
+    #[arg(long, default_value_t = 1_000_000)]
+    baud: u32,
+    /// The RP2040 boot ROM (or RAYCHAIN_RP2040_BOOTROM).
+    #[arg(long, value_name = "FILE")]
+    rp2040_bootrom: Option<PathBuf>,
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+}
+
+#[derive(Args)]
+pub struct RatioArgs {
+    scene: PathBuf,
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16")]
+    nodes: Vec<usize>,
+    #[arg(long, default_value_t = 8)]
+    patch: u8,
+    #[arg(long, value_name = "WxH", value_parser = parse_size)]
+    size: Option<(u16, u16)>,
+    /// The ratio of a patch's compute time to the wait for its next request
+    /// to hold the chain at.
+    #[arg(long, default_value_t = 1.0)]
+    ratio: f64,
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+}
+
+#[derive(Args)]
+pub struct CalibrateArgs {
+    /// Scenes to calibrate on (SCENE@WxH for a size of its own); every
+    /// bundled scene when none is given.
+    scenes: Vec<PathBuf>,
+    #[arg(long, value_name = "WxH", value_parser = parse_size, default_value = "48x48")]
+    size: (u16, u16),
+    #[arg(long, default_value_t = 8)]
+    patch: u8,
+    /// Where the model goes (the one raychain is built with by default).
+    #[arg(short, long, default_value = "host-tool/cost-model.json")]
+    output: PathBuf,
+    /// The board measured: an emulated RP2040 (cycles) or QEMU's Cortex-M3
+    /// running the thumbv6m build (instructions).
+    #[arg(long, value_enum, default_value_t = CalibrateOn::Qemu)]
+    on: CalibrateOn,
+    /// The RP2040 boot ROM, for `--on rp2040` (or RAYCHAIN_RP2040_BOOTROM).
+    #[arg(long, value_name = "FILE")]
+    rp2040_bootrom: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum CalibrateOn {
+    Rp2040,
+    Qemu,
+}
+
+#[derive(Args)]
+pub struct ScalingArgs {
+    scene: PathBuf,
+    /// Chain sizes to run.
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16,32,64")]
+    nodes: Vec<usize>,
+    #[arg(long, default_value_t = 1_000_000)]
+    baud: u32,
+    /// Patch edge in pixels (1 to 16).
+    #[arg(long, default_value_t = 8)]
+    patch: u8,
+    /// Credits of the buffered series: a number of shared slots per node
+    /// (the paper's 2), or round-trip for credits per node sized to its
+    /// round trip, with addressed requests.
+    #[arg(long, default_value = "2")]
+    slots: host_tool::tools::bench::Slots,
+    /// Only the unbuffered series (one slot per node).
+    #[arg(long)]
+    no_buffer: bool,
+    /// Leave out the unbuffered series.
+    #[arg(long, conflicts_with = "no_buffer")]
+    buffered_only: bool,
+    #[command(flatten)]
+    patches: PatchArgs,
+    /// The order patches go out in.
+    #[arg(long, value_enum, default_value_t = Order::Random)]
+    order: Order,
+    /// The arithmetic the boards run: f32 (soft float on an RP2040) or fixed.
+    #[arg(long, value_enum, default_value_t = Number::F32)]
+    number: Number,
+    /// Image size, overriding the scene's.
+    #[arg(long, value_name = "WxH", value_parser = parse_size)]
+    size: Option<(u16, u16)>,
+    /// Routing cost per frame and per byte, in cycles.
+    #[arg(long, default_value_t = host_tool::tools::bench::VirtualSettings::default().frame_cycles)]
+    frame_cycles: u64,
+    #[arg(long, default_value_t = host_tool::tools::bench::VirtualSettings::default().byte_cycles)]
+    byte_cycles: u64,
+    /// Write every run as JSON.
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+    /// The chart, as SVG; a PNG is written beside it.
+    #[arg(short, long, default_value = "scaling.svg")]
+    output: PathBuf,
+}
+
+fn scaling(args: ScalingArgs) -> Result<()> {
+    use host_tool::tools::bench::{scaling, VirtualSettings};
+    let scene = load_sized(&args.scene, args.size)?;
+    let number = match args.number.format() {
+        Some(number) => number,
+        None => scene.number_format(None, host_tool::fit::DEFAULT_TARGET, false)?,
+    };
+    if args.patch == 0 || args.patch > protocol::MAX_PATCH_EDGE {
+        bail!("--patch must be 1 to {}, got {}", protocol::MAX_PATCH_EDGE, args.patch);
+    }
+    if args.nodes.is_empty() || args.nodes.contains(&0) {
+        bail!("--nodes needs chain sizes of at least 1, like 1,2,4");
+    }
+    let base = VirtualSettings {
+        baud: args.baud,
+        patch: args.patch,
+        encoding: args.patches.encoding.wire(),
+        shrink_tail: args.patches.shrink_tail,
+        split_costly: args.patches.split_costly,
+        order: args.order,
+        number,
+        frame_cycles: args.frame_cycles,
+        byte_cycles: args.byte_cycles,
+        ..VirtualSettings::default()
+    };
+    println!(
+        "{} {}x{} {number:?}, patch {}, {} baud, {:?}{}",
+        args.scene.display(),
+        scene.width(),
+        scene.height(),
+        args.patch,
+        args.baud,
+        base.encoding,
+        if args.patches.shrink_tail { ", shrunk tail" } else { "" }
+    );
+    println!(
+        "{:>5} {:>8} {:>5} {:>10} {:>8} {:>6} {:>7} {:>9} {:>9} {:>9} {:>10}",
+        "nodes",
+        "buffered",
+        "slots",
+        "virtual s",
+        "speedup",
+        "eff",
+        "(N+1)/2",
+        "link bnd",
+        "bytes/px",
+        "overhead",
+        "least busy"
+    );
+    let slots = (!args.no_buffer).then_some(args.slots);
+    let points = scaling(&scene, &base, &args.nodes, slots, !args.buffered_only, |p| {
+        println!(
+            "{:>5} {:>8} {:>5} {:>10.3} {:>8.2} {:>6.3} {:>7.1} {:>9.1} {:>9.3} {:>8.1}% {:>10.3}",
+            p.nodes,
+            p.buffered,
+            p.slots,
+            p.virtual_s,
+            p.speedup,
+            p.efficiency,
+            (p.nodes as f64 + 1.0) / 2.0,
+            p.link_bound,
+            p.bytes_per_pixel,
+            p.overhead * 100.0,
+            p.least_busy
+        );
+    })?;
+    if let Some(path) = &args.json {
+        write_json(path, serde_json::to_string_pretty(&points)?)?;
+    }
+    let title = format!(
+        "{} {}x{}, {number:?}, patch {}, {} baud",
+        args.scene.file_stem().unwrap_or_default().to_string_lossy(),
+        scene.width(),
+        scene.height(),
+        args.patch,
+        args.baud
+    );
+    let png = host_tool::tools::chart::draw_scaling(&points, &title, &args.output)?;
+    println!("wrote {} and {}", args.output.display(), png.display());
+    Ok(())
+}
+
+fn calibrate(args: CalibrateArgs) -> Result<()> {
+    let mut runs = Vec::new();
+    // SCENE@WxH gives a scene its own size: a heavy scene can be measured smaller.
+    let mut sized = Vec::new();
+    for asked in &args.scenes {
+        let text = asked.to_string_lossy();
+        match text.rsplit_once('@') {
+            Some((path, size)) => sized.push((PathBuf::from(path), parse_size(size).map_err(anyhow::Error::msg)?)),
+            None => sized.push((asked.clone(), args.size)),
+        }
+    }
+    let paths: Vec<PathBuf> = sized.iter().map(|(p, _)| p.clone()).collect();
+    for path in scenes_or_bundled(&paths)? {
+        let size = sized.iter().find(|(p, _)| *p == path).map_or(args.size, |&(_, s)| s);
+        let mut scene = Scene::load(&path)?;
+        scene.set_size(size.0, size.1);
+        runs.push(host_tool::tools::calibrate::CalibrationRun {
+            name: path.file_stem().unwrap_or_default().to_string_lossy().into_owned(),
+            scene,
+        });
+    }
+    let (target, measured_on) = match args.on {
+        CalibrateOn::Qemu => {
+            let cfg = QemuConfig::new(1, Machine::An385);
+            let on = format!(
+                "{} firmware on QEMU {} (-icount shift=0)",
+                cfg.target,
+                Machine::An385.qemu_name()
+            );
+            (Target::Qemu(cfg), on)
+        }
+        CalibrateOn::Rp2040 => {
+            let cfg = Rp2040Config {
+                bootrom: args.rp2040_bootrom.clone(),
+                ..Rp2040Config::new(1)
+            };
+            let on = format!(
+                "rp2040 firmware ({}) on rp2040js, cycles at 125 MHz",
+                host_tool::rp2040::TARGET
+            );
+            (Target::Rp2040(cfg), on)
+        }
+    };
+    let mut model =
+        host_tool::tools::calibrate::calibrate(&target, &measured_on, &runs, args.patch, |line| println!("{line}"))?;
+    model.command = std::env::args()
+        .skip(1)
+        .fold("raychain".to_string(), |a, b| a + " " + &b);
+    write_json(&args.output, serde_json::to_string_pretty(&model)?)?;
+    println!("wrote {}", args.output.display());
+    Ok(())
+}
+
+fn ratio(args: RatioArgs) -> Result<()> {
+    let scene = load_sized(&args.scene, args.size)?;
+    let base = host_tool::tools::bench::VirtualSettings {
+        patch: args.patch,
+        ..Default::default()
+    };
+    println!(
+        "{} {}x{}, patch {}: one slot a node, 2n requests (the paper's unbuffered chain)",
+        args.scene.display(),
+        scene.width(),
+        scene.height(),
+        args.patch
+    );
+    if !(args.ratio > 0.0 && args.ratio < 100.0) {
+        bail!("--ratio must be above 0 and below 100, got {}", args.ratio);
+    }
+    println!(
+        "{:>5} {:>12} {:>14} {:>8} {:>7} {:>9} {:>17}",
+        "nodes", "host wait ms", "compute/trip", "speedup", "(N+1)/2", "deviation", "1+(N-1)r/(1+r)"
+    );
+    let points = host_tool::tools::ratio::unbuffered_ratio(&scene, &base, &args.nodes, args.ratio, |p| {
+        println!(
+            "{:>5} {:>12.0} {:>14.3} {:>8.2} {:>7.1} {:>+8.1}% {:>17.2}",
+            p.nodes,
+            p.latency_ms,
+            p.compute_over_round_trip,
+            p.speedup,
+            p.paper,
+            p.deviation * 100.0,
+            p.model
+        );
+    })?;
+    let worst = points.iter().map(|p| p.deviation.abs()).fold(0.0, f64::max);
+    println!("worst deviation from (N+1)/2: {:.1}%", worst * 100.0);
+    if let Some(path) = &args.json {
+        write_json(path, serde_json::to_string_pretty(&points)?)?;
+    }
+    Ok(())
+}
+
+fn chain(args: ChainCheckArgs) -> Result<()> {
+    let scene = load_sized(&args.scene, args.size)?;
+    let Some(number) = args.number.format() else {
+        bail!("--number auto is not a setting both chains can share; give f32 or fixed");
+    };
+    if args.nodes.is_empty() || args.nodes.contains(&0) {
+        bail!("--nodes needs chain sizes of at least 1, like 1,2,4");
+    }
+    let base = host_tool::tools::bench::VirtualSettings {
+        baud: args.baud,
+        patch: args.patch,
+        number,
+        ..host_tool::tools::bench::VirtualSettings::default()
+    };
+    let pico = Rp2040Config {
+        bootrom: args.rp2040_bootrom.clone(),
+        baud: args.baud,
+        ..Rp2040Config::new(1)
+    };
+    println!(
+        "{} {}x{} {number:?}, patch {}, {} baud",
+        args.scene.display(),
+        scene.width(),
+        scene.height(),
+        args.patch,
+        args.baud
+    );
+    println!(
+        "{:>5} {:>11} {:>10} {:>8} {:>14} {:>14} {:>8}",
+        "nodes", "emulated s", "virtual s", "ratio", "emul cyc/px", "model cyc/px", "picture"
+    );
+    let checks = host_tool::tools::lockstep::check(&scene, &pico, &base, &args.nodes, |c| {
+        println!(
+            "{:>5} {:>11.4} {:>10.4} {:>8.4} {:>14.0} {:>14.0} {:>8}",
+            c.nodes,
+            c.emulated_s,
+            c.virtual_s,
+            c.ratio,
+            c.emulated_cycles_per_pixel,
+            c.model_cycles_per_pixel,
+            if c.same_picture { "same" } else { "DIFFERS" }
+        );
+    })?;
+    if let Some(path) = &args.json {
+        write_json(path, serde_json::to_string_pretty(&checks)?)?;
+    }
+    Ok(())
+}

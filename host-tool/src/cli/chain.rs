@@ -1,0 +1,126 @@
+//! Which chain to talk to, and how: the arguments of `render` and `scan`.
+
+use anyhow::{bail, Result};
+use board_sim::ChainConfig;
+use clap::Args;
+use host_tool::control::LinkTiming;
+use host_tool::qemu::{Machine, QemuConfig};
+use host_tool::rp2040::Rp2040Config;
+use host_tool::Target;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(Args)]
+pub struct ChainArgs {
+    /// Run on N simulated boards (board-sim). The default, with 4, when no port is given.
+    #[arg(long, value_name = "N", conflicts_with = "port")]
+    pub sim: Option<usize>,
+    /// Serial port of the first board, e.g. /dev/ttyACM0.
+    #[arg(long, value_name = "DEV", conflicts_with = "qemu")]
+    pub port: Option<String>,
+    /// Run the real firmware on N emulated MPS2 boards in QEMU.
+    #[arg(long, value_name = "N", conflicts_with_all = ["sim", "rp2040"])]
+    pub qemu: Option<usize>,
+    /// Run the real Pico firmware on N emulated RP2040s (rp2040js), in lockstep and emulated time.
+    #[arg(long, value_name = "N", conflicts_with_all = ["sim", "port"])]
+    pub rp2040: Option<usize>,
+    /// The RP2040 boot ROM image for --rp2040 (or RAYCHAIN_RP2040_BOOTROM); not shipped with raychain.
+    #[arg(long, value_name = "FILE", requires = "rp2040")]
+    pub rp2040_bootrom: Option<PathBuf>,
+    /// The QEMU board: an385 (Cortex-M3, thumbv6m build) or an386 (Cortex-M4F, hard float).
+    #[arg(long, value_enum, default_value_t = Machine::An385)]
+    pub qemu_machine: Machine,
+    /// The firmware build to run on QEMU, e.g. thumbv7m-none-eabi; by default the machine's own.
+    #[arg(long, value_name = "TRIPLE")]
+    pub qemu_target: Option<String>,
+    /// A firmware ELF to run on QEMU instead of building the bundled one.
+    #[arg(long, value_name = "ELF")]
+    pub firmware: Option<PathBuf>,
+    /// Inject a fault into the simulated chain (repeatable): kill:K@T,
+    /// cut:A-B@T, noise:P, stall:K@T+D or reboot:K@T; T in seconds (1.5)
+    /// or a share of patches returned (40%). On --rp2040, kill:K@T (a
+    /// power cut, T in emulated seconds).
+    #[arg(long, value_name = "SPEC")]
+    pub fault: Vec<board_sim::Fault>,
+    /// Wire the spare links of the simulated chain (each node, and the
+    /// host, also to the node after next) so a failed node is bypassed.
+    #[arg(long, requires = "sim")]
+    pub bypass: bool,
+    /// Heartbeat period on quiet links, in milliseconds.
+    #[arg(long, value_name = "MS")]
+    pub heartbeat_ms: Option<u64>,
+    /// A neighbour silent this long (ms) is taken as failed.
+    #[arg(long, value_name = "MS")]
+    pub timeout_ms: Option<u64>,
+    /// Link rate: of the serial port, or of every simulated link.
+    #[arg(long, default_value_t = 1_000_000)]
+    pub baud: u32,
+    /// Simulated boards render this many times slower than the host, to
+    /// stand for slower boards (1: host speed).
+    #[arg(long, default_value_t = 1.0, value_name = "K")]
+    pub sim_slowdown: f64,
+}
+
+impl ChainArgs {
+    pub fn timing(&self) -> Option<LinkTiming> {
+        let d = |ms: Option<u64>, default: Duration| ms.map_or(default, Duration::from_millis);
+        (self.heartbeat_ms.is_some() || self.timeout_ms.is_some()).then(|| {
+            let base = LinkTiming {
+                heartbeat: Duration::from_millis(25),
+                timeout: Duration::from_millis(250),
+            };
+            LinkTiming {
+                heartbeat: d(self.heartbeat_ms, base.heartbeat),
+                timeout: d(self.timeout_ms, base.timeout),
+            }
+        })
+    }
+
+    pub fn target(&self) -> Result<Target> {
+        let only_sim = |what: &str| format!("{what} needs --sim (or kill faults on --rp2040)");
+        let kills_only = self.fault.iter().all(|f| matches!(f, board_sim::Fault::Kill { .. }));
+        if let Some(nodes) = self.rp2040 {
+            if !kills_only || self.bypass {
+                bail!("{}", only_sim("--bypass and faults other than kill"));
+            }
+            return Ok(Target::Rp2040(Rp2040Config {
+                bootrom: self.rp2040_bootrom.clone(),
+                firmware: self.firmware.clone(),
+                faults: self.fault.clone(),
+                baud: self.baud,
+                ..Rp2040Config::new(nodes)
+            }));
+        }
+        if self.sim.is_none() && (!self.fault.is_empty() || self.bypass) {
+            bail!("{}", only_sim("--fault and --bypass"));
+        }
+        if let Some(nodes) = self.qemu {
+            let mut cfg = QemuConfig::new(nodes, self.qemu_machine);
+            if let Some(t) = &self.qemu_target {
+                cfg.target = t.clone();
+            }
+            cfg.firmware = self.firmware.clone();
+            return Ok(Target::Qemu(cfg));
+        }
+        Ok(match &self.port {
+            Some(path) => Target::Serial {
+                path: path.clone(),
+                baud: self.baud,
+            },
+            None => {
+                let nodes = self.sim.unwrap_or_else(|| {
+                    eprintln!("no --port given: using 4 simulated boards");
+                    4
+                });
+                Target::Sim(ChainConfig {
+                    nodes,
+                    baud: self.baud,
+                    slowdown: self.sim_slowdown.max(1.0),
+                    bypass: self.bypass,
+                    faults: self.fault.clone(),
+                    ..ChainConfig::default()
+                })
+            }
+        })
+    }
+}

@@ -1,0 +1,110 @@
+//! The command line: a module a command, and the arguments several share.
+
+pub mod bench;
+pub mod chain;
+pub mod chart;
+pub mod compare;
+pub mod reference;
+pub mod render;
+pub mod scan;
+pub mod serve;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use host_tool::scene::Scene;
+use protocol::{NumberFormat, PixelEncoding};
+use std::path::{Path, PathBuf};
+
+/// `--number`: the arithmetic the nodes render with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Number {
+    F32,
+    /// Q16.16 fixed point.
+    Fixed,
+    /// The cheapest format whose predicted error meets the target.
+    Auto,
+}
+
+impl Number {
+    /// The format asked for; `None` for the cheapest that meets the target.
+    pub fn format(self) -> Option<NumberFormat> {
+        match self {
+            Number::F32 => Some(NumberFormat::F32),
+            Number::Fixed => Some(NumberFormat::Fixed16),
+            Number::Auto => None,
+        }
+    }
+}
+
+/// How patches are cut and how their pixels come back.
+#[derive(Args)]
+pub struct PatchArgs {
+    /// How pixels come back: rgb888 is exact; rgb565 and rgb565-rle take
+    /// fewer link bytes and drop the low colour bits.
+    #[arg(long, value_enum, default_value_t = Encoding::Rgb888)]
+    pub encoding: Encoding,
+    /// Cut the last patches smaller, so no node holds up the end.
+    #[arg(long)]
+    pub shrink_tail: bool,
+    /// Cut patches the host estimates costly into smaller ones first.
+    #[arg(long)]
+    pub split_costly: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Encoding {
+    Rgb888,
+    Rgb565,
+    Rgb565Rle,
+}
+
+impl Encoding {
+    pub fn wire(self) -> PixelEncoding {
+        match self {
+            Encoding::Rgb888 => PixelEncoding::Rgb888,
+            Encoding::Rgb565 => PixelEncoding::Rgb565,
+            Encoding::Rgb565Rle => PixelEncoding::Rgb565Rle,
+        }
+    }
+}
+
+/// `WxH`, as `--size` takes it.
+pub fn parse_size(s: &str) -> Result<(u16, u16), String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("expected WxH, like 64x64, got {s:?}"))?;
+    let w: u16 = w.parse().map_err(|_| format!("bad width in {s:?}"))?;
+    let h: u16 = h.parse().map_err(|_| format!("bad height in {s:?}"))?;
+    if w == 0 || h == 0 {
+        return Err(format!("size must be at least 1x1, got {s:?}"));
+    }
+    Ok((w, h))
+}
+
+/// A scene file, at `size` if one is given.
+pub fn load_sized(path: &Path, size: Option<(u16, u16)>) -> Result<Scene> {
+    let mut scene = Scene::load(path)?;
+    if let Some((w, h)) = size {
+        scene.set_size(w, h);
+    }
+    Ok(scene)
+}
+
+/// The scenes asked for, or every bundled one.
+pub fn scenes_or_bundled(asked: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    if !asked.is_empty() {
+        return Ok(asked.to_vec());
+    }
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes");
+    let mut found: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .with_context(|| format!("listing the bundled scenes in {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    found.sort();
+    Ok(found)
+}
+
+pub fn write_json(path: &Path, json: String) -> Result<()> {
+    host_tool::output::write_atomic(path, (json + "\n").as_bytes())
+}

@@ -1,0 +1,40 @@
+//! `raychain serve`: a simulated chain behind a pseudo-terminal, to try the
+//! serial path without boards.
+
+use anyhow::{bail, Context, Result};
+use board_sim::ChainConfig;
+use clap::Args;
+use std::time::Duration;
+
+#[derive(Args)]
+pub struct ServeArgs {
+    /// Simulated boards behind the port.
+    #[arg(long, default_value_t = 4)]
+    sim: usize,
+    /// Rate of every simulated link.
+    #[arg(long, default_value_t = 1_000_000)]
+    baud: u32,
+}
+
+pub fn run(args: ServeArgs) -> Result<()> {
+    if args.sim == 0 {
+        bail!("--sim needs at least one node");
+    }
+    let cfg = ChainConfig {
+        nodes: args.sim,
+        baud: args.baud,
+        ..ChainConfig::default()
+    };
+    let served = board_sim::pty::serve_pty(&cfg).context("opening a pseudo-terminal")?;
+    println!("{}", served.path());
+    eprintln!(
+        "serving {} simulated board(s) on {}; Ctrl-C stops",
+        args.sim,
+        served.path()
+    );
+    use std::io::Write as _;
+    std::io::stdout().flush()?;
+    loop {
+        std::thread::sleep(Duration::from_secs(3600));
+    }
+}
