@@ -58,7 +58,7 @@ pub struct RenderArgs {
 /// How the host hands out work and takes results back.
 #[derive(Args)]
 struct CreditArgs {
-    /// Patches each node takes at once (1 to 8): 2 is the paper's
+    /// Patches each node takes at once (1 to 32): 2 is the paper's
     /// throughput buffer; more covers a long chain's round trip.
     #[arg(long, default_value_t = 2, conflicts_with = "no_buffer")]
     slots: u8,
