@@ -20,40 +20,44 @@ pub fn write_gray_png(path: &Path, width: u16, height: u16, bytes: &[u8]) -> Res
 
 fn write_image(path: &Path, width: u16, height: u16, bytes: &[u8], color: png::ColorType) -> Result<()> {
     write_via_temp(path, |file| {
-        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), width as u32, height as u32);
+        let mut out = std::io::BufWriter::new(file);
+        let mut enc = png::Encoder::new(&mut out, width as u32, height as u32);
         enc.set_color(color);
         enc.set_depth(png::BitDepth::Eight);
         let mut w = enc.write_header()?;
         w.write_image_data(bytes)?;
         w.finish()?;
-        Ok(())
+        Ok(out.flush()?)
     })
 }
 
 /// Writes `bytes` (JSON, say) whole or not at all, like the pictures.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    write_via_temp(path, |mut file| Ok(file.write_all(bytes)?))
+    write_via_temp(path, |file| Ok(file.write_all(bytes)?))
 }
 
 /// Writes through a temporary file beside `path` and renames it into place.
-fn write_via_temp(path: &Path, write: impl FnOnce(std::fs::File) -> Result<()>) -> Result<()> {
+/// The temporary file has a name of its own, so two writers never share
+/// one, and it is removed if anything fails.
+fn write_via_temp(path: &Path, write: impl FnOnce(&mut std::fs::File) -> Result<()>) -> Result<()> {
+    use std::os::unix::fs::PermissionsExt;
     let dir = path
         .parent()
         .filter(|d| !d.as_os_str().is_empty())
         .unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .context("output path has no file name")?
-        .to_string_lossy();
-    let tmp = dir.join(format!(".{name}.partial"));
-    let result = std::fs::File::create(&tmp)
-        .map_err(anyhow::Error::from)
-        .and_then(write)
-        .and_then(|()| Ok(std::fs::rename(&tmp, path)?));
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result.with_context(|| format!("writing {}", path.display()))
+    let name = path.file_name().context("output path has no file name")?;
+    let write_and_rename = || -> Result<()> {
+        let mut tmp = tempfile::Builder::new()
+            .prefix(&format!(".{}.", name.to_string_lossy()))
+            .suffix(".partial")
+            // What File::create gives (the umask applies), not tempfile's owner-only 0600.
+            .permissions(std::fs::Permissions::from_mode(0o666))
+            .tempfile_in(dir)?;
+        write(tmp.as_file_mut())?;
+        tmp.persist(path)?;
+        Ok(())
+    };
+    write_and_rename().with_context(|| format!("writing {}", path.display()))
 }
 
 /// Reads an 8-bit RGB or RGBA PNG into RGB bytes.
@@ -303,4 +307,34 @@ pub fn read_gray_png(path: &Path) -> Result<Vec<u8>> {
     }
     buf.truncate(info.buffer_size());
     Ok(buf)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::fs::PermissionsExt;
+
+    #[test]
+    fn a_write_is_whole_or_not_at_all_and_leaves_nothing_behind() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.png");
+        write_png(&path, 2, 1, &[1, 2, 3, 4, 5, 6]).unwrap();
+        assert_eq!(read_png(&path).unwrap(), (2, 1, vec![1, 2, 3, 4, 5, 6]));
+        let first = std::fs::read(&path).unwrap();
+        // Too few pixel bytes: the encoder fails, the old picture stays.
+        assert!(write_png(&path, 2, 1, &[0; 5]).is_err());
+        assert_eq!(std::fs::read(&path).unwrap(), first);
+        write_atomic(&dir.path().join("p.json"), b"{}\n").unwrap();
+        let mut names: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        names.sort();
+        assert_eq!(names, ["p.json", "p.png"], "no temporary file is left");
+        // Readable as a plainly created file would be, not owner-only.
+        let plain = dir.path().join("plain");
+        std::fs::File::create(&plain).unwrap();
+        let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode(&path), mode(&plain));
+    }
 }
