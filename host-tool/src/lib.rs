@@ -19,7 +19,7 @@ pub mod tools;
 pub mod transport;
 
 /// Where they stood before the tools had a module of their own.
-pub use tools::{bench, sizes};
+pub use tools::{bench, chart, sizes};
 
 use anyhow::{bail, Context, Result};
 use board_sim::{Chain, ChainConfig};
