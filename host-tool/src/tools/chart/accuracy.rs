@@ -65,6 +65,14 @@ impl Accuracy<'_> {
     }
 }
 
+/// Marks of one scene close enough to share a name.
+struct LabelGroup<'a> {
+    scene: &'a str,
+    /// The box around all its marks, and each mark's centre.
+    marks: PixelBox,
+    centres: Vec<(i32, i32)>,
+}
+
 /// 10000 as 10k, 1000000 as 1M: instruction counts as they are read.
 fn count(v: f64) -> String {
     match v {
@@ -128,23 +136,30 @@ impl Figure for Accuracy<'_> {
             .iter()
             .map(|p| PixelBox::around(chart.backend_coord(&at(p)), MARK))
             .collect();
-        let mut groups: Vec<(&str, PixelBox, Vec<(i32, i32)>)> = Vec::new();
+        let mut groups: Vec<LabelGroup> = Vec::new();
         for (p, m) in points.iter().zip(&marks) {
             let centre = (m.x + MARK, m.y + MARK);
             let near = |c: &(i32, i32)| (c.0 - centre.0).abs().max((c.1 - centre.1).abs()) < SHARED_LABEL;
-            match groups.iter_mut().find(|g| g.0 == p.scene && g.2.iter().any(near)) {
+            match groups
+                .iter_mut()
+                .find(|g| g.scene == p.scene && g.centres.iter().any(near))
+            {
                 Some(g) => {
-                    g.1 = g.1.union(*m);
-                    g.2.push(centre);
+                    g.marks = g.marks.union(*m);
+                    g.centres.push(centre);
                 }
-                None => groups.push((&p.scene, *m, vec![centre])),
+                None => groups.push(LabelGroup {
+                    scene: &p.scene,
+                    marks: *m,
+                    centres: vec![centre],
+                }),
             }
         }
         let font = ("sans-serif", 13).into_font().color(&BLACK);
         let sizes = groups
             .iter()
             .map(|g| {
-                let (w, h) = root.estimate_text_size(g.0, &font).map_err(drawing)?;
+                let (w, h) = root.estimate_text_size(g.scene, &font).map_err(drawing)?;
                 Ok((w as i32, h as i32))
             })
             .collect::<Result<Vec<_>>>()?;
@@ -163,9 +178,9 @@ impl Figure for Accuracy<'_> {
             w: bounds.w,
             h: 2,
         });
-        let anchors: Vec<PixelBox> = groups.iter().map(|g| g.1).collect();
+        let anchors: Vec<PixelBox> = groups.iter().map(|g| g.marks).collect();
         for (g, corner) in groups.iter().zip(place_labels(&anchors, &sizes, &obstacles, bounds)) {
-            root.draw(&Text::new(g.0, corner, font.clone())).map_err(drawing)?;
+            root.draw(&Text::new(g.scene, corner, font.clone())).map_err(drawing)?;
         }
         legend(&below, &self.legend(), 2)
     }
