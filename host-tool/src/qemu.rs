@@ -59,13 +59,7 @@ impl QemuConfig {
 
 /// Is everything there to run QEMU boards of this target? Says what is missing.
 pub fn missing_tools(target: &str) -> Option<String> {
-    if Command::new("qemu-system-arm")
-        .arg("--version")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_err()
-    {
+    if !crate::processes::installed("qemu-system-arm") {
         return Some("qemu-system-arm is not installed (apt-get install qemu-system-arm)".into());
     }
     crate::boards::missing_target(target)

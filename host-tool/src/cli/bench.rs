@@ -9,7 +9,7 @@ use host_tool::qemu::{Machine, QemuConfig};
 use host_tool::rp2040::Rp2040Config;
 use host_tool::scene::Scene;
 use host_tool::Target;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Subcommand)]
 pub enum BenchCommand {
@@ -148,6 +148,18 @@ pub struct ScalingArgs {
     output: PathBuf,
 }
 
+/// The scene file and the size it is rendered at, as the tables' headings name it.
+fn scene_and_size(path: &Path, scene: &Scene) -> String {
+    format!("{} {}x{}", path.display(), scene.width(), scene.height())
+}
+
+fn check_chain_sizes(nodes: &[usize]) -> Result<()> {
+    if nodes.is_empty() || nodes.contains(&0) {
+        bail!("--nodes needs chain sizes of at least 1, like 1,2,4");
+    }
+    Ok(())
+}
+
 fn scaling(args: ScalingArgs) -> Result<()> {
     use host_tool::tools::bench::{scaling, VirtualSettings};
     let scene = load_sized(&args.scene, args.size)?;
@@ -158,9 +170,7 @@ fn scaling(args: ScalingArgs) -> Result<()> {
     if args.patch == 0 || args.patch > protocol::MAX_PATCH_EDGE {
         bail!("--patch must be 1 to {}, got {}", protocol::MAX_PATCH_EDGE, args.patch);
     }
-    if args.nodes.is_empty() || args.nodes.contains(&0) {
-        bail!("--nodes needs chain sizes of at least 1, like 1,2,4");
-    }
+    check_chain_sizes(&args.nodes)?;
     let base = VirtualSettings {
         baud: args.baud,
         patch: args.patch,
@@ -174,10 +184,8 @@ fn scaling(args: ScalingArgs) -> Result<()> {
         ..VirtualSettings::default()
     };
     println!(
-        "{} {}x{} {number:?}, patch {}, {} baud, {:?}{}",
-        args.scene.display(),
-        scene.width(),
-        scene.height(),
+        "{} {number:?}, patch {}, {} baud, {:?}{}",
+        scene_and_size(&args.scene, &scene),
         args.patch,
         args.baud,
         base.encoding,
@@ -290,10 +298,8 @@ fn ratio(args: RatioArgs) -> Result<()> {
         ..Default::default()
     };
     println!(
-        "{} {}x{}, patch {}: one slot a node, 2n requests (the paper's unbuffered chain)",
-        args.scene.display(),
-        scene.width(),
-        scene.height(),
+        "{}, patch {}: one slot a node, 2n requests (the paper's unbuffered chain)",
+        scene_and_size(&args.scene, &scene),
         args.patch
     );
     if !(args.ratio > 0.0 && args.ratio < 100.0) {
@@ -328,9 +334,7 @@ fn chain(args: ChainCheckArgs) -> Result<()> {
     let Some(number) = args.number.format() else {
         bail!("--number auto is not a setting both chains can share; give f32 or fixed");
     };
-    if args.nodes.is_empty() || args.nodes.contains(&0) {
-        bail!("--nodes needs chain sizes of at least 1, like 1,2,4");
-    }
+    check_chain_sizes(&args.nodes)?;
     let base = host_tool::tools::bench::VirtualSettings {
         baud: args.baud,
         patch: args.patch,
@@ -343,10 +347,8 @@ fn chain(args: ChainCheckArgs) -> Result<()> {
         ..Rp2040Config::new(1)
     };
     println!(
-        "{} {}x{} {number:?}, patch {}, {} baud",
-        args.scene.display(),
-        scene.width(),
-        scene.height(),
+        "{} {number:?}, patch {}, {} baud",
+        scene_and_size(&args.scene, &scene),
         args.patch,
         args.baud
     );
