@@ -204,7 +204,11 @@ fn stats_account_for_every_pixel_and_link() {
     assert_eq!((s.links[0].from.as_str(), s.links[0].to.as_str()), ("host", "node0"));
     // Every result crossed the host link upwards, framing and all.
     let results: u64 = r.records.iter().map(|x| x.frame_bytes as u64).sum();
-    assert!(results > 64 * 64 / 4 && s.links[0].bytes_up >= results, "{results} {}", s.links[0].bytes_up);
+    assert!(
+        results > 64 * 64 / 4 && s.links[0].bytes_up >= results,
+        "{results} {}",
+        s.links[0].bytes_up
+    );
     assert!(s.links.iter().all(|l| l.frames_dropped == 0));
     // Traffic thins out down the chain.
     assert!(s.links[0].bytes_up >= s.links[1].bytes_up && s.links[1].bytes_up >= s.links[2].bytes_up);
