@@ -23,7 +23,8 @@ enum Verdict {
     Refused,
 }
 
-/// Judges every format on `scene`; panics if one is accepted and misses its bound.
+/// Judges every format on `scene`; panics if one is accepted and misses its
+/// bound, or if every format is refused (then the case has tested nothing).
 fn judge(case: &str, scene: &Scene) -> [Verdict; 2] {
     let truth = reference(&scene.world(NumberFormat::F32).unwrap()).unwrap();
     let v =
@@ -56,6 +57,10 @@ fn judge(case: &str, scene: &Scene) -> [Verdict; 2] {
         });
     // Shown with --nocapture: the table in the README.
     eprintln!("verdict | {case} | {:?} | {:?}", v[0], v[1]);
+    assert!(
+        v.iter().any(|v| matches!(v, Verdict::Within(_))),
+        "{case}: every format refused, so nothing was rendered to judge: {v:?}"
+    );
     v
 }
 
@@ -156,7 +161,8 @@ fn grazing_rays_along_a_floor() {
          [[sphere]]\ncenter = [0, 0.5, 3]\nradius = 0.5\nmaterial = \"ball\"\n\
          [[light]]\nposition = [2, 4, -3]\n"
     );
-    judge("grazing", &parse(&text));
+    let v = judge("grazing", &parse(&text));
+    assert!(matches!(v[0], Verdict::Within(_)), "{v:?}");
 }
 
 /// A glass ball over a plain floor (a fine checkerboard seen through glass
@@ -205,7 +211,8 @@ fn recursion_at_the_depth_limit() {
         )
     };
     for depth in [0, 1, 6, 16] {
-        judge(&format!("mirrors, depth {depth}"), &parse(&mirrors(depth)));
+        let v = judge(&format!("mirrors, depth {depth}"), &parse(&mirrors(depth)));
+        assert!(matches!(v[0], Verdict::Within(_)), "depth {depth}: {v:?}");
     }
     // The limit is real: deeper recursion changes the picture.
     let render = |d: u8| host_render(&parse(&mirrors(d)).world(NumberFormat::F32).unwrap()).unwrap();
