@@ -9,13 +9,19 @@ use host_tool::{connect, run_render, RenderSettings, Rendered, Target};
 use system_tests::*;
 
 fn available(target: &str) -> bool {
-    match missing_tools(target) {
+    nothing_missing(missing_tools(target))
+}
+
+/// Whether nothing is missing; else says what is, and with
+/// RAYCHAIN_REQUIRE_QEMU set fails.
+fn nothing_missing(missing: Option<String>) -> bool {
+    match missing {
         None => true,
         Some(why) if std::env::var_os("RAYCHAIN_REQUIRE_QEMU").is_some() => {
             panic!("RAYCHAIN_REQUIRE_QEMU is set but {why}")
         }
         Some(why) => {
-            eprintln!("skipping QEMU test: {why}");
+            eprintln!("skipping: {why}");
             false
         }
     }
@@ -108,11 +114,20 @@ fn a_hard_float_build_is_refused_on_the_fpu_less_board() {
     assert!(err.contains("no FPU"), "{err}");
 }
 
+/// The RP2040's flash and RAM, as `raychain sizes` judges every build by.
+/// host-tool has no public constant for them: the other copy is
+/// `RP2040_FLASH` and `RP2040_RAM` in `sizes()`, host-tool/src/main.rs.
+const RP2040_FLASH: u64 = 2 * 1024 * 1024;
+const RP2040_RAM: u64 = 264 * 1024;
+
 #[test]
 fn every_build_fits_an_rp2040() {
+    let mut measured = 0;
     for (board, target) in host_tool::boards::BUILDS {
-        if !available(target) {
-            return;
+        // Only the Rust target is needed here, not QEMU. A missing one skips
+        // its own builds, not the rest.
+        if !nothing_missing(host_tool::boards::missing_target(target)) {
+            continue;
         }
         let elf = host_tool::boards::firmware(board, target).expect("firmware builds");
         let fp = host_tool::sizes::footprint(&elf).unwrap();
@@ -120,11 +135,14 @@ fn every_build_fits_an_rp2040() {
             fp.flash > 8 * 1024 && fp.ram > 8 * 1024,
             "{board} {target}: implausible {fp:?}"
         );
+        // The limits `raychain sizes` fails on: more than the chip has.
         assert!(
-            fp.flash < 2 * 1024 * 1024 && fp.ram < 200 * 1024,
-            "{board} {target}: {fp:?} leaves no room on an RP2040"
+            fp.flash <= RP2040_FLASH && fp.ram <= RP2040_RAM,
+            "{board} {target}: {fp:?} does not fit an RP2040 ({RP2040_FLASH} bytes flash, {RP2040_RAM} RAM)"
         );
+        measured += 1;
     }
+    eprintln!("{measured} of {} builds measured", host_tool::boards::BUILDS.len());
 }
 
 #[test]
