@@ -1,6 +1,8 @@
 //! The virtual-time chain: deterministic, the same picture as the thread
-//! mode, and the same timing as the thread mode when both boards cost the
-//! same model.
+//! mode, and the same cost for every patch as the thread mode when both
+//! boards cost the same model. Claims about speed are made in virtual time
+//! alone, where they are exact; a thread chain's speed depends on the load
+//! of the machine it runs on.
 
 use board_sim::ChainConfig;
 use host_tool::bench::{run_virtual, scene_cost, VirtualSettings};
@@ -16,7 +18,6 @@ fn settings(nodes: usize) -> VirtualSettings {
 
 #[test]
 fn the_same_run_gives_the_same_figures_and_the_thread_modes_picture() {
-    // Held throughout: this test's CPU load would disturb the other's timing.
     let _serial = one_chain_at_a_time();
     let scene = load_scene("whitted.toml", Some((64, 48)));
     let s = settings(3);
@@ -52,12 +53,10 @@ fn the_same_run_gives_the_same_figures_and_the_thread_modes_picture() {
 }
 
 #[test]
-fn virtual_time_agrees_with_the_thread_mode_at_small_chains() {
+fn the_thread_mode_charges_every_patch_what_virtual_time_does() {
     let _serial = one_chain_at_a_time();
     let scene = load_scene("whitted.toml", Some((64, 48)));
-    // The thread mode spends no modelled time routing; neither does this.
-    // Small patches, so that the tail (which board gets the last ones,
-    // a matter of thread timing) is a small part of the render.
+    // No modelled routing time, as in the thread mode; small patches.
     let base = VirtualSettings {
         frame_cycles: 0,
         byte_cycles: 0,
@@ -65,42 +64,83 @@ fn virtual_time_agrees_with_the_thread_mode_at_small_chains() {
         ..VirtualSettings::default()
     };
     let cost = scene_cost(&scene, &base).unwrap();
+    let hz = base.cpu_hz as f64;
+    let compute_s = cost.cycles as f64 / hz;
+    let one = run_virtual(&scene, &base, &cost).unwrap();
     for nodes in [1, 2, 4] {
         let v = run_virtual(&scene, &VirtualSettings { nodes, ..base.clone() }, &cost).unwrap();
-        // The faster of two thread runs: other load on a shared machine
-        // only ever slows a thread down, and a modelling error shows in both.
-        let threads = (0..2)
-            .map(|_| {
-                let chain = ChainConfig {
-                    nodes,
-                    pixel_model: Some(cost.model.clone()),
-                    ..ChainConfig::default()
-                };
-                let mut c = connect(&Target::Sim(chain)).unwrap();
-                let r = run_render(
-                    &mut c,
-                    &scene,
-                    &RenderSettings {
-                        patch: 4,
-                        ..RenderSettings::default()
-                    },
-                    |_, _, _| {},
-                )
-                .unwrap();
-                assert_eq!(r.rgb, v.rgb);
-                r.stats.wall_s
-            })
-            .fold(f64::INFINITY, f64::min);
-        let ratio = threads / v.virtual_s;
-        eprintln!(
-            "{nodes} node(s): threads {threads:.3} s, virtual {:.3} s, ratio {ratio:.3}",
-            v.virtual_s
-        );
-        // The thread mode only loses time (a late wake-up), never gains it.
+        // Threads paced by the same model: the speed of a thread chain
+        // depends on the machine's load, so only what does not is compared.
+        let chain = ChainConfig {
+            nodes,
+            pixel_model: Some(cost.model.clone()),
+            ..ChainConfig::default()
+        };
+        let mut c = connect(&Target::Sim(chain)).unwrap();
+        let settings = RenderSettings {
+            patch: 4,
+            ..RenderSettings::default()
+        };
+        let r = run_render(&mut c, &scene, &settings, |_, _, _| {}).unwrap();
+        assert!(r.rgb == v.rgb, "{nodes} node(s): the pictures differ");
+        // Every patch once, and each charged the model's cycles in both
+        // modes: exactly in virtual time, in whole ticks of the sim boards'
+        // clock (each pixel rounded down) in threads.
+        let sim_hz = r.chain[0].tick_hz as f64;
+        let by_patch = |recs: &[host_tool::control::PatchRecord]| {
+            let mut m: Vec<(u32, u32, u32)> = recs.iter().map(|p| (p.patch, p.pixels, p.ticks)).collect();
+            m.sort_unstable();
+            m
+        };
+        let (vp, tp) = (by_patch(&v.records), by_patch(&r.records));
+        assert_eq!(vp.len(), 192, "{nodes} node(s)");
         assert!(
-            (0.97..1.15).contains(&ratio),
-            "{nodes} node(s): threads {threads:.3} s against virtual {:.3} s",
-            v.virtual_s
+            vp.iter().map(|p| p.0).eq(0..192),
+            "{nodes} node(s): patches missing or twice"
+        );
+        assert!(vp.iter().map(|p| p.0).eq(tp.iter().map(|p| p.0)));
+        assert_eq!(vp.iter().map(|p| p.2 as u64).sum::<u64>(), cost.cycles);
+        for (a, b) in vp.iter().zip(&tp) {
+            let want = a.2 as f64 / hz * sim_hz;
+            assert!(
+                b.2 as f64 <= want + 1e-6 && b.2 as f64 > want - b.1 as f64 - 1e-6,
+                "patch {}: {} cycles in virtual time ({want:.1} sim ticks), {} ticks in threads",
+                a.0,
+                a.2,
+                b.2
+            );
+        }
+        // The pacing only ever loses time, so no thread render beats the
+        // model: its wall time is at least its busiest node's cycles.
+        let busiest_s = (0..nodes as u16)
+            .map(|n| {
+                r.records
+                    .iter()
+                    .filter(|p| p.node == Some(n))
+                    .map(|p| p.ticks as f64)
+                    .sum::<f64>()
+                    / sim_hz
+            })
+            .fold(0.0, f64::max);
+        assert!(
+            r.stats.wall_s >= busiest_s,
+            "{nodes} node(s): {} s of wall time for {busiest_s} s of one node's pixels",
+            r.stats.wall_s
+        );
+        // In virtual time, speed is exact: N nodes with free routing come
+        // within a tail (the last, uneven whitted patches) of N times faster.
+        let speedup = one.virtual_s / v.virtual_s;
+        eprintln!(
+            "{nodes} node(s): virtual {:.4} s, compute {compute_s:.4} s, speedup {speedup:.4}, threads {:.4} s",
+            v.virtual_s, r.stats.wall_s
+        );
+        assert!(
+            v.virtual_s >= compute_s / nodes as f64,
+            "{nodes} node(s): faster than the compute allows"
+        );
+        assert!(
+            speedup > 0.9 * nodes as f64 && speedup <= nodes as f64 * 1.0001,
+            "{nodes} node(s): speedup {speedup:.3}"
         );
     }
 }
