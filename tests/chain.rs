@@ -1,6 +1,7 @@
 //! The whole chain end to end on board-sim: enumeration, scene loading, the
 //! credit scheme and load balance, and identical pictures whatever the chain.
 
+use host_tool::bench::{run_virtual, scene_cost, VirtualSettings};
 use host_tool::control::{self, Order};
 use host_tool::{connect, run_render, RenderSettings, Target};
 use system_tests::*;
@@ -113,42 +114,66 @@ fn smaller_encodings_and_a_shrunk_tail_keep_the_picture() {
 
 #[test]
 fn eight_nodes_share_a_uniform_scene_evenly_and_never_starve() {
-    let _serial = one_chain_at_a_time();
-    // Sim boards render 40x slower than the host, so eight of them are not
-    // held back by two host cores and the chain is compute-bound at 1 Mbaud.
+    // Balance and starvation are claims about time, so they are judged in
+    // virtual time, where they are exact: the same firmware nodes, 1 Mbaud
+    // links and routing costs, on RP2040-speed boards. (In threads they
+    // would depend on how the host's cores are shared.)
     let scene = load_scene("uniform.toml", None);
+    let s = VirtualSettings {
+        nodes: 8,
+        ..VirtualSettings::default()
+    };
+    assert_eq!(s.baud, 1_000_000);
+    let cost = scene_cost(&scene, &s).unwrap();
+    let v = run_virtual(&scene, &s, &cost).unwrap();
+    assert_eq!(v.pixels, 128 * 128);
+    let mean = v.pixels as f64 / 8.0;
+    for node in 0..8u16 {
+        let pixels: u64 = v
+            .records
+            .iter()
+            .filter(|r| r.node == Some(node))
+            .map(|r| r.pixels as u64)
+            .sum();
+        let off = (pixels as f64 - mean).abs() / mean;
+        let idle = idle_share(&v.records, node);
+        let busy = v.busy[node as usize];
+        eprintln!(
+            "node {node}: {pixels} pixels, {:.2}% off the mean, idle {:.3}%, busy {:.1}%",
+            off * 100.0,
+            idle * 100.0,
+            busy * 100.0
+        );
+        // Within two 8x8 patches of an even share (of 32 patches each).
+        assert!(
+            (pixels as f64 - mean).abs() <= 2.0 * 64.0,
+            "node {node} rendered {pixels} pixels, {:.0}% off the mean {mean}",
+            off * 100.0
+        );
+        assert!(
+            idle < 0.05,
+            "node {node} sat idle {:.1}% of its span while patches remained",
+            idle * 100.0
+        );
+        assert!(busy > 0.9, "node {node} busy only {:.1}% of the render", busy * 100.0);
+    }
+
+    // The same chain in threads, paced 40x slower than the host so that
+    // eight boards are not held back by two cores. What holds whatever the
+    // machine's load: the picture, every pixel counted once, and every node
+    // given patches (the first credits reach each of them).
+    let _serial = one_chain_at_a_time();
     let chain = board_sim::ChainConfig {
         slowdown: 40.0,
         ..sim(8)
     };
-    assert_eq!(chain.baud, 1_000_000);
     let r = render_sim(&scene, chain, Order::Random);
-    let s = &r.stats;
-    assert_eq!(s.nodes.len(), 8);
-    let mean = s.pixels as f64 / 8.0;
-    for n in &s.nodes {
-        let off = (n.pixels as f64 - mean).abs() / mean;
-        assert!(
-            off <= 0.15,
-            "node {} rendered {} pixels, {:.0}% off the mean {mean}",
-            n.id,
-            n.pixels,
-            off * 100.0
-        );
-        assert!(
-            n.idle < 0.05,
-            "node {} sat idle {:.1}% of its span while patches remained",
-            n.id,
-            n.idle * 100.0
-        );
-        // Busy counts pixels' CPU time (scaled by the slowdown), so a loaded
-        // host lowers it; starvation is what `idle` above measures.
-        assert!(
-            n.busy > 0.5,
-            "node {} busy only {:.1}% of the render",
-            n.id,
-            n.busy * 100.0
-        );
+    assert!(r.rgb == v.rgb, "the thread chain's picture differs from virtual time's");
+    let st = &r.stats;
+    assert_eq!(st.nodes.len(), 8);
+    assert_eq!(st.nodes.iter().map(|n| n.pixels).sum::<u64>(), 128 * 128);
+    for n in &st.nodes {
+        assert!(n.patches > 0, "node {}: {n:?}", n.id);
     }
 }
 

@@ -57,3 +57,19 @@ pub fn png_bytes(r: &Rendered) -> Vec<u8> {
     host_tool::output::write_png(&path, r.width, r.height, &r.rgb).unwrap();
     std::fs::read(path).unwrap()
 }
+
+/// Share of node `node`'s own span (first patch start to last result) in
+/// which it had no patch to work on, from the patch records alone: the
+/// figure the render table prints as `idle`. It is computed as
+/// `figures` in host-tool/src/lib.rs computes `NodeFigures::idle` (the other
+/// copy), which a virtual run does not produce.
+pub fn idle_share(records: &[host_tool::control::PatchRecord], node: u16) -> f64 {
+    let recs: Vec<_> = records.iter().filter(|r| r.node == Some(node)).collect();
+    let gaps: u64 = recs.iter().skip(1).map(|r| r.idle as u64).sum();
+    let span = recs.iter().map(|r| r.elapsed as u64).sum::<u64>() + gaps;
+    if span > 0 {
+        (gaps as f64 / span as f64).min(1.0)
+    } else {
+        0.0
+    }
+}
