@@ -1,17 +1,22 @@
 //! Nodes die, links are cut or noisy, boards stall: the picture still
 //! completes, byte for byte the same as without faults.
 
-use board_sim::{ChainConfig, Fault, When};
+use board_sim::{ChainConfig, Fault, PixelModel, When};
 use host_tool::control::{LinkTiming, Order};
 use host_tool::{connect, run_render, RenderSettings, Rendered, Target};
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 use system_tests::*;
 
-/// Short timing, so a sweep of failures stays quick.
+/// The sim chain's own link timing. These chains run in threads on wall
+/// time, so the timeout is a margin both ways: a live node whose thread is
+/// not run for a whole timeout is taken for dead (100 ms was seen to be too
+/// little on a loaded two-core machine), and a render must outlast a death
+/// by a timeout for the death to be noticed. How fast a death is found is
+/// asserted in emulated time, on the Pico chain (tests/rp2040.rs).
 const TIMING: LinkTiming = LinkTiming {
-    heartbeat: Duration::from_millis(10),
-    timeout: Duration::from_millis(100),
+    heartbeat: Duration::from_millis(25),
+    timeout: Duration::from_millis(250),
 };
 
 fn scene() -> host_tool::scene::Scene {
@@ -37,10 +42,18 @@ fn render_scene(scene: &host_tool::scene::Scene, chain: ChainConfig) -> Rendered
     run_render(&mut c, scene, &settings, |_, _, _| {}).unwrap_or_else(|e| panic!("{chain:?}: {e:#}"))
 }
 
-/// Slow enough boards that a render lasts long enough to fail in.
+/// Boards that take 1 ms over every pixel, by the clock rather than by the
+/// host's CPU time, so that a render lasts about as long on any machine
+/// (load only stretches it): a second or more, several timeouts. Long enough
+/// to fail in, for an early death to be noticed before the end, and for
+/// the survivors to go on after it is. The scene is compute-bound so, and
+/// the far end of the chain is never short of credits.
 fn chain(nodes: usize, faults: Vec<Fault>) -> ChainConfig {
     ChainConfig {
-        slowdown: 20.0,
+        pixel_model: Some(PixelModel {
+            cycles: Arc::new(|_, _| 1),
+            cpu_hz: 1_000,
+        }),
         faults,
         ..sim(nodes)
     }
@@ -82,9 +95,6 @@ fn killing_any_node_early_midway_or_late_loses_nothing() {
 #[test]
 fn with_bypass_every_survivor_keeps_working() {
     let _serial = one_chain_at_a_time();
-    // Compute-bound, so that the far end of the chain is never short of credits.
-    let heavy = load_scene("uniform.toml", Some((64, 64)));
-    let want = png_bytes(&render_sim(&heavy, sim(1), Order::Random));
     for dead in [0, 2, 5] {
         let mut cfg = chain(
             6,
@@ -94,8 +104,8 @@ fn with_bypass_every_survivor_keeps_working() {
             }],
         );
         cfg.bypass = true;
-        let r = render_scene(&heavy, cfg);
-        assert!(png_bytes(&r) == want, "kill:{dead} with bypass: picture differs");
+        let r = render_faulty(cfg);
+        assert!(png_bytes(&r) == reference(), "kill:{dead} with bypass: picture differs");
         let f = &r.stats.faults;
         assert_eq!(f.lost, [dead as u16], "only the dead node is lost: {f:?}");
         assert_eq!(f.rendered_by_host, 0, "the chain finished the render");
@@ -178,7 +188,9 @@ fn heavy_noise_still_completes() {
 #[test]
 fn a_stall_shorter_than_the_timeout_is_not_a_failure() {
     let _serial = one_chain_at_a_time();
-    let short = TIMING.timeout.as_secs_f64() * 0.4;
+    // Far enough below the timeout that a thread woken late does not make
+    // it one: the stall and the wake-up together must still be shorter.
+    let short = TIMING.timeout.as_secs_f64() * 0.2;
     let r = render_faulty(chain(
         4,
         vec![Fault::Stall {
@@ -204,44 +216,40 @@ fn a_stall_shorter_than_the_timeout_is_not_a_failure() {
 }
 
 #[test]
-fn detection_takes_about_the_timeout() {
+fn a_death_is_found_after_it_strikes() {
     let _serial = one_chain_at_a_time();
     let r = render_faulty(chain(
         4,
         vec![Fault::Kill {
             node: 2,
-            at: When::Seconds(0.2),
+            at: When::Share(0.3),
         }],
     ));
-    let ms = r.stats.faults.detect_ms.expect("fault time known");
-    let (t, p) = (
-        TIMING.timeout.as_secs_f64() * 1000.0,
-        TIMING.heartbeat.as_secs_f64() * 1000.0,
-    );
-    // Silence is timed from the last frame heard, up to a heartbeat before
-    // the death; the check runs every heartbeat.
+    assert!(png_bytes(&r) == reference());
+    let f = &r.stats.faults;
+    assert_eq!(f.lost, [2], "{f:?}");
+    // Only sanity on wall time, which a loaded machine stretches: the
+    // detection is timed from the death, and lies within the render. How
+    // long it takes is asserted in emulated time (tests/rp2040.rs).
+    let ms = f.detect_ms.expect("fault time known");
     assert!(
-        ms >= (t - p) * 0.9 && ms < t * 3.0,
-        "detected after {ms:.0} ms with a {t:.0} ms timeout"
+        ms.is_finite() && ms > 0.0 && ms <= r.stats.wall_s * 1000.0,
+        "detected {ms} ms after the death in a {} s render",
+        r.stats.wall_s
     );
 }
 
 #[test]
 fn a_rebooted_node_is_excluded_and_the_nodes_beyond_keep_working() {
     let _serial = one_chain_at_a_time();
-    let heavy = load_scene("uniform.toml", Some((64, 64)));
-    let want = png_bytes(&render_sim(&heavy, sim(1), Order::Random));
-    let r = render_scene(
-        &heavy,
-        chain(
-            4,
-            vec![Fault::Reboot {
-                node: 1,
-                at: When::Share(0.3),
-            }],
-        ),
-    );
-    assert!(png_bytes(&r) == want, "reboot: picture differs");
+    let r = render_faulty(chain(
+        4,
+        vec![Fault::Reboot {
+            node: 1,
+            at: When::Share(0.3),
+        }],
+    ));
+    assert!(png_bytes(&r) == reference(), "reboot: picture differs");
     let f = &r.stats.faults;
     assert_eq!(f.lost, [1], "the rebooted node is excluded: {f:?}");
     let found = f.detections[0].1;
