@@ -7,7 +7,7 @@
 //! clone); with RAYCHAIN_REQUIRE_RP2040 set (as .ci/run does) that is a failure.
 
 use host_tool::control::Order;
-use host_tool::rp2040::{bootrom, missing_tools, Rp2040Config, BOOTROM_ENV, TARGET};
+use host_tool::rp2040::{bootrom, missing_tools, Rp2040Config, BOOTROM_ENV, TARGET, TIMING};
 use host_tool::{connect, run_render, RenderSettings, Rendered, Target};
 use protocol::NumberFormat;
 use std::path::{Path, PathBuf};
@@ -124,9 +124,20 @@ fn a_pico_that_loses_power_mid_render_loses_no_pixel() {
     let f = &r.stats.faults;
     assert_eq!(f.lost, [2], "{f:?}");
     assert!(f.detected == 1 && f.audits >= 1, "{f:?}");
-    // Found within a neighbour timeout or so of the cut, in emulated time.
+    // How fast, asserted here rather than on threads because emulated time
+    // is the same on any machine: the neighbour times the silence from the
+    // last frame it heard, at most a heartbeat (and a pixel) before the cut,
+    // and checks it before every pixel. So it is found a neighbour timeout
+    // after the cut, give or take a heartbeat.
     let ms = f.detect_ms.expect("the cut was timed");
-    assert!(ms > 0.0 && ms < 3_000.0, "detected after {ms} ms");
+    let (t, p) = (
+        TIMING.timeout.as_secs_f64() * 1000.0,
+        TIMING.heartbeat.as_secs_f64() * 1000.0,
+    );
+    assert!(
+        ms >= t - p && ms <= t + p,
+        "detected {ms} ms after the cut, with a {t} ms timeout and a {p} ms heartbeat"
+    );
     assert!(r.stats.nodes.iter().find(|n| n.id == 2).is_some_and(|n| n.lost));
 }
 
