@@ -34,6 +34,7 @@ fn picture_is_identical_for_any_chain_and_order() {
         for order in [Order::Random, Order::Raster] {
             let r = render_sim(&scene, sim(nodes), order);
             assert_eq!(r.stats.pixels, 160 * 120);
+            assert_rendered_by_the_chain(&r);
             assert!(
                 png_bytes(&r) == reference,
                 "--sim {nodes} --order {order:?} differs from --sim 1"
@@ -63,6 +64,7 @@ fn credits_fill_every_slot_and_never_overflow() {
         assert!(r.chain.iter().all(|n| n.slots == slots));
         assert_eq!(r.refused, 0, "no request bounced: the credits match the slots");
         assert_eq!(r.stats.patches, 48);
+        assert_rendered_by_the_chain(&r);
     }
 }
 

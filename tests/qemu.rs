@@ -41,6 +41,7 @@ fn whitted_through_three_soft_float_boards_matches_the_sim() {
     let scene = load_scene("whitted.toml", Some((64, 64)));
     let q = render_qemu(&scene, QemuConfig::new(3, Machine::An385));
     assert_eq!(q.chain.len(), 3);
+    assert_rendered_by_the_chain(&q);
     assert!(q.chain.iter().all(|n| n.board.as_str() == "an385-m0"));
     let sim = render_sim(&scene, sim(1), Order::Random);
     assert!(
@@ -67,6 +68,7 @@ fn whitted_through_two_hard_float_boards_matches_the_sim() {
     let scene = load_scene("whitted.toml", Some((64, 64)));
     let q = render_qemu(&scene, QemuConfig::new(2, Machine::An386));
     assert!(q.chain.iter().all(|n| n.board.as_str() == "an386-m4f"));
+    assert_rendered_by_the_chain(&q);
     let sim = render_sim(&scene, sim(1), Order::Random);
     assert!(
         png_bytes(&q) == png_bytes(&sim),
@@ -182,6 +184,7 @@ fn fixed_point_on_qemu_matches_the_sim_and_auto_follows_the_fpu() {
     };
     let mut c = connect(&Target::Qemu(QemuConfig::new(2, Machine::An385))).unwrap();
     let soft = run_render(&mut c, &scene, &auto, |_, _, _| {}).unwrap();
+    assert_rendered_by_the_chain(&soft);
     assert_eq!(
         soft.world.number,
         protocol::NumberFormat::Fixed16,
@@ -199,6 +202,7 @@ fn fixed_point_on_qemu_matches_the_sim_and_auto_follows_the_fpu() {
     );
     let mut c = connect(&Target::Qemu(QemuConfig::new(1, Machine::An386))).unwrap();
     let hard = run_render(&mut c, &scene, &auto, |_, _, _| {}).unwrap();
+    assert_rendered_by_the_chain(&hard);
     assert_eq!(
         hard.world.number,
         protocol::NumberFormat::F32,

@@ -72,6 +72,7 @@ fn whitted_on_three_picos_matches_the_sim_in_both_formats() {
         let settings = with_number(number);
         let p = render_pico(&scene, config(3, rom.clone()), &settings);
         assert_eq!(p.chain.len(), 3);
+        assert_rendered_by_the_chain(&p);
         let s = render_sim_with(&scene, sim(3), &settings);
         assert!(
             png_bytes(&p) == png_bytes(&s),
@@ -99,6 +100,7 @@ fn the_same_input_gives_the_same_cycles() {
     };
     let run = || {
         let r = render_pico(&scene, config(2, rom.clone()), &settings);
+        assert_rendered_by_the_chain(&r);
         let ticks: Vec<(u32, Option<u16>, u32)> = r.records.iter().map(|x| (x.patch, x.node, x.ticks)).collect();
         (r.stats.wall_s, ticks, r.rgb)
     };

@@ -17,6 +17,7 @@ fn render_over_a_serial_port_matches_the_sim() {
     let scene = load_scene("whitted.toml", Some((48, 32)));
     let r = run_render(&mut c, &scene, &RenderSettings::default(), |_, _, _| {}).expect("render over the pty");
     assert_eq!(r.chain.len(), 3);
+    assert_rendered_by_the_chain(&r);
     assert!(png_bytes(&r) == png_bytes(&render_sim(&scene, sim(1), Order::Random)));
 }
 

@@ -73,3 +73,18 @@ pub fn idle_share(records: &[host_tool::control::PatchRecord], node: u16) -> f64
         0.0
     }
 }
+
+/// Asserts that the chain rendered the picture, not the host. With no node
+/// left the host renders the rest itself, with the nodes' own code (the
+/// paper's control transputer calculates too), so without this a picture
+/// that matches proves nothing of a chain that failed at its first pixel.
+/// (Not that every node rendered: at host speed the first nodes may take
+/// every patch before a request reaches the others.)
+pub fn assert_rendered_by_the_chain(r: &Rendered) {
+    let f = &r.stats.faults;
+    assert_eq!(f.rendered_by_host, 0, "the host rendered patches itself: {f:?}");
+    assert!(
+        !r.records.is_empty() && r.records.iter().all(|p| p.node.is_some()),
+        "{f:?}"
+    );
+}

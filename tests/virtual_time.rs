@@ -37,6 +37,7 @@ fn the_same_run_gives_the_same_figures_and_the_thread_modes_picture() {
         },
         RenderSettings::default().order,
     );
+    assert_rendered_by_the_chain(&threads);
     assert_eq!(
         a.rgb, threads.rgb,
         "the virtual chain renders the thread chain's picture"
@@ -83,6 +84,7 @@ fn the_thread_mode_charges_every_patch_what_virtual_time_does() {
         };
         let r = run_render(&mut c, &scene, &settings, |_, _, _| {}).unwrap();
         assert!(r.rgb == v.rgb, "{nodes} node(s): the pictures differ");
+        assert_rendered_by_the_chain(&r);
         // Every patch once, and each charged the model's cycles in both
         // modes: exactly in virtual time, in whole ticks of the sim boards'
         // clock (each pixel rounded down) in threads.

@@ -48,6 +48,11 @@ fn readme_render_command_writes_the_picture_and_figures() {
     for key in ["id", "patches", "pixels", "busy"] {
         assert!(nodes.iter().all(|n| !n[key].is_null()), "nodes[].{key}");
     }
+    // The boards rendered it, not the host filling in for a chain that
+    // failed (its picture would be the same).
+    let by_nodes: u64 = nodes.iter().map(|n| n["pixels"].as_u64().unwrap()).sum();
+    assert_eq!(by_nodes, 320 * 240, "{}", stats["faults"]);
+    assert_eq!(stats["faults"]["rendered_by_host"], 0, "{}", stats["faults"]);
     let links = stats["links"].as_array().unwrap();
     assert_eq!(links.len(), 8);
     for key in ["from", "to", "bytes_down", "bytes_up", "frames_dropped"] {
@@ -176,7 +181,25 @@ fn serve_then_render_over_the_port() {
     assert!(scan.status.success(), "{}", text(&scan.stderr));
     assert!(text(&scan.stdout).starts_with("2 node(s)"), "{}", text(&scan.stdout));
     assert!(render.status.success(), "{}", text(&render.stderr));
-    assert!(dir.path().join("p.png").exists());
+    // The picture that came over the port is the one a simulated chain makes.
+    let sim = raychain(
+        &[
+            "render",
+            scene.to_str().unwrap(),
+            "--sim",
+            "1",
+            "--size",
+            "32x24",
+            "-o",
+            "q.png",
+        ],
+        dir.path(),
+    );
+    assert!(sim.status.success(), "{}", text(&sim.stderr));
+    assert!(
+        std::fs::read(dir.path().join("p.png")).unwrap() == std::fs::read(dir.path().join("q.png")).unwrap(),
+        "the render over the port differs from --sim 1"
+    );
 }
 
 #[test]
