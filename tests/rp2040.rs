@@ -7,7 +7,7 @@
 //! clone); with RAYCHAIN_REQUIRE_RP2040 set (as .ci/run does) that is a failure.
 
 use host_tool::control::Order;
-use host_tool::rp2040::{bootrom, missing_tools, Rp2040Config, BOOTROM_ENV, TARGET};
+use host_tool::rp2040::{bootrom, missing_tools, Rp2040Config, BOOTROM_ENV, TARGET, TIMING};
 use host_tool::{connect, run_render, RenderSettings, Rendered, Target};
 use protocol::NumberFormat;
 use std::path::{Path, PathBuf};
@@ -72,6 +72,7 @@ fn whitted_on_three_picos_matches_the_sim_in_both_formats() {
         let settings = with_number(number);
         let p = render_pico(&scene, config(3, rom.clone()), &settings);
         assert_eq!(p.chain.len(), 3);
+        assert_rendered_by_the_chain(&p);
         let s = render_sim_with(&scene, sim(3), &settings);
         assert!(
             png_bytes(&p) == png_bytes(&s),
@@ -99,6 +100,7 @@ fn the_same_input_gives_the_same_cycles() {
     };
     let run = || {
         let r = render_pico(&scene, config(2, rom.clone()), &settings);
+        assert_rendered_by_the_chain(&r);
         let ticks: Vec<(u32, Option<u16>, u32)> = r.records.iter().map(|x| (x.patch, x.node, x.ticks)).collect();
         (r.stats.wall_s, ticks, r.rgb)
     };
@@ -124,9 +126,20 @@ fn a_pico_that_loses_power_mid_render_loses_no_pixel() {
     let f = &r.stats.faults;
     assert_eq!(f.lost, [2], "{f:?}");
     assert!(f.detected == 1 && f.audits >= 1, "{f:?}");
-    // Found within a neighbour timeout or so of the cut, in emulated time.
+    // How fast, asserted here rather than on threads because emulated time
+    // is the same on any machine: the neighbour times the silence from the
+    // last frame it heard, at most a heartbeat (and a pixel) before the cut,
+    // and checks it before every pixel. So it is found a neighbour timeout
+    // after the cut, give or take a heartbeat.
     let ms = f.detect_ms.expect("the cut was timed");
-    assert!(ms > 0.0 && ms < 3_000.0, "detected after {ms} ms");
+    let (t, p) = (
+        TIMING.timeout.as_secs_f64() * 1000.0,
+        TIMING.heartbeat.as_secs_f64() * 1000.0,
+    );
+    assert!(
+        ms >= t - p && ms <= t + p,
+        "detected {ms} ms after the cut, with a {t} ms timeout and a {p} ms heartbeat"
+    );
     assert!(r.stats.nodes.iter().find(|n| n.id == 2).is_some_and(|n| n.lost));
 }
 

@@ -57,3 +57,34 @@ pub fn png_bytes(r: &Rendered) -> Vec<u8> {
     host_tool::output::write_png(&path, r.width, r.height, &r.rgb).unwrap();
     std::fs::read(path).unwrap()
 }
+
+/// Share of node `node`'s own span (first patch start to last result) in
+/// which it had no patch to work on, from the patch records alone: the
+/// figure the render table prints as `idle`. It is computed as
+/// `figures` in host-tool/src/lib.rs computes `NodeFigures::idle` (the other
+/// copy), which a virtual run does not produce.
+pub fn idle_share(records: &[host_tool::control::PatchRecord], node: u16) -> f64 {
+    let recs: Vec<_> = records.iter().filter(|r| r.node == Some(node)).collect();
+    let gaps: u64 = recs.iter().skip(1).map(|r| r.idle as u64).sum();
+    let span = recs.iter().map(|r| r.elapsed as u64).sum::<u64>() + gaps;
+    if span > 0 {
+        (gaps as f64 / span as f64).min(1.0)
+    } else {
+        0.0
+    }
+}
+
+/// Asserts that the chain rendered the picture, not the host. With no node
+/// left the host renders the rest itself, with the nodes' own code (the
+/// paper's control transputer calculates too), so without this a picture
+/// that matches proves nothing of a chain that failed at its first pixel.
+/// (Not that every node rendered: at host speed the first nodes may take
+/// every patch before a request reaches the others.)
+pub fn assert_rendered_by_the_chain(r: &Rendered) {
+    let f = &r.stats.faults;
+    assert_eq!(f.rendered_by_host, 0, "the host rendered patches itself: {f:?}");
+    assert!(
+        !r.records.is_empty() && r.records.iter().all(|p| p.node.is_some()),
+        "{f:?}"
+    );
+}
