@@ -39,15 +39,23 @@ fn render_scene(scene: &host_tool::scene::Scene, chain: ChainConfig) -> Rendered
         timing: Some(TIMING),
         ..RenderSettings::default()
     };
-    run_render(&mut c, scene, &settings, |_, _, _| {}).unwrap_or_else(|e| panic!("{chain:?}: {e:#}"))
+    let r = run_render(&mut c, scene, &settings, |_, _, _| {}).unwrap_or_else(|e| panic!("{chain:?}: {e:#}"));
+    // A chain counted short would leave its far nodes, and their faults, out.
+    assert_eq!(
+        r.chain.len(),
+        chain.nodes,
+        "{:?}: the chain was counted short",
+        chain.faults
+    );
+    r
 }
 
 /// Boards that take 1 ms over every pixel, by the clock rather than by the
 /// host's CPU time, so that a render lasts about as long on any machine
 /// (load only stretches it): a second or more, several timeouts. Long enough
 /// to fail in, for an early death to be noticed before the end, and for
-/// the survivors to go on after it is. The scene is compute-bound so, and
-/// the far end of the chain is never short of credits.
+/// the survivors to go on after it is. So paced the render is compute-bound,
+/// and the far end of the chain is never short of credits.
 fn chain(nodes: usize, faults: Vec<Fault>) -> ChainConfig {
     ChainConfig {
         pixel_model: Some(PixelModel {

@@ -26,9 +26,17 @@ pub fn load_scene(name: &str, size: Option<(u16, u16)>) -> Scene {
     s
 }
 
+/// A simulated chain of `nodes` boards. Enumeration ends at the node whose
+/// downstream neighbour stays silent for `neighbour_timeout`, in wall time:
+/// the default 50 ms counted a 6-node chain as 3 about once in a hundred
+/// renders on a loaded two-core machine. It must also end well within the
+/// link timeout (the sim's 250 ms): a count alone is not kept alive (as in
+/// `raychain scan`), and node 0 takes a host silent that long for lost and
+/// drops the count's end. Half of it leaves both margins equal.
 pub fn sim(nodes: usize) -> ChainConfig {
     ChainConfig {
         nodes,
+        neighbour_timeout: std::time::Duration::from_millis(125),
         ..ChainConfig::default()
     }
 }

@@ -29,14 +29,7 @@ fn the_same_run_gives_the_same_figures_and_the_thread_modes_picture() {
         (b.virtual_s, b.return_bytes, &b.busy, b.patches)
     );
     assert_eq!(a.rgb, b.rgb);
-    let threads = render_sim(
-        &scene,
-        ChainConfig {
-            nodes: 3,
-            ..ChainConfig::default()
-        },
-        RenderSettings::default().order,
-    );
+    let threads = render_sim(&scene, sim(3), RenderSettings::default().order);
     assert_rendered_by_the_chain(&threads);
     assert_eq!(
         a.rgb, threads.rgb,
@@ -73,9 +66,8 @@ fn the_thread_mode_charges_every_patch_what_virtual_time_does() {
         // Threads paced by the same model: the speed of a thread chain
         // depends on the machine's load, so only what does not is compared.
         let chain = ChainConfig {
-            nodes,
             pixel_model: Some(cost.model.clone()),
-            ..ChainConfig::default()
+            ..sim(nodes)
         };
         let mut c = connect(&Target::Sim(chain)).unwrap();
         let settings = RenderSettings {
