@@ -7,6 +7,8 @@ use host_tool::connect;
 pub fn run(args: ChainArgs) -> Result<()> {
     let mut connected = connect(&args.target()?)?;
     let timing = args.timing().unwrap_or(connected.timing);
+    // Node 0 takes a host silent for its timeout as lost, even mid-count.
+    connected.conn.keep_alive(timing.heartbeat);
     let nodes = host_tool::control::enumerate(
         connected.conn.as_mut(),
         timing,
