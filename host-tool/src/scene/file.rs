@@ -1,0 +1,227 @@
+//! The TOML file format, and reading it with errors that name the line.
+
+use super::{Scene, SceneError};
+use serde::Deserialize;
+use std::collections::BTreeMap;
+use std::ops::Range;
+use std::path::Path;
+use toml::Spanned;
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SceneFile {
+    #[serde(default)]
+    pub image: Image,
+    pub camera: CameraSpec,
+    #[serde(default)]
+    pub materials: BTreeMap<String, MaterialSpec>,
+    #[serde(default)]
+    pub sphere: Vec<SphereSpec>,
+    #[serde(default)]
+    pub plane: Vec<PlaneSpec>,
+    #[serde(default)]
+    pub light: Vec<LightSpec>,
+}
+
+/// Three numbers as the file gives them: each remembers where it was
+/// written, so that an error can name the line and the component.
+#[derive(Debug, Clone)]
+pub struct Vec3<T> {
+    /// The whole array's place in the file.
+    pub span: Range<usize>,
+    pub parts: [Spanned<T>; 3],
+}
+
+impl<T: Copy> Vec3<T> {
+    /// Numbers the file did not write (defaults, or computed).
+    pub fn new(v: [T; 3]) -> Self {
+        Vec3 {
+            span: 0..0,
+            parts: v.map(|c| Spanned::new(0..0, c)),
+        }
+    }
+
+    pub fn get(&self) -> [T; 3] {
+        self.parts.each_ref().map(|c| *c.get_ref())
+    }
+
+    /// The same places, other values.
+    pub(super) fn map(&self, f: impl Fn(T) -> T) -> Self {
+        Vec3 {
+            span: self.span.clone(),
+            parts: self.parts.each_ref().map(|c| Spanned::new(c.span(), f(*c.get_ref()))),
+        }
+    }
+}
+
+impl<'de, T: Deserialize<'de>> Deserialize<'de> for Vec3<T> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let whole = Spanned::<[Spanned<T>; 3]>::deserialize(d)?;
+        Ok(Vec3 {
+            span: whole.span(),
+            parts: whole.into_inner(),
+        })
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Image {
+    pub width: Spanned<u16>,
+    pub height: Spanned<u16>,
+    pub samples: Spanned<u8>,
+    /// Supersample only where the grid's corners differ by more than this.
+    pub adaptive: Spanned<f32>,
+    pub max_depth: Spanned<u8>,
+    pub background: Vec3<f32>,
+    pub ambient: Vec3<f32>,
+}
+
+impl Default for Image {
+    fn default() -> Self {
+        Image {
+            width: Spanned::new(0..0, 320),
+            height: Spanned::new(0..0, 240),
+            samples: Spanned::new(0..0, 1),
+            adaptive: Spanned::new(0..0, 0.0),
+            max_depth: Spanned::new(0..0, protocol::DEFAULT_MAX_DEPTH),
+            background: Vec3::new([0.0, 0.0, 0.0]),
+            ambient: Vec3::new([0.1, 0.1, 0.1]),
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraSpec {
+    pub eye: Vec3<f64>,
+    pub look_at: Vec3<f64>,
+    #[serde(default = "default_up")]
+    pub up: Vec3<f64>,
+    /// Vertical field of view, degrees.
+    #[serde(default = "default_fov")]
+    pub fov: Spanned<f64>,
+}
+
+fn default_up() -> Vec3<f64> {
+    Vec3::new([0.0, 1.0, 0.0])
+}
+fn default_fov() -> Spanned<f64> {
+    Spanned::new(0..0, 45.0)
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields, default)]
+pub struct MaterialSpec {
+    pub color: Vec3<f32>,
+    pub diffuse: Spanned<f32>,
+    pub specular: Spanned<f32>,
+    pub shininess: Spanned<u16>,
+    pub reflect: Spanned<f32>,
+    pub transmit: Spanned<f32>,
+    pub ior: Spanned<f32>,
+    pub checker: Option<CheckerSpec>,
+}
+
+impl Default for MaterialSpec {
+    fn default() -> Self {
+        let n = |v| Spanned::new(0..0, v);
+        MaterialSpec {
+            color: Vec3::new([1.0; 3]),
+            diffuse: n(0.8),
+            specular: n(0.0),
+            shininess: Spanned::new(0..0, 32),
+            reflect: n(0.0),
+            transmit: n(0.0),
+            ior: n(1.5),
+            checker: None,
+        }
+    }
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct CheckerSpec {
+    pub color: Vec3<f32>,
+    pub size: Spanned<f32>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SphereSpec {
+    pub center: Vec3<f32>,
+    pub radius: Spanned<f32>,
+    pub material: Spanned<String>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlaneSpec {
+    pub point: Vec3<f32>,
+    pub normal: Vec3<f32>,
+    pub material: Spanned<String>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LightSpec {
+    pub position: Vec3<f32>,
+    #[serde(default = "white")]
+    pub color: Vec3<f32>,
+}
+
+fn white() -> Vec3<f32> {
+    Vec3::new([1.0; 3])
+}
+
+fn line_of(text: &str, span: &Range<usize>) -> Option<usize> {
+    (span.end > 0).then(|| text[..span.start.min(text.len())].matches('\n').count() + 1)
+}
+
+impl Scene {
+    pub fn load(path: &Path) -> Result<Scene, SceneError> {
+        let text = std::fs::read_to_string(path).map_err(|e| SceneError {
+            file: path.to_owned(),
+            line: None,
+            field: None,
+            message: format!("cannot read: {e}"),
+        })?;
+        Self::parse(path, text)
+    }
+
+    pub fn parse(path: &Path, text: String) -> Result<Scene, SceneError> {
+        let de = toml::Deserializer::parse(&text).map_err(|e| SceneError {
+            file: path.to_owned(),
+            line: e.span().and_then(|s| line_of(&text, &s)),
+            field: None,
+            message: e.message().to_owned(),
+        })?;
+        let file: SceneFile = serde_path_to_error::deserialize(de).map_err(|e| {
+            // Spanned<T> adds a private segment to the path; users never wrote it.
+            let field = e.path().to_string().replace(".$__serde_spanned_private_value", "");
+            let inner = e.into_inner();
+            SceneError {
+                file: path.to_owned(),
+                line: inner.span().and_then(|s| line_of(&text, &s)),
+                field: (field != ".").then_some(field),
+                message: inner.message().to_owned(),
+            }
+        })?;
+        let scene = Scene {
+            path: path.to_owned(),
+            file,
+            text,
+        };
+        scene.validate()?;
+        Ok(scene)
+    }
+
+    pub(super) fn err(&self, span: &Range<usize>, field: String, message: String) -> SceneError {
+        SceneError {
+            file: self.path.clone(),
+            line: line_of(&self.text, span),
+            field: Some(field),
+            message,
+        }
+    }
+}

@@ -1,0 +1,438 @@
+use super::{Scene, SceneError};
+use protocol::NumberFormat;
+use std::path::Path;
+
+const GOOD: &str = r#"
+[camera]
+eye = [0, 1, -5]
+look_at = [0, 1, 0]
+
+[materials.red]
+color = [1, 0, 0]
+
+[[sphere]]
+center = [0, 1, 0]
+radius = 1
+material = "red"
+
+[[light]]
+position = [5, 5, -5]
+"#;
+
+fn parse(text: &str) -> Result<Scene, SceneError> {
+    Scene::parse(Path::new("t.toml"), text.to_owned())
+}
+
+#[test]
+fn good_scene_parses_with_defaults() {
+    let s = parse(GOOD).unwrap();
+    let w = s.world(NumberFormat::F32).unwrap();
+    assert_eq!((w.width, w.height, w.max_depth), (320, 240, 6));
+    assert_eq!(w.spheres.len(), 1);
+    assert_eq!(w.materials.len(), 1);
+}
+
+#[test]
+fn wrong_type_names_line_and_field() {
+    let bad = GOOD.replace("radius = 1", "radius = \"big\"");
+    let e = parse(&bad).err().unwrap();
+    assert_eq!(e.line, Some(11), "{e}");
+    assert_eq!(e.field.as_deref(), Some("sphere[0].radius"), "{e}");
+    assert!(
+        e.to_string().starts_with("t.toml:11: sphere[0].radius: invalid type"),
+        "{e}"
+    );
+}
+
+#[test]
+fn unknown_field_is_named() {
+    let bad = GOOD.replace("radius = 1", "radius = 1\nradiu = 2");
+    let e = parse(&bad).err().unwrap();
+    assert_eq!(e.line, Some(12), "{e}");
+    assert!(e.message.contains("radiu"), "{e}");
+}
+
+#[test]
+fn semantic_errors_name_line_and_field() {
+    let e = parse(&GOOD.replace("radius = 1", "radius = -1")).err().unwrap();
+    assert_eq!(
+        (e.line, e.field.as_deref()),
+        (Some(11), Some("sphere[0].radius")),
+        "{e}"
+    );
+    let e = parse(&GOOD.replace("material = \"red\"", "material = \"blue\""))
+        .err()
+        .unwrap();
+    assert_eq!(
+        (e.line, e.field.as_deref()),
+        (Some(12), Some("sphere[0].material")),
+        "{e}"
+    );
+    assert!(e.message.contains("\"blue\"") && e.message.contains("red"), "{e}");
+}
+
+#[test]
+fn syntax_error_names_line() {
+    let e = parse(&GOOD.replace("[[light]]", "[[light]")).err().unwrap();
+    assert_eq!(e.line, Some(14), "{e}");
+}
+
+#[test]
+fn unused_materials_are_not_sent() {
+    let s = parse(&format!("{GOOD}\n[materials.unused]\ncolor = [0, 1, 0]\n")).unwrap();
+    assert_eq!(s.world(NumberFormat::F32).unwrap().materials.len(), 1);
+}
+
+/// Every field written, one a line, so that a test can break any one.
+const FULL: &str = r#"
+[image]
+width = 320
+height = 240
+samples = 1
+adaptive = 0
+max_depth = 6
+background = [0.1, 0.2, 0.3]
+ambient = [0.1, 0.1, 0.1]
+
+[camera]
+eye = [0, 1, -5]
+look_at = [0, 1, 0]
+up = [0, 1, 0]
+fov = 45
+
+[materials.red]
+color = [1, 0, 0]
+diffuse = 0.8
+specular = 0.5
+shininess = 32
+reflect = 0.1
+transmit = 0.2
+ior = 1.5
+checker = { color = [0, 0, 1], size = 1 }
+
+[[sphere]]
+center = [0, 1, 0]
+radius = 1
+material = "red"
+
+[[plane]]
+point = [0, 0, 0]
+normal = [0, 1, 0]
+material = "red"
+
+[[light]]
+position = [5, 5, -5]
+color = [1, 1, 1]
+"#;
+
+/// FULL with `key` in `section` set to `value`, and the line it is on.
+fn with(section: &str, key: &str, value: &str) -> (String, usize) {
+    let mut lines: Vec<String> = FULL.lines().map(str::to_owned).collect();
+    let head = lines.iter().position(|l| l == section).expect(section);
+    let at = head
+        + lines[head..]
+            .iter()
+            .position(|l| l.starts_with(&format!("{key} =")))
+            .expect(key);
+    lines[at] = format!("{key} = {value}");
+    (lines.join("\n"), at + 1)
+}
+
+#[test]
+fn every_field_of_full_is_accepted_and_used() {
+    let w = parse(FULL).unwrap().world(NumberFormat::F32).unwrap();
+    assert_eq!((w.spheres.len(), w.planes.len(), w.lights.len()), (1, 1, 1));
+    assert_eq!(w.background, [0.1, 0.2, 0.3]);
+}
+
+/// Each bad number is refused, naming the file, its line and its field,
+/// and saying what the field must be and what the file wrote.
+#[test]
+fn out_of_range_and_non_finite_numbers_are_refused() {
+    let cases: &[(&str, &str, &str, &str, &str)] = &[
+        // section, key, value, field named, message contains
+        ("[image]", "width", "0", "image.width", "must be 1 to 8192, got 0"),
+        (
+            "[image]",
+            "height",
+            "8193",
+            "image.height",
+            "must be 1 to 8192, got 8193",
+        ),
+        ("[image]", "samples", "17", "image.samples", "must be 1 to 16, got 17"),
+        ("[image]", "samples", "0", "image.samples", "got 0"),
+        (
+            "[image]",
+            "adaptive",
+            "nan",
+            "image.adaptive",
+            "must be 0 (off) to 1, got nan",
+        ),
+        ("[image]", "adaptive", "-0.5", "image.adaptive", "got -0.5"),
+        (
+            "[image]",
+            "max_depth",
+            "17",
+            "image.max_depth",
+            "must be 0 to 16, got 17",
+        ),
+        (
+            "[image]",
+            "background",
+            "[1e30, 1e30, 1e30]",
+            "image.background[0]",
+            "must be 0 to 1, got 1e30",
+        ),
+        ("[image]", "ambient", "[0.1, nan, 0.1]", "image.ambient[1]", "got nan"),
+        (
+            "[camera]",
+            "eye",
+            "[0, inf, -5]",
+            "camera.eye[1]",
+            "must be a finite number within ±1e9, got inf",
+        ),
+        ("[camera]", "look_at", "[0, 1, 2e9]", "camera.look_at[2]", "got 2e9"),
+        ("[camera]", "up", "[nan, 1, 0]", "camera.up[0]", "got nan"),
+        ("[camera]", "up", "[0, 0, 0]", "camera.up", "must not be zero"),
+        ("[camera]", "up", "[0, 0, 3]", "camera.up", "must not be parallel"),
+        ("[camera]", "fov", "0", "camera.fov", "between 0 and 180 degrees, got 0"),
+        ("[camera]", "fov", "180", "camera.fov", "got 180"),
+        ("[camera]", "fov", "-inf", "camera.fov", "got -inf"),
+        (
+            "[materials.red]",
+            "color",
+            "[nan, nan, nan]",
+            "materials.red.color[0]",
+            "must be 0 to 1, got nan",
+        ),
+        (
+            "[materials.red]",
+            "color",
+            "[1, 1.5, 0]",
+            "materials.red.color[1]",
+            "got 1.5",
+        ),
+        (
+            "[materials.red]",
+            "color",
+            "[1, 0, -0.1]",
+            "materials.red.color[2]",
+            "got -0.1",
+        ),
+        (
+            "[materials.red]",
+            "diffuse",
+            "2",
+            "materials.red.diffuse",
+            "must be 0 to 1, got 2",
+        ),
+        (
+            "[materials.red]",
+            "specular",
+            "-0.5",
+            "materials.red.specular",
+            "got -0.5",
+        ),
+        (
+            "[materials.red]",
+            "shininess",
+            "0",
+            "materials.red.shininess",
+            "must be 1 to 10000, got 0",
+        ),
+        (
+            "[materials.red]",
+            "shininess",
+            "10001",
+            "materials.red.shininess",
+            "got 10001",
+        ),
+        ("[materials.red]", "reflect", "nan", "materials.red.reflect", "got nan"),
+        (
+            "[materials.red]",
+            "transmit",
+            "inf",
+            "materials.red.transmit",
+            "must be 0 to 1, got inf",
+        ),
+        (
+            "[materials.red]",
+            "ior",
+            "-inf",
+            "materials.red.ior",
+            "must be 0.25 to 4, got -inf",
+        ),
+        ("[materials.red]", "ior", "0.2", "materials.red.ior", "got 0.2"),
+        ("[materials.red]", "ior", "4.5", "materials.red.ior", "got 4.5"),
+        (
+            "[materials.red]",
+            "checker",
+            "{ color = [0, 0, 1], size = nan }",
+            "materials.red.checker.size",
+            "must be positive (1e-9 to 1e9), got nan",
+        ),
+        (
+            "[materials.red]",
+            "checker",
+            "{ color = [0, 0, 1], size = 0 }",
+            "materials.red.checker.size",
+            "got 0",
+        ),
+        (
+            "[materials.red]",
+            "checker",
+            "{ color = [0, 2, 1], size = 1 }",
+            "materials.red.checker.color[1]",
+            "got 2",
+        ),
+        (
+            "[[sphere]]",
+            "center",
+            "[1e30, 1, 0]",
+            "sphere[0].center[0]",
+            "got 1e30",
+        ),
+        (
+            "[[sphere]]",
+            "radius",
+            "-1.3",
+            "sphere[0].radius",
+            "must be positive (1e-9 to 1e9), got -1.3",
+        ),
+        ("[[sphere]]", "radius", "nan", "sphere[0].radius", "got nan"),
+        ("[[sphere]]", "radius", "1e-10", "sphere[0].radius", "got 1e-10"),
+        // Beyond f32: reported as written, not as the inf it became.
+        ("[[sphere]]", "radius", "1e300", "sphere[0].radius", "got 1e300"),
+        ("[[plane]]", "point", "[-inf, 0, 0]", "plane[0].point[0]", "got -inf"),
+        ("[[plane]]", "normal", "[0, nan, 0]", "plane[0].normal[1]", "got nan"),
+        (
+            "[[plane]]",
+            "normal",
+            "[0, 0, 0]",
+            "plane[0].normal",
+            "must not be zero",
+        ),
+        (
+            "[[light]]",
+            "position",
+            "[5, 5, -1e30]",
+            "light[0].position[2]",
+            "got -1e30",
+        ),
+        (
+            "[[light]]",
+            "color",
+            "[17, 1, 1]",
+            "light[0].color[0]",
+            "must be 0 to 16, got 17",
+        ),
+        ("[[light]]", "color", "[1, -1, 1]", "light[0].color[1]", "got -1"),
+        ("[[light]]", "color", "[1, 1, nan]", "light[0].color[2]", "got nan"),
+        // Integer fields refuse what is not an integer in their range while parsing.
+        ("[image]", "width", "inf", "image.width", "invalid type"),
+        ("[image]", "samples", "99999999999", "image.samples", "invalid value"),
+        ("[image]", "max_depth", "1e30", "image.max_depth", "invalid type"),
+        (
+            "[materials.red]",
+            "shininess",
+            "nan",
+            "materials.red.shininess",
+            "invalid type",
+        ),
+        (
+            "[materials.red]",
+            "shininess",
+            "-1",
+            "materials.red.shininess",
+            "invalid value",
+        ),
+    ];
+    for &(section, key, value, field, says) in cases {
+        let (text, line) = with(section, key, value);
+        let e = parse(&text)
+            .err()
+            .unwrap_or_else(|| panic!("{key} = {value} was accepted"));
+        assert_eq!(
+            (e.line, e.field.as_deref()),
+            (Some(line), Some(field)),
+            "{key} = {value}: {e}"
+        );
+        assert!(
+            e.to_string().starts_with(&format!("t.toml:{line}: {field}: ")) && e.message.contains(says),
+            "{key} = {value}: {e}"
+        );
+    }
+}
+
+/// TOML writes NaN and infinity six ways; all are refused.
+#[test]
+fn every_toml_spelling_of_nan_and_infinity_is_refused() {
+    for v in ["nan", "+nan", "-nan", "inf", "+inf", "-inf"] {
+        for (section, key, value) in [
+            ("[materials.red]", "ior", v.to_owned()),
+            ("[[sphere]]", "center", format!("[0, {v}, 0]")),
+            ("[camera]", "fov", v.to_owned()),
+            ("[camera]", "eye", format!("[{v}, 1, -5]")),
+        ] {
+            let (text, line) = with(section, key, &value);
+            let e = parse(&text)
+                .err()
+                .unwrap_or_else(|| panic!("{key} = {value} was accepted"));
+            assert_eq!(e.line, Some(line), "{e}");
+            assert!(e.message.ends_with(&format!("got {v}")), "{e}");
+        }
+    }
+}
+
+#[test]
+fn the_ends_of_every_range_are_accepted() {
+    for (section, key, value) in [
+        ("[image]", "width", "8192"),
+        ("[image]", "samples", "16"),
+        ("[image]", "adaptive", "1"),
+        ("[image]", "max_depth", "0"),
+        ("[image]", "max_depth", "16"),
+        ("[image]", "background", "[1, 1, 1]"),
+        ("[image]", "ambient", "[0, 0, 0]"),
+        ("[camera]", "eye", "[-1e9, 1, -1e9]"),
+        ("[camera]", "up", "[0, 1e-30, 0]"),
+        ("[camera]", "fov", "1e-7"),
+        ("[camera]", "fov", "179.9"),
+        ("[materials.red]", "shininess", "1"),
+        ("[materials.red]", "shininess", "10000"),
+        ("[materials.red]", "ior", "0.25"),
+        ("[materials.red]", "ior", "4"),
+        ("[materials.red]", "transmit", "1"),
+        ("[materials.red]", "checker", "{ color = [1, 1, 1], size = 1e-9 }"),
+        ("[[sphere]]", "radius", "1e9"),
+        ("[[plane]]", "normal", "[0, 1e9, 0]"),
+        ("[[light]]", "position", "[1e9, 1e9, -1e9]"),
+        ("[[light]]", "color", "[16, 0, 16]"),
+    ] {
+        let (text, _) = with(section, key, value);
+        if let Err(e) = parse(&text) {
+            panic!("{key} = {value} refused: {e}");
+        }
+    }
+}
+
+#[test]
+fn looking_straight_down_along_the_default_up_names_a_written_line() {
+    let e = parse(&GOOD.replace("eye = [0, 1, -5]", "eye = [0, 9, 0]"))
+        .err()
+        .unwrap();
+    assert_eq!((e.line, e.field.as_deref()), (Some(4), Some("camera.look_at")), "{e}");
+    assert!(e.message.contains("set camera.up"), "{e}");
+}
+
+#[test]
+fn a_number_on_a_later_line_of_an_array_is_found_there() {
+    let text = FULL.replace("center = [0, 1, 0]", "center = [\n  0,\n  1,\n  nan,\n]");
+    let e = parse(&text).err().unwrap();
+    let line = text.lines().position(|l| l.trim() == "nan,").unwrap() + 1;
+    assert_eq!(
+        (e.line, e.field.as_deref()),
+        (Some(line), Some("sphere[0].center[2]")),
+        "{e}"
+    );
+}

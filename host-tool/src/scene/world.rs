@@ -1,0 +1,233 @@
+//! A checked scene as the nodes receive it: the protocol's [`World`],
+//! fitted to a number format.
+
+use super::{cross, norm, normalize, scale, sub, Scene};
+use heapless::Vec as HVec;
+use protocol::{Camera, Checker, Light, Material, NumberFormat, Plane, SceneCapacity, Sphere, World};
+
+impl Scene {
+    /// Refuses a scene bigger than what every node reported it can hold.
+    pub fn check_capacity(&self, cap: &SceneCapacity, reported_by: &str) -> anyhow::Result<()> {
+        let f = &self.file;
+        let used: Vec<&String> = self.used_materials();
+        for (what, have, max) in [
+            ("spheres", f.sphere.len(), cap.spheres as usize),
+            ("planes", f.plane.len(), cap.planes as usize),
+            ("lights", f.light.len(), cap.lights as usize),
+            ("materials in use", used.len(), cap.materials as usize),
+        ] {
+            if have > max {
+                anyhow::bail!(
+                    "{}: scene has {have} {what}, but the nodes hold at most {max} (capacity reported by {reported_by} at enumeration); nothing was sent",
+                    self.path.display()
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// Materials that objects use, in a fixed order; unused ones are not sent.
+    fn used_materials(&self) -> Vec<&String> {
+        let f = &self.file;
+        let mut names: Vec<&String> = f
+            .sphere
+            .iter()
+            .map(|s| s.material.get_ref())
+            .chain(f.plane.iter().map(|p| p.material.get_ref()))
+            .collect();
+        names.sort();
+        names.dedup();
+        names
+    }
+
+    /// The format to render in: `wanted`, if it meets `target`, or else
+    /// (with `None`) the cheapest that does; a scene no format can render
+    /// within the target is refused, saying why.
+    /// `hard_float` says whether f32 is the cheaper format on the chain.
+    pub fn number_format(
+        &self,
+        wanted: Option<NumberFormat>,
+        target: f64,
+        hard_float: bool,
+    ) -> anyhow::Result<NumberFormat> {
+        let m = self.metrics();
+        let checked = match wanted {
+            Some(n) => crate::fit::check(n, &m, target).map(|_| n),
+            None => crate::fit::choose(&m, target, hard_float),
+        };
+        checked.map_err(|e| anyhow::anyhow!("{}: {e}", self.path.display()))
+    }
+
+    /// The world model for the nodes, fitted to `number`. Call
+    /// [`Scene::check_capacity`] first.
+    pub fn world(&self, number: NumberFormat) -> anyhow::Result<World> {
+        let mut w = self.world_as_written(number)?;
+        crate::fit::fit(&mut w, self.fit_box());
+        Ok(w)
+    }
+
+    /// The box the fitting maps onto the format's range: everything placed
+    /// in the scene (planes by their point).
+    fn fit_box(&self) -> crate::fit::Bounds {
+        let f = &self.file;
+        let mut b = crate::fit::Bounds::new(f.camera.eye.get());
+        for s in &f.sphere {
+            let r = *s.radius.get_ref() as f64;
+            b.add(s.center.get().map(|c| c as f64 - r));
+            b.add(s.center.get().map(|c| c as f64 + r));
+        }
+        for l in &f.light {
+            b.add(l.position.get().map(f64::from));
+        }
+        for p in &f.plane {
+            b.add(p.point.get().map(f64::from));
+        }
+        b
+    }
+
+    /// What the error prediction needs: the box, the smallest feature and
+    /// how far away features are for their size.
+    pub fn metrics(&self) -> crate::fit::Metrics {
+        let f = &self.file;
+        let eye = f.camera.eye.get();
+        let mut angular = 0.0f64;
+        for s in &f.sphere {
+            angular = angular.max(norm(sub(eye, s.center.get().map(f64::from))) / *s.radius.get_ref() as f64);
+        }
+        for p in &f.plane {
+            let Some(size) = f
+                .materials
+                .get(p.material.get_ref())
+                .and_then(|m| m.checker.as_ref())
+                .map(|c| *c.size.get_ref() as f64)
+            else {
+                continue;
+            };
+            let n = p.normal.get().map(f64::from);
+            let h = sub(eye, p.point.get().map(f64::from));
+            angular = angular.max((h[0] * n[0] + h[1] * n[1] + h[2] * n[2]).abs() / norm(n) / size);
+        }
+        let sample_span = self.width().max(self.height()) as u32 * *f.image.samples.get_ref() as u32;
+        crate::fit::Metrics {
+            bounds: self.fit_box(),
+            smallest_feature: self.smallest_feature(),
+            angular_ratio: angular,
+            sample_span,
+        }
+    }
+
+    /// The smallest length the picture depends on: a radius, a checker
+    /// square, or the camera's clearance from a sphere's surface.
+    pub fn smallest_feature(&self) -> f64 {
+        let f = &self.file;
+        let eye = f.camera.eye.get();
+        let mut m = f64::INFINITY;
+        for s in &f.sphere {
+            let r = *s.radius.get_ref() as f64;
+            m = m.min(r);
+            let d = norm(sub(eye, s.center.get().map(f64::from)));
+            m = m.min((d - r).abs().max(1e-12));
+        }
+        for c in f.materials.values().filter_map(|m| m.checker.as_ref()) {
+            m = m.min(*c.size.get_ref() as f64);
+        }
+        for p in &f.plane {
+            let n = p.normal.get().map(f64::from);
+            let h = sub(eye, p.point.get().map(f64::from));
+            m = m.min((h[0] * n[0] + h[1] * n[1] + h[2] * n[2]).abs() / norm(n));
+        }
+        m
+    }
+
+    /// The world model exactly as the file gives it, for the f64 reference.
+    pub fn world_as_written(&self, number: NumberFormat) -> anyhow::Result<World> {
+        let f = &self.file;
+        let full = |what: &str| anyhow::anyhow!("{}: too many {what} for the wire format", self.path.display());
+        let used = self.used_materials();
+        let index = |name: &String| used.iter().position(|n| *n == name).unwrap_or(0) as u8;
+        let mut materials = HVec::new();
+        for name in &used {
+            let m = &f.materials[*name];
+            materials
+                .push(Material {
+                    color: m.color.get(),
+                    diffuse: *m.diffuse.get_ref(),
+                    specular: *m.specular.get_ref(),
+                    shininess: *m.shininess.get_ref(),
+                    reflect: *m.reflect.get_ref(),
+                    transmit: *m.transmit.get_ref(),
+                    ior: *m.ior.get_ref(),
+                    checker: m.checker.as_ref().map(|c| Checker {
+                        color: c.color.get(),
+                        size: *c.size.get_ref(),
+                    }),
+                })
+                .map_err(|_| full("materials"))?;
+        }
+        let mut spheres = HVec::new();
+        for s in &f.sphere {
+            spheres
+                .push(Sphere {
+                    center: s.center.get(),
+                    radius: *s.radius.get_ref(),
+                    material: index(s.material.get_ref()),
+                })
+                .map_err(|_| full("spheres"))?;
+        }
+        let mut planes = HVec::new();
+        for p in &f.plane {
+            let n = p.normal.get().map(f64::from);
+            let n = scale(n, 1.0 / norm(n)).map(|c| c as f32);
+            planes
+                .push(Plane {
+                    point: p.point.get(),
+                    normal: n,
+                    material: index(p.material.get_ref()),
+                })
+                .map_err(|_| full("planes"))?;
+        }
+        let mut lights = HVec::new();
+        for l in &f.light {
+            lights
+                .push(Light {
+                    position: l.position.get(),
+                    color: l.color.get(),
+                })
+                .map_err(|_| full("lights"))?;
+        }
+        Ok(World {
+            number,
+            width: self.width(),
+            height: self.height(),
+            camera: self.camera(),
+            samples: *f.image.samples.get_ref(),
+            adaptive: *f.image.adaptive.get_ref(),
+            max_depth: *f.image.max_depth.get_ref(),
+            epsilon: (self.fit_box().half_extent() * 1e-4) as f32,
+            epsilon_rel: 0.0,
+            background: f.image.background.get(),
+            ambient: f.image.ambient.get(),
+            materials,
+            spheres,
+            planes,
+            lights,
+        })
+    }
+
+    /// The camera as basis vectors, computed in f64 once, here.
+    fn camera(&self) -> Camera {
+        let c = &self.file.camera;
+        let forward = normalize(sub(c.look_at.get(), c.eye.get()));
+        let right = normalize(cross(c.up.get(), forward));
+        let up = cross(forward, right);
+        let half_h = (c.fov.get_ref().to_radians() / 2.0).tan();
+        let half_w = half_h * self.width() as f64 / self.height() as f64;
+        let f32s = |v: [f64; 3]| v.map(|x| x as f32);
+        Camera {
+            eye: f32s(c.eye.get()),
+            forward: f32s(forward),
+            right: f32s(scale(right, half_w)),
+            up: f32s(scale(up, half_h)),
+        }
+    }
+}
