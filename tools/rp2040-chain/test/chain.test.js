@@ -1,7 +1,9 @@
 // The real firmware on emulated boards, through chain.js --stdio.
-import { test } from 'node:test';
+import { after, test } from 'node:test';
 import assert from 'node:assert/strict';
-import { StdioChain, ENUMERATE, MSG, frames, missingImages } from './helpers.js';
+import { StdioChain, ENUMERATE, MSG, PROTOCOL_VERSION, frames, missingImages } from './helpers.js';
+
+after(() => StdioChain.stopAll());
 
 const skip = missingImages() ?? false; // a string (the reason) skips
 const BOOT_NS = 50e6; // every board's UARTs are up by then (the first heartbeat goes out at about 25 ms)
@@ -57,7 +59,7 @@ for (const n of [1, 3]) {
     );
     for (const i of infos) {
       assert.equal(i.board, 'rp2040-pico');
-      assert.equal(i.protocol, 2);
+      assert.equal(i.protocol, PROTOCOL_VERSION);
     }
     assert.equal(enumerateEnd(got), n);
     // Board 0's TX is paced: a frame ends no sooner than its bytes take on the wire after the last.

@@ -1,7 +1,7 @@
 // Shared by the tests: where the images are, a driver for chain.js --stdio,
 // and the wire's framing (COBS + CRC-32C), to check what the boards send.
 import { spawn } from 'node:child_process';
-import { existsSync } from 'node:fs';
+import { existsSync, readFileSync } from 'node:fs';
 import { dirname, join, resolve } from 'node:path';
 import { fileURLToPath } from 'node:url';
 
@@ -28,8 +28,22 @@ export const ENUMERATE = Buffer.from('01010a0264d00f02b03f1ff600', 'hex');
 
 export const MSG = { ENUMERATE: 0, NODE_INFO: 1, ENUMERATE_END: 2, HEARTBEAT: 11 };
 
+// The protocol version the firmware answers with, read from the one
+// definition of the wire, so a bump there needs no edit here.
+export const PROTOCOL_VERSION = Number(
+  /pub const PROTOCOL_VERSION: u16 = (\d+);/.exec(readFileSync(join(ROOT, 'protocol/src/message.rs'), 'utf8'))[1],
+);
+
 /** A running chain.js --stdio, driven one record at a time. */
 export class StdioChain {
+  /** Every chain still running: a failed test must not leave one holding the runner open. */
+  static running = new Set();
+
+  static stopAll() {
+    for (const c of StdioChain.running) c.proc.kill('SIGKILL');
+    StdioChain.running.clear();
+  }
+
   constructor(boards, extraArgs = []) {
     this.proc = spawn(process.execPath, [CHAIN_JS, '--elf', ELF, '--bootrom', BOOTROM, '--boards', String(boards), '--stdio', ...extraArgs], {
       stdio: ['pipe', 'pipe', 'pipe'],
@@ -43,6 +57,8 @@ export class StdioChain {
     });
     this.proc.stderr.on('data', (d) => (this.stderr += d));
     this.exited = new Promise((done) => this.proc.on('exit', (code) => done(code)));
+    StdioChain.running.add(this);
+    this.proc.on('exit', () => StdioChain.running.delete(this));
   }
   wake() {
     const w = this.waiters;
