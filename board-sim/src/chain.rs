@@ -1,12 +1,11 @@
 //! A chain of simulated boards, each a thread running the firmware core,
 //! with the faults a real chain suffers, on demand.
 
+use crate::fault::{Fault, When};
 use crate::uart::{Doorbell, HostReader, HostWriter, Uart, Wire};
 use firmware::node::{Clock, Config, Node};
 use firmware::Activity;
 use std::cell::Cell;
-use std::fmt;
-use std::str::FromStr;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -42,130 +41,6 @@ impl Default for ChainConfig {
             pixel_model: None,
             bypass: false,
             faults: Vec::new(),
-        }
-    }
-}
-
-/// When a fault strikes: seconds after the render starts, or once this
-/// share of all patches has come back.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum When {
-    Seconds(f64),
-    Share(f64),
-}
-
-/// A fault to inject, as written on the command line.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Fault {
-    /// `kill:K@T`: node K dies.
-    Kill { node: usize, at: When },
-    /// `cut:A-B@T`: the link between nodes A and B stops carrying bytes.
-    Cut { a: usize, b: usize, at: When },
-    /// `noise:P`: every byte on every link is flipped or lost with probability P.
-    Noise { p: f64 },
-    /// `stall:K@T+D`: node K freezes for D seconds.
-    Stall { node: usize, at: When, secs: f64 },
-    /// `reboot:K@T`: node K restarts, forgetting its id and its scene.
-    Reboot { node: usize, at: When },
-}
-
-impl fmt::Display for When {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            When::Seconds(s) => write!(f, "{s}"),
-            When::Share(s) => write!(f, "{}%", s * 100.0),
-        }
-    }
-}
-
-impl FromStr for When {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        let bad = || format!("bad time {s:?}: give seconds (1.5) or a share of patches returned (40%)");
-        match s.strip_suffix('%') {
-            Some(p) => p
-                .parse::<f64>()
-                .ok()
-                .filter(|v| (0.0..=100.0).contains(v))
-                .map(|v| When::Share(v / 100.0))
-                .ok_or_else(bad),
-            None => s
-                .parse::<f64>()
-                .ok()
-                .filter(|v| *v >= 0.0)
-                .map(When::Seconds)
-                .ok_or_else(bad),
-        }
-    }
-}
-
-impl FromStr for Fault {
-    type Err = String;
-    fn from_str(spec: &str) -> Result<Self, String> {
-        let node = |s: &str| {
-            s.parse::<usize>()
-                .map_err(|_| format!("bad node {s:?} in fault {spec:?}"))
-        };
-        let (kind, rest) = spec.split_once(':').ok_or_else(|| {
-            format!("fault {spec:?}: expected kill:K@T, cut:A-B@T, noise:P, stall:K@T+D or reboot:K@T")
-        })?;
-        fn at<'a>(spec: &str, s: &'a str) -> Result<(&'a str, &'a str), String> {
-            s.split_once('@').ok_or_else(|| format!("fault {spec:?} needs @TIME"))
-        }
-        match kind {
-            "kill" => {
-                let (k, t) = at(spec, rest)?;
-                Ok(Fault::Kill {
-                    node: node(k)?,
-                    at: t.parse()?,
-                })
-            }
-            "reboot" => {
-                let (k, t) = at(spec, rest)?;
-                Ok(Fault::Reboot {
-                    node: node(k)?,
-                    at: t.parse()?,
-                })
-            }
-            "cut" => {
-                let (ab, t) = at(spec, rest)?;
-                let (a, b) = ab
-                    .split_once('-')
-                    .ok_or_else(|| format!("fault {spec:?}: expected cut:A-B@T"))?;
-                let (a, b) = (node(a)?, node(b)?);
-                if a.abs_diff(b) != 1 {
-                    return Err(format!("fault {spec:?}: nodes {a} and {b} are not neighbours"));
-                }
-                Ok(Fault::Cut {
-                    a: a.min(b),
-                    b: a.max(b),
-                    at: t.parse()?,
-                })
-            }
-            "noise" => {
-                let p: f64 = rest.parse().map_err(|_| format!("fault {spec:?}: bad probability"))?;
-                if !(0.0..=1.0).contains(&p) {
-                    return Err(format!("fault {spec:?}: probability must be 0 to 1"));
-                }
-                Ok(Fault::Noise { p })
-            }
-            "stall" => {
-                let (k, t) = at(spec, rest)?;
-                let (t, d) = t
-                    .split_once('+')
-                    .ok_or_else(|| format!("fault {spec:?}: expected stall:K@T+D"))?;
-                let secs: f64 = d
-                    .parse()
-                    .ok()
-                    .filter(|v: &f64| *v >= 0.0)
-                    .ok_or_else(|| format!("fault {spec:?}: bad duration {d:?}"))?;
-                Ok(Fault::Stall {
-                    node: node(k)?,
-                    at: t.parse()?,
-                    secs,
-                })
-            }
-            other => Err(format!("unknown fault kind {other:?} in {spec:?}")),
         }
     }
 }

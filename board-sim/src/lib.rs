@@ -5,10 +5,12 @@
 //! the link's baud rate, so link cost is real time, as on hardware.
 
 pub mod chain;
+pub mod fault;
 pub mod pty;
 pub mod uart;
 pub mod virtual_time;
 
-pub use chain::{Chain, ChainConfig, Fault, HostLinks, When};
+pub use chain::{Chain, ChainConfig, HostLinks};
+pub use fault::{Fault, When};
 pub use uart::{HostReader, HostWriter, Uart};
 pub use virtual_time::{PixelModel, VirtualChain, VirtualConfig, VirtualCounters};
