@@ -56,7 +56,10 @@ fn credits_fill_every_slot_and_never_overflow() {
             &scene,
             sim(3),
             &RenderSettings {
-                slots,
+                schedule: Schedule {
+                    slots,
+                    ..Schedule::default()
+                },
                 ..RenderSettings::default()
             },
         );
@@ -78,8 +81,11 @@ fn smaller_encodings_and_a_shrunk_tail_keep_the_picture() {
             &scene,
             sim(3),
             &RenderSettings {
-                encoding,
-                shrink_tail,
+                schedule: Schedule {
+                    encoding,
+                    shrink_tail,
+                    ..Schedule::default()
+                },
                 ..RenderSettings::default()
             },
         )
@@ -88,7 +94,7 @@ fn smaller_encodings_and_a_shrunk_tail_keep_the_picture() {
     // The default code, QOI over RGB888, is lossless and takes fewer bytes.
     let qoi = run(Qoi, false);
     assert_eq!(qoi.rgb, exact.rgb, "QOI loses nothing of RGB888");
-    assert_eq!(RenderSettings::default().encoding, Qoi);
+    assert_eq!(Schedule::default().encoding, Qoi);
     let up_bytes = |r: &host_tool::Rendered| r.stats.links[0].bytes_up;
     assert!(
         up_bytes(&qoi) * 2 < up_bytes(&exact),
@@ -101,9 +107,12 @@ fn smaller_encodings_and_a_shrunk_tail_keep_the_picture() {
     assert!(tail.stats.patches > exact.stats.patches);
     // Addressed per-node credits, costliest first, costly patches cut: the same picture.
     let settings = RenderSettings {
-        credits: control::Credits::RoundTrip { baud: 1_000_000 },
-        order: Order::Costliest,
-        split_costly: true,
+        schedule: Schedule {
+            credits: control::Credits::RoundTrip,
+            order: Order::Costliest,
+            split_costly: true,
+            ..Schedule::default()
+        },
         ..RenderSettings::default()
     };
     let addressed = render_sim_with(&scene, sim(3), &settings);
@@ -210,7 +219,7 @@ fn over_capacity_scene_is_refused_before_anything_is_sent() {
     // Only the enumeration request went down the link.
     let mut frame = [0u8; protocol::MAX_FRAME];
     let t = c.timing;
-    let enumerate = host_tool::control::enumeration(t, RenderSettings::default().slots);
+    let enumerate = host_tool::control::enumeration(t, Schedule::default().slots);
     let enumerate = protocol::encode(&enumerate, &mut frame).unwrap();
     // Heartbeats are all that may follow it: each is a frame of its own.
     let mut hb = [0u8; 16];

@@ -274,8 +274,8 @@ fn addressed_credits_survive_a_death_too() {
     let _serial = one_chain_at_a_time();
     use host_tool::control::Credits;
     for (credits, bypass) in [
-        (Credits::RoundTrip { baud: 1_000_000 }, false),
-        (Credits::RoundTrip { baud: 1_000_000 }, true),
+        (Credits::RoundTrip, false),
+        (Credits::RoundTrip, true),
         (Credits::Paper, false),
     ] {
         let chain = ChainConfig {
@@ -291,8 +291,11 @@ fn addressed_credits_survive_a_death_too() {
         let mut c = connect(&Target::Sim(chain)).unwrap();
         let settings = RenderSettings {
             timing: Some(TIMING),
-            credits,
-            split_costly: true,
+            schedule: Schedule {
+                credits,
+                split_costly: true,
+                ..Schedule::default()
+            },
             ..RenderSettings::default()
         };
         let r = run_render(&mut c, &scene(), &settings, |_, _, _| {}).unwrap_or_else(|e| panic!("{credits:?}: {e:#}"));

@@ -95,7 +95,10 @@ fn the_same_input_gives_the_same_cycles() {
     let Some(rom) = available() else { return };
     let scene = load_scene("whitted.toml", Some((16, 16)));
     let settings = RenderSettings {
-        order: Order::Raster,
+        schedule: Schedule {
+            order: Order::Raster,
+            ..Schedule::default()
+        },
         ..RenderSettings::default()
     };
     let run = || {

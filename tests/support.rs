@@ -1,7 +1,7 @@
 //! Helpers shared by the system tests.
 
 use board_sim::ChainConfig;
-use host_tool::control::Order;
+pub use host_tool::control::{Order, Schedule};
 use host_tool::scene::Scene;
 use host_tool::{connect, run_render, RenderSettings, Rendered, Target};
 use std::path::{Path, PathBuf};
@@ -47,7 +47,10 @@ pub fn render_sim(scene: &Scene, chain: ChainConfig, order: Order) -> Rendered {
         scene,
         chain,
         &RenderSettings {
-            order,
+            schedule: Schedule {
+                order,
+                ..Schedule::default()
+            },
             ..RenderSettings::default()
         },
     )

@@ -29,7 +29,7 @@ fn the_same_run_gives_the_same_figures_and_the_thread_modes_picture() {
         (b.virtual_s, b.return_bytes, &b.busy, b.patches)
     );
     assert_eq!(a.rgb, b.rgb);
-    let threads = render_sim(&scene, sim(3), RenderSettings::default().order);
+    let threads = render_sim(&scene, sim(3), Schedule::default().order);
     assert_rendered_by_the_chain(&threads);
     assert_eq!(
         a.rgb, threads.rgb,
@@ -54,7 +54,10 @@ fn the_thread_mode_charges_every_patch_what_virtual_time_does() {
     let base = VirtualSettings {
         frame_cycles: 0,
         byte_cycles: 0,
-        patch: 4,
+        schedule: Schedule {
+            patch: 4,
+            ..Schedule::default()
+        },
         ..VirtualSettings::default()
     };
     let cost = scene_cost(&scene, &base).unwrap();
@@ -71,7 +74,7 @@ fn the_thread_mode_charges_every_patch_what_virtual_time_does() {
         };
         let mut c = connect(&Target::Sim(chain)).unwrap();
         let settings = RenderSettings {
-            patch: 4,
+            schedule: base.schedule.clone(),
             ..RenderSettings::default()
         };
         let r = run_render(&mut c, &scene, &settings, |_, _, _| {}).unwrap();

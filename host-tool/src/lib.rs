@@ -23,10 +23,10 @@ pub use tools::{bench, chart, sizes};
 
 use anyhow::{bail, Context, Result};
 use board_sim::{Chain, ChainConfig};
-use control::{LinkTiming, Order, RenderJob};
+use control::{LinkTiming, RenderJob, Schedule};
 use link::{Connection, READ_POLL};
 use output::{LinkFigures, NodeFigures, Stats};
-use protocol::{NodeInfo, NumberFormat, PixelEncoding, MAX_PATCH_EDGE, MAX_SLOTS, MAX_WORLD_BYTES};
+use protocol::{NodeInfo, NumberFormat};
 use scene::Scene;
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -75,10 +75,12 @@ pub struct Connected {
     pub wall_epoch: Option<std::time::Instant>,
     /// Link timing that suits this kind of chain.
     pub timing: LinkTiming,
+    /// The links' rate: what round-trip credits and patch cuts plan for.
+    pub baud: u32,
 }
 
 impl Connected {
-    fn wall(conn: Connection, timing: LinkTiming) -> Connected {
+    fn wall(conn: Connection, timing: LinkTiming, baud: u32) -> Connected {
         Connected {
             wall_epoch: Some(conn.epoch()),
             conn: Box::new(conn),
@@ -86,6 +88,7 @@ impl Connected {
             sim: None,
             qemu: None,
             timing,
+            baud,
         }
     }
 
@@ -111,7 +114,7 @@ pub fn connect(target: &Target) -> Result<Connected> {
             let conn = Connection::new(halves(links.primary), links.spare.map(halves), Box::new(()));
             Ok(Connected {
                 sim: Some(Arc::new(chain)),
-                ..Connected::wall(conn, sim_timing)
+                ..Connected::wall(conn, sim_timing, cfg.baud)
             })
         }
         Target::Serial { path, baud } => {
@@ -128,7 +131,7 @@ pub fn connect(target: &Target) -> Result<Connected> {
                 heartbeat: Duration::from_millis(100),
                 timeout: Duration::from_secs(2),
             };
-            Ok(Connected::wall(conn, timing))
+            Ok(Connected::wall(conn, timing, *baud))
         }
         Target::Qemu(cfg) => {
             let (chain, stream) = qemu::QemuChain::start(cfg)?;
@@ -143,7 +146,8 @@ pub fn connect(target: &Target) -> Result<Connected> {
             Ok(Connected {
                 ticks: Ticks::Instructions { per_second: 1e9 },
                 qemu: Some(chain),
-                ..Connected::wall(conn, timing)
+                // QEMU's UARTs are not paced: plan for the rate the boards are built for.
+                ..Connected::wall(conn, timing, 1_000_000)
             })
         }
         Target::Rp2040(cfg) => {
@@ -155,6 +159,7 @@ pub fn connect(target: &Target) -> Result<Connected> {
                 qemu: None,
                 wall_epoch: None,
                 timing: rp2040::TIMING,
+                baud: cfg.baud,
             })
         }
     }
@@ -184,9 +189,8 @@ impl Default for Timeouts {
 }
 
 pub struct RenderSettings {
-    pub patch: u8,
-    pub order: Order,
-    pub seed: u64,
+    /// How the work is handed out and the pixels come back.
+    pub schedule: Schedule,
     pub timeouts: Timeouts,
     /// Overrides the chain kind's heartbeat period and neighbour timeout.
     pub timing: Option<LinkTiming>,
@@ -194,35 +198,16 @@ pub struct RenderSettings {
     pub number: Option<NumberFormat>,
     /// Largest predicted error, as a share of the scene's smallest feature.
     pub target: f64,
-    /// Patches each node takes at once: 2 is the paper's throughput
-    /// buffer, 1 none; more covers a long chain's round trip.
-    pub slots: u8,
-    /// How the pixels come back.
-    pub encoding: PixelEncoding,
-    /// Shared credits (the paper's), or per node sized to its round trip;
-    /// with these every node is asked for all its slots.
-    pub credits: control::Credits,
-    /// Cut the last patches smaller, so no node holds up the end.
-    pub shrink_tail: bool,
-    /// Cut patches that the host estimates costly, before the render.
-    pub split_costly: bool,
 }
 
 impl Default for RenderSettings {
     fn default() -> Self {
         RenderSettings {
-            patch: 8,
-            order: Order::Random,
-            seed: 0x5eed,
+            schedule: Schedule::default(),
             timeouts: Timeouts::default(),
             timing: None,
             number: Some(NumberFormat::F32),
             target: fit::DEFAULT_TARGET,
-            slots: 2,
-            encoding: PixelEncoding::Qoi,
-            credits: control::Credits::Shared,
-            shrink_tail: false,
-            split_costly: false,
         }
     }
 }
@@ -233,6 +218,8 @@ pub struct Rendered {
     pub world: protocol::World,
     /// Every patch as it came back, in order.
     pub records: Vec<control::PatchRecord>,
+    /// The patches as cut; a record's `patch` indexes this.
+    pub patches: Vec<control::Rect>,
     pub max_outstanding: usize,
     pub refused: u32,
     pub width: u16,
@@ -249,12 +236,8 @@ pub fn run_render(
     settings: &RenderSettings,
     mut on_patch: impl FnMut(&[u8], usize, usize),
 ) -> Result<Rendered> {
-    if settings.patch == 0 || settings.patch > MAX_PATCH_EDGE {
-        bail!("--patch must be 1 to {MAX_PATCH_EDGE}, got {}", settings.patch);
-    }
-    if settings.slots == 0 || settings.slots as usize > MAX_SLOTS {
-        bail!("--slots must be 1 to {MAX_SLOTS}, got {}", settings.slots);
-    }
+    let schedule = &settings.schedule;
+    schedule.check()?;
     // Refuse an unrenderable scene before touching the chain.
     scene.number_format(settings.number, settings.target, false)?;
     let timing = settings.timing.unwrap_or(c.timing);
@@ -262,7 +245,7 @@ pub fn run_render(
     let chain = control::enumerate(
         c.conn.as_mut(),
         timing,
-        settings.credits.asked_slots(settings.slots),
+        schedule.credits.asked_slots(schedule.slots),
         settings.timeouts.enumerate,
     )?;
     // The cheapest format is the slowest node's: f32 only if every node has an FPU.
@@ -274,10 +257,7 @@ pub fn run_render(
         scene.check_capacity(&n.capacity, &format!("node {} ({})", n.id, n.board))?;
     }
     let world = scene.world(number)?;
-    let mut buf = vec![0u8; MAX_WORLD_BYTES * 2];
-    let bytes = world
-        .to_bytes(&mut buf)
-        .map_err(|e| anyhow::anyhow!("encoding the world model: {e}"))?;
+    let bytes = control::world_bytes(&world)?;
     let smallest = chain.iter().map(|n| n.capacity.bytes).min().unwrap_or(0);
     if bytes.len() > smallest as usize {
         bail!("{}: the world model takes {} bytes, but the nodes hold at most {smallest} (capacity reported at enumeration); nothing was sent", scene.path.display(), bytes.len());
@@ -298,19 +278,15 @@ pub fn run_render(
         c.conn.as_mut(),
         chain.len(),
         job,
-        bytes,
-        settings.encoding,
+        &bytes,
+        schedule.encoding,
         settings.timeouts.scene,
     )?;
     let render_job = RenderJob {
         job,
         world: &world,
-        patch: settings.patch,
-        order: settings.order,
-        seed: settings.seed,
-        shrink_tail: settings.shrink_tail,
-        split_costly: settings.split_costly,
-        credits: settings.credits,
+        schedule,
+        baud: c.baud,
         timing,
         patch_deadline: settings.timeouts.patch.unwrap_or(timing.timeout * 2),
         stall_timeout: settings.timeouts.stall,
@@ -335,6 +311,7 @@ pub fn run_render(
     Ok(Rendered {
         world: world.clone(),
         records: outcome.records.clone(),
+        patches: outcome.patches.clone(),
         max_outstanding: outcome.max_outstanding,
         refused: outcome.refused,
         rgb: outcome.rgb,

@@ -116,7 +116,7 @@ impl Preview {
         }
     }
 
-    pub fn update(&mut self, rgb: &[u8], done: usize, total: usize, pixels: u64) {
+    pub fn update(&mut self, rgb: &[u8], done: usize, total: usize) {
         let now = Instant::now();
         if done < total && self.last.is_some_and(|t| now - t < Duration::from_millis(100)) {
             return;
@@ -148,13 +148,15 @@ impl Preview {
             }
         }
         let secs = self.started.elapsed().as_secs_f64().max(1e-9);
+        // Patches differ in size once costly ones are cut: a rate by share done.
+        let pixels = (self.width * self.height) as f64 * done as f64 / total.max(1) as f64;
         let bar = 30;
         let filled = done * bar / total.max(1);
         out.push_str(&format!(
             "\x1b[2K[{}{}] {done}/{total} patches  {:.0} pixels/s\n",
             "#".repeat(filled),
             "-".repeat(bar - filled),
-            pixels as f64 / secs
+            pixels / secs
         ));
         lines += 1;
         self.lines_drawn = lines;

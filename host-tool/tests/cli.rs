@@ -215,6 +215,7 @@ fn bench_scaling_writes_one_json_object_a_run_and_a_chart() {
             "48x32",
             "--nodes",
             "1,2,4",
+            "--unbuffered",
             "--json",
             "s.json",
             "-o",

@@ -1,10 +1,11 @@
 //! `raychain bench …`: benchmarks in virtual time, the cost model's
 //! calibration, and the virtual chain checked against the emulated one.
 
-use super::{load_sized, parse_size, scenes_or_bundled, write_json, Number, PatchArgs};
+use super::schedule::ScheduleArgs;
+use super::{load_sized, parse_size, scenes_or_bundled, write_json, Number};
 use anyhow::{bail, Result};
 use clap::{Args, Subcommand};
-use host_tool::control::Order;
+use host_tool::control::Schedule;
 use host_tool::qemu::{Machine, QemuConfig};
 use host_tool::rp2040::Rp2040Config;
 use host_tool::scene::Scene;
@@ -44,8 +45,8 @@ pub struct ChainCheckArgs {
     nodes: Vec<usize>,
     #[arg(long, value_name = "WxH", value_parser = parse_size)]
     size: Option<(u16, u16)>,
-    #[arg(long, default_value_t = 8)]
-    patch: u8,
+    #[command(flatten)]
+    schedule: ScheduleArgs,
     #[arg(long, value_enum, default_value_t = Number::F32)]
     number: Number,
     /// The link rate the Pico firmware was built for.
@@ -110,25 +111,12 @@ pub struct ScalingArgs {
     nodes: Vec<usize>,
     #[arg(long, default_value_t = 1_000_000)]
     baud: u32,
-    /// Patch edge in pixels (1 to 16).
-    #[arg(long, default_value_t = 8)]
-    patch: u8,
-    /// Credits of the buffered series: a number of shared slots per node
-    /// (the paper's 2), or round-trip for credits per node sized to its
-    /// round trip, with addressed requests.
-    #[arg(long, default_value = "2")]
-    slots: host_tool::tools::bench::Slots,
-    /// Only the unbuffered series (one slot per node).
-    #[arg(long)]
-    no_buffer: bool,
-    /// Leave out the unbuffered series.
-    #[arg(long, conflicts_with = "no_buffer")]
-    buffered_only: bool,
     #[command(flatten)]
-    patches: PatchArgs,
-    /// The order patches go out in.
-    #[arg(long, value_enum, default_value_t = Order::Random)]
-    order: Order,
+    schedule: ScheduleArgs,
+    /// Also run each size without the throughput buffer (one shared slot a
+    /// node), the paper's comparison.
+    #[arg(long)]
+    unbuffered: bool,
     /// The arithmetic the boards run: f32 (soft float on an RP2040) or fixed.
     #[arg(long, value_enum, default_value_t = Number::F32)]
     number: Number,
@@ -153,6 +141,29 @@ fn scene_and_size(path: &Path, scene: &Scene) -> String {
     format!("{} {}x{}", path.display(), scene.width(), scene.height())
 }
 
+/// A virtual chain's settings from the flags, announced as the table's heading.
+fn virtual_settings(
+    path: &Path,
+    scene: &Scene,
+    schedule: &ScheduleArgs,
+    number: protocol::NumberFormat,
+    baud: u32,
+) -> Result<host_tool::tools::bench::VirtualSettings> {
+    let schedule = schedule.schedule();
+    schedule.check()?;
+    println!(
+        "{} {number:?}, {}, {baud} baud",
+        scene_and_size(path, scene),
+        schedule.summary()
+    );
+    Ok(host_tool::tools::bench::VirtualSettings {
+        baud,
+        schedule,
+        number,
+        ..Default::default()
+    })
+}
+
 fn check_chain_sizes(nodes: &[usize]) -> Result<()> {
     if nodes.is_empty() || nodes.contains(&0) {
         bail!("--nodes needs chain sizes of at least 1, like 1,2,4");
@@ -167,29 +178,19 @@ fn scaling(args: ScalingArgs) -> Result<()> {
         Some(number) => number,
         None => scene.number_format(None, host_tool::fit::DEFAULT_TARGET, false)?,
     };
-    if args.patch == 0 || args.patch > protocol::MAX_PATCH_EDGE {
-        bail!("--patch must be 1 to {}, got {}", protocol::MAX_PATCH_EDGE, args.patch);
-    }
     check_chain_sizes(&args.nodes)?;
     let base = VirtualSettings {
-        baud: args.baud,
-        patch: args.patch,
-        encoding: args.patches.encoding.wire(),
-        shrink_tail: args.patches.shrink_tail,
-        split_costly: args.patches.split_costly,
-        order: args.order,
-        number,
         frame_cycles: args.frame_cycles,
         byte_cycles: args.byte_cycles,
-        ..VirtualSettings::default()
+        ..virtual_settings(&args.scene, &scene, &args.schedule, number, args.baud)?
     };
-    println!(
-        "{} {number:?}, patch {}, {} baud, {:?}{}",
-        scene_and_size(&args.scene, &scene),
-        args.patch,
-        args.baud,
-        base.encoding,
-        if args.patches.shrink_tail { ", shrunk tail" } else { "" }
+    let title = format!(
+        "{} {}x{}, {number:?}, {}, {} baud",
+        args.scene.file_stem().unwrap_or_default().to_string_lossy(),
+        scene.width(),
+        scene.height(),
+        base.schedule.summary(),
+        args.baud
     );
     println!(
         "{:>5} {:>8} {:>5} {:>10} {:>8} {:>6} {:>7} {:>9} {:>9} {:>9} {:>10}",
@@ -205,8 +206,7 @@ fn scaling(args: ScalingArgs) -> Result<()> {
         "overhead",
         "least busy"
     );
-    let slots = (!args.no_buffer).then_some(args.slots);
-    let points = scaling(&scene, &base, &args.nodes, slots, !args.buffered_only, |p| {
+    let points = scaling(&scene, &base, &args.nodes, args.unbuffered, |p| {
         println!(
             "{:>5} {:>8} {:>5} {:>10.3} {:>8.2} {:>6.3} {:>7.1} {:>9.1} {:>9.3} {:>8.1}% {:>10.3}",
             p.nodes,
@@ -225,14 +225,6 @@ fn scaling(args: ScalingArgs) -> Result<()> {
     if let Some(path) = &args.json {
         write_json(path, serde_json::to_string_pretty(&points)?)?;
     }
-    let title = format!(
-        "{} {}x{}, {number:?}, patch {}, {} baud",
-        args.scene.file_stem().unwrap_or_default().to_string_lossy(),
-        scene.width(),
-        scene.height(),
-        args.patch,
-        args.baud
-    );
     let png = host_tool::tools::chart::draw_scaling(&points, &title, &args.output)?;
     println!("wrote {} and {}", args.output.display(), png.display());
     Ok(())
@@ -301,8 +293,12 @@ fn calibrate(args: CalibrateArgs) -> Result<()> {
 
 fn ratio(args: RatioArgs) -> Result<()> {
     let scene = load_sized(&args.scene, args.size)?;
+    // The paper's chain: its patches, credits and pixels.
     let base = host_tool::tools::bench::VirtualSettings {
-        patch: args.patch,
+        schedule: Schedule {
+            patch: args.patch,
+            ..Schedule::paper()
+        },
         ..Default::default()
     };
     println!(
@@ -343,23 +339,12 @@ fn chain(args: ChainCheckArgs) -> Result<()> {
         bail!("--number auto is not a setting both chains can share; give f32 or fixed");
     };
     check_chain_sizes(&args.nodes)?;
-    let base = host_tool::tools::bench::VirtualSettings {
-        baud: args.baud,
-        patch: args.patch,
-        number,
-        ..host_tool::tools::bench::VirtualSettings::default()
-    };
+    let base = virtual_settings(&args.scene, &scene, &args.schedule, number, args.baud)?;
     let pico = Rp2040Config {
         bootrom: args.rp2040_bootrom.clone(),
         baud: args.baud,
         ..Rp2040Config::new(1)
     };
-    println!(
-        "{} {number:?}, patch {}, {} baud",
-        scene_and_size(&args.scene, &scene),
-        args.patch,
-        args.baud
-    );
     println!(
         "{:>5} {:>11} {:>10} {:>8} {:>14} {:>14} {:>8}",
         "nodes", "emulated s", "virtual s", "ratio", "emul cyc/px", "model cyc/px", "picture"

@@ -7,12 +7,12 @@ pub mod compare;
 pub mod reference;
 pub mod render;
 pub mod scan;
+pub mod schedule;
 pub mod serve;
 
 use anyhow::{Context, Result};
-use clap::Args;
 use host_tool::scene::Scene;
-use protocol::{NumberFormat, PixelEncoding};
+use protocol::NumberFormat;
 use std::path::{Path, PathBuf};
 
 /// `--number`: the arithmetic the nodes render with.
@@ -32,42 +32,6 @@ impl Number {
             Number::F32 => Some(NumberFormat::F32),
             Number::Fixed => Some(NumberFormat::Fixed16),
             Number::Auto => None,
-        }
-    }
-}
-
-/// How patches are cut and how their pixels come back.
-#[derive(Args)]
-pub struct PatchArgs {
-    /// How pixels come back: qoi (the default) and rgb888 are exact, qoi
-    /// in a third of the bytes or less; rgb565 and rgb565-rle take fewer
-    /// link bytes than rgb888 and drop the low colour bits.
-    #[arg(long, value_enum, default_value_t = Encoding::Qoi)]
-    pub encoding: Encoding,
-    /// Cut the last patches smaller, so no node holds up the end.
-    #[arg(long)]
-    pub shrink_tail: bool,
-    /// Cut patches the host estimates costly into smaller ones first.
-    #[arg(long)]
-    pub split_costly: bool,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Encoding {
-    Rgb888,
-    Rgb565,
-    Rgb565Rle,
-    /// RGB888, losslessly coded by QOI's operations per patch.
-    Qoi,
-}
-
-impl Encoding {
-    pub fn wire(self) -> PixelEncoding {
-        match self {
-            Encoding::Rgb888 => PixelEncoding::Rgb888,
-            Encoding::Rgb565 => PixelEncoding::Rgb565,
-            Encoding::Rgb565Rle => PixelEncoding::Rgb565Rle,
-            Encoding::Qoi => PixelEncoding::Qoi,
         }
     }
 }

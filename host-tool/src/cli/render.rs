@@ -1,10 +1,10 @@
 //! `raychain render`: a scene on a chain, drawn as it comes back.
 
 use super::chain::ChainArgs;
-use super::{load_sized, parse_size, write_json, Number, PatchArgs};
+use super::schedule::ScheduleArgs;
+use super::{load_sized, parse_size, write_json, Number};
 use anyhow::{bail, Result};
 use clap::Args;
-use host_tool::control::{Credits, Order};
 use host_tool::output::{write_png, Preview};
 use host_tool::{connect, run_render, RenderSettings};
 use std::io::IsTerminal;
@@ -22,14 +22,6 @@ pub struct RenderArgs {
     /// Image size, overriding the scene's, e.g. 64x64.
     #[arg(long, value_name = "WxH", value_parser = parse_size)]
     size: Option<(u16, u16)>,
-    /// Patch edge in pixels (1 to 16).
-    #[arg(long, default_value_t = 8)]
-    patch: u8,
-    #[arg(long, value_enum, default_value_t = Order::Random)]
-    order: Order,
-    /// Seed of the random patch order.
-    #[arg(long, default_value_t = 0x5eed)]
-    seed: u64,
     /// Write the figures as JSON.
     #[arg(long, value_name = "FILE")]
     stats_json: Option<PathBuf>,
@@ -52,48 +44,7 @@ pub struct RenderArgs {
     #[arg(long)]
     object_ids: bool,
     #[command(flatten)]
-    credits: CreditArgs,
-}
-
-/// How the host hands out work and takes results back.
-#[derive(Args)]
-struct CreditArgs {
-    /// Patches each node takes at once (1 to 32): 2 is the paper's
-    /// throughput buffer; more covers a long chain's round trip.
-    #[arg(long, default_value_t = 2, conflicts_with = "no_buffer")]
-    slots: u8,
-    /// No throughput buffer: one patch per node, as the paper's slower variant.
-    #[arg(long)]
-    no_buffer: bool,
-    /// shared: one credit per slot, to whoever has room; round-trip:
-    /// credits per node sized to its round trip at --baud, requests
-    /// addressed; paper: 2n requests, one for each node but the last and
-    /// the rest at the last.
-    #[arg(long, value_enum, default_value_t = CreditMode::Shared)]
-    credits: CreditMode,
-    #[command(flatten)]
-    patches: PatchArgs,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-enum CreditMode {
-    Shared,
-    RoundTrip,
-    Paper,
-}
-
-impl CreditArgs {
-    fn apply(&self, s: &mut RenderSettings, baud: u32) {
-        s.slots = if self.no_buffer { 1 } else { self.slots };
-        s.credits = match self.credits {
-            CreditMode::Shared => Credits::Shared,
-            CreditMode::RoundTrip => Credits::RoundTrip { baud },
-            CreditMode::Paper => Credits::Paper,
-        };
-        s.encoding = self.patches.encoding.wire();
-        s.shrink_tail = self.patches.shrink_tail;
-        s.split_costly = self.patches.split_costly;
-    }
+    schedule: ScheduleArgs,
 }
 
 pub fn run(args: RenderArgs) -> Result<()> {
@@ -110,28 +61,22 @@ pub fn run(args: RenderArgs) -> Result<()> {
         bail!("output {} must end in .png", output.display());
     }
     let mut settings = RenderSettings {
-        patch: args.patch,
-        order: args.order,
-        seed: args.seed,
+        schedule: args.schedule.schedule(),
         timing: args.chain.timing(),
         number: args.number.format(),
         target: args.target,
         ..RenderSettings::default()
     };
-    args.credits.apply(&mut settings, args.chain.baud);
     settings.timeouts.stall = Duration::from_secs_f64(args.stall_timeout.max(0.1));
     let mut connected = connect(&args.chain.target()?)?;
     let live = !args.no_preview && std::io::stderr().is_terminal();
     let picture = live && std::io::stdout().is_terminal();
     let mut preview = live.then(|| Preview::new(scene.width(), scene.height(), picture));
     let (w, h) = (scene.width(), scene.height());
-    let mut pixels = 0u64;
-    let patch_px = args.patch as u64 * args.patch as u64;
     let mut progressive_err = None;
     let rendered = run_render(&mut connected, &scene, &settings, |rgb, done, total| {
-        pixels += patch_px;
         if let Some(p) = &mut preview {
-            p.update(rgb, done, total, pixels.min(w as u64 * h as u64));
+            p.update(rgb, done, total);
         }
         if args.progressive_png && progressive_err.is_none() {
             progressive_err = write_png(&output, w, h, rgb).err();

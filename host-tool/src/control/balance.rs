@@ -104,11 +104,12 @@ impl<'a> Balance<'a> {
         height: u16,
         chain: &[NodeInfo],
         credits: Credits,
+        baud: u32,
         on_patch: impl FnMut(&[u8], usize, usize) + 'a,
     ) -> Self {
         let first = list.first().map_or(0.0, |p| p.pixels() as f64 * 3.0);
         Balance {
-            credits: NodeCredits::new(chain, credits, first + 32.0),
+            credits: NodeCredits::new(chain, credits, first + 32.0, baud),
             width: width as usize,
             rgb: vec![0u8; width as usize * height as usize * 3],
             done: vec![false; list.len()],

@@ -14,7 +14,7 @@ pub enum Credits {
     /// it is. Node j (its result up j+1 store-and-forward hops at `baud`,
     /// the reply down) gets 2 + ⌈round trip / patch time⌉, the patch time
     /// measured as results come back.
-    RoundTrip { baud: u32 },
+    RoundTrip,
     /// The paper's loadBalance: 2n requests out whatever the slots. Here
     /// they are placed where the paper's end up without the buffer: one
     /// for each node but the last, and the surplus, n + 1, at the last,
@@ -28,7 +28,7 @@ impl Credits {
     pub fn asked_slots(self, slots: u8) -> u8 {
         match self {
             Credits::Shared | Credits::Paper => slots,
-            Credits::RoundTrip { .. } => protocol::MAX_SLOTS as u8,
+            Credits::RoundTrip => protocol::MAX_SLOTS as u8,
         }
     }
 }
@@ -39,7 +39,7 @@ pub fn first_credits(chain: &[NodeInfo], credits: Credits) -> usize {
     match credits {
         Credits::Shared => slots.sum(),
         Credits::Paper => 2 * chain.len(),
-        Credits::RoundTrip { .. } => slots.map(|s| s.min(2)).sum(),
+        Credits::RoundTrip => slots.map(|s| s.min(2)).sum(),
     }
 }
 
@@ -54,11 +54,13 @@ pub(super) struct NodeCredits {
     /// Running means of a patch's compute time and its result's frame size.
     patch_s: Option<f64>,
     frame_bytes: f64,
+    baud: u32,
 }
 
 impl NodeCredits {
-    /// `frame_bytes` is a first guess at a result's frame size.
-    pub fn new(chain: &[NodeInfo], policy: Credits, frame_bytes: f64) -> Self {
+    /// `frame_bytes` is a first guess at a result's frame size; `baud`
+    /// the links' rate.
+    pub fn new(chain: &[NodeInfo], policy: Credits, frame_bytes: f64, baud: u32) -> Self {
         NodeCredits {
             policy,
             slots: chain.iter().map(|n| n.slots.max(1) as usize).collect(),
@@ -66,6 +68,7 @@ impl NodeCredits {
             tick_hz: chain.iter().map(|n| n.tick_hz.max(1) as f64).collect(),
             patch_s: None,
             frame_bytes,
+            baud,
         }
     }
 
@@ -94,9 +97,9 @@ impl NodeCredits {
                     1
                 }
             }
-            (Credits::RoundTrip { .. }, None) => self.slots[j].min(2),
-            (Credits::RoundTrip { baud }, Some(patch_s)) => {
-                let hop_s = (self.frame_bytes + 24.0) * 10.0 / baud.max(1) as f64;
+            (Credits::RoundTrip, None) => self.slots[j].min(2),
+            (Credits::RoundTrip, Some(patch_s)) => {
+                let hop_s = (self.frame_bytes + 24.0) * 10.0 / self.baud.max(1) as f64;
                 let round_trip = (j + 1) as f64 * hop_s;
                 (2 + (round_trip / patch_s.max(1e-9)).ceil() as usize).min(self.slots[j])
             }

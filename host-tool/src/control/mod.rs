@@ -13,6 +13,7 @@ mod count;
 mod credits;
 mod patches;
 mod render;
+mod schedule;
 mod world;
 
 pub use balance::{Audit, Balance, FaultFigures, PatchRecord};
@@ -20,7 +21,8 @@ pub use count::{enumerate, enumeration};
 pub use credits::{first_credits, Credits};
 pub use patches::{job_patches, patches, shrink_tail, split_costly, Order, Rect, SPLIT_SHARE};
 pub use render::{render, report, RenderJob, RenderOutcome};
-pub use world::{load_scene, scene_messages};
+pub use schedule::Schedule;
+pub use world::{load_scene, scene_messages, world_bytes};
 
 use std::time::Duration;
 

@@ -155,8 +155,9 @@ pub const SPLIT_SHARE: usize = 16;
 
 /// The patches of a job in the order they go out.
 pub fn job_patches(job: &RenderJob, credits: usize) -> Vec<Rect> {
-    let list = patches(job.world.width, job.world.height, job.patch, job.order, job.seed);
-    let mut list = match (job.order, job.split_costly) {
+    let s = job.schedule;
+    let list = patches(job.world.width, job.world.height, s.patch, s.order, s.seed);
+    let mut list = match (s.order, s.split_costly) {
         (Order::Costliest, split) => {
             let mut ranked = if split {
                 split_costly(job.world, list, credits, SPLIT_SHARE)
@@ -172,7 +173,7 @@ pub fn job_patches(job: &RenderJob, credits: usize) -> Vec<Rect> {
             .collect(),
         (_, false) => list,
     };
-    if job.shrink_tail {
+    if s.shrink_tail {
         list = shrink_tail(list, credits);
     }
     list

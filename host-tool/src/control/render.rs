@@ -3,7 +3,7 @@
 //! and the nodes' counters at the end.
 
 use super::balance::{Balance, FaultFigures, PatchRecord};
-use super::{first_credits, job_patches, Credits, LinkTiming, Order};
+use super::{first_credits, job_patches, LinkTiming, Rect, Schedule};
 use crate::link::Incoming;
 use crate::transport::Transport;
 use anyhow::{bail, Result};
@@ -14,14 +14,9 @@ use std::time::Duration;
 pub struct RenderJob<'a> {
     pub job: u16,
     pub world: &'a World,
-    pub patch: u8,
-    pub order: Order,
-    pub seed: u64,
-    /// Fight the tail: hand out the last patches smaller (see [`super::shrink_tail`]).
-    pub shrink_tail: bool,
-    /// Cut costly patches down before the render (see [`super::split_costly`]).
-    pub split_costly: bool,
-    pub credits: Credits,
+    pub schedule: &'a Schedule,
+    /// The links' rate, which round-trip credits are sized to.
+    pub baud: u32,
     pub timing: LinkTiming,
     /// A patch out longer than this (or 4x the slowest seen) triggers an audit.
     pub patch_deadline: Duration,
@@ -31,6 +26,8 @@ pub struct RenderJob<'a> {
 
 pub struct RenderOutcome {
     pub rgb: Vec<u8>,
+    /// The patches as cut; a record's `patch` indexes this.
+    pub patches: Vec<Rect>,
     /// When the render started, on the transport's clock.
     pub started: Duration,
     pub records: Vec<PatchRecord>,
@@ -56,11 +53,12 @@ pub fn render<'a>(
     on_patch: impl FnMut(&[u8], usize, usize) + 'a,
 ) -> Result<RenderOutcome> {
     let mut b = Balance::new(
-        job_patches(job, first_credits(chain, job.credits)),
+        job_patches(job, first_credits(chain, job.schedule.credits)),
         job.world.width,
         job.world.height,
         chain,
-        job.credits,
+        job.schedule.credits,
+        job.baud,
         on_patch,
     );
     let started = conn.now();
@@ -102,6 +100,7 @@ pub fn render<'a>(
     Ok(RenderOutcome {
         reachable: b.reachable(),
         rgb: b.rgb,
+        patches: b.list,
         records: b.records,
         started,
         wall: since(conn),

@@ -4,8 +4,19 @@
 use crate::link::Incoming;
 use crate::transport::Transport;
 use anyhow::{anyhow, bail, Result};
-use protocol::{ErrorCode, Message, PixelEncoding, SEGMENT_BYTES};
+use protocol::{ErrorCode, Message, PixelEncoding, World, MAX_WORLD_BYTES, SEGMENT_BYTES};
 use std::time::Duration;
+
+/// The world model as the wire carries it.
+pub fn world_bytes(world: &World) -> Result<Vec<u8>> {
+    let mut buf = vec![0u8; MAX_WORLD_BYTES * 2];
+    let len = world
+        .to_bytes(&mut buf)
+        .map_err(|e| anyhow!("encoding the world model: {e}"))?
+        .len();
+    buf.truncate(len);
+    Ok(buf)
+}
 
 /// Sends the world model as segments and waits until every node has
 /// acknowledged it with the right checksum. A damaged segment makes a node

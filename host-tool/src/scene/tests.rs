@@ -149,205 +149,70 @@ fn every_field_of_full_is_accepted_and_used() {
 /// and saying what the field must be and what the file wrote.
 #[test]
 fn out_of_range_and_non_finite_numbers_are_refused() {
-    let cases: &[(&str, &str, &str, &str, &str)] = &[
-        // section, key, value, field named, message contains
-        ("[image]", "width", "0", "image.width", "must be 1 to 8192, got 0"),
-        (
-            "[image]",
-            "height",
-            "8193",
-            "image.height",
-            "must be 1 to 8192, got 8193",
-        ),
-        ("[image]", "samples", "17", "image.samples", "must be 1 to 16, got 17"),
-        ("[image]", "samples", "0", "image.samples", "got 0"),
-        (
-            "[image]",
-            "adaptive",
-            "nan",
-            "image.adaptive",
-            "must be 0 (off) to 1, got nan",
-        ),
-        ("[image]", "adaptive", "-0.5", "image.adaptive", "got -0.5"),
-        (
-            "[image]",
-            "max_depth",
-            "17",
-            "image.max_depth",
-            "must be 0 to 16, got 17",
-        ),
-        (
-            "[image]",
-            "background",
-            "[1e30, 1e30, 1e30]",
-            "image.background[0]",
-            "must be 0 to 1, got 1e30",
-        ),
-        ("[image]", "ambient", "[0.1, nan, 0.1]", "image.ambient[1]", "got nan"),
-        (
-            "[camera]",
-            "eye",
-            "[0, inf, -5]",
-            "camera.eye[1]",
-            "must be a finite number within ±1e9, got inf",
-        ),
-        ("[camera]", "look_at", "[0, 1, 2e9]", "camera.look_at[2]", "got 2e9"),
-        ("[camera]", "up", "[nan, 1, 0]", "camera.up[0]", "got nan"),
-        ("[camera]", "up", "[0, 0, 0]", "camera.up", "must not be zero"),
-        ("[camera]", "up", "[0, 0, 3]", "camera.up", "must not be parallel"),
-        ("[camera]", "fov", "0", "camera.fov", "between 0 and 180 degrees, got 0"),
-        ("[camera]", "fov", "180", "camera.fov", "got 180"),
-        ("[camera]", "fov", "-inf", "camera.fov", "got -inf"),
-        (
-            "[materials.red]",
-            "color",
-            "[nan, nan, nan]",
-            "materials.red.color[0]",
-            "must be 0 to 1, got nan",
-        ),
-        (
-            "[materials.red]",
-            "color",
-            "[1, 1.5, 0]",
-            "materials.red.color[1]",
-            "got 1.5",
-        ),
-        (
-            "[materials.red]",
-            "color",
-            "[1, 0, -0.1]",
-            "materials.red.color[2]",
-            "got -0.1",
-        ),
-        (
-            "[materials.red]",
-            "diffuse",
-            "2",
-            "materials.red.diffuse",
-            "must be 0 to 1, got 2",
-        ),
-        (
-            "[materials.red]",
-            "specular",
-            "-0.5",
-            "materials.red.specular",
-            "got -0.5",
-        ),
-        (
-            "[materials.red]",
-            "shininess",
-            "0",
-            "materials.red.shininess",
-            "must be 1 to 10000, got 0",
-        ),
-        (
-            "[materials.red]",
-            "shininess",
-            "10001",
-            "materials.red.shininess",
-            "got 10001",
-        ),
-        ("[materials.red]", "reflect", "nan", "materials.red.reflect", "got nan"),
-        (
-            "[materials.red]",
-            "transmit",
-            "inf",
-            "materials.red.transmit",
-            "must be 0 to 1, got inf",
-        ),
-        (
-            "[materials.red]",
-            "ior",
-            "-inf",
-            "materials.red.ior",
-            "must be 0.25 to 4, got -inf",
-        ),
-        ("[materials.red]", "ior", "0.2", "materials.red.ior", "got 0.2"),
-        ("[materials.red]", "ior", "4.5", "materials.red.ior", "got 4.5"),
-        (
-            "[materials.red]",
-            "checker",
-            "{ color = [0, 0, 1], size = nan }",
-            "materials.red.checker.size",
-            "must be positive (1e-9 to 1e9), got nan",
-        ),
-        (
-            "[materials.red]",
-            "checker",
-            "{ color = [0, 0, 1], size = 0 }",
-            "materials.red.checker.size",
-            "got 0",
-        ),
-        (
-            "[materials.red]",
-            "checker",
-            "{ color = [0, 2, 1], size = 1 }",
-            "materials.red.checker.color[1]",
-            "got 2",
-        ),
-        (
-            "[[sphere]]",
-            "center",
-            "[1e30, 1, 0]",
-            "sphere[0].center[0]",
-            "got 1e30",
-        ),
-        (
-            "[[sphere]]",
-            "radius",
-            "-1.3",
-            "sphere[0].radius",
-            "must be positive (1e-9 to 1e9), got -1.3",
-        ),
-        ("[[sphere]]", "radius", "nan", "sphere[0].radius", "got nan"),
-        ("[[sphere]]", "radius", "1e-10", "sphere[0].radius", "got 1e-10"),
+    // section | key = value | the field named | what the message says
+    let cases = "
+        [image] | width = 0 | image.width | must be 1 to 8192, got 0
+        [image] | height = 8193 | image.height | must be 1 to 8192, got 8193
+        [image] | samples = 17 | image.samples | must be 1 to 16, got 17
+        [image] | samples = 0 | image.samples | got 0
+        [image] | adaptive = nan | image.adaptive | must be 0 (off) to 1, got nan
+        [image] | adaptive = -0.5 | image.adaptive | got -0.5
+        [image] | max_depth = 17 | image.max_depth | must be 0 to 16, got 17
+        [image] | background = [1e30, 1e30, 1e30] | image.background[0] | must be 0 to 1, got 1e30
+        [image] | ambient = [0.1, nan, 0.1] | image.ambient[1] | got nan
+        [camera] | eye = [0, inf, -5] | camera.eye[1] | must be a finite number within ±1e9, got inf
+        [camera] | look_at = [0, 1, 2e9] | camera.look_at[2] | got 2e9
+        [camera] | up = [nan, 1, 0] | camera.up[0] | got nan
+        [camera] | up = [0, 0, 0] | camera.up | must not be zero
+        [camera] | up = [0, 0, 3] | camera.up | must not be parallel
+        [camera] | fov = 0 | camera.fov | between 0 and 180 degrees, got 0
+        [camera] | fov = 180 | camera.fov | got 180
+        [camera] | fov = -inf | camera.fov | got -inf
+        [materials.red] | color = [nan, nan, nan] | materials.red.color[0] | must be 0 to 1, got nan
+        [materials.red] | color = [1, 1.5, 0] | materials.red.color[1] | got 1.5
+        [materials.red] | color = [1, 0, -0.1] | materials.red.color[2] | got -0.1
+        [materials.red] | diffuse = 2 | materials.red.diffuse | must be 0 to 1, got 2
+        [materials.red] | specular = -0.5 | materials.red.specular | got -0.5
+        [materials.red] | shininess = 0 | materials.red.shininess | must be 1 to 10000, got 0
+        [materials.red] | shininess = 10001 | materials.red.shininess | got 10001
+        [materials.red] | reflect = nan | materials.red.reflect | got nan
+        [materials.red] | transmit = inf | materials.red.transmit | must be 0 to 1, got inf
+        [materials.red] | ior = -inf | materials.red.ior | must be 0.25 to 4, got -inf
+        [materials.red] | ior = 0.2 | materials.red.ior | got 0.2
+        [materials.red] | ior = 4.5 | materials.red.ior | got 4.5
+        [materials.red] | checker = { color = [0, 0, 1], size = nan } | materials.red.checker.size | must be positive (1e-9 to 1e9), got nan
+        [materials.red] | checker = { color = [0, 0, 1], size = 0 } | materials.red.checker.size | got 0
+        [materials.red] | checker = { color = [0, 2, 1], size = 1 } | materials.red.checker.color[1] | got 2
+        [[sphere]] | center = [1e30, 1, 0] | sphere[0].center[0] | got 1e30
+        [[sphere]] | radius = -1.3 | sphere[0].radius | must be positive (1e-9 to 1e9), got -1.3
+        [[sphere]] | radius = nan | sphere[0].radius | got nan
+        [[sphere]] | radius = 1e-10 | sphere[0].radius | got 1e-10
         // Beyond f32: reported as written, not as the inf it became.
-        ("[[sphere]]", "radius", "1e300", "sphere[0].radius", "got 1e300"),
-        ("[[plane]]", "point", "[-inf, 0, 0]", "plane[0].point[0]", "got -inf"),
-        ("[[plane]]", "normal", "[0, nan, 0]", "plane[0].normal[1]", "got nan"),
-        (
-            "[[plane]]",
-            "normal",
-            "[0, 0, 0]",
-            "plane[0].normal",
-            "must not be zero",
-        ),
-        (
-            "[[light]]",
-            "position",
-            "[5, 5, -1e30]",
-            "light[0].position[2]",
-            "got -1e30",
-        ),
-        (
-            "[[light]]",
-            "color",
-            "[17, 1, 1]",
-            "light[0].color[0]",
-            "must be 0 to 16, got 17",
-        ),
-        ("[[light]]", "color", "[1, -1, 1]", "light[0].color[1]", "got -1"),
-        ("[[light]]", "color", "[1, 1, nan]", "light[0].color[2]", "got nan"),
+        [[sphere]] | radius = 1e300 | sphere[0].radius | got 1e300
+        [[plane]] | point = [-inf, 0, 0] | plane[0].point[0] | got -inf
+        [[plane]] | normal = [0, nan, 0] | plane[0].normal[1] | got nan
+        [[plane]] | normal = [0, 0, 0] | plane[0].normal | must not be zero
+        [[light]] | position = [5, 5, -1e30] | light[0].position[2] | got -1e30
+        [[light]] | color = [17, 1, 1] | light[0].color[0] | must be 0 to 16, got 17
+        [[light]] | color = [1, -1, 1] | light[0].color[1] | got -1
+        [[light]] | color = [1, 1, nan] | light[0].color[2] | got nan
         // Integer fields refuse what is not an integer in their range while parsing.
-        ("[image]", "width", "inf", "image.width", "invalid type"),
-        ("[image]", "samples", "99999999999", "image.samples", "invalid value"),
-        ("[image]", "max_depth", "1e30", "image.max_depth", "invalid type"),
-        (
-            "[materials.red]",
-            "shininess",
-            "nan",
-            "materials.red.shininess",
-            "invalid type",
-        ),
-        (
-            "[materials.red]",
-            "shininess",
-            "-1",
-            "materials.red.shininess",
-            "invalid value",
-        ),
-    ];
-    for &(section, key, value, field, says) in cases {
+        [image] | width = inf | image.width | invalid type
+        [image] | samples = 99999999999 | image.samples | invalid value
+        [image] | max_depth = 1e30 | image.max_depth | invalid type
+        [materials.red] | shininess = nan | materials.red.shininess | invalid type
+        [materials.red] | shininess = -1 | materials.red.shininess | invalid value
+    ";
+    for row in cases
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with("//"))
+    {
+        let cols: Vec<&str> = row.split(" | ").collect();
+        let [section, assignment, field, says] = cols[..] else {
+            panic!("a case is four columns: {row}")
+        };
+        let (key, value) = assignment.split_once(" = ").expect("key = value");
         let (text, line) = with(section, key, value);
         let e = parse(&text)
             .err()

@@ -2,7 +2,7 @@
 
 use super::{cross, norm, sub, Scene, SceneError, Vec3};
 use std::fmt;
-use std::ops::Range;
+use std::ops::{Range, RangeInclusive};
 use toml::Spanned;
 
 /// Coordinates (positions, points, the camera's eye, look_at and up, plane
@@ -76,6 +76,17 @@ impl Scene {
         Err(self.err(&v.span(), field(), format!("must be {must}, got {got}")))
     }
 
+    /// [`Self::number`] for a closed range.
+    fn within<T: Copy + Into<f64> + fmt::Display>(
+        &self,
+        v: &Spanned<T>,
+        field: &str,
+        range: RangeInclusive<f64>,
+        must: &str,
+    ) -> Result<(), SceneError> {
+        self.number(v, || field.into(), |x| range.contains(&x), must)
+    }
+
     /// Checks each component of `v`, named `field[i]`.
     fn vec3<T: Copy + Into<f64> + fmt::Display>(
         &self,
@@ -102,28 +113,13 @@ impl Scene {
             self.number(v, || name.into(), |x| (1.0..=MAX_SIDE).contains(&x), "1 to 8192")?;
         }
         // Samples: 1 to 16 a pixel edge, as INMOS's tracer (256 rays a pixel).
-        self.number(
-            &im.samples,
-            || "image.samples".into(),
-            |x| (1.0..=16.0).contains(&x),
-            "1 to 16",
-        )?;
+        self.within(&im.samples, "image.samples", 1.0..=16.0, "1 to 16")?;
         // Adaptive threshold: a colour difference, 0 (off) to 1.
-        self.number(
-            &im.adaptive,
-            || "image.adaptive".into(),
-            |x| (0.0..=1.0).contains(&x),
-            "0 (off) to 1",
-        )?;
+        self.within(&im.adaptive, "image.adaptive", 0.0..=1.0, "0 (off) to 1")?;
         // Recursion: 0 to 16. Each level is another frame of the tracer on
         // a node's stack, and glass spawns two rays a level (2^depth a
         // sample at worst); 16 is the deepest the stability suite checks.
-        self.number(
-            &im.max_depth,
-            || "image.max_depth".into(),
-            |x| (0.0..=MAX_DEPTH).contains(&x),
-            "0 to 16",
-        )?;
+        self.within(&im.max_depth, "image.max_depth", 0.0..=MAX_DEPTH, "0 to 16")?;
         // Background and ambient: radiances that are shown, not lit with,
         // so 0 to 1 (what a pixel shows).
         self.vec3(&im.background, "image.background", unit, UNIT)?;
@@ -186,21 +182,11 @@ impl Scene {
             // Phong exponent: 1 to 10 000. 0 would be a flat sheen, not a
             // highlight (specular = 0 is how to have none); at 10 000 the
             // highlight is 0.7° across, a pixel or two at usual fields of view.
-            self.number(
-                &m.shininess,
-                || field("shininess"),
-                |x| (1.0..=MAX_SHININESS).contains(&x),
-                "1 to 10000",
-            )?;
+            self.within(&m.shininess, &field("shininess"), 1.0..=MAX_SHININESS, "1 to 10000")?;
             // Index of refraction: 0.25 to 4. Real materials lie within 1 to
             // 4 (water 1.33, glass 1.5, diamond 2.42, silicon about 4); below
             // 1 is a relative index, such as an air bubble in water (0.75).
-            self.number(
-                &m.ior,
-                || field("ior"),
-                |x| (MIN_IOR..=MAX_IOR).contains(&x),
-                "0.25 to 4",
-            )?;
+            self.within(&m.ior, &field("ior"), MIN_IOR..=MAX_IOR, "0.25 to 4")?;
             if let Some(c) = &m.checker {
                 self.vec3(&c.color, &field("checker.color"), unit, UNIT)?;
                 self.number(&c.size, || field("checker.size"), length, LENGTH)?;

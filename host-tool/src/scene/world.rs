@@ -142,14 +142,13 @@ impl Scene {
     /// The world model exactly as the file gives it, for the f64 reference.
     pub fn world_as_written(&self, number: NumberFormat) -> anyhow::Result<World> {
         let f = &self.file;
-        let full = |what: &str| anyhow::anyhow!("{}: too many {what} for the wire format", self.path.display());
         let used = self.used_materials();
         let index = |name: &String| used.iter().position(|n| *n == name).unwrap_or(0) as u8;
-        let mut materials = HVec::new();
-        for name in &used {
-            let m = &f.materials[*name];
-            materials
-                .push(Material {
+        let materials = bounded(
+            "materials",
+            used.iter().map(|name| {
+                let m = &f.materials[*name];
+                Material {
                     color: m.color.get(),
                     diffuse: *m.diffuse.get_ref(),
                     specular: *m.specular.get_ref(),
@@ -161,40 +160,42 @@ impl Scene {
                         color: c.color.get(),
                         size: *c.size.get_ref(),
                     }),
-                })
-                .map_err(|_| full("materials"))?;
-        }
-        let mut spheres = HVec::new();
-        for s in &f.sphere {
-            spheres
-                .push(Sphere {
-                    center: s.center.get(),
-                    radius: *s.radius.get_ref(),
-                    material: index(s.material.get_ref()),
-                })
-                .map_err(|_| full("spheres"))?;
-        }
-        let mut planes = HVec::new();
-        for p in &f.plane {
-            let n = p.normal.get().map(f64::from);
-            let n = scale(n, 1.0 / norm(n)).map(|c| c as f32);
-            planes
-                .push(Plane {
+                }
+            }),
+        );
+        let spheres = bounded(
+            "spheres",
+            f.sphere.iter().map(|s| Sphere {
+                center: s.center.get(),
+                radius: *s.radius.get_ref(),
+                material: index(s.material.get_ref()),
+            }),
+        );
+        let planes = bounded(
+            "planes",
+            f.plane.iter().map(|p| {
+                let n = p.normal.get().map(f64::from);
+                Plane {
                     point: p.point.get(),
-                    normal: n,
+                    normal: scale(n, 1.0 / norm(n)).map(|c| c as f32),
                     material: index(p.material.get_ref()),
-                })
-                .map_err(|_| full("planes"))?;
-        }
-        let mut lights = HVec::new();
-        for l in &f.light {
-            lights
-                .push(Light {
-                    position: l.position.get(),
-                    color: l.color.get(),
-                })
-                .map_err(|_| full("lights"))?;
-        }
+                }
+            }),
+        );
+        let lights = bounded(
+            "lights",
+            f.light.iter().map(|l| Light {
+                position: l.position.get(),
+                color: l.color.get(),
+            }),
+        );
+        let full = |what: &str| anyhow::anyhow!("{}: too many {what} for the wire format", self.path.display());
+        let (materials, spheres, planes, lights) = (
+            materials.map_err(full)?,
+            spheres.map_err(full)?,
+            planes.map_err(full)?,
+            lights.map_err(full)?,
+        );
         Ok(World {
             number,
             width: self.width(),
@@ -230,4 +231,14 @@ impl Scene {
             up: f32s(scale(up, half_h)),
         }
     }
+}
+
+/// The items as a fixed-capacity wire list, or the list's name when they
+/// do not fit.
+fn bounded<T, const N: usize>(what: &'static str, items: impl Iterator<Item = T>) -> Result<HVec<T, N>, &'static str> {
+    let mut out = HVec::new();
+    for item in items {
+        out.push(item).map_err(|_| what)?;
+    }
+    Ok(out)
 }

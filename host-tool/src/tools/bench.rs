@@ -5,14 +5,14 @@
 //! virtual run and the scaling sweep; the ratio study is in
 //! [`super::ratio`], the model's calibration in [`super::calibrate`].
 
-use crate::control::{self, Credits, Order, RenderJob};
+use crate::control::{self, Credits, RenderJob, Schedule};
 use crate::cost::CostModel;
 use crate::link::Incoming;
 use crate::scene::Scene;
 use crate::transport::{LinkCounts, Steppable, Stepped, Transport};
-use anyhow::{anyhow, bail, Result};
+use anyhow::{bail, Result};
 use board_sim::{PixelModel, VirtualChain, VirtualConfig};
-use protocol::{Message, NumberFormat, PixelEncoding, MAX_WORLD_BYTES};
+use protocol::{Message, NumberFormat};
 use serde::Serialize;
 use std::sync::Arc;
 use std::time::Duration;
@@ -20,19 +20,13 @@ use std::time::Duration;
 /// The RP2040's clock as the Pico runs it by default (and rp2040js counts it).
 pub const RP2040_HZ: u32 = 125_000_000;
 
-/// One virtual run's settings.
+/// One virtual run's settings: the schedule any chain runs, and the
+/// modelled chain.
 #[derive(Debug, Clone)]
 pub struct VirtualSettings {
     pub nodes: usize,
     pub baud: u32,
-    pub patch: u8,
-    pub slots: u8,
-    pub credits: Credits,
-    pub encoding: PixelEncoding,
-    pub shrink_tail: bool,
-    pub split_costly: bool,
-    pub order: Order,
-    pub seed: u64,
+    pub schedule: Schedule,
     pub number: NumberFormat,
     pub cpu_hz: u32,
     pub frame_cycles: u64,
@@ -46,14 +40,7 @@ impl Default for VirtualSettings {
         VirtualSettings {
             nodes: 1,
             baud: 1_000_000,
-            patch: 8,
-            slots: 2,
-            credits: Credits::Shared,
-            encoding: PixelEncoding::Qoi,
-            shrink_tail: false,
-            split_costly: false,
-            order: Order::Random,
-            seed: 0x5eed,
+            schedule: Schedule::default(),
             number: NumberFormat::F32,
             cpu_hz: RP2040_HZ,
             // Decoding, routing and re-encoding a frame, and each byte's
@@ -139,27 +126,27 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
     let infos = control::enumerate(
         &mut host,
         timing,
-        s.credits.asked_slots(s.slots),
+        s.schedule.credits.asked_slots(s.schedule.slots),
         Duration::from_secs(5),
     )?;
     if infos.len() != s.nodes {
         bail!("the virtual chain counted {} of {} nodes", infos.len(), s.nodes);
     }
-    let mut buf = vec![0u8; MAX_WORLD_BYTES * 2];
-    let bytes = world
-        .to_bytes(&mut buf)
-        .map_err(|e| anyhow!("encoding the world model: {e}"))?;
+    let bytes = control::world_bytes(&world)?;
     let job = 1;
-    control::load_scene(&mut host, s.nodes, job, bytes, s.encoding, Duration::from_secs(30))?;
+    control::load_scene(
+        &mut host,
+        s.nodes,
+        job,
+        &bytes,
+        s.schedule.encoding,
+        Duration::from_secs(30),
+    )?;
     let render_job = RenderJob {
         job,
         world: &world,
-        patch: s.patch,
-        order: s.order,
-        seed: s.seed,
-        shrink_tail: s.shrink_tail,
-        split_costly: s.split_costly,
-        credits: s.credits,
+        schedule: &s.schedule,
+        baud: s.baud,
         timing,
         // Nothing is lost in virtual time: no audits, and silence for a
         // virtual minute is a bug.
@@ -237,30 +224,6 @@ impl Steppable for VirtualLink {
     }
 }
 
-/// How many slots each node gets in a scaling series.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Slots {
-    Fixed(u8),
-    /// Per-node credits sized to each node's round trip
-    /// ([`Credits::RoundTrip`]).
-    RoundTrip,
-}
-
-impl std::str::FromStr for Slots {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "round-trip" => Ok(Slots::RoundTrip),
-            n => n
-                .parse::<u8>()
-                .ok()
-                .filter(|v| (1..=protocol::MAX_SLOTS as u8).contains(v))
-                .map(Slots::Fixed)
-                .ok_or_else(|| format!("slots must be 1 to {} or round-trip, got {s:?}", protocol::MAX_SLOTS)),
-        }
-    }
-}
-
 /// One run of a scaling sweep, as the JSON has it.
 #[derive(Debug, Clone, Serialize)]
 pub struct ScalingPoint {
@@ -284,15 +247,14 @@ pub struct ScalingPoint {
     pub least_busy: f64,
 }
 
-/// Prices `scene` and renders it on one node with the paper's buffer (2
-/// slots), the run every speedup is taken over.
+/// Prices `scene` and renders it on one node with `base`'s schedule, the
+/// run every speedup is taken over.
 pub fn baseline(scene: &Scene, base: &VirtualSettings) -> Result<(SceneCost, VirtualRun)> {
     let cost = scene_cost(scene, base)?;
     let one = run_virtual(
         scene,
         &VirtualSettings {
             nodes: 1,
-            slots: 2,
             ..base.clone()
         },
         &cost,
@@ -300,42 +262,36 @@ pub fn baseline(scene: &Scene, base: &VirtualSettings) -> Result<(SceneCost, Vir
     Ok((cost, one))
 }
 
-/// Speedups over one buffered node, for each chain size, with the slot
-/// policy given (and without the buffer when `unbuffered`).
+/// Speedups over one node, for each chain size, with `base`'s schedule
+/// (and also without the throughput buffer when `unbuffered`: one shared
+/// slot a node).
 pub fn scaling(
     scene: &Scene,
     base: &VirtualSettings,
     nodes: &[usize],
-    slots: Option<Slots>,
     unbuffered: bool,
     mut progress: impl FnMut(&ScalingPoint),
 ) -> Result<Vec<ScalingPoint>> {
     let (cost, one) = baseline(scene, base)?;
     let t1 = one.virtual_s;
-    let mut series: Vec<(bool, Slots)> = Vec::new();
-    if let Some(s) = slots {
-        series.push((true, s));
-    }
+    let mut series = vec![(true, base.schedule.clone())];
     if unbuffered {
-        series.push((false, Slots::Fixed(1)));
+        let schedule = Schedule {
+            slots: 1,
+            credits: Credits::Shared,
+            ..base.schedule.clone()
+        };
+        series.push((false, schedule));
     }
     let mut out = Vec::new();
-    for (buffered, policy) in series {
+    for (buffered, schedule) in series {
         for &n in nodes {
-            let (slots, credits) = match policy {
-                Slots::Fixed(k) => (k, Credits::Shared),
-                Slots::RoundTrip => (protocol::MAX_SLOTS as u8, Credits::RoundTrip { baud: base.baud }),
+            let s = VirtualSettings {
+                nodes: n,
+                schedule: schedule.clone(),
+                ..base.clone()
             };
-            let r = run_virtual(
-                scene,
-                &VirtualSettings {
-                    nodes: n,
-                    slots,
-                    credits,
-                    ..base.clone()
-                },
-                &cost,
-            )?;
+            let r = run_virtual(scene, &s, &cost)?;
             let speedup = t1 / r.virtual_s;
             let link_s = r.return_bytes as f64 * 10.0 / base.baud as f64;
             let p = ScalingPoint {
@@ -344,13 +300,14 @@ pub fn scaling(
                 speedup,
                 efficiency: speedup / n as f64,
                 buffered,
-                slots,
-                slot_policy: match policy {
-                    Slots::Fixed(k) => k.to_string(),
-                    Slots::RoundTrip => "round-trip".into(),
+                slots: schedule.slots,
+                slot_policy: match schedule.credits {
+                    Credits::Shared => schedule.slots.to_string(),
+                    Credits::RoundTrip => "round-trip".into(),
+                    Credits::Paper => "paper".into(),
                 },
-                patch: base.patch,
-                encoding: format!("{:?}", base.encoding),
+                patch: schedule.patch,
+                encoding: format!("{:?}", schedule.encoding),
                 bytes_per_pixel: r.return_bytes as f64 / r.pixels.max(1) as f64,
                 overhead: r.pixel_frame_bytes as f64 / r.payload_bytes.max(1) as f64 - 1.0,
                 link_bound: t1 / link_s.max(1e-12),

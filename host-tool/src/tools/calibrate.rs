@@ -2,11 +2,11 @@
 //! counts on the host against the work (instructions or cycles) it took on
 //! an emulated board.
 
-use crate::control;
+use crate::control::Schedule;
 use crate::cost::{count_ops, fit_weights, patch_ops, predict, CostModel, FitQuality, FormatModel};
 use crate::scene::Scene;
 use anyhow::{anyhow, Result};
-use protocol::NumberFormat;
+use protocol::{NumberFormat, PixelEncoding};
 
 /// One calibration run: a scene rendered by the real firmware under QEMU.
 pub struct CalibrationRun {
@@ -33,7 +33,12 @@ pub fn calibrate(
             let mut c = crate::connect(target)?;
             let settings = crate::RenderSettings {
                 number: Some(number),
-                patch,
+                // Whole patches of one size: every row is priced alike.
+                schedule: Schedule {
+                    patch,
+                    encoding: PixelEncoding::Qoi,
+                    ..Schedule::paper()
+                },
                 ..crate::RenderSettings::default()
             };
             let r = crate::run_render(&mut c, &run.scene, &settings, |_, _, _| {})?;
@@ -43,10 +48,10 @@ pub fn calibrate(
                 .ok_or_else(|| anyhow!("{measured_on}: the nodes' clocks count no work"))?;
             let hz = r.chain[0].tick_hz.max(1) as f64;
             let ops = count_ops(&r.world)?;
-            let list = control::patches(r.width, r.height, patch, settings.order, settings.seed);
             let start = rows.len();
             for rec in &r.records {
-                let rect = *list
+                let rect = *r
+                    .patches
                     .get(rec.patch as usize)
                     .ok_or_else(|| anyhow!("unknown patch {}", rec.patch))?;
                 rows.push((patch_ops(&ops, r.width, rect.into()), rec.ticks as f64 / hz * ips));

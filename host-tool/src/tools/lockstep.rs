@@ -30,15 +30,8 @@ pub struct ChainCheck {
 /// The render settings a virtual run stands for.
 pub fn render_settings(s: &VirtualSettings) -> RenderSettings {
     RenderSettings {
-        patch: s.patch,
-        order: s.order,
-        seed: s.seed,
+        schedule: s.schedule.clone(),
         number: Some(s.number),
-        slots: s.slots,
-        encoding: s.encoding,
-        credits: s.credits,
-        shrink_tail: s.shrink_tail,
-        split_costly: s.split_costly,
         ..RenderSettings::default()
     }
 }

@@ -3,7 +3,7 @@
 //! time stands in a given ratio to the wait for the next request.
 
 use super::bench::{baseline, run_virtual, VirtualRun, VirtualSettings};
-use crate::control::{Credits, PatchRecord};
+use crate::control::{Credits, PatchRecord, Schedule};
 use crate::scene::Scene;
 use anyhow::Result;
 use serde::Serialize;
@@ -81,8 +81,11 @@ pub fn unbuffered_ratio(
     let run = |n: usize, latency_s: f64| -> Result<(VirtualRun, f64)> {
         let s = VirtualSettings {
             nodes: n,
-            slots: 1,
-            credits: Credits::Paper,
+            schedule: Schedule {
+                slots: 1,
+                credits: Credits::Paper,
+                ..base.schedule.clone()
+            },
             host_latency: Duration::from_secs_f64(latency_s),
             ..base.clone()
         };

@@ -1,0 +1,79 @@
+//! How a render is handed out: the patches, their order, the credits and
+//! the pixel code. One type, which every chain (and the virtual one) runs.
+
+use super::{Credits, Order};
+use protocol::PixelEncoding;
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Schedule {
+    /// Edge of the square patches the image is first cut into (1 to 16).
+    pub patch: u8,
+    pub order: Order,
+    /// Seed of the random order.
+    pub seed: u64,
+    /// Patches each node is asked to hold at once: 2 is the paper's
+    /// throughput buffer, 1 none; more covers a long chain's round trip.
+    pub slots: u8,
+    pub credits: Credits,
+    /// How the pixels come back.
+    pub encoding: PixelEncoding,
+    /// Cut patches that the host estimates costly, before the render.
+    pub split_costly: bool,
+    /// Cut the last patches smaller, so no node holds up the end.
+    pub shrink_tail: bool,
+}
+
+impl Schedule {
+    /// Refuses sizes the boards cannot take, naming the flag.
+    pub fn check(&self) -> anyhow::Result<()> {
+        use protocol::{MAX_PATCH_EDGE, MAX_SLOTS};
+        if self.patch == 0 || self.patch > MAX_PATCH_EDGE {
+            anyhow::bail!("--patch must be 1 to {MAX_PATCH_EDGE}, got {}", self.patch);
+        }
+        if self.slots == 0 || self.slots as usize > MAX_SLOTS {
+            anyhow::bail!("--slots must be 1 to {MAX_SLOTS}, got {}", self.slots);
+        }
+        Ok(())
+    }
+
+    /// A line for tables and charts: what was chosen.
+    pub fn summary(&self) -> String {
+        let credits = match self.credits {
+            Credits::Shared => format!("{} shared slot(s) a node", self.slots),
+            Credits::RoundTrip => "round-trip credits".into(),
+            Credits::Paper => "the paper's 2n requests".into(),
+        };
+        let mut s = format!("patch {}, {credits}, {:?}", self.patch, self.encoding);
+        if self.split_costly {
+            s += ", costly patches cut";
+        }
+        if self.shrink_tail {
+            s += ", shrunk tail";
+        }
+        s
+    }
+
+    /// The paper's scheme: 8×8 patches in random order, 2 credits a node
+    /// shared, RGB888.
+    pub fn paper() -> Schedule {
+        Schedule {
+            patch: 8,
+            order: Order::Random,
+            seed: 0x5eed,
+            slots: 2,
+            credits: Credits::Shared,
+            encoding: PixelEncoding::Rgb888,
+            split_costly: false,
+            shrink_tail: false,
+        }
+    }
+}
+
+impl Default for Schedule {
+    fn default() -> Self {
+        Schedule {
+            encoding: PixelEncoding::Qoi,
+            ..Schedule::paper()
+        }
+    }
+}
