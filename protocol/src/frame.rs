@@ -14,7 +14,31 @@ pub const MAX_PAYLOAD: usize = 1024;
 const CRC_LEN: usize = 4;
 /// Largest encoded frame on the wire, delimiter included: COBS adds one byte
 /// per 254 and one at the start.
-pub const MAX_FRAME: usize = (MAX_PAYLOAD + CRC_LEN) + (MAX_PAYLOAD + CRC_LEN) / 254 + 2 + 1;
+pub const MAX_FRAME: usize = frame_len_bound(MAX_PAYLOAD);
+
+/// Longest frame a message of `payload` postcard bytes can make.
+pub const fn frame_len_bound(payload: usize) -> usize {
+    (payload + CRC_LEN) + (payload + CRC_LEN) / 254 + 2 + 1
+}
+
+/// Most postcard bytes of any message a node sends up in answer to one
+/// from above: [`Message::NodeInfo`], [`Message::NodeStats`],
+/// [`Message::Holding`] with every slot, an error or an acknowledgement.
+pub const MAX_REPLY_PAYLOAD: usize = 200;
+
+/// Room a node keeps on its link up before it reads from above: the
+/// answers one message from above can make (a count ends with two).
+pub const REPLY_ROOM: usize = 2 * frame_len_bound(MAX_REPLY_PAYLOAD);
+
+/// Most postcard bytes a [`crate::Pixels`] takes besides its data: the
+/// message tag, every field as its longest varint, the data's length.
+pub const PIXELS_HEADER_MAX: usize = 1 + 3 + 5 + 3 + 1 + 5 + 5 + 5 + 2;
+
+/// Longest frame of a result of `pixels` pixels: no code makes a patch
+/// bigger than RGB888 (QOI falls back to it), so its frame is at most this.
+pub const fn pixels_frame_bound(pixels: usize) -> usize {
+    frame_len_bound(PIXELS_HEADER_MAX + 3 * pixels)
+}
 
 const CRC32C: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISCSI);
 
@@ -224,6 +248,73 @@ mod tests {
             ticks: u32::MAX,
             data,
         })
+    }
+
+    #[test]
+    fn every_answer_fits_the_reply_room() {
+        let counters = LinkCounters {
+            bytes_rx: u32::MAX,
+            bytes_tx: u32::MAX,
+            frames_dropped: u32::MAX,
+        };
+        let answers = [
+            Message::NodeInfo(NodeInfo {
+                protocol: u16::MAX,
+                id: NodeId::MAX,
+                firmware: [u8::MAX; 3],
+                board: heapless::String::try_from("x".repeat(BOARD_NAME_LEN).as_str()).unwrap(),
+                capacity: SceneCapacity {
+                    bytes: u32::MAX,
+                    materials: u8::MAX,
+                    spheres: u8::MAX,
+                    planes: u8::MAX,
+                    lights: u8::MAX,
+                },
+                formats: u8::MAX,
+                slots: u8::MAX,
+                hard_float: true,
+                tick_hz: u32::MAX,
+            }),
+            Message::NodeStats(NodeStats {
+                node: NodeId::MAX,
+                up: counters,
+                down: counters,
+                patches: u32::MAX,
+                busy_ticks: u64::MAX,
+                elapsed_ticks: u64::MAX,
+            }),
+            Message::Holding {
+                node: NodeId::MAX,
+                seq: u16::MAX,
+                patches: Vec::from_iter([u32::MAX; MAX_SLOTS]),
+            },
+        ];
+        for m in &answers {
+            let mut raw = [0u8; MAX_PAYLOAD];
+            let n = postcard::to_slice(m, &mut raw).unwrap().len();
+            assert!(n <= MAX_REPLY_PAYLOAD, "{n} bytes: {m:?}");
+        }
+    }
+
+    #[test]
+    fn a_result_frame_is_never_longer_than_its_bound() {
+        for pixels in [1, 2, 4, 16, 63, 64, 85, 128, 200, MAX_PATCH_PIXELS] {
+            // Every field at its longest varint, data that COBS cannot shorten.
+            let data = Vec::from_iter((0..pixels * 3).map(|i| (i % 255 + 1) as u8));
+            let msg = Message::Pixels(Pixels {
+                job: u16::MAX,
+                patch: u32::MAX,
+                node: u16::MAX,
+                encoding: PixelEncoding::Rgb888,
+                idle: u32::MAX,
+                elapsed: u32::MAX,
+                ticks: u32::MAX,
+                data,
+            });
+            let n = frame(&msg).len();
+            let bound = pixels_frame_bound(pixels);
+            assert!(n <= bound && bound <= n + 4, "{pixels} px: frame {n}, bound {bound}");
+        }
     }
 
     #[test]

@@ -13,6 +13,9 @@ pub mod message;
 pub mod pixels;
 pub mod world;
 
-pub use frame::{checksum, encode, Decoder, DecoderStats, DropReason, EncodeError, Event, MAX_FRAME, MAX_PAYLOAD};
+pub use frame::{
+    checksum, encode, frame_len_bound, pixels_frame_bound, Decoder, DecoderStats, DropReason, EncodeError, Event,
+    MAX_FRAME, MAX_PAYLOAD, MAX_REPLY_PAYLOAD, PIXELS_HEADER_MAX, REPLY_ROOM,
+};
 pub use message::*;
 pub use world::*;

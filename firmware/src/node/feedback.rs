@@ -33,10 +33,13 @@ impl Node {
     }
 
     /// This node's finished patch, once the link up has room for it; then
-    /// the next waiting patch goes to `render`.
+    /// the next waiting patch goes to `render`. Room for this result's own
+    /// frame, not the largest: on a busy link a small result would
+    /// otherwise wait for as long as results from below keep coming.
     pub(super) fn feedback_local<C: Clock>(&mut self, clock: &C) {
         let Some(work) = &self.rendering else { return };
-        if !work.done() || !self.ports[self.active_up as usize].has_room() || !clock.render_ready() {
+        let room = protocol::pixels_frame_bound(work.patch.pixels());
+        if !work.done() || !self.ports[self.active_up as usize].has_room_for(room) || !clock.render_ready() {
             return;
         }
         let Some(work) = self.rendering.take() else { return };

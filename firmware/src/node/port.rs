@@ -92,7 +92,12 @@ impl Port {
     }
 
     pub(super) fn has_room(&self) -> bool {
-        TX_QUEUE - self.tx.len() >= MAX_FRAME
+        self.has_room_for(MAX_FRAME)
+    }
+
+    /// Whether a frame of up to `bytes` can be queued now.
+    pub(super) fn has_room_for(&self, bytes: usize) -> bool {
+        TX_QUEUE - self.tx.len() >= bytes
     }
 
     fn alive(&self) -> bool {
@@ -208,10 +213,15 @@ impl Node {
 
     /// Room for whatever one incoming frame can make the node send.
     fn room_for(&self, from: Side) -> bool {
-        let up = self.ports[self.active_up as usize].has_room();
+        let up = &self.ports[self.active_up as usize];
         match from {
-            Side::Up | Side::UpSpare => up && self.ports[self.active_down as usize].has_room(),
-            Side::Down | Side::DownSpare => up,
+            // A message from above is passed down whole, and answered up
+            // with a short reply at most: results queued up must not hold
+            // back the requests that keep the chain busy.
+            Side::Up | Side::UpSpare => {
+                up.has_room_for(protocol::REPLY_ROOM) && self.ports[self.active_down as usize].has_room()
+            }
+            Side::Down | Side::DownSpare => up.has_room(),
         }
     }
 
