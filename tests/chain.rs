@@ -1,6 +1,7 @@
 //! The whole chain end to end on board-sim: enumeration, scene loading, the
 //! credit scheme and load balance, and identical pictures whatever the chain.
 
+use board_sim::ChainConfig;
 use host_tool::bench::{run_virtual, scene_cost, VirtualSettings};
 use host_tool::control::{self, Order};
 use host_tool::{connect, run_render, RenderSettings, Target};
@@ -58,7 +59,7 @@ fn credits_fill_every_slot_and_never_overflow() {
             &RenderSettings {
                 schedule: Schedule {
                     slots,
-                    ..Schedule::default()
+                    ..Schedule::paper()
                 },
                 ..RenderSettings::default()
             },
@@ -68,6 +69,51 @@ fn credits_fill_every_slot_and_never_overflow() {
         assert_eq!(r.refused, 0, "no request bounced: the credits match the slots");
         assert_eq!(r.stats.patches, 48);
         assert_rendered_by_the_chain(&r);
+    }
+}
+
+#[test]
+fn the_default_schedule_gives_the_papers_picture() {
+    let _serial = one_chain_at_a_time();
+    let scene = load_scene("whitted.toml", Some((64, 48)));
+    // Boards paced as RP2040s, as `--sim` runs them: at host speed the
+    // link is the bottleneck and the tuned schedule rightly leaves nodes
+    // beyond its bound without work.
+    let model = host_tool::bench::price_pixels(&scene, protocol::NumberFormat::F32, host_tool::bench::RP2040_HZ)
+        .unwrap()
+        .model;
+    let with = |schedule| {
+        render_sim_with(
+            &scene,
+            ChainConfig {
+                pixel_model: Some(model.clone()),
+                ..sim(4)
+            },
+            &RenderSettings {
+                schedule,
+                ..RenderSettings::default()
+            },
+        )
+    };
+    let tuned = with(Schedule::default());
+    let rgb888 = with(Schedule {
+        encoding: protocol::PixelEncoding::Rgb888,
+        ..Schedule::default()
+    });
+    let paper = with(Schedule::paper());
+    assert_eq!(tuned.rgb, rgb888.rgb, "the default code is lossless");
+    assert_eq!(
+        tuned.rgb, paper.rgb,
+        "the tuned schedule changes nothing in the picture"
+    );
+    // And it did tune: costly patches cut below the 16x16 it starts from,
+    // where the paper's are all 8x8, and every node was given work.
+    assert!(tuned.patches.iter().any(|p| p.w < 16) && tuned.patches.iter().any(|p| p.w == 16));
+    assert!(paper.patches.iter().all(|p| p.w <= 8));
+    assert_eq!(tuned.refused, 0);
+    for r in [&tuned, &paper] {
+        assert_rendered_by_the_chain(r);
+        assert!(r.stats.nodes.iter().all(|n| n.patches > 0), "{:?}", r.stats.nodes);
     }
 }
 

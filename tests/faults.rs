@@ -35,8 +35,13 @@ fn render_faulty(chain: ChainConfig) -> Rendered {
 
 fn render_scene(scene: &host_tool::scene::Scene, chain: ChainConfig) -> Rendered {
     let mut c = connect(&Target::Sim(chain.clone())).unwrap();
+    // The paper's scheme, so that a patch a dead node held is found by an
+    // audit. (The default also sends idle nodes copies of queued patches at
+    // the end, which can finish a dead node's work before it is missed;
+    // `addressed_credits_survive_a_death_too` renders with its credits and cuts.)
     let settings = RenderSettings {
         timing: Some(TIMING),
+        schedule: Schedule::paper(),
         ..RenderSettings::default()
     };
     let r = run_render(&mut c, scene, &settings, |_, _, _| {}).unwrap_or_else(|e| panic!("{chain:?}: {e:#}"));

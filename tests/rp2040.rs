@@ -118,7 +118,12 @@ fn a_pico_that_loses_power_mid_render_loses_no_pixel() {
     let _serial = one_chain_at_a_time();
     let Some(rom) = available() else { return };
     let scene = load_scene("whitted.toml", Some((32, 32)));
-    let settings = RenderSettings::default();
+    // The paper's 8x8 patches: enough of them that the render outlasts the
+    // death by a timeout, and no copies sent at the end to hide it.
+    let settings = RenderSettings {
+        schedule: Schedule::paper(),
+        ..RenderSettings::default()
+    };
     let whole = render_sim_with(&scene, sim(3), &settings);
     let cfg = Rp2040Config {
         faults: vec!["kill:2@40%".parse().unwrap()],

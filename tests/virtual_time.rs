@@ -54,9 +54,11 @@ fn the_thread_mode_charges_every_patch_what_virtual_time_does() {
     let base = VirtualSettings {
         frame_cycles: 0,
         byte_cycles: 0,
+        // Whole 4x4 patches, so both modes cut the image alike.
         schedule: Schedule {
             patch: 4,
-            ..Schedule::default()
+            encoding: protocol::PixelEncoding::Qoi,
+            ..Schedule::paper()
         },
         ..VirtualSettings::default()
     };
@@ -140,4 +142,27 @@ fn the_thread_mode_charges_every_patch_what_virtual_time_does() {
             "{nodes} node(s): speedup {speedup:.3}"
         );
     }
+}
+
+#[test]
+fn the_default_schedule_keeps_a_long_chain_busy_where_the_papers_does_not() {
+    // whitted-aa: 4 to 16 rays a pixel, so patches differ in cost by a
+    // hundred times; speedup over one node, both in virtual time.
+    let scene = load_scene("whitted-aa.toml", Some((128, 96)));
+    let efficiency = |schedule: Schedule, nodes: usize| {
+        let s = VirtualSettings {
+            schedule,
+            ..VirtualSettings::default()
+        };
+        let cost = scene_cost(&scene, &s).unwrap();
+        let one = run_virtual(&scene, &s, &cost).unwrap();
+        let many = run_virtual(&scene, &VirtualSettings { nodes, ..s }, &cost).unwrap();
+        assert_eq!(one.rgb, many.rgb);
+        one.virtual_s / many.virtual_s / nodes as f64
+    };
+    let tuned = efficiency(Schedule::default(), 16);
+    let paper = efficiency(Schedule::paper(), 16);
+    eprintln!("16 nodes: efficiency {tuned:.3} tuned, {paper:.3} the paper's");
+    assert!(tuned > 0.95, "tuned: {tuned:.3}");
+    assert!(paper < tuned - 0.05, "the paper's {paper:.3} against {tuned:.3}");
 }

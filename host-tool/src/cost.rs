@@ -222,30 +222,52 @@ impl CostModel {
     }
 }
 
-/// A rough cost of each patch: its corner and centre pixels, counted and
-/// priced by the calibrated model (by raw operation counts without one).
-/// Cheap next to the render: five pixels a patch, on the PC.
-pub fn estimate_patches(world: &World, patches: &[(u16, u16, u8, u8)]) -> Vec<f64> {
-    fn run<S: Scalar>(world: &World, patches: &[(u16, u16, u8, u8)], weights: [f64; 8]) -> Option<Vec<f64>> {
+/// A rough cost of each patch: its corner and centre pixels (every pixel of
+/// a patch of up to [`PROBE_ALL`]), counted and priced by the calibrated
+/// model (by raw operation counts without one). Cheap next to the render:
+/// five pixels a patch, on the PC, and the small pieces that costly
+/// patches are cut into are priced exactly.
+pub const PROBE_ALL: u32 = 16;
+
+/// A patch as [`estimate_patches`] sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PatchEstimate {
+    /// Cycles on the modelled board.
+    pub cycles: f64,
+    /// Every probe came out the same colour: likely one flat colour, which
+    /// a compressing pixel code takes in a few bytes.
+    pub flat: bool,
+}
+
+pub fn estimate_patches(world: &World, patches: &[(u16, u16, u8, u8)]) -> Vec<PatchEstimate> {
+    fn run<S: Scalar>(world: &World, patches: &[(u16, u16, u8, u8)], weights: [f64; 8]) -> Option<Vec<PatchEstimate>> {
         let tracer = Tracer::<Counted<S>>::new(world).ok()?;
         Some(
             patches
                 .iter()
                 .map(|&(x, y, w, h)| {
                     let (r, b) = (x + w as u16 - 1, y + h as u16 - 1);
-                    let probes = [(x, y), (r, y), (x, b), (r, b), ((x + r) / 2, (y + b) / 2)];
+                    let probes: Vec<(u16, u16)> = if (w as u32 * h as u32) <= PROBE_ALL {
+                        (y..=b).flat_map(|py| (x..=r).map(move |px| (px, py))).collect()
+                    } else {
+                        vec![(x, y), (r, y), (x, b), (r, b), ((x + r) / 2, (y + b) / 2)]
+                    };
                     let mut ops = Ops::default();
-                    for (px, py) in probes {
+                    let mut colours = Vec::with_capacity(probes.len());
+                    for &(px, py) in &probes {
                         OPS.with(|c| {
                             c.set(Ops {
                                 pixels: 1,
                                 ..Ops::default()
                             })
                         });
-                        tracer.pixel(px, py);
+                        colours.push(tracer.pixel(px, py));
                         ops.sum(&OPS.with(|c| c.get()));
                     }
-                    predict(&weights, &ops) * (w as f64 * h as f64) / probes.len() as f64
+                    PatchEstimate {
+                        cycles: predict(&weights, &ops) * (w as f64 * h as f64) / probes.len() as f64,
+                        flat: colours.windows(2).all(|p| p[0] == p[1]),
+                    }
                 })
                 .collect(),
         )
@@ -255,7 +277,11 @@ pub fn estimate_patches(world: &World, patches: &[(u16, u16, u8, u8)]) -> Vec<f6
         NumberFormat::F32 => run::<f32>(world, patches, weights),
         NumberFormat::Fixed16 => run::<Q16>(world, patches, weights),
     };
-    cost.unwrap_or_else(|| vec![0.0; patches.len()])
+    let unknown = PatchEstimate {
+        cycles: 0.0,
+        flat: false,
+    };
+    cost.unwrap_or_else(|| vec![unknown; patches.len()])
 }
 
 pub fn predict(weights: &[f64; 8], ops: &Ops) -> f64 {

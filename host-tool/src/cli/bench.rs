@@ -193,30 +193,32 @@ fn scaling(args: ScalingArgs) -> Result<()> {
         args.baud
     );
     println!(
-        "{:>5} {:>8} {:>5} {:>10} {:>8} {:>6} {:>7} {:>9} {:>9} {:>9} {:>10}",
+        "{:>5} {:>8} {:>10} {:>10} {:>8} {:>6} {:>7} {:>9} {:>8} {:>9} {:>9} {:>10}",
         "nodes",
         "buffered",
-        "slots",
+        "credits",
         "virtual s",
         "speedup",
         "eff",
         "(N+1)/2",
         "link bnd",
+        "of bnd",
         "bytes/px",
         "overhead",
         "least busy"
     );
     let points = scaling(&scene, &base, &args.nodes, args.unbuffered, |p| {
         println!(
-            "{:>5} {:>8} {:>5} {:>10.3} {:>8.2} {:>6.3} {:>7.1} {:>9.1} {:>9.3} {:>8.1}% {:>10.3}",
+            "{:>5} {:>8} {:>10} {:>10.3} {:>8.2} {:>6.3} {:>7.1} {:>9.1} {:>8.3} {:>9.3} {:>8.1}% {:>10.3}",
             p.nodes,
             p.buffered,
-            p.slots,
+            p.slot_policy,
             p.virtual_s,
             p.speedup,
             p.efficiency,
             (p.nodes as f64 + 1.0) / 2.0,
             p.link_bound,
+            p.of_bound,
             p.bytes_per_pixel,
             p.overhead * 100.0,
             p.least_busy

@@ -38,6 +38,8 @@ pub struct FaultFigures {
     pub patches_reissued: u32,
     /// Results that came twice; the second is dropped by patch id.
     pub duplicates_dropped: u32,
+    /// Copies of queued patches sent to idle nodes at the end.
+    pub backups_sent: u32,
     /// Frames dropped on every link for a bad CRC or framing.
     pub frames_dropped: u64,
     /// Worst time from a fault striking to its detection, where the fault
@@ -77,6 +79,8 @@ pub struct Balance<'a> {
     pub refused: u32,
     pub faults: FaultFigures,
     audit_seq: u16,
+    /// Patches copied to a second node at the end ([`Balance::send_backups`]).
+    backed_up: BTreeSet<usize>,
     on_patch: OnPatch<'a>,
 }
 
@@ -103,13 +107,13 @@ impl<'a> Balance<'a> {
         width: u16,
         height: u16,
         chain: &[NodeInfo],
-        credits: Credits,
+        (credits, link_bound): (Credits, f64),
         baud: u32,
         on_patch: impl FnMut(&[u8], usize, usize) + 'a,
     ) -> Self {
-        let first = list.first().map_or(0.0, |p| p.pixels() as f64 * 3.0);
+        let mean_px = list.iter().map(|p| p.pixels() as f64).sum::<f64>() / list.len().max(1) as f64;
         Balance {
-            credits: NodeCredits::new(chain, credits, first + 32.0, baud),
+            credits: NodeCredits::new(chain, credits, mean_px, link_bound, baud),
             width: width as usize,
             rgb: vec![0u8; width as usize * height as usize * 3],
             done: vec![false; list.len()],
@@ -121,6 +125,7 @@ impl<'a> Balance<'a> {
             refused: 0,
             faults: FaultFigures::default(),
             audit_seq: 0,
+            backed_up: BTreeSet::new(),
             on_patch: Box::new(on_patch),
             list,
         }
@@ -180,12 +185,13 @@ impl<'a> Balance<'a> {
                 *h += 1;
             }
         }
+        // Far nodes first: their requests have the furthest to go.
         loop {
             let mut sent = false;
-            for (j, h) in held.iter_mut().enumerate() {
+            for (j, h) in held.iter_mut().enumerate().rev() {
                 if *h < self.credits.of(j) {
                     if !self.send_next(job, j as u16, now, send)? {
-                        return Ok(());
+                        return self.send_backups(job, &mut held, now, send);
                     }
                     *h += 1;
                     sent = true;
@@ -195,6 +201,56 @@ impl<'a> Balance<'a> {
                 return Ok(());
             }
         }
+    }
+
+    /// Once nothing is pending, a node with a free credit is given a copy
+    /// of the patch sent last to the node holding the most, which likely
+    /// waits in that node's queue: whichever result comes first is taken,
+    /// the other dropped by patch id. So the end of a render does not wait
+    /// on the longest queue while other nodes stand idle.
+    fn send_backups(
+        &mut self,
+        job: u16,
+        held: &mut [usize],
+        now: Duration,
+        send: &mut dyn FnMut(&Message) -> Result<()>,
+    ) -> Result<()> {
+        // Where the link is the bottleneck a copy's bytes cost more than it saves.
+        if self.credits.link_bound() < held.len() as f64 {
+            return Ok(());
+        }
+        for j in (0..held.len()).rev() {
+            if held[j] >= self.credits.of(j) {
+                continue;
+            }
+            let busiest = (0..held.len()).filter(|&k| k != j).max_by_key(|&k| held[k]);
+            let Some(k) = busiest.filter(|&k| held[k] > 1) else {
+                return Ok(());
+            };
+            let copy = self
+                .outstanding
+                .iter()
+                .filter(|&(i, &(_, to))| to as usize == k && !self.backed_up.contains(i))
+                .max_by_key(|&(i, &(sent, _))| (sent, *i))
+                .map(|(&i, _)| i);
+            let Some(i) = copy else { continue };
+            let Rect { x, y, w, h } = self.list[i];
+            send(&Message::Render(Patch {
+                job,
+                patch: i as u32,
+                to: j as u16,
+                x,
+                y,
+                w,
+                h,
+            }))?;
+            self.backed_up.insert(i);
+            self.outstanding.insert(i, (now, j as u16));
+            self.faults.backups_sent += 1;
+            held[k] -= 1;
+            held[j] += 1;
+        }
+        Ok(())
     }
 
     /// Sends the next pending patch to `to`; false when none is left.
@@ -234,7 +290,7 @@ impl<'a> Balance<'a> {
         if let Some((sent, _)) = self.outstanding.remove(&i) {
             self.slowest = self.slowest.max(now.saturating_sub(sent));
         }
-        self.credits.observe(px);
+        self.credits.observe(px, rect.pixels());
         if self.done[i] {
             self.faults.duplicates_dropped += 1;
             return Ok(());

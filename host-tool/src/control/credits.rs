@@ -33,6 +33,9 @@ impl Credits {
     }
 }
 
+/// What a result's frame adds to its pixel bytes.
+const RESULT_FRAMING: f64 = 32.0;
+
 /// Credits at the start of a render, before any patch time is known.
 pub fn first_credits(chain: &[NodeInfo], credits: Credits) -> usize {
     let slots = chain.iter().map(|n| n.slots.max(1) as usize);
@@ -51,25 +54,70 @@ pub(super) struct NodeCredits {
     slots: Vec<usize>,
     reachable: Vec<bool>,
     tick_hz: Vec<f64>,
-    /// Running means of a patch's compute time and its result's frame size.
-    patch_s: Option<f64>,
-    frame_bytes: f64,
+    /// Pixels of the job's mean patch: patches differ once costly ones are cut.
+    mean_patch_px: f64,
+    /// The speedup the return link allows by the host's estimates, until
+    /// results say better.
+    planned_link_bound: f64,
+    /// What the results so far took: compute seconds, pixel bytes, pixels, count.
+    measured: (f64, f64, f64, usize),
     baud: u32,
 }
 
 impl NodeCredits {
-    /// `frame_bytes` is a first guess at a result's frame size; `baud`
-    /// the links' rate.
-    pub fn new(chain: &[NodeInfo], policy: Credits, frame_bytes: f64, baud: u32) -> Self {
+    /// `baud` is the links' rate.
+    pub fn new(chain: &[NodeInfo], policy: Credits, mean_patch_px: f64, planned_link_bound: f64, baud: u32) -> Self {
         NodeCredits {
             policy,
             slots: chain.iter().map(|n| n.slots.max(1) as usize).collect(),
             reachable: vec![true; chain.len()],
             tick_hz: chain.iter().map(|n| n.tick_hz.max(1) as f64).collect(),
-            patch_s: None,
-            frame_bytes,
+            mean_patch_px,
+            planned_link_bound,
+            measured: (0.0, 0.0, 0.0, 0),
             baud,
         }
+    }
+
+    /// Whether enough results are in to go by.
+    fn measured_enough(&self) -> bool {
+        let (_, _, px, n) = self.measured;
+        n >= self.nodes().min(32) && px > 0.0
+    }
+
+    /// The speedup the return link allows: one node's compute time over the
+    /// link time of the results, measured once enough are in.
+    pub fn link_bound(&self) -> f64 {
+        if !self.measured_enough() {
+            return self.planned_link_bound;
+        }
+        let (s, bytes, _, n) = self.measured;
+        let frame_bytes = bytes + n as f64 * RESULT_FRAMING;
+        s / (frame_bytes * 10.0 / self.baud.max(1) as f64)
+    }
+
+    /// Nodes that are given work under round-trip credits: no more than
+    /// the link can keep busy (and a quarter more), nearest the host first,
+    /// since a node beyond that only adds to every result's way back.
+    fn in_use(&self) -> usize {
+        let bound = self.link_bound();
+        if bound.is_finite() {
+            ((bound * 1.25).ceil() as usize).clamp(1, self.nodes())
+        } else {
+            self.nodes()
+        }
+    }
+
+    /// A mean patch's compute time and result frame, once enough results
+    /// are in to say: per pixel over all of them, so that a run of small
+    /// pieces first does not make every patch look short.
+    fn mean_patch(&self) -> Option<(f64, f64)> {
+        if !self.measured_enough() {
+            return None;
+        }
+        let (s, bytes, px, _) = self.measured;
+        let patch_s = s / px * self.mean_patch_px;
+        Some((patch_s, bytes / px * self.mean_patch_px + RESULT_FRAMING))
     }
 
     pub fn policy(&self) -> Credits {
@@ -86,7 +134,7 @@ impl NodeCredits {
         if !self.reachable[j] {
             return 0;
         }
-        match (self.policy, self.patch_s) {
+        match (self.policy, self.mean_patch()) {
             (Credits::Shared, _) => self.slots[j],
             (Credits::Paper, _) => {
                 let last = self.reachable.iter().rposition(|&r| r);
@@ -97,9 +145,10 @@ impl NodeCredits {
                     1
                 }
             }
+            (Credits::RoundTrip, _) if j >= self.in_use() => 0,
             (Credits::RoundTrip, None) => self.slots[j].min(2),
-            (Credits::RoundTrip, Some(patch_s)) => {
-                let hop_s = (self.frame_bytes + 24.0) * 10.0 / self.baud.max(1) as f64;
+            (Credits::RoundTrip, Some((patch_s, frame_bytes))) => {
+                let hop_s = (frame_bytes + 24.0) * 10.0 / self.baud.max(1) as f64;
                 let round_trip = (j + 1) as f64 * hop_s;
                 (2 + (round_trip / patch_s.max(1e-9)).ceil() as usize).min(self.slots[j])
             }
@@ -112,12 +161,14 @@ impl NodeCredits {
     }
 
     /// Folds a result into the measured patch time and frame size.
-    pub fn observe(&mut self, px: &Pixels) {
+    pub fn observe(&mut self, px: &Pixels, pixels: u32) {
         if let Some(&hz) = self.tick_hz.get(px.node as usize) {
-            const WEIGHT: f64 = 1.0 / 16.0;
-            let s = px.ticks as f64 / hz;
-            self.patch_s = Some(self.patch_s.map_or(s, |m| m + (s - m) * WEIGHT));
-            self.frame_bytes += (px.data.len() as f64 + 32.0 - self.frame_bytes) * WEIGHT;
+            let pixels = pixels as f64;
+            let (s, bytes, n_px, n) = &mut self.measured;
+            *s += px.ticks as f64 / hz;
+            *bytes += px.data.len() as f64;
+            *n_px += pixels;
+            *n += 1;
         }
     }
 

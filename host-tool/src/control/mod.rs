@@ -14,14 +14,16 @@ mod credits;
 mod patches;
 mod render;
 mod schedule;
+mod split;
 mod world;
 
 pub use balance::{Audit, Balance, FaultFigures, PatchRecord};
 pub use count::{enumerate, enumeration};
 pub use credits::{first_credits, Credits};
-pub use patches::{job_patches, patches, shrink_tail, split_costly, Order, Rect, SPLIT_SHARE};
+pub use patches::{job_patches, patches, shrink_tail, Order, Rect};
 pub use render::{render, report, RenderJob, RenderOutcome};
 pub use schedule::Schedule;
+pub use split::{price, split_costly, Priced, Split, SplitPlan};
 pub use world::{load_scene, scene_messages, world_bytes};
 
 use std::time::Duration;

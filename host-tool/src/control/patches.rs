@@ -1,8 +1,9 @@
 //! The paper's patches: the image cut into squares, put in the order they
 //! go out, and (optionally) cut smaller where they would hold up the end.
 
+use super::split::{price, split_costly, Priced, SplitPlan};
 use super::RenderJob;
-use protocol::World;
+use protocol::PixelEncoding;
 
 /// One patch of the image: its top-left pixel and its size.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -46,12 +47,6 @@ impl From<Rect> for (u16, u16, u8, u8) {
     fn from(r: Rect) -> Self {
         (r.x, r.y, r.w, r.h)
     }
-}
-
-/// The host's estimate of each patch's cost ([`crate::cost::estimate_patches`]).
-fn estimate(world: &World, list: &[Rect]) -> Vec<f64> {
-    let tuples: Vec<(u16, u16, u8, u8)> = list.iter().map(|&r| r.into()).collect();
-    crate::cost::estimate_patches(world, &tuples)
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -122,62 +117,66 @@ pub fn shrink_tail(list: Vec<Rect>, credits: usize) -> Vec<Rect> {
     }
 }
 
-/// Cuts every patch whose estimated cost exceeds `1/share` of a credit's
-/// fair share into quarters (and those again), in place, so that no patch
-/// is long next to the render: the end of a render can then not wait long
-/// on one node. Returns each patch with its estimate.
-pub fn split_costly(world: &World, list: Vec<Rect>, credits: usize, share: usize) -> Vec<(f64, Rect)> {
-    let cost = estimate(world, &list);
-    let budget = cost.iter().sum::<f64>() / (credits.max(1) * share) as f64;
-    let too_costly = |c: f64, p: Rect| c > budget && p.longest_side() > 1;
-    let mut out = Vec::with_capacity(list.len());
-    for (c, p) in cost.into_iter().zip(list) {
-        if !too_costly(c, p) {
-            out.push((c, p));
-            continue;
-        }
-        // Depth first, so the pieces stay where their patch stood.
-        let mut stack = vec![(c, p)];
-        while let Some((c, p)) = stack.pop() {
-            if too_costly(c, p) {
-                let parts: Vec<Rect> = p.quarters().collect();
-                stack.extend(estimate(world, &parts).into_iter().zip(parts).rev());
-            } else {
-                out.push((c, p));
-            }
-        }
-    }
-    out
-}
-
-/// [`split_costly`] keeps every patch under a sixteenth of a credit's share.
-pub const SPLIT_SHARE: usize = 16;
-
-/// The patches of a job in the order they go out.
-pub fn job_patches(job: &RenderJob, credits: usize) -> Vec<Rect> {
+/// The patches of a job in the order they go out, for a chain of `nodes`
+/// with `credits` out at first, and the speedup the return link allows by
+/// the host's estimates (unbounded when the patches are not priced).
+pub fn job_patches(job: &RenderJob, nodes: usize, credits: usize) -> (Vec<Rect>, f64) {
     let s = job.schedule;
     let list = patches(job.world.width, job.world.height, s.patch, s.order, s.seed);
-    let mut list = match (s.order, s.split_costly) {
-        (Order::Costliest, split) => {
-            let mut ranked = if split {
-                split_costly(job.world, list, credits, SPLIT_SHARE)
-            } else {
-                estimate(job.world, &list).into_iter().zip(list).collect()
-            };
-            ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
-            ranked.into_iter().map(|(_, p)| p).collect()
-        }
-        (_, true) => split_costly(job.world, list, credits, SPLIT_SHARE)
-            .into_iter()
-            .map(|(_, p)| p)
-            .collect(),
-        (_, false) => list,
+    let plan = SplitPlan {
+        nodes,
+        baud: job.baud,
+        cpu_hz: crate::bench::RP2040_HZ as f64,
+        frame_bytes: RESULT_FRAME_BYTES,
+        // Compressed: what the bundled scenes' patches take, in detail and flat.
+        pixel_bytes: match s.encoding {
+            PixelEncoding::Rgb888 => 3.0,
+            PixelEncoding::Rgb565 => 2.0,
+            PixelEncoding::Rgb565Rle | PixelEncoding::Qoi => 1.0,
+        },
+        flat_pixel_bytes: match s.encoding {
+            PixelEncoding::Rgb888 => 3.0,
+            PixelEncoding::Rgb565 => 2.0,
+            PixelEncoding::Rgb565Rle | PixelEncoding::Qoi => 0.05,
+        },
+        tail_share: TAIL_SHARE,
+    };
+    let (priced, link_bound) = if s.split_costly {
+        let split = split_costly(job.world, list, &plan);
+        (split.patches, split.link_bound)
+    } else if s.order == Order::Costliest {
+        (price(job.world, &list, &plan), f64::INFINITY)
+    } else {
+        let unpriced = |rect| Priced {
+            rect,
+            cycles: 0.0,
+            bytes: 0.0,
+        };
+        (list.into_iter().map(unpriced).collect(), f64::INFINITY)
+    };
+    let mut list: Vec<Rect> = if s.order == Order::Costliest {
+        costliest_first(priced)
+    } else {
+        priced.into_iter().map(|p| p.rect).collect()
     };
     if s.shrink_tail {
         list = shrink_tail(list, credits);
     }
-    list
+    (list, link_bound)
 }
+
+/// Costliest first: the longest-processing-time rule, which keeps the end short.
+fn costliest_first(mut priced: Vec<Priced>) -> Vec<Rect> {
+    priced.sort_by(|a, b| b.cycles.total_cmp(&a.cycles));
+    priced.into_iter().map(|p| p.rect).collect()
+}
+
+/// What a result frame adds to its pixel bytes (header, COBS, CRC, the
+/// frame's end): measured on the wire, about 25 whatever the patch.
+pub const RESULT_FRAME_BYTES: f64 = 28.0;
+
+/// No patch is to cost more than this share of the expected span.
+pub const TAIL_SHARE: f64 = 1.0 / 10.0;
 
 #[cfg(test)]
 mod tests {

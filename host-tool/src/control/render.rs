@@ -52,12 +52,13 @@ pub fn render<'a>(
     job: &RenderJob,
     on_patch: impl FnMut(&[u8], usize, usize) + 'a,
 ) -> Result<RenderOutcome> {
+    let (list, link_bound) = job_patches(job, chain.len(), first_credits(chain, job.schedule.credits));
     let mut b = Balance::new(
-        job_patches(job, first_credits(chain, job.schedule.credits)),
+        list,
         job.world.width,
         job.world.height,
         chain,
-        job.schedule.credits,
+        (job.schedule.credits, link_bound),
         job.baud,
         on_patch,
     );

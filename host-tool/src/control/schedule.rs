@@ -69,11 +69,20 @@ impl Schedule {
     }
 }
 
+/// The measured best (`raychain bench scaling`, docs/scaling.md): the
+/// largest patches, costly ones cut as far as the link allows and sent
+/// costliest first, credits per node sized to its round trip, QOI.
 impl Default for Schedule {
     fn default() -> Self {
         Schedule {
+            patch: protocol::MAX_PATCH_EDGE,
+            order: Order::Costliest,
+            seed: 0x5eed,
+            slots: protocol::MAX_SLOTS as u8,
+            credits: Credits::RoundTrip,
             encoding: PixelEncoding::Qoi,
-            ..Schedule::paper()
+            split_costly: true,
+            shrink_tail: false,
         }
     }
 }

@@ -82,7 +82,13 @@ pub struct SceneCost {
 
 /// Prices every pixel of `scene` in `s.number` with the calibrated model.
 pub fn scene_cost(scene: &Scene, s: &VirtualSettings) -> Result<SceneCost> {
-    let world = scene.world(s.number)?;
+    price_pixels(scene, s.number, s.cpu_hz)
+}
+
+/// Every pixel of `scene` in `number`, priced by the calibrated model of an
+/// RP2040 at `cpu_hz`: what a simulated board stands for.
+pub fn price_pixels(scene: &Scene, number: NumberFormat, cpu_hz: u32) -> Result<SceneCost> {
+    let world = scene.world(number)?;
     let width = world.width as usize;
     // The model counts what it was fitted to: an RP2040's cycles.
     let map: Vec<u64> = CostModel::calibrated()?.pixel_cost(&world)?;
@@ -91,7 +97,7 @@ pub fn scene_cost(scene: &Scene, s: &VirtualSettings) -> Result<SceneCost> {
     Ok(SceneCost {
         model: PixelModel {
             cycles: Arc::new(move |x, y| map.get(y as usize * width + x as usize).copied().unwrap_or(0)),
-            cpu_hz: s.cpu_hz,
+            cpu_hz,
         },
         cycles,
     })
@@ -242,8 +248,13 @@ pub struct ScalingPoint {
     /// What framing and headers add to the pixel payload: the frames that
     /// carried pixels over the pixels they carried, less one.
     pub overhead: f64,
-    /// The speedup the return link allows: its bytes at the baud rate.
+    /// The speedup the return link allows: one node's time over the link
+    /// time of the picture in the lossless default code at whole 16×16
+    /// patches (the least framing), the same for every run of a scene, so
+    /// that a run cannot raise its own bound by sending more bytes.
     pub link_bound: f64,
+    /// The speedup as a share of what the chain could reach: min(N, link bound).
+    pub of_bound: f64,
     pub least_busy: f64,
 }
 
@@ -262,6 +273,24 @@ pub fn baseline(scene: &Scene, base: &VirtualSettings) -> Result<(SceneCost, Vir
     Ok((cost, one))
 }
 
+/// Bytes the picture takes coming back at whole 16×16 patches in QOI,
+/// framing included: the least the link must carry.
+fn least_link_bytes(scene: &Scene, base: &VirtualSettings, cost: &SceneCost) -> Result<f64> {
+    let schedule = Schedule {
+        patch: protocol::MAX_PATCH_EDGE,
+        encoding: protocol::PixelEncoding::Qoi,
+        split_costly: false,
+        shrink_tail: false,
+        ..Schedule::paper()
+    };
+    let s = VirtualSettings {
+        nodes: 1,
+        schedule,
+        ..base.clone()
+    };
+    Ok(run_virtual(scene, &s, cost)?.return_bytes as f64)
+}
+
 /// Speedups over one node, for each chain size, with `base`'s schedule
 /// (and also without the throughput buffer when `unbuffered`: one shared
 /// slot a node).
@@ -274,6 +303,7 @@ pub fn scaling(
 ) -> Result<Vec<ScalingPoint>> {
     let (cost, one) = baseline(scene, base)?;
     let t1 = one.virtual_s;
+    let link_bound = t1 / (least_link_bytes(scene, base, &cost)? * 10.0 / base.baud as f64);
     let mut series = vec![(true, base.schedule.clone())];
     if unbuffered {
         let schedule = Schedule {
@@ -293,7 +323,6 @@ pub fn scaling(
             };
             let r = run_virtual(scene, &s, &cost)?;
             let speedup = t1 / r.virtual_s;
-            let link_s = r.return_bytes as f64 * 10.0 / base.baud as f64;
             let p = ScalingPoint {
                 nodes: n,
                 virtual_s: r.virtual_s,
@@ -310,7 +339,8 @@ pub fn scaling(
                 encoding: format!("{:?}", schedule.encoding),
                 bytes_per_pixel: r.return_bytes as f64 / r.pixels.max(1) as f64,
                 overhead: r.pixel_frame_bytes as f64 / r.payload_bytes.max(1) as f64 - 1.0,
-                link_bound: t1 / link_s.max(1e-12),
+                link_bound,
+                of_bound: speedup / link_bound.min(n as f64),
                 least_busy: r.busy.iter().copied().fold(f64::MAX, f64::min),
             };
             progress(&p);

@@ -259,6 +259,7 @@ mod tests {
                     bytes_per_pixel: 3.3,
                     overhead: 0.1,
                     link_bound: 16.0,
+                    of_bound: 0.9,
                     least_busy: 0.9,
                 }
             })

@@ -1,0 +1,240 @@
+//! Cutting costly patches before the render, as far as the link allows.
+//!
+//! A render ends when its last patch does: one patch that costs a large
+//! share of the span keeps every other node waiting. Cutting it helps only
+//! until the extra frames cost the shared return link more than the cut
+//! saves, so the cuts are planned from the host's cost estimates, the chain
+//! length and the link's byte budget together.
+
+use super::Rect;
+use crate::cost::PatchEstimate;
+use protocol::World;
+use std::collections::BinaryHeap;
+
+/// What the cuts are planned for.
+#[derive(Debug, Clone, Copy)]
+pub struct SplitPlan {
+    pub nodes: usize,
+    pub baud: u32,
+    /// Clock of the boards the cost estimates price (cycles a second).
+    pub cpu_hz: f64,
+    /// Bytes a result frame adds to its pixels: header, COBS and CRC.
+    pub frame_bytes: f64,
+    /// Bytes a pixel takes in the code the pixels come back in, and in a
+    /// patch of one flat colour.
+    pub pixel_bytes: f64,
+    pub flat_pixel_bytes: f64,
+    /// No patch may cost more than this share of the span, where the link allows.
+    pub tail_share: f64,
+}
+
+/// The share of its link time the return link may spend on results, so
+/// that cutting never makes the link the bottleneck.
+const LINK_USE: f64 = 0.8;
+
+/// How much more link time than the uncut patches need the cuts may add
+/// where the link is the bottleneck.
+const LINK_SLACK: f64 = 0.1;
+
+/// A patch with the host's estimates of what it costs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Priced {
+    pub rect: Rect,
+    /// Cycles on the modelled board.
+    pub cycles: f64,
+    /// Bytes its result takes on the link, framing included.
+    pub bytes: f64,
+}
+
+/// Each patch of `list`, priced.
+pub fn price(world: &World, list: &[Rect], plan: &SplitPlan) -> Vec<Priced> {
+    estimate(world, list)
+        .into_iter()
+        .zip(list)
+        .map(|(e, &rect)| Priced {
+            rect,
+            cycles: e.cycles,
+            bytes: plan.frame_bytes
+                + rect.pixels() as f64
+                    * if e.flat {
+                        plan.flat_pixel_bytes
+                    } else {
+                        plan.pixel_bytes
+                    },
+        })
+        .collect()
+}
+
+/// The host's estimate of each patch ([`crate::cost::estimate_patches`]).
+pub(super) fn estimate(world: &World, list: &[Rect]) -> Vec<PatchEstimate> {
+    let tuples: Vec<(u16, u16, u8, u8)> = list.iter().map(|&r| r.into()).collect();
+    crate::cost::estimate_patches(world, &tuples)
+}
+
+/// Cuts the costliest patches into quarters, costliest first, while one
+/// costs more than `plan.tail_share` of the expected span (compute or
+/// link, whichever is longer) and the results' bytes stay within
+/// `LINK_USE` (80%) of the compute span, or, where the link is the bottleneck
+/// already, within `LINK_SLACK` (10%) more than the uncut patches need: then
+/// each byte of framing lengthens the render, and only the few patches that
+/// would hold up its end are worth it.
+///
+/// Pieces stay where their patch stood in the order.
+pub fn split_costly(world: &World, list: Vec<Rect>, plan: &SplitPlan) -> Split {
+    let priced = price(world, &list, plan);
+    let nodes = plan.nodes.max(1) as f64;
+    let compute_span = priced.iter().map(|p| p.cycles).sum::<f64>() / plan.cpu_hz / nodes;
+    let byte_s = 10.0 / plan.baud.max(1) as f64;
+    let frame_s = plan.frame_bytes * byte_s;
+    // Link time of the results as cut so far.
+    let mut link_s = priced.iter().map(|p| p.bytes).sum::<f64>() * byte_s;
+    let link_limit = (LINK_USE * compute_span).max((1.0 + LINK_SLACK) * link_s);
+    let budget = compute_span.max(link_s) * plan.tail_share;
+    // Each original patch's pieces, in order; the heap holds the pieces by cost.
+    let mut slots: Vec<Vec<Priced>> = priced.into_iter().map(|p| vec![p]).collect();
+    let mut heap: BinaryHeap<Piece> = slots
+        .iter()
+        .enumerate()
+        .map(|(slot, v)| Piece::new(v[0], slot))
+        .collect();
+    while let Some(top) = heap.pop() {
+        if top.cycles / plan.cpu_hz <= budget {
+            break;
+        }
+        let Some(at) = slots[top.slot].iter().position(|p| p.rect == top.rect) else {
+            continue;
+        };
+        let parts: Vec<Rect> = top.rect.quarters().collect();
+        if parts.len() < 2 {
+            continue;
+        }
+        let extra = (parts.len() - 1) as f64 * frame_s;
+        if link_s + extra > link_limit {
+            break;
+        }
+        link_s += extra;
+        let pieces = price(world, &parts, plan);
+        heap.extend(pieces.iter().map(|&p| Piece::new(p, top.slot)));
+        slots[top.slot].splice(at..=at, pieces);
+    }
+    Split {
+        patches: slots.into_iter().flatten().collect(),
+        link_bound: compute_span * nodes / link_s,
+    }
+}
+
+/// What [`split_costly`] made.
+pub struct Split {
+    pub patches: Vec<Priced>,
+    /// The speedup the return link allows, by the estimates: compute time
+    /// on one node over the link time of every result.
+    pub link_bound: f64,
+}
+
+/// A patch in the heap of [`split_costly`], costliest on top.
+struct Piece {
+    cycles: f64,
+    rect: Rect,
+    slot: usize,
+}
+
+impl Piece {
+    fn new(p: Priced, slot: usize) -> Self {
+        Piece {
+            cycles: p.cycles,
+            rect: p.rect,
+            slot,
+        }
+    }
+}
+
+impl PartialEq for Piece {
+    fn eq(&self, other: &Self) -> bool {
+        self.cmp(other) == std::cmp::Ordering::Equal
+    }
+}
+
+impl Eq for Piece {}
+
+impl PartialOrd for Piece {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl Ord for Piece {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        // Ties by place, so the cuts (and the order) are the same every run.
+        self.cycles
+            .total_cmp(&other.cycles)
+            .then((other.slot, other.rect.y, other.rect.x).cmp(&(self.slot, self.rect.y, self.rect.x)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::patches;
+    use crate::control::Order;
+
+    fn world() -> World {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenes/whitted-aa.toml");
+        let mut scene = crate::scene::Scene::load(path.as_ref()).unwrap();
+        scene.set_size(96, 64);
+        scene.world(protocol::NumberFormat::F32).unwrap()
+    }
+
+    fn plan(nodes: usize, baud: u32) -> SplitPlan {
+        SplitPlan {
+            nodes,
+            baud,
+            cpu_hz: 125e6,
+            frame_bytes: 28.0,
+            pixel_bytes: 1.0,
+            flat_pixel_bytes: 0.05,
+            tail_share: 0.1,
+        }
+    }
+
+    fn covered_once(list: &[Priced]) -> bool {
+        let mut seen = vec![0u8; 96 * 64];
+        for p in list {
+            for y in p.rect.y..p.rect.y + p.rect.h as u16 {
+                for x in p.rect.x..p.rect.x + p.rect.w as u16 {
+                    seen[y as usize * 96 + x as usize] += 1;
+                }
+            }
+        }
+        seen.iter().all(|&c| c == 1)
+    }
+
+    #[test]
+    fn costly_patches_are_cut_where_the_link_has_room() {
+        let w = world();
+        let list = patches(96, 64, 16, Order::Random, 1);
+        let split = split_costly(&w, list.clone(), &plan(16, 1_000_000));
+        assert!(covered_once(&split.patches));
+        let cut = split.patches.iter().filter(|p| p.rect.w < 16).count();
+        let whole = split.patches.iter().filter(|p| p.rect.w == 16).count();
+        assert!(cut > 0 && whole > 0, "cut {cut}, whole {whole}");
+        // The costliest piece left is far cheaper than the costliest patch was.
+        let before = price(&w, &list, &plan(16, 1_000_000));
+        let max = |v: &[Priced]| v.iter().map(|p| p.cycles).fold(0.0, f64::max);
+        assert!(max(&split.patches) < max(&before) / 4.0);
+    }
+
+    #[test]
+    fn a_slow_link_stops_the_cuts_at_its_slack() {
+        let w = world();
+        let list = patches(96, 64, 16, Order::Random, 1);
+        // At 20 kbaud the uncut picture already takes the link longer than
+        // 64 boards take to compute it: only a tenth more link time is allowed.
+        let p = plan(64, 20_000);
+        let split = split_costly(&w, list.clone(), &p);
+        assert!(covered_once(&split.patches));
+        let link = |v: &[Priced]| v.iter().map(|x| x.bytes).sum::<f64>();
+        let uncut = link(&price(&w, &list, &p));
+        assert!(link(&split.patches) <= uncut * (1.0 + LINK_SLACK) + 1e-9);
+        assert!(split.link_bound < 64.0, "{}", split.link_bound);
+    }
+}
