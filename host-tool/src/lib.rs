@@ -41,6 +41,28 @@ pub enum Target {
     Rp2040(rp2040::Rp2040Config),
 }
 
+impl Target {
+    /// What the chain stands for, as the end of a render says it.
+    pub fn stands_for(&self) -> String {
+        match self {
+            Target::Sim(c) if c.pixel_model.is_some() => {
+                format!(
+                    "{} × rp2040 at {} baud (simulated, paced by the RP2040 cost model)",
+                    c.nodes, c.baud
+                )
+            }
+            Target::Sim(c) if c.slowdown > 1.0 => format!(
+                "{} simulated boards at 1/{} of host speed, {} baud",
+                c.nodes, c.slowdown, c.baud
+            ),
+            Target::Sim(c) => format!("{} simulated boards at host speed, {} baud", c.nodes, c.baud),
+            Target::Serial { path, baud } => format!("the boards on {path} at {baud} baud"),
+            Target::Qemu(c) => format!("{} × {:?} in QEMU ({})", c.nodes, c.machine, c.target),
+            Target::Rp2040(c) => format!("{} × rp2040 at {} baud (emulated, rp2040js)", c.nodes, c.baud),
+        }
+    }
+}
+
 /// What a node's clock ticks stand for.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Ticks {

@@ -55,10 +55,20 @@ pub struct ChainArgs {
     /// Link rate: of the serial port, or of every simulated link.
     #[arg(long, default_value_t = 1_000_000)]
     pub baud: u32,
-    /// Simulated boards render this many times slower than the host, to
-    /// stand for slower boards (1: host speed).
+    /// How fast simulated boards render: rp2040, each pixel taking what
+    /// the RP2040 cost model says (so the chain shows what Picos would
+    /// do); host, as fast as the PC can.
+    #[arg(long, value_enum, default_value_t = SimSpeed::Rp2040)]
+    pub sim_speed: SimSpeed,
+    /// At host speed, render this many times slower than the host.
     #[arg(long, default_value_t = 1.0, value_name = "K")]
     pub sim_slowdown: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SimSpeed {
+    Rp2040,
+    Host,
 }
 
 impl ChainArgs {
@@ -74,6 +84,22 @@ impl ChainArgs {
                 timeout: d(self.timeout_ms, base.timeout),
             }
         })
+    }
+
+    /// The chain to open for `scene` rendered in `number`: a simulated
+    /// chain at RP2040 speed has its pixels priced first.
+    pub fn target_for(&self, scene: &host_tool::scene::Scene, number: protocol::NumberFormat) -> Result<Target> {
+        let mut target = self.target()?;
+        if let Target::Sim(cfg) = &mut target {
+            if self.sim_speed == SimSpeed::Rp2040 {
+                if self.sim_slowdown != 1.0 {
+                    bail!("--sim-slowdown paces host-speed boards; give --sim-speed host with it");
+                }
+                let hz = host_tool::bench::RP2040_HZ;
+                cfg.pixel_model = Some(host_tool::bench::price_pixels(scene, number, hz)?.model);
+            }
+        }
+        Ok(target)
     }
 
     pub fn target(&self) -> Result<Target> {

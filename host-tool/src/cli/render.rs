@@ -68,7 +68,10 @@ pub fn run(args: RenderArgs) -> Result<()> {
         ..RenderSettings::default()
     };
     settings.timeouts.stall = Duration::from_secs_f64(args.stall_timeout.max(0.1));
-    let mut connected = connect(&args.chain.target()?)?;
+    // An RP2040 has no FPU: the format the fit would choose for one.
+    let number = scene.number_format(settings.number, settings.target, false)?;
+    let target = args.chain.target_for(&scene, number)?;
+    let mut connected = connect(&target)?;
     let live = !args.no_preview && std::io::stderr().is_terminal();
     let picture = live && std::io::stdout().is_terminal();
     let mut preview = live.then(|| Preview::new(scene.width(), scene.height(), picture));
@@ -97,6 +100,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
         )?;
     }
     rendered.stats.print_table(&mut std::io::stdout().lock())?;
+    println!("on {}", target.stands_for());
     println!("rendered in {:?}; wrote {}", rendered.world.number, output.display());
     if let Some(path) = &args.stats_json {
         let json = serde_json::to_string_pretty(&rendered.stats)?;
