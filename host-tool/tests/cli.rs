@@ -255,3 +255,36 @@ fn bench_scaling_writes_one_json_object_a_run_and_a_chart() {
         text(&bad.stderr)
     );
 }
+
+#[test]
+fn bad_values_are_refused_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scenes().join("whitted.toml");
+    let scene = scene.to_str().unwrap();
+    let cases: [(&[&str], &str); 5] = [
+        (
+            &["render", scene, "--sim", "2", "--baud", "0", "-o", "x.png"],
+            "--baud must be 300 to 7812500",
+        ),
+        (&["scan", "--sim", "2", "--baud", "0"], "--baud must be 300 to 7812500"),
+        (
+            &["render", scene, "--sim", "2", "-o", "no/such/dir/x.png"],
+            "there is no directory no/such/dir",
+        ),
+        (&["render", scene, "--sim", "500", "-o", "x.png"], "holds 256 at most"),
+        (&["bench", "scaling", scene, "--baud", "0"], "--baud must be"),
+    ];
+    for (args, says) in cases {
+        let started = std::time::Instant::now();
+        let out = raychain(args, dir.path());
+        let err = text(&out.stderr);
+        assert!(!out.status.success() && err.contains(says), "{args:?}: {err}");
+        // Refused up front: the render (seconds) never started.
+        assert!(
+            started.elapsed() < std::time::Duration::from_secs(5),
+            "{args:?} took {:?}",
+            started.elapsed()
+        );
+    }
+    assert!(!dir.path().join("x.png").exists());
+}

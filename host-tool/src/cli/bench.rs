@@ -179,6 +179,11 @@ fn scaling(args: ScalingArgs) -> Result<()> {
         None => scene.number_format(None, host_tool::fit::DEFAULT_TARGET, false)?,
     };
     check_chain_sizes(&args.nodes)?;
+    super::chain::check_baud(args.baud)?;
+    super::check_writable(&args.output)?;
+    if let Some(path) = &args.json {
+        super::check_writable(path)?;
+    }
     let base = VirtualSettings {
         frame_cycles: args.frame_cycles,
         byte_cycles: args.byte_cycles,

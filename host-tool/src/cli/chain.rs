@@ -65,6 +65,19 @@ pub struct ChainArgs {
     pub sim_slowdown: f64,
 }
 
+/// Boards the thread mode holds: a thread each, with timeouts that hold at
+/// this length (measured: 256 render, 500 do not finish counting).
+pub const MAX_SIM_NODES: usize = 256;
+
+/// A link rate the UARTs can run: 300 baud to the RP2040's 7.8 Mbaud.
+pub fn check_baud(baud: u32) -> Result<()> {
+    const RANGE: std::ops::RangeInclusive<u32> = 300..=7_812_500;
+    if !RANGE.contains(&baud) {
+        bail!("--baud must be 300 to 7812500 (a UART's range), got {baud}");
+    }
+    Ok(())
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum SimSpeed {
     Rp2040,
@@ -103,6 +116,15 @@ impl ChainArgs {
     }
 
     pub fn target(&self) -> Result<Target> {
+        check_baud(self.baud)?;
+        if let Some(n) = self.sim {
+            if n > MAX_SIM_NODES {
+                bail!(
+                    "--sim {n}: the thread mode runs a thread a board and holds {MAX_SIM_NODES} at most; \
+                     `raychain bench scaling SCENE --nodes {n}` runs longer chains in virtual time"
+                );
+            }
+        }
         let only_sim = |what: &str| format!("{what} needs --sim (or kill faults on --rp2040)");
         let kills_only = self.fault.iter().all(|f| matches!(f, board_sim::Fault::Kill { .. }));
         if let Some(nodes) = self.rp2040 {

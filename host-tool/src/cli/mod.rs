@@ -73,6 +73,30 @@ pub fn scenes_or_bundled(asked: &[PathBuf]) -> Result<Vec<PathBuf>> {
     Ok(found)
 }
 
+/// Refuses an output path whose directory cannot take a file, by making
+/// (and dropping) a temporary file beside where it will go.
+pub fn check_writable(path: &Path) -> Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    if !dir.is_dir() {
+        anyhow::bail!(
+            "cannot write {}: there is no directory {}",
+            path.display(),
+            dir.display()
+        );
+    }
+    tempfile::NamedTempFile::new_in(dir).map(drop).map_err(|e| {
+        anyhow::anyhow!(
+            "cannot write {}: {} refuses new files ({})",
+            path.display(),
+            dir.display(),
+            e.kind()
+        )
+    })
+}
+
 pub fn write_json(path: &Path, json: String) -> Result<()> {
     host_tool::output::write_atomic(path, (json + "\n").as_bytes())
 }

@@ -60,6 +60,11 @@ pub fn run(args: RenderArgs) -> Result<()> {
     if output.extension().is_none_or(|e| !e.eq_ignore_ascii_case("png")) {
         bail!("output {} must end in .png", output.display());
     }
+    // Where the results go must take them, before any work is done.
+    super::check_writable(&output)?;
+    if let Some(path) = &args.stats_json {
+        super::check_writable(path)?;
+    }
     let mut settings = RenderSettings {
         schedule: args.schedule.schedule(),
         timing: args.chain.timing(),
