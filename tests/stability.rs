@@ -270,3 +270,67 @@ fn fixed_point_is_refused_where_it_cannot_place_the_rays() {
         "auto falls back to f32"
     );
 }
+
+/// A point light at `k` times the scene's extent, along a diagonal.
+fn far_light(k: f64) -> String {
+    format!(
+        "{IMAGE}[camera]\neye = [0, 1, -5]\nlook_at = [0, 0.5, 0]\n\
+         [materials.red]\ncolor = [1, 0.2, 0.1]\nspecular = 0.5\nshininess = 16\n\
+         [materials.floor]\ncolor = [0.8, 0.8, 0.8]\nchecker = {{ color = [0.2, 0.2, 0.2], size = 1 }}\n\
+         [[sphere]]\ncenter = [0, 1, 0]\nradius = 1\nmaterial = \"red\"\n\
+         [[plane]]\npoint = [0, 0, 0]\nnormal = [0, 1, 0]\nmaterial = \"floor\"\n\
+         [[light]]\nposition = [{0}, {0}, {1}]\n",
+        3.0 * k,
+        -3.0 * k
+    )
+}
+
+#[test]
+fn a_point_light_from_1e2_to_1e6_times_the_scenes_extent() {
+    for k in [1e2, 1e3, 1e4, 1e5, 1e6] {
+        let v = judge(&format!("light at {k:e} x the extent"), &parse(&far_light(k)));
+        assert!(
+            matches!(v[0], Verdict::Within(_)),
+            "f32 must manage a light at {k:e}: {v:?}"
+        );
+    }
+    // Q16.16 cannot square the distance to a light that far: refused with
+    // the light named, not rendered wrong.
+    let e = parse(&far_light(1e3))
+        .number_format(Some(NumberFormat::Fixed16), DEFAULT_TARGET, false)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("cannot place light[0]"), "{e}");
+}
+
+#[test]
+fn large_units_far_lights_and_glass_the_way_one_models_the_sun() {
+    // Objects near z = 4000 with radii of 100, a grid of them, two lights
+    // 1e5 away and a glass sphere in front: Q16.16 rendered this at 30.6 dB
+    // without a word before lights were judged.
+    let mut text = format!(
+        "{IMAGE}max_depth = 6\n[camera]\neye = [0, 300, 3000]\nlook_at = [0, 100, 4000]\nfov = 50\n\
+         [materials.matte]\ncolor = [0.8, 0.7, 0.6]\ndiffuse = 0.8\nspecular = 0.2\n\
+         [materials.glass]\ncolor = [1, 1, 1]\ndiffuse = 0.02\nspecular = 0.8\nshininess = 200\n\
+         reflect = 0.08\ntransmit = 0.9\nior = 1.5\n\
+         [[sphere]]\ncenter = [0, 120, 3700]\nradius = 60\nmaterial = \"glass\"\n\
+         [[light]]\nposition = [100000, 100000, -50000]\n\
+         [[light]]\nposition = [-100000, 80000, 100000]\n"
+    );
+    for (x, z) in [
+        (-250, 4200),
+        (0, 4200),
+        (250, 4200),
+        (-250, 4500),
+        (0, 4500),
+        (250, 4500),
+    ] {
+        text += &format!("[[sphere]]\ncenter = [{x}, 100, {z}]\nradius = 100\nmaterial = \"matte\"\n");
+    }
+    let s = parse(&text);
+    let v = judge("large units, far lights, glass", &s);
+    assert!(matches!(v[0], Verdict::Within(_)), "{v:?}");
+    assert_eq!(v[1], Verdict::Refused, "fixed point is refused, with the light named");
+    // And auto, on a board without an FPU, takes f32.
+    assert_eq!(s.number_format(None, DEFAULT_TARGET, false).unwrap(), NumberFormat::F32);
+}

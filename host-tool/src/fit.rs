@@ -33,6 +33,23 @@ pub struct Metrics {
     /// The largest image edge times the samples per pixel edge: primary
     /// rays are placed with integers up to twice this.
     pub sample_span: u32,
+    /// The light farthest from the box's centre, in half extents of the
+    /// box: which light, and how far.
+    pub light_reach: Option<(usize, f64)>,
+}
+
+/// How far from the centre of its box, in half extents, Q16.16 can place a
+/// light: shading squares the distance from a surface to each light, and
+/// the box is fitted into ±[`FIXED_HALF_EXTENT`], so at 20 half extents
+/// (160) plus the box itself the square still stays inside ±32768.
+/// Moving a farther light in to this distance would turn its direction by
+/// up to 1/20 radian across the box, far beyond any pixel's tolerance, so
+/// such a scene is refused in fixed point rather than moved.
+pub const FIXED_LIGHT_REACH: f64 = 20.0;
+
+/// Whether `number` can place every light: see [`FIXED_LIGHT_REACH`].
+fn places_lights(number: NumberFormat, m: &Metrics) -> bool {
+    number != NumberFormat::Fixed16 || m.light_reach.is_none_or(|(_, r)| r <= FIXED_LIGHT_REACH)
 }
 
 /// Whether `number` can place every primary ray: Q16.16 holds integers
@@ -92,7 +109,7 @@ fn direction_error(number: NumberFormat) -> f64 {
 /// position error of the format's resolution on the smallest feature, plus
 /// the direction error carried out to the farthest feature for its size.
 pub fn predicted_error(number: NumberFormat, m: &Metrics) -> f64 {
-    if !places_rays(number, m) {
+    if !places_rays(number, m) || !places_lights(number, m) {
         return f64::INFINITY;
     }
     resolution(number, &m.bounds) / m.smallest_feature.max(1e-300) + direction_error(number) * m.angular_ratio
@@ -136,7 +153,12 @@ pub fn check(number: NumberFormat, m: &Metrics, target: f64) -> Result<()> {
 }
 
 fn verdict(n: NumberFormat, m: &Metrics) -> String {
-    if places_rays(n, m) {
+    if !places_lights(n, m) {
+        let (i, r) = m.light_reach.unwrap_or_default();
+        format!(
+            "{n:?} cannot place light[{i}], {r:.0} times the scene's half extent from its centre (at most {FIXED_LIGHT_REACH})"
+        )
+    } else if places_rays(n, m) {
         format!("{n:?} is predicted {:.1e} off", predicted_error(n, m))
     } else {
         format!(

@@ -66,8 +66,11 @@ impl Scene {
         Ok(w)
     }
 
-    /// The box the fitting maps onto the format's range: everything placed
-    /// in the scene (planes by their point).
+    /// The box the fitting maps onto the format's range: the camera and the
+    /// objects (planes by their point). Lights are not in it: a light far
+    /// away, as one models the sun, would shrink the objects below the
+    /// format's resolution; how far they lie is judged on its own
+    /// ([`crate::fit::Metrics::light_reach`]).
     fn fit_box(&self) -> crate::fit::Bounds {
         let f = &self.file;
         let mut b = crate::fit::Bounds::new(f.camera.eye.get());
@@ -76,13 +79,22 @@ impl Scene {
             b.add(s.center.get().map(|c| c as f64 - r));
             b.add(s.center.get().map(|c| c as f64 + r));
         }
-        for l in &f.light {
-            b.add(l.position.get().map(f64::from));
-        }
         for p in &f.plane {
             b.add(p.point.get().map(f64::from));
         }
         b
+    }
+
+    /// The farthest light from the box's centre, in half extents of the
+    /// box, and which light it is.
+    fn light_reach(&self, b: &crate::fit::Bounds) -> Option<(usize, f64)> {
+        let c = b.center();
+        self.file
+            .light
+            .iter()
+            .enumerate()
+            .map(|(i, l)| (i, norm(sub(l.position.get().map(f64::from), c)) / b.half_extent()))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
     }
 
     /// What the error prediction needs: the box, the smallest feature and
@@ -108,8 +120,10 @@ impl Scene {
             angular = angular.max((h[0] * n[0] + h[1] * n[1] + h[2] * n[2]).abs() / norm(n) / size);
         }
         let sample_span = self.width().max(self.height()) as u32 * *f.image.samples.get_ref() as u32;
+        let bounds = self.fit_box();
         crate::fit::Metrics {
-            bounds: self.fit_box(),
+            light_reach: self.light_reach(&bounds),
+            bounds,
             smallest_feature: self.smallest_feature(),
             angular_ratio: angular,
             sample_span,
