@@ -176,7 +176,7 @@ fn costliest_first(mut priced: Vec<Priced>) -> Vec<Rect> {
 pub const RESULT_FRAME_BYTES: f64 = 28.0;
 
 /// No patch is to cost more than this share of the expected span.
-pub const TAIL_SHARE: f64 = 1.0 / 10.0;
+pub const TAIL_SHARE: f64 = 0.12;
 
 #[cfg(test)]
 mod tests {
