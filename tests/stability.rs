@@ -334,3 +334,19 @@ fn large_units_far_lights_and_glass_the_way_one_models_the_sun() {
     // And auto, on a board without an FPU, takes f32.
     assert_eq!(s.number_format(None, DEFAULT_TARGET, false).unwrap(), NumberFormat::F32);
 }
+
+#[test]
+fn a_sun_fits_every_format_at_any_scale() {
+    // The far light of the cases above as what it is, a direction: fixed
+    // point is no longer refused, at any size of the world.
+    for k in [1e-2, 1.0, 1e3] {
+        let text = far_light(1.0).replace(
+            "[[light]]\nposition = [3, 3, -3]\n",
+            "[[sun]]\ndirection = [1, 1, -1]\n",
+        );
+        let mut s = parse(&text);
+        s.scale(k);
+        let v = judge(&format!("a sun, world scaled by {k}"), &s);
+        assert!(matches!(v, [Verdict::Within(_), Verdict::Within(_)]), "{k}: {v:?}");
+    }
+}

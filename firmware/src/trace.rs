@@ -1,4 +1,4 @@
-//! Whitted's ray tracer (1980): spheres and planes, point lights with hard
+//! Whitted's ray tracer (1980): spheres and planes, point lights and suns with hard
 //! shadows, ambient + diffuse + Phong specular shading, mirror reflection,
 //! Snell refraction with total internal reflection, checkerboard planes and
 //! a recursion limit.
@@ -89,8 +89,10 @@ struct Plane<S> {
 }
 
 struct Light<S> {
+    /// A point light's position, or a sun's unit direction.
     position: V3<S>,
     color: V3<S>,
+    directional: bool,
 }
 
 /// What a world model can be refused for.
@@ -209,6 +211,7 @@ impl<S: Scalar> Tracer<S> {
             let _ = t.lights.push(Light {
                 position: V3::from(l.position),
                 color: V3::from(l.color),
+                directional: l.directional,
             });
         }
         Ok(t)
@@ -324,8 +327,10 @@ impl<S: Scalar> Tracer<S> {
 
     /// Whether anything lies on the ray within distance √`dist2`: the
     /// shadow test, which may stop at the first blocker.
-    fn occluded(&self, o: V3<S>, d: V3<S>, dist2: S) -> bool {
-        let blocks = |t: S| t > self.epsilon && t * t < dist2;
+    /// Whether anything lies along `d` from `o` before the light, at a
+    /// squared distance `dist2` (`None`: a sun, beyond everything).
+    fn occluded(&self, o: V3<S>, d: V3<S>, dist2: Option<S>) -> bool {
+        let blocks = |t: S| t > self.epsilon && dist2.is_none_or(|d2| t * t < d2);
         self.spheres
             .iter()
             .any(|s| self.hit_sphere(s, o, d).is_some_and(blocks))
@@ -410,13 +415,17 @@ impl<S: Scalar> Tracer<S> {
         let offset = self.epsilon + self.epsilon_rel * p.0.abs().max(p.1.abs()).max(p.2.abs());
         let lifted = p.add(n.scale(offset));
         for light in &self.lights {
-            let to_light = light.position.sub(lifted);
-            let dist2 = to_light.dot(to_light);
-            if dist2 <= S::ZERO {
-                continue;
-            }
-            // Shading and the shadow test tolerate the fast reciprocal root.
-            let l = to_light.scale(dist2.rsqrt());
+            let (l, dist2) = if light.directional {
+                (light.position, None)
+            } else {
+                let to_light = light.position.sub(lifted);
+                let dist2 = to_light.dot(to_light);
+                if dist2 <= S::ZERO {
+                    continue;
+                }
+                // Shading and the shadow test tolerate the fast reciprocal root.
+                (to_light.scale(dist2.rsqrt()), Some(dist2))
+            };
             let lambert = n.dot(l);
             // Hard shadow: anything between the point and the light blocks it.
             if lambert <= S::ZERO || self.occluded(lifted, l, dist2) {

@@ -207,7 +207,8 @@ pub fn fit(w: &mut World, bounds: Bounds) {
             for p in &mut w.planes {
                 place(&mut p.point);
             }
-            for l in &mut w.lights {
+            // A sun's direction is the same at any scale and place.
+            for l in w.lights.iter_mut().filter(|l| !l.directional) {
                 place(&mut l.position);
             }
             for m in &mut w.materials {

@@ -9,7 +9,7 @@ use heapless::{String, Vec};
 use serde::{Deserialize, Serialize};
 
 /// Bumped on any change to [`Message`] or [`crate::World`].
-pub const PROTOCOL_VERSION: u16 = 3;
+pub const PROTOCOL_VERSION: u16 = 4;
 
 /// Bytes of world model per [`Message::SceneSegment`].
 pub const SEGMENT_BYTES: usize = 192;

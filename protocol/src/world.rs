@@ -111,8 +111,12 @@ pub struct Plane {
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Light {
+    /// Where a point light is; for a sun, the unit direction towards it.
     pub position: Vec3,
     pub color: Vec3,
+    /// A sun: so far away that only its direction counts, the same at
+    /// every point, and nothing beyond a surface can be behind it.
+    pub directional: bool,
 }
 
 impl World {

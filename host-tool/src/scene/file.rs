@@ -21,6 +21,8 @@ pub struct SceneFile {
     pub plane: Vec<PlaneSpec>,
     #[serde(default)]
     pub light: Vec<LightSpec>,
+    #[serde(default)]
+    pub sun: Vec<SunSpec>,
 }
 
 /// Three numbers as the file gives them: each remembers where it was
@@ -166,6 +168,16 @@ pub struct PlaneSpec {
 #[serde(deny_unknown_fields)]
 pub struct LightSpec {
     pub position: Vec3<f32>,
+    #[serde(default = "white")]
+    pub color: Vec3<f32>,
+}
+
+/// A light so far away that only its direction counts: the sun.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SunSpec {
+    /// Towards the light, from the scene; any length.
+    pub direction: Vec3<f32>,
     #[serde(default = "white")]
     pub color: Vec3<f32>,
 }

@@ -219,6 +219,23 @@ impl Scene {
                 "0 to 16",
             )?;
         }
+        for (i, s) in f.sun.iter().enumerate() {
+            // A direction, normalised in f64 before sending: any size will do.
+            self.vec3(&s.direction, &format!("sun[{i}].direction"), coordinate, COORDINATE)?;
+            if s.direction.get().iter().all(|&c| c == 0.0) {
+                return Err(self.err(
+                    &s.direction.span,
+                    format!("sun[{i}].direction"),
+                    "must not be zero".into(),
+                ));
+            }
+            self.vec3(
+                &s.color,
+                &format!("sun[{i}].color"),
+                |x| (0.0..=MAX_LIGHT).contains(&x),
+                "0 to 16",
+            )?;
+        }
         Ok(())
     }
 

@@ -13,7 +13,11 @@ impl Scene {
         for (what, have, max) in [
             ("spheres", f.sphere.len(), cap.spheres as usize),
             ("planes", f.plane.len(), cap.planes as usize),
-            ("lights", f.light.len(), cap.lights as usize),
+            (
+                "lights (suns included)",
+                f.light.len() + f.sun.len(),
+                cap.lights as usize,
+            ),
             ("materials in use", used.len(), cap.materials as usize),
         ] {
             if have > max {
@@ -198,10 +202,21 @@ impl Scene {
         );
         let lights = bounded(
             "lights",
-            f.light.iter().map(|l| Light {
-                position: l.position.get(),
-                color: l.color.get(),
-            }),
+            f.light
+                .iter()
+                .map(|l| Light {
+                    position: l.position.get(),
+                    color: l.color.get(),
+                    directional: false,
+                })
+                .chain(f.sun.iter().map(|s| {
+                    let d = s.direction.get().map(f64::from);
+                    Light {
+                        position: scale(d, 1.0 / norm(d)).map(|c| c as f32),
+                        color: s.color.get(),
+                        directional: true,
+                    }
+                })),
         );
         let full = |what: &str| anyhow::anyhow!("{}: too many {what} for the wire format", self.path.display());
         let (materials, spheres, planes, lights) = (
