@@ -269,7 +269,8 @@ pub fn run_render(
         timing,
         schedule.credits.asked_slots(schedule.slots),
         settings.timeouts.enumerate,
-    )?;
+    )
+    .with_context(|| format!("counting the chain, links at {} baud", c.baud))?;
     // The cheapest format is the slowest node's: f32 only if every node has an FPU.
     let number = scene.number_format(settings.number, settings.target, chain.iter().all(|n| n.hard_float))?;
     for n in &chain {

@@ -33,6 +33,8 @@ pub struct HostCounters {
     pub bytes_tx: AtomicU64,
     pub bytes_rx: AtomicU64,
     pub frames_dropped: AtomicU64,
+    pub frames_rx: AtomicU64,
+    pub nonzero_rx: AtomicU64,
 }
 
 /// A byte stream to a node, split for the reader thread and the senders.
@@ -196,6 +198,8 @@ impl Transport for Connection {
             bytes_tx: c.bytes_tx.load(Ordering::Relaxed),
             bytes_rx: c.bytes_rx.load(Ordering::Relaxed),
             frames_dropped: c.frames_dropped.load(Ordering::Relaxed),
+            frames_rx: c.frames_rx.load(Ordering::Relaxed),
+            nonzero_rx: c.nonzero_rx.load(Ordering::Relaxed),
         }
     }
 
@@ -247,9 +251,12 @@ fn read_loop(
             }
         };
         counters.bytes_rx.fetch_add(n as u64, Ordering::Relaxed);
+        let nonzero = buf[..n].iter().filter(|&&b| b != 0).count();
+        counters.nonzero_rx.fetch_add(nonzero as u64, Ordering::Relaxed);
         for &b in &buf[..n] {
             let item = match decoder.push(b) {
                 Some(Event::Message(m)) => {
+                    counters.frames_rx.fetch_add(1, Ordering::Relaxed);
                     shared
                         .heard_ms
                         .store(epoch.elapsed().as_millis() as u64, Ordering::Relaxed);

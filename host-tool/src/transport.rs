@@ -18,6 +18,10 @@ pub struct LinkCounts {
     pub bytes_tx: u64,
     pub bytes_rx: u64,
     pub frames_dropped: u64,
+    /// Valid frames received, heartbeats included.
+    pub frames_rx: u64,
+    /// Received bytes other than 0x00: a line held low reads as zeros.
+    pub nonzero_rx: u64,
 }
 
 /// A fault injected by the chain itself, and when it struck.
@@ -91,6 +95,8 @@ pub struct Stepped<C> {
     pub chain: C,
     heartbeat_ns: Option<u64>,
     last_sent: u64,
+    /// Items the chain passed up, heartbeats included.
+    frames_rx: u64,
     last_heard: u64,
     started: Option<u64>,
     share: f64,
@@ -106,6 +112,7 @@ impl<C: Steppable> Stepped<C> {
             chain,
             heartbeat_ns: None,
             last_sent: now,
+            frames_rx: 0,
             last_heard: now,
             started: None,
             share: 0.0,
@@ -154,7 +161,9 @@ impl<C: Steppable> Transport for Stepped<C> {
             self.fire_due();
             let beat = self.heartbeat_ns.map_or(u64::MAX, |h| self.last_sent + h);
             let until = beat.min(deadline);
-            match self.chain.recv(until) {
+            let item = self.chain.recv(until);
+            self.frames_rx += item.is_some() as u64;
+            match item {
                 Some(Incoming::Message(Message::Heartbeat)) => {
                     self.last_heard = self.chain.now_ns();
                     continue;
@@ -194,7 +203,13 @@ impl<C: Steppable> Transport for Stepped<C> {
     }
 
     fn counts(&self) -> LinkCounts {
-        self.chain.counts()
+        // What a stepped chain sends up is frames, every byte of them counted.
+        let c = self.chain.counts();
+        LinkCounts {
+            frames_rx: self.frames_rx,
+            nonzero_rx: c.bytes_rx,
+            ..c
+        }
     }
 
     fn progress(&mut self, share: f64) {

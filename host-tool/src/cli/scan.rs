@@ -1,7 +1,7 @@
 //! `raychain scan`: the chain counted, node by node.
 
 use super::chain::ChainArgs;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use host_tool::connect;
 
 pub fn run(args: ChainArgs) -> Result<()> {
@@ -14,7 +14,8 @@ pub fn run(args: ChainArgs) -> Result<()> {
         timing,
         2,
         host_tool::Timeouts::default().enumerate,
-    )?;
+    )
+    .with_context(|| format!("counting the chain, links at {} baud", args.baud))?;
     println!("{} node(s)", nodes.len());
     println!(
         "{:>4} {:>12} {:>8} {:>8} {:>5} {:>9}  capacity",

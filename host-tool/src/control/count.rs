@@ -9,8 +9,10 @@ use anyhow::{anyhow, bail, Result};
 use protocol::{Message, NodeInfo, PROTOCOL_VERSION};
 use std::time::Duration;
 
-/// Counts the chain. Tries again if the count comes back garbled.
+/// Counts the chain. Tries again if the count comes back garbled; if
+/// nobody ever answers, says what the port did hear.
 pub fn enumerate(conn: &mut dyn Transport, timing: LinkTiming, slots: u8, timeout: Duration) -> Result<Vec<NodeInfo>> {
+    let (started, before) = (conn.now(), conn.counts());
     let mut last = anyhow!("no attempt");
     for _ in 0..4 {
         match enumerate_once(conn, timing, slots, timeout) {
@@ -19,8 +21,38 @@ pub fn enumerate(conn: &mut dyn Transport, timing: LinkTiming, slots: u8, timeou
             Err(e) => last = e,
         }
     }
-    Err(last)
+    if last.downcast_ref::<NoAnswer>().is_none() {
+        return Err(last);
+    }
+    let (c, waited) = (conn.counts(), conn.now().saturating_sub(started));
+    let (bytes, frames) = (c.bytes_rx - before.bytes_rx, c.frames_rx - before.frames_rx);
+    let waited = format!("{:.1} s", waited.as_secs_f64());
+    bail!(if bytes == 0 {
+        format!("nothing heard from the chain in {waited} of counting: is it connected and powered?")
+    } else if frames == 0 && c.nonzero_rx == before.nonzero_rx {
+        format!(
+            "heard {bytes} bytes in {waited}, every one 0x00, and no frame: \
+             a line held low (a board in reset or unpowered, or its TX not wired)"
+        )
+    } else if frames == 0 {
+        format!("heard {bytes} bytes in {waited} but no valid frame: is the baud rate right?")
+    } else {
+        format!(
+            "heard {frames} valid frame(s) in {waited} but no answer to the count: \
+             is the first board running raychain's firmware?"
+        )
+    })
 }
+
+/// Nobody answered one count.
+#[derive(Debug)]
+struct NoAnswer;
+impl std::fmt::Display for NoAnswer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("no node answered the count")
+    }
+}
+impl std::error::Error for NoAnswer {}
 
 /// An answer that asking again will not change.
 #[derive(Debug)]
@@ -54,7 +86,7 @@ fn enumerate_once(conn: &mut dyn Transport, timing: LinkTiming, slots: u8, timeo
         match conn.recv_until(deadline) {
             None => {
                 if nodes.is_empty() && foreign.is_empty() {
-                    bail!("no node answered enumeration within {timeout:?}: is the chain connected and powered?");
+                    return Err(NoAnswer.into());
                 }
                 bail!(
                     "enumeration got {} node(s) but the last node never closed the count within {timeout:?}",

@@ -226,6 +226,7 @@ impl Steppable for VirtualLink {
             bytes_tx: 0,
             bytes_rx: c.host_bytes_up,
             frames_dropped: c.host_frames_dropped,
+            ..LinkCounts::default()
         }
     }
 }
