@@ -299,6 +299,6 @@ mod tests {
         let e = enumerate(&mut c, TIMING, 2, Duration::from_millis(200))
             .unwrap_err()
             .to_string();
-        assert!(e.contains("no node answered"), "{e}");
+        assert!(e.contains("nothing heard from the chain in"), "{e}");
     }
 }
