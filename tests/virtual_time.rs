@@ -166,3 +166,39 @@ fn the_default_schedule_keeps_a_long_chain_busy_where_the_papers_does_not() {
     assert!(tuned > 0.95, "tuned: {tuned:.3}");
     assert!(paper < tuned - 0.05, "the paper's {paper:.3} against {tuned:.3}");
 }
+
+#[test]
+fn noise_in_virtual_time_costs_time_not_pixels_and_repeats() {
+    let scene = load_scene("whitted.toml", Some((96, 64)));
+    let clean = VirtualSettings {
+        nodes: 6,
+        ..VirtualSettings::default()
+    };
+    let cost = scene_cost(&scene, &clean).unwrap();
+    let noisy = VirtualSettings {
+        noise: 1e-4,
+        ..clean.clone()
+    };
+    let a = run_virtual(&scene, &clean, &cost).unwrap();
+    let b = run_virtual(&scene, &noisy, &cost).unwrap();
+    let c = run_virtual(&scene, &noisy, &cost).unwrap();
+    assert_eq!(b.rgb, a.rgb, "noise loses no pixel");
+    assert_eq!(
+        (b.virtual_s, b.return_bytes),
+        (c.virtual_s, c.return_bytes),
+        "the same noise each run"
+    );
+    assert!(
+        b.virtual_s > a.virtual_s,
+        "{} s noisy against {} s",
+        b.virtual_s,
+        a.virtual_s
+    );
+    eprintln!(
+        "noise 1e-4 on 6 boards: {:.3} s against {:.3} s ({:.2}x), {} patches reissued",
+        b.virtual_s,
+        a.virtual_s,
+        b.virtual_s / a.virtual_s,
+        b.faults.patches_reissued
+    );
+}

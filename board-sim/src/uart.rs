@@ -99,18 +99,9 @@ impl Wire {
             let done = start + self.byte_time;
             s.line_free_at = done;
             written += 1;
-            let mut b = b;
-            if noise > 0.0 {
-                let r = next_random(&mut s.rng);
-                if ((r >> 11) as f64 / (1u64 << 53) as f64) < noise {
-                    // Half the hits flip a bit, half lose the byte.
-                    if r & 1 == 0 {
-                        b ^= 1 << ((r >> 1) % 8);
-                    } else {
-                        continue;
-                    }
-                }
-            }
+            let Some(b) = through_noise(&mut s.rng, noise, b) else {
+                continue;
+            };
             s.bytes.push_back((done, b));
         }
         drop(s);
@@ -156,6 +147,20 @@ impl Wire {
     pub fn next_arrival(&self) -> Option<Instant> {
         self.state.lock().unwrap().bytes.front().map(|&(t, _)| t)
     }
+}
+
+/// A byte through a line that hits each byte with probability `p`: half
+/// the hits flip one bit, half lose the byte. `rng` is the line's own
+/// xorshift state, so a run repeats.
+pub(crate) fn through_noise(rng: &mut u64, p: f64, b: u8) -> Option<u8> {
+    if p <= 0.0 {
+        return Some(b);
+    }
+    let r = next_random(rng);
+    if ((r >> 11) as f64 / (1u64 << 53) as f64) >= p {
+        return Some(b);
+    }
+    (r & 1 == 0).then(|| b ^ 1 << ((r >> 1) % 8))
 }
 
 fn next_random(s: &mut u64) -> u64 {

@@ -53,6 +53,9 @@ pub struct VirtualConfig {
     pub byte_cycles: u64,
     /// How long the last node waits for a neighbour at enumeration, in ms.
     pub neighbour_timeout_ms: u64,
+    /// Each byte on every link is hit (a bit flipped or the byte lost) with
+    /// this probability, as `noise:P` does in the thread mode.
+    pub noise: f64,
 }
 
 /// Who is at the end of a wire.
@@ -74,10 +77,14 @@ struct Wire {
     /// The sender was held off by a full receiver and wants a wake.
     sender_held: bool,
     carried: u64,
+    /// Each byte's chance of being hit ([`VirtualConfig::noise`]), and the
+    /// line's own random state.
+    noise: f64,
+    rng: u64,
 }
 
 impl Wire {
-    fn new(baud: u32, from: usize, to: usize) -> Self {
+    fn new(baud: u32, from: usize, to: usize, noise: f64) -> Self {
         let byte_ns = 10_000_000_000 / baud.max(1) as u64;
         Wire {
             byte_ns,
@@ -89,6 +96,9 @@ impl Wire {
             rx: VecDeque::new(),
             sender_held: false,
             carried: 0,
+            noise,
+            // Fixed per line, so that runs repeat.
+            rng: 0x9e37_79b9_7f4a_7c15 ^ ((from as u64) << 32 | to as u64).wrapping_mul(0x2545_f491_4f6c_dd1d) | 1,
         }
     }
 
@@ -121,10 +131,13 @@ impl Wire {
         for b in self.staged.drain(..) {
             let end = self.line_free.max(at) + self.byte_ns;
             self.line_free = end;
-            self.flight.push_back((end, b));
             self.carried += 1;
+            // The frame's end is woken for whatever the noise did to it.
             if b == 0 {
                 frames.push(end);
+            }
+            if let Some(b) = crate::uart::through_noise(&mut self.rng, self.noise, b) {
+                self.flight.push_back((end, b));
             }
         }
     }
@@ -290,7 +303,7 @@ impl VirtualChain {
     pub fn new(config: VirtualConfig) -> Self {
         let now = Rc::new(Cell::new(0));
         let n = config.nodes;
-        let wire = |from, to| Rc::new(RefCell::new(Wire::new(config.baud, from, to)));
+        let wire = |from, to| Rc::new(RefCell::new(Wire::new(config.baud, from, to, config.noise)));
         let host_down = wire(HOST, 0);
         let host_up = wire(0, HOST);
         // downs[i]: into node i from above; ups[i]: from node i upwards.

@@ -117,6 +117,10 @@ pub struct ScalingArgs {
     /// node), the paper's comparison.
     #[arg(long)]
     unbuffered: bool,
+    /// A fault on every link of the virtual chain: noise:P hits each byte
+    /// (a bit flipped or the byte lost) with probability P.
+    #[arg(long, value_name = "SPEC")]
+    fault: Vec<board_sim::Fault>,
     /// The arithmetic the boards run: f32 (soft float on an RP2040) or fixed.
     #[arg(long, value_enum, default_value_t = Number::F32)]
     number: Number,
@@ -184,9 +188,17 @@ fn scaling(args: ScalingArgs) -> Result<()> {
     if let Some(path) = &args.json {
         super::check_writable(path)?;
     }
+    let mut noise = 0.0;
+    for f in &args.fault {
+        match f {
+            board_sim::Fault::Noise { p } => noise = *p,
+            other => bail!("--fault {other:?}: only noise:P runs in virtual time; the others run on --sim chains"),
+        }
+    }
     let base = VirtualSettings {
         frame_cycles: args.frame_cycles,
         byte_cycles: args.byte_cycles,
+        noise,
         ..virtual_settings(&args.scene, &scene, &args.schedule, number, args.baud)?
     };
     let title = format!(
@@ -228,6 +240,13 @@ fn scaling(args: ScalingArgs) -> Result<()> {
             p.overhead * 100.0,
             p.least_busy
         );
+        let f = &p.faults;
+        if f.frames_dropped + (f.patches_reissued + f.audits + f.rendered_by_host + f.detected) as u64 > 0 {
+            println!(
+                "      faults: {} frames dropped, {} audits, {} patches reissued, {} nodes lost {:?}, {} patches rendered by the host",
+                f.frames_dropped, f.audits, f.patches_reissued, f.detected, f.lost, f.rendered_by_host
+            );
+        }
     })?;
     if let Some(path) = &args.json {
         write_json(path, serde_json::to_string_pretty(&points)?)?;

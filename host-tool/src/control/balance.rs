@@ -362,6 +362,12 @@ impl<'a> Balance<'a> {
                 self.lose(node, true, now);
                 return Ok(true);
             }
+            // Every node acknowledged the scene before the render: a scene
+            // error now is a stale answer to an earlier, damaged load.
+            Incoming::Message(Message::Error {
+                code: ErrorCode::SceneChecksum | ErrorCode::SceneInvalid,
+                ..
+            }) => {}
             Incoming::Message(Message::Error { node, code }) => {
                 bail!("node {node} reported {code:?} during the render")
             }

@@ -20,7 +20,8 @@ pub fn world_bytes(world: &World) -> Result<Vec<u8>> {
 
 /// Sends the world model as segments and waits until every node has
 /// acknowledged it with the right checksum. A damaged segment makes a node
-/// refuse the model, so it is sent again, a few times at most.
+/// refuse the model, so it is sent again, up to 32 times (a noisy chain
+/// of six damages one load in ten at a bit error rate of 1e-4).
 pub fn load_scene(
     conn: &mut dyn Transport,
     nodes: usize,
@@ -31,7 +32,7 @@ pub fn load_scene(
 ) -> Result<()> {
     let checksum = protocol::checksum(world);
     let mut last_err = anyhow!("no attempt");
-    for _attempt in 0..8 {
+    for _attempt in 0..32 {
         conn.drain();
         for m in scene_messages(job, world, encoding) {
             conn.send(&m)?;

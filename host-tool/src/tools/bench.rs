@@ -33,6 +33,8 @@ pub struct VirtualSettings {
     pub byte_cycles: u64,
     /// How long the host takes to answer a result (0: at once).
     pub host_latency: Duration,
+    /// Each byte on every link is hit with this probability (`noise:P`).
+    pub noise: f64,
 }
 
 impl Default for VirtualSettings {
@@ -48,6 +50,7 @@ impl Default for VirtualSettings {
             frame_cycles: 2_000,
             byte_cycles: 60,
             host_latency: Duration::ZERO,
+            noise: 0.0,
         }
     }
 }
@@ -70,6 +73,8 @@ pub struct VirtualRun {
     pub busy: Vec<f64>,
     pub rgb: Vec<u8>,
     pub records: Vec<control::PatchRecord>,
+    /// What faults (noise) the render met and what they cost.
+    pub faults: control::FaultFigures,
 }
 
 /// A scene's cost on the modelled board, pixel by pixel.
@@ -115,6 +120,7 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         frame_cycles: s.frame_cycles,
         byte_cycles: s.byte_cycles,
         neighbour_timeout_ms: 50,
+        noise: s.noise,
     };
     let mut host = Stepped::new(
         VirtualLink {
@@ -123,10 +129,16 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         },
         Vec::new(),
     );
-    // Generous: a slow host (see `host_latency`) must not look like a failure.
-    let timing = control::LinkTiming {
-        heartbeat: Duration::from_millis(100),
-        timeout: Duration::from_secs(10).max(s.host_latency * 3),
+    // Generous: a slow host (see `host_latency`) must not look like a
+    // failure. On noisy links what is lost is found as on the Pico chain.
+    let noisy = s.noise > 0.0;
+    let timing = if noisy {
+        crate::rp2040::TIMING
+    } else {
+        control::LinkTiming {
+            heartbeat: Duration::from_millis(100),
+            timeout: Duration::from_secs(10).max(s.host_latency * 3),
+        }
     };
     host.keep_alive(timing.heartbeat);
     let infos = control::enumerate(
@@ -154,18 +166,27 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         schedule: &s.schedule,
         baud: s.baud,
         timing,
-        // Nothing is lost in virtual time: no audits, and silence for a
-        // virtual minute is a bug.
-        patch_deadline: Duration::MAX,
+        // Without noise nothing is lost in virtual time: no audits, and
+        // silence for a virtual minute is a bug.
+        patch_deadline: if noisy { timing.timeout * 2 } else { Duration::MAX },
         stall_timeout: Duration::from_secs(60) + s.host_latency * 2,
     };
     host.chain.latency_ns = s.host_latency.as_nanos() as u64;
     let up_before = host.counts().bytes_rx;
     let outcome = control::render(&mut host, &infos, &render_job, |_, _, _| {})?;
-    // Nothing corrupts bytes in virtual time: a dropped frame is a bug.
+    // Without noise nothing corrupts bytes in virtual time: a dropped frame is a bug.
     let dropped = host.frames_dropped();
-    if dropped > 0 {
+    if dropped > 0 && !noisy {
         bail!("{dropped} frame(s) reached the host damaged in virtual time");
+    }
+    // A run the host finished alone measures nothing about the chain.
+    if outcome.faults.rendered_by_host > 0 {
+        bail!(
+            "the virtual chain lost nodes {:?} and the host rendered {} patch(es) itself: \
+             at this noise the links cannot carry the render without retransmission",
+            outcome.faults.lost,
+            outcome.faults.rendered_by_host
+        );
     }
     let span = outcome.wall.as_secs_f64();
     let hz = s.cpu_hz as f64;
@@ -192,6 +213,7 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         busy,
         rgb: outcome.rgb,
         records,
+        faults: outcome.faults,
     })
 }
 
@@ -257,6 +279,8 @@ pub struct ScalingPoint {
     /// The speedup as a share of what the chain could reach: min(N, link bound).
     pub of_bound: f64,
     pub least_busy: f64,
+    /// What the faults of a noisy run cost (all zero without).
+    pub faults: control::FaultFigures,
 }
 
 /// Prices `scene` and renders it on one node with `base`'s schedule, the
@@ -343,6 +367,7 @@ pub fn scaling(
                 link_bound,
                 of_bound: speedup / link_bound.min(n as f64),
                 least_busy: r.busy.iter().copied().fold(f64::MAX, f64::min),
+                faults: r.faults.clone(),
             };
             progress(&p);
             out.push(p);

@@ -260,6 +260,7 @@ mod tests {
                     overhead: 0.1,
                     link_bound: 16.0,
                     of_bound: 0.9,
+                    faults: Default::default(),
                     least_busy: 0.9,
                 }
             })
