@@ -87,6 +87,11 @@ impl ScheduleArgs {
                 CreditMode::RoundTrip => Credits::RoundTrip,
                 CreditMode::Paper => Credits::Paper,
             };
+            // Shared credits without a number are the paper's two a node,
+            // not the 32 a round-trip schedule asks for.
+            if c == CreditMode::Shared && self.slots.is_none() && !self.no_buffer && !self.paper {
+                s.slots = 2;
+            }
         }
         if let Some(e) = self.encoding {
             s.encoding = match e {
