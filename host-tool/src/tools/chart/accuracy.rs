@@ -1,6 +1,7 @@
 //! Speed against accuracy: one point per method, scene and target, with
-//! cost measured as instructions per pixel under QEMU `-icount` and
-//! accuracy as PSNR against the f64 reference.
+//! cost measured as instructions per pixel under QEMU `-icount` or cycles
+//! per pixel on the emulated RP2040, and accuracy as PSNR and as FLIP (a
+//! perceptual measure) against the f64 reference, a panel each.
 
 use super::{drawing, legend, legend_height, place_labels, svg_and_png, Figure, Mark, PixelBox, PALETTE};
 use anyhow::Result;
@@ -14,13 +15,19 @@ pub struct Point {
     pub scene: String,
     pub method: String,
     pub target: String,
-    pub instructions_per_pixel: f64,
+    /// Instructions (QEMU) or cycles (RP2040) a pixel, as the target counts.
+    pub cost_per_pixel: f64,
     /// `None` when the picture equals the reference.
     pub psnr_db: Option<f64>,
+    /// Mean LDR-FLIP error; 0 when the picture equals the reference.
+    pub flip_mean: f64,
 }
 
 /// Where an identical picture is drawn: above every finite PSNR.
 const IDENTICAL_DB: f64 = 90.0;
+
+/// Where a FLIP of 0 (an identical picture) is drawn on the log axis.
+const IDENTICAL_FLIP: f64 = 1e-6;
 
 /// Radius of a point's mark, in pixels.
 const MARK: i32 = 6;
@@ -58,7 +65,7 @@ impl Accuracy<'_> {
             .map(|(i, name)| (name, Mark::Dot(PALETTE[i % PALETTE.len()])))
             .collect();
         entries.push((
-            format!("{IDENTICAL_DB} dB line: identical to f64"),
+            format!("{IDENTICAL_DB} dB (and FLIP {IDENTICAL_FLIP:.0e}) line: identical to f64"),
             Mark::Line(BLACK.mix(0.3)),
         ));
         entries
@@ -82,9 +89,55 @@ fn count(v: f64) -> String {
     }
 }
 
+impl Accuracy<'_> {
+    /// The FLIP panel: the same points, mean FLIP on a log axis (lower is better).
+    fn draw_flip<DB: DrawingBackend>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+        x: std::ops::Range<f64>,
+        x_desc: &str,
+    ) -> Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        let mut chart = ChartBuilder::on(area)
+            .caption("FLIP (lower is better)", ("sans-serif", 18))
+            .margin(16)
+            .x_label_area_size(48)
+            .y_label_area_size(60)
+            .build_cartesian_2d(x.clone().log_scale(), (IDENTICAL_FLIP / 2.0..1.0).log_scale())
+            .map_err(drawing)?;
+        chart
+            .configure_mesh()
+            .x_label_formatter(&|v| count(*v))
+            .y_label_formatter(&|v| format!("{v:.0e}"))
+            .x_desc(x_desc.split(':').next().unwrap_or(x_desc))
+            .y_desc("mean FLIP against f64 (log)")
+            .draw()
+            .map_err(drawing)?;
+        chart
+            .draw_series(LineSeries::new(
+                [(x.start, IDENTICAL_FLIP), (x.end, IDENTICAL_FLIP)],
+                BLACK.mix(0.3),
+            ))
+            .map_err(drawing)?;
+        for (i, name) in self.series().iter().enumerate() {
+            let color = PALETTE[i % PALETTE.len()];
+            let mine = self.points.iter().filter(|p| &series(p) == name);
+            chart
+                .draw_series(mine.map(|p| {
+                    let y = p.flip_mean.max(IDENTICAL_FLIP);
+                    Circle::new((p.cost_per_pixel.max(1.0), y), MARK as u32, color.filled())
+                }))
+                .map_err(drawing)?;
+        }
+        Ok(())
+    }
+}
+
 impl Figure for Accuracy<'_> {
     fn size(&self) -> (u32, u32) {
-        (900, 560 + legend_height(self.legend().len(), 2))
+        (1400, 560 + legend_height(self.legend().len(), 2))
     }
 
     fn draw_on<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()>
@@ -93,9 +146,12 @@ impl Figure for Accuracy<'_> {
     {
         root.fill(&WHITE).map_err(drawing)?;
         let (plot, below) = root.split_vertically(560);
+        let (plot, flip_plot) = plot.split_horizontally(800);
         let points = self.points;
-        let xs = points.iter().map(|p| p.instructions_per_pixel.max(1.0));
+        let xs = points.iter().map(|p| p.cost_per_pixel.max(1.0));
         let (lo, hi) = xs.fold((f64::MAX, 1.0f64), |(lo, hi), x| (lo.min(x), hi.max(x)));
+        const COST: &str = "cost per pixel: QEMU instructions, RP2040 cycles (log scale)";
+        self.draw_flip(&flip_plot, lo / 2.0..hi * 2.0, COST)?;
         let mut chart = ChartBuilder::on(&plot)
             .caption("raychain: accuracy against cost", ("sans-serif", 24))
             .margin(16)
@@ -107,7 +163,7 @@ impl Figure for Accuracy<'_> {
             .configure_mesh()
             .x_label_formatter(&|v| count(*v))
             .y_label_formatter(&|v| format!("{v:.0}"))
-            .x_desc("instructions per pixel (QEMU -icount, log scale)")
+            .x_desc(COST)
             .y_desc("PSNR against f64 (dB)")
             .draw()
             .map_err(drawing)?;
@@ -119,7 +175,7 @@ impl Figure for Accuracy<'_> {
             .map_err(drawing)?;
         let at = |p: &Point| {
             (
-                p.instructions_per_pixel.max(1.0),
+                p.cost_per_pixel.max(1.0),
                 p.psnr_db.unwrap_or(IDENTICAL_DB).min(IDENTICAL_DB),
             )
         };
@@ -197,8 +253,9 @@ mod tests {
             scene: scene.into(),
             method: method.into(),
             target: target.into(),
-            instructions_per_pixel: i,
+            cost_per_pixel: i,
             psnr_db: db,
+            flip_mean: db.map_or(0.0, |d| 10f64.powf(-d / 20.0)),
         };
         let points = [
             p("whitted", "fixed", "thumbv6m", 25_000.0, Some(42.8)),
@@ -222,13 +279,14 @@ mod tests {
             "whitted",
             "uniform",
             "PSNR",
+            "FLIP",
         ] {
             assert!(text.contains(label), "no {label:?} in the chart");
         }
         assert_eq!(
             text.matches("<circle").count(),
-            3 + 3,
-            "three points and three legend marks"
+            2 * 3 + 3,
+            "three points on each panel and three legend marks"
         );
     }
 
