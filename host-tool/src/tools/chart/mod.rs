@@ -42,11 +42,13 @@ pub fn load_font() -> Result<()> {
 }
 
 /// Colours of the measured series, in the order series are drawn.
-const PALETTE: [RGBColor; 4] = [
+const PALETTE: [RGBColor; 6] = [
     RGBColor(200, 40, 40),
     RGBColor(40, 90, 200),
     RGBColor(230, 140, 20),
     RGBColor(20, 150, 90),
+    RGBColor(140, 60, 170),
+    RGBColor(90, 90, 90),
 ];
 
 /// A chart that can be drawn on any plotters backend.
