@@ -111,6 +111,10 @@ fn the_default_schedule_gives_the_papers_picture() {
     assert!(tuned.patches.iter().any(|p| p.w < 16) && tuned.patches.iter().any(|p| p.w == 16));
     assert!(paper.patches.iter().all(|p| p.w <= 8));
     assert_eq!(tuned.refused, 0);
+    assert!(
+        tuned.chain.iter().all(|n| !n.hard_float),
+        "boards paced as RP2040s have no FPU"
+    );
     for r in [&tuned, &paper] {
         assert_rendered_by_the_chain(r);
         assert!(r.stats.nodes.iter().all(|n| n.patches > 0), "{:?}", r.stats.nodes);

@@ -23,7 +23,8 @@ pub struct ChainConfig {
     pub slowdown: f64,
     /// Instead of the host's CPU time, pace each pixel by this model of a
     /// board (cycles a pixel, at the clock rate given), as the virtual-time
-    /// chain charges it: the two modes can then be compared.
+    /// chain charges it: the two modes can then be compared. Such a board
+    /// reports no FPU, as the RP2040 the model stands for has none.
     pub pixel_model: Option<crate::PixelModel>,
     /// Wire the paper's spare links: every node (and the host) also to the
     /// node after next, so a failed node can be bypassed.
@@ -211,7 +212,9 @@ impl Chain {
             let node_config = Config {
                 board: "board-sim",
                 tick_hz: SIM_TICK_HZ,
-                hard_float: true,
+                // A board paced as a chip without an FPU (the RP2040) says
+                // so, so that --number auto picks what that chip would.
+                hard_float: config.pixel_model.is_none(),
                 neighbour_timeout: config.neighbour_timeout.as_micros() as u64,
             };
             let clock = SimClock {
