@@ -251,9 +251,10 @@ fn read_loop(
             }
         };
         counters.bytes_rx.fetch_add(n as u64, Ordering::Relaxed);
-        let nonzero = buf[..n].iter().filter(|&&b| b != 0).count();
-        counters.nonzero_rx.fetch_add(nonzero as u64, Ordering::Relaxed);
         for &b in &buf[..n] {
+            if b != 0 {
+                counters.nonzero_rx.fetch_add(1, Ordering::Relaxed);
+            }
             let item = match decoder.push(b) {
                 Some(Event::Message(m)) => {
                     counters.frames_rx.fetch_add(1, Ordering::Relaxed);

@@ -364,15 +364,6 @@ mod tests {
         }
 
         #[test]
-        fn qoi_garbage_decodes_to_an_error_or_the_right_count(data in proptest::collection::vec(proptest::num::u8::ANY, 0..600), pixels in 0usize..300) {
-            let mut n = 0;
-            if decode(&data, PixelEncoding::Qoi, pixels, |i, _| n = n.max(i + 1)).is_ok() {
-                proptest::prop_assert_eq!(n, pixels);
-            }
-            proptest::prop_assert!(n <= pixels);
-        }
-
-        #[test]
         fn rle_round_trips_any_patch(px in proptest::collection::vec(0u8..4, 1..=MAX_PATCH_PIXELS)) {
             // Few distinct values, so runs and literals mix.
             let rgb: StdVec<u8> = px.iter().flat_map(|&v| [v * 60, 0, v * 8]).collect();
@@ -381,11 +372,13 @@ mod tests {
 
         #[test]
         fn garbage_decodes_to_an_error_or_the_right_count(data in proptest::collection::vec(proptest::num::u8::ANY, 0..600), pixels in 0usize..300) {
-            let mut n = 0;
-            if decode(&data, PixelEncoding::Rgb565Rle, pixels, |i, _| n = n.max(i + 1)).is_ok() {
-                proptest::prop_assert_eq!(n, pixels);
+            for code in [PixelEncoding::Rgb888, PixelEncoding::Rgb565, PixelEncoding::Rgb565Rle, PixelEncoding::Qoi] {
+                let mut n = 0;
+                if decode(&data, code, pixels, |i, _| n = n.max(i + 1)).is_ok() {
+                    proptest::prop_assert_eq!(n, pixels, "{:?}", code);
+                }
+                proptest::prop_assert!(n <= pixels, "{:?}", code);
             }
-            proptest::prop_assert!(n <= pixels);
         }
     }
 }

@@ -7,7 +7,6 @@
 //! length and the link's byte budget together.
 
 use super::Rect;
-use crate::cost::PatchEstimate;
 use protocol::World;
 use std::collections::BinaryHeap;
 
@@ -46,9 +45,11 @@ pub struct Priced {
     pub bytes: f64,
 }
 
-/// Each patch of `list`, priced.
+/// Each patch of `list`, priced by the host's estimate
+/// ([`crate::cost::estimate_patches`]).
 pub fn price(world: &World, list: &[Rect], plan: &SplitPlan) -> Vec<Priced> {
-    estimate(world, list)
+    let tuples: Vec<(u16, u16, u8, u8)> = list.iter().map(|&r| r.into()).collect();
+    crate::cost::estimate_patches(world, &tuples)
         .into_iter()
         .zip(list)
         .map(|(e, &rect)| Priced {
@@ -63,12 +64,6 @@ pub fn price(world: &World, list: &[Rect], plan: &SplitPlan) -> Vec<Priced> {
                     },
         })
         .collect()
-}
-
-/// The host's estimate of each patch ([`crate::cost::estimate_patches`]).
-pub(super) fn estimate(world: &World, list: &[Rect]) -> Vec<PatchEstimate> {
-    let tuples: Vec<(u16, u16, u8, u8)> = list.iter().map(|&r| r.into()).collect();
-    crate::cost::estimate_patches(world, &tuples)
 }
 
 /// Cuts the costliest patches into quarters, costliest first, while one

@@ -42,6 +42,11 @@ const LENGTH: &str = "positive (1e-9 to 1e9)";
 fn length(x: f64) -> bool {
     (MIN_LENGTH as f64..=MAX_LENGTH).contains(&x)
 }
+/// Lights may be brighter than white, up to [`MAX_LIGHT`].
+const LIGHT_LEVEL: &str = "0 to 16";
+fn light_level(x: f64) -> bool {
+    (0.0..=MAX_LIGHT).contains(&x)
+}
 /// Colours of surfaces, the background and ambient light, and the shares
 /// of light a surface returns: 0 to 1.
 const UNIT: &str = "0 to 1";
@@ -212,12 +217,7 @@ impl Scene {
             // light of 1 already saturates a white diffuse surface, so more
             // only serves dark or glossy ones; 8 lights of 16 keep every
             // Q16.16 sum of shading far inside its ±32768.
-            self.vec3(
-                &l.color,
-                &format!("light[{i}].color"),
-                |x| (0.0..=MAX_LIGHT).contains(&x),
-                "0 to 16",
-            )?;
+            self.vec3(&l.color, &format!("light[{i}].color"), light_level, LIGHT_LEVEL)?;
         }
         for (i, s) in f.sun.iter().enumerate() {
             // A direction, normalised in f64 before sending: any size will do.
@@ -229,12 +229,7 @@ impl Scene {
                     "must not be zero".into(),
                 ));
             }
-            self.vec3(
-                &s.color,
-                &format!("sun[{i}].color"),
-                |x| (0.0..=MAX_LIGHT).contains(&x),
-                "0 to 16",
-            )?;
+            self.vec3(&s.color, &format!("sun[{i}].color"), light_level, LIGHT_LEVEL)?;
         }
         Ok(())
     }

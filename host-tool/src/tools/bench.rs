@@ -213,7 +213,10 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         busy,
         rgb: outcome.rgb,
         records,
-        faults: outcome.faults,
+        faults: control::FaultFigures {
+            frames_dropped: dropped,
+            ..outcome.faults
+        },
     })
 }
 
