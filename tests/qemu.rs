@@ -51,10 +51,10 @@ fn whitted_through_three_soft_float_boards_matches_the_sim() {
     // Every node that rendered reports its cost in instructions.
     for n in q.stats.nodes.iter().filter(|n| n.pixels > 0) {
         assert!(
-            n.instructions.is_some_and(|i| i > 1000.0),
+            n.cost.instructions_per_pixel.is_some_and(|i| i > 1000.0),
             "node {}: {:?}",
             n.id,
-            n.instructions
+            n.cost
         );
     }
 }
@@ -86,6 +86,7 @@ fn instruction_counts_do_not_depend_on_the_chain() {
     let per_pixel = |cfg| {
         render_qemu(&scene, cfg)
             .stats
+            .cost
             .instructions_per_pixel
             .expect("instructions counted")
     };

@@ -80,11 +80,16 @@ fn whitted_on_three_picos_matches_the_sim_in_both_formats() {
         );
         // Costs are the chip's cycles, measured by each node's own timer.
         assert_eq!(p.stats.clock, "emulated");
-        let cpp = p.stats.cycles_per_pixel.expect("cycles counted");
+        let cpp = p.stats.cost.cycles_per_pixel.expect("cycles counted");
         assert!(cpp > 5_000.0 && cpp < 1_000_000.0, "{number:?}: {cpp} cycles a pixel");
         for n in p.stats.nodes.iter().filter(|n| n.pixels > 0) {
-            assert!(n.cycles.is_some_and(|c| c > 1000.0), "node {}: {:?}", n.id, n.cycles);
-            assert!(n.instructions.is_none());
+            assert!(
+                n.cost.cycles_per_pixel.is_some_and(|c| c > 1000.0),
+                "node {}: {:?}",
+                n.id,
+                n.cost
+            );
+            assert!(n.cost.instructions_per_pixel.is_none());
         }
     }
 }

@@ -25,7 +25,7 @@ use anyhow::{bail, Context, Result};
 use board_sim::{Chain, ChainConfig};
 use control::{LinkTiming, RenderJob, Schedule};
 use link::{Connection, READ_POLL};
-use output::{LinkFigures, NodeFigures, Stats};
+use output::{LinkFigures, NodeFigures, PerPixel, Stats};
 use protocol::{NodeInfo, NumberFormat};
 use scene::Scene;
 use std::collections::BTreeMap;
@@ -358,14 +358,6 @@ fn figures(
             per_node.entry(n).or_default().push(r);
         }
     }
-    // Work per pixel, where the nodes' clocks count work of `kind`.
-    let per_pixel = |kind: Ticks, seconds: f64, pixels: u64| {
-        let same_kind = std::mem::discriminant(&kind) == std::mem::discriminant(&c.ticks);
-        c.ticks
-            .work_per_second()
-            .filter(|_| same_kind && pixels > 0)
-            .map(|per_s| seconds * per_s / pixels as f64)
-    };
     let nodes: Vec<NodeFigures> = chain
         .iter()
         .map(|info| {
@@ -393,8 +385,7 @@ fn figures(
                 } else {
                     0.0
                 },
-                instructions: per_pixel(Ticks::Instructions { per_second: 0.0 }, ticks as f64 / hz, pixels),
-                cycles: per_pixel(Ticks::Cycles { hz: 0.0 }, ticks as f64 / hz, pixels),
+                cost: PerPixel::of(c.ticks, ticks as f64 / hz, pixels),
                 lost: !outcome.reachable.contains(&info.id),
             }
         })
@@ -432,8 +423,6 @@ fn figures(
         .iter()
         .filter_map(|r| r.node.map(|n| r.ticks as f64 / hz(n)))
         .sum();
-    let instructions_per_pixel = per_pixel(Ticks::Instructions { per_second: 0.0 }, seconds, pixels);
-    let cycles_per_pixel = per_pixel(Ticks::Cycles { hz: 0.0 }, seconds, pixels);
     let mut faults = outcome.faults.clone();
     faults.frames_dropped = c.conn.frames_dropped()
         + node_stats
@@ -453,8 +442,7 @@ fn figures(
         pixels,
         pixels_per_s: if wall_s > 0.0 { pixels as f64 / wall_s } else { 0.0 },
         patches: outcome.records.len(),
-        instructions_per_pixel,
-        cycles_per_pixel,
+        cost: PerPixel::of(c.ticks, seconds, pixels),
         clock: if c.emulated() { "emulated" } else { "wall" },
         nodes,
         links,

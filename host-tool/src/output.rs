@@ -166,6 +166,39 @@ impl Preview {
     }
 }
 
+/// Work per pixel, in what the nodes' clocks count: instructions under
+/// QEMU `-icount`, the chip's cycles on an emulated RP2040, neither on wall time.
+#[derive(Debug, Serialize, Clone, Copy, Default, PartialEq)]
+pub struct PerPixel {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub instructions_per_pixel: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cycles_per_pixel: Option<f64>,
+}
+
+impl PerPixel {
+    /// `seconds` of node time over `pixels`, at `ticks`' rate of work.
+    pub fn of(ticks: crate::Ticks, seconds: f64, pixels: u64) -> PerPixel {
+        let per_pixel = |per_s: f64| (pixels > 0).then(|| seconds * per_s / pixels as f64);
+        match ticks {
+            crate::Ticks::Time => PerPixel::default(),
+            crate::Ticks::Instructions { per_second } => PerPixel {
+                instructions_per_pixel: per_pixel(per_second),
+                cycles_per_pixel: None,
+            },
+            crate::Ticks::Cycles { hz } => PerPixel {
+                instructions_per_pixel: None,
+                cycles_per_pixel: per_pixel(hz),
+            },
+        }
+    }
+
+    /// Whichever of the two was counted.
+    pub fn either(self) -> Option<f64> {
+        self.instructions_per_pixel.or(self.cycles_per_pixel)
+    }
+}
+
 #[derive(Debug, Serialize, Clone)]
 pub struct NodeFigures {
     pub id: u16,
@@ -177,12 +210,9 @@ pub struct NodeFigures {
     /// Share of the node's own span (first patch start to last result)
     /// in which it had no patch to work on.
     pub idle: f64,
-    /// Instructions per pixel, where the node's clock counts instructions (QEMU -icount).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub instructions: Option<f64>,
-    /// Cycles per pixel, where the node's clock is the chip's (the emulated RP2040's timer).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub cycles: Option<f64>,
+    /// What a pixel cost this node, where its clock counts work.
+    #[serde(flatten)]
+    pub cost: PerPixel,
     /// Found failed, or cut off, during the render.
     pub lost: bool,
 }
@@ -199,16 +229,13 @@ pub struct LinkFigures {
 #[derive(Debug, Serialize, Clone)]
 pub struct Stats {
     pub wall_s: f64,
+    /// What a pixel cost over the whole image, where nodes count work:
+    /// the same whichever node rendered which patch.
+    #[serde(flatten)]
+    pub cost: PerPixel,
     pub pixels: u64,
     pub pixels_per_s: f64,
     pub patches: usize,
-    /// Instructions per pixel over the whole image, where nodes count
-    /// instructions: the same whichever node rendered which patch.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub instructions_per_pixel: Option<f64>,
-    /// Cycles per pixel over the whole image, where nodes count cycles.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub cycles_per_pixel: Option<f64>,
     /// What `wall_s` was measured on: "wall", or "emulated" where the
     /// host ran in lockstep with an emulated chain.
     pub clock: &'static str,
@@ -225,15 +252,15 @@ impl Stats {
             "rendered {} pixels in {:.2} s{of} ({:.0} pixels/s)",
             self.pixels, self.wall_s, self.pixels_per_s
         )?;
-        if let Some(i) = self.instructions_per_pixel {
+        if let Some(i) = self.cost.instructions_per_pixel {
             writeln!(out, "{i:.0} instructions per pixel over the image")?;
         }
-        if let Some(c) = self.cycles_per_pixel {
+        if let Some(c) = self.cost.cycles_per_pixel {
             writeln!(out, "{c:.0} cycles per pixel over the image")?;
         }
-        let cost = |n: &NodeFigures| n.instructions.or(n.cycles);
+        let cost = |n: &NodeFigures| n.cost.either();
         let with_instr = self.nodes.iter().any(|n| cost(n).is_some());
-        let cost_label = if self.cycles_per_pixel.is_some() {
+        let cost_label = if self.cost.cycles_per_pixel.is_some() {
             "cycles/pixel"
         } else {
             "instr/pixel"

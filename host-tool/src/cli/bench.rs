@@ -176,7 +176,7 @@ fn check_chain_sizes(nodes: &[usize]) -> Result<()> {
 }
 
 fn scaling(args: ScalingArgs) -> Result<()> {
-    use host_tool::tools::bench::{scaling, VirtualSettings};
+    use host_tool::tools::bench::{Sweep, VirtualSettings};
     let scene = load_sized(&args.scene, args.size)?;
     let number = match args.number.format() {
         Some(number) => number,
@@ -224,7 +224,7 @@ fn scaling(args: ScalingArgs) -> Result<()> {
         "overhead",
         "least busy"
     );
-    let points = scaling(&scene, &base, &args.nodes, args.unbuffered, |p| {
+    let points = Sweep::new(&scene, &base, &args.nodes)?.scaling(args.unbuffered, |p| {
         println!(
             "{:>5} {:>8} {:>10} {:>10.3} {:>8.2} {:>6.3} {:>7.1} {:>9.1} {:>8.3} {:>9.3} {:>8.1}% {:>10.3}",
             p.nodes,
@@ -339,7 +339,8 @@ fn ratio(args: RatioArgs) -> Result<()> {
         "{:>5} {:>12} {:>14} {:>8} {:>7} {:>9} {:>17}",
         "nodes", "host wait ms", "compute/trip", "speedup", "(N+1)/2", "deviation", "1+(N-1)r/(1+r)"
     );
-    let points = host_tool::tools::ratio::unbuffered_ratio(&scene, &base, &args.nodes, args.ratio, |p| {
+    let sweep = host_tool::tools::bench::Sweep::new(&scene, &base, &args.nodes)?;
+    let points = sweep.unbuffered_ratio(args.ratio, |p| {
         println!(
             "{:>5} {:>12.0} {:>14.3} {:>8.2} {:>7.1} {:>+8.1}% {:>17.2}",
             p.nodes,

@@ -81,11 +81,7 @@ pub fn run(args: ChartArgs) -> Result<()> {
                     ..RenderSettings::default()
                 };
                 let r = run_render(&mut c, &scene, &settings, |_, _, _| {})?;
-                let cost = r
-                    .stats
-                    .instructions_per_pixel
-                    .or(r.stats.cycles_per_pixel)
-                    .context("the target counted no work")?;
+                let cost = r.stats.cost.either().context("the target counted no work")?;
                 let (w, h) = (r.width as u32, r.height as u32);
                 let q = host_tool::quality::compare_with_flip(&truth, &r.rgb, w, h, None)?;
                 let psnr_db = q.psnr_db.is_finite().then_some(q.psnr_db);

@@ -58,6 +58,8 @@ impl Default for VirtualSettings {
 /// What one virtual run measured.
 #[derive(Debug, Clone)]
 pub struct VirtualRun {
+    /// The picture, RGB888 row by row.
+    pub rgb: Vec<u8>,
     pub nodes: usize,
     /// From the first request to the last pixel, in virtual seconds.
     pub virtual_s: f64,
@@ -71,7 +73,6 @@ pub struct VirtualRun {
     pub pixel_frame_bytes: u64,
     /// Busy share of each node: cycles computing over the render's span.
     pub busy: Vec<f64>,
-    pub rgb: Vec<u8>,
     pub records: Vec<control::PatchRecord>,
     /// What faults (noise) the render met and what they cost.
     pub faults: control::FaultFigures,
@@ -286,95 +287,111 @@ pub struct ScalingPoint {
     pub faults: control::FaultFigures,
 }
 
-/// Prices `scene` and renders it on one node with `base`'s schedule, the
-/// run every speedup is taken over.
-pub fn baseline(scene: &Scene, base: &VirtualSettings) -> Result<(SceneCost, VirtualRun)> {
-    let cost = scene_cost(scene, base)?;
-    let one = run_virtual(
-        scene,
-        &VirtualSettings {
-            nodes: 1,
-            ..base.clone()
-        },
-        &cost,
-    )?;
-    Ok((cost, one))
+/// One scene swept over chain sizes: priced once, and rendered once on one
+/// node with the base settings, the run every speedup is taken over.
+pub struct Sweep<'a> {
+    pub scene: &'a Scene,
+    pub base: &'a VirtualSettings,
+    /// The chain sizes.
+    pub nodes: &'a [usize],
+    pub cost: SceneCost,
+    pub one: VirtualRun,
 }
 
-/// Bytes the picture takes coming back at whole 16×16 patches in QOI,
-/// framing included: the least the link must carry.
-fn least_link_bytes(scene: &Scene, base: &VirtualSettings, cost: &SceneCost) -> Result<f64> {
-    let schedule = Schedule {
-        patch: protocol::MAX_PATCH_EDGE,
-        encoding: protocol::PixelEncoding::Qoi,
-        split_costly: false,
-        shrink_tail: false,
-        ..Schedule::paper()
-    };
-    let s = VirtualSettings {
-        nodes: 1,
-        schedule,
-        ..base.clone()
-    };
-    Ok(run_virtual(scene, &s, cost)?.return_bytes as f64)
-}
-
-/// Speedups over one node, for each chain size, with `base`'s schedule
-/// (and also without the throughput buffer when `unbuffered`: one shared
-/// slot a node).
-pub fn scaling(
-    scene: &Scene,
-    base: &VirtualSettings,
-    nodes: &[usize],
-    unbuffered: bool,
-    mut progress: impl FnMut(&ScalingPoint),
-) -> Result<Vec<ScalingPoint>> {
-    let (cost, one) = baseline(scene, base)?;
-    let t1 = one.virtual_s;
-    let link_bound = t1 / (least_link_bytes(scene, base, &cost)? * 10.0 / base.baud as f64);
-    let mut series = vec![(true, base.schedule.clone())];
-    if unbuffered {
-        let schedule = Schedule {
-            slots: 1,
-            credits: Credits::Shared,
-            ..base.schedule.clone()
-        };
-        series.push((false, schedule));
-    }
-    let mut out = Vec::new();
-    for (buffered, schedule) in series {
-        for &n in nodes {
-            let s = VirtualSettings {
-                nodes: n,
-                schedule: schedule.clone(),
+impl<'a> Sweep<'a> {
+    pub fn new(scene: &'a Scene, base: &'a VirtualSettings, nodes: &'a [usize]) -> Result<Self> {
+        let cost = scene_cost(scene, base)?;
+        let one = run_virtual(
+            scene,
+            &VirtualSettings {
+                nodes: 1,
                 ..base.clone()
-            };
-            let r = run_virtual(scene, &s, &cost)?;
-            let speedup = t1 / r.virtual_s;
-            let p = ScalingPoint {
-                nodes: n,
-                virtual_s: r.virtual_s,
-                speedup,
-                efficiency: speedup / n as f64,
-                buffered,
-                slots: schedule.slots,
-                slot_policy: match schedule.credits {
-                    Credits::Shared => schedule.slots.to_string(),
-                    Credits::RoundTrip => "round-trip".into(),
-                    Credits::Paper => "paper".into(),
-                },
-                patch: schedule.patch,
-                encoding: format!("{:?}", schedule.encoding),
-                bytes_per_pixel: r.return_bytes as f64 / r.pixels.max(1) as f64,
-                overhead: r.pixel_frame_bytes as f64 / r.payload_bytes.max(1) as f64 - 1.0,
-                link_bound,
-                of_bound: speedup / link_bound.min(n as f64),
-                least_busy: r.busy.iter().copied().fold(f64::MAX, f64::min),
-                faults: r.faults.clone(),
-            };
-            progress(&p);
-            out.push(p);
-        }
+            },
+            &cost,
+        )?;
+        Ok(Sweep {
+            scene,
+            base,
+            nodes,
+            cost,
+            one,
+        })
     }
-    Ok(out)
+
+    /// A run of the same scene at the same prices with other settings.
+    pub fn run(&self, s: &VirtualSettings) -> Result<VirtualRun> {
+        run_virtual(self.scene, s, &self.cost)
+    }
+
+    /// Bytes the picture takes coming back at whole 16×16 patches in QOI,
+    /// framing included: the least the link must carry.
+    fn least_link_bytes(&self) -> Result<f64> {
+        let schedule = Schedule {
+            patch: protocol::MAX_PATCH_EDGE,
+            encoding: protocol::PixelEncoding::Qoi,
+            split_costly: false,
+            shrink_tail: false,
+            ..Schedule::paper()
+        };
+        let s = VirtualSettings {
+            nodes: 1,
+            schedule,
+            ..self.base.clone()
+        };
+        Ok(self.run(&s)?.return_bytes as f64)
+    }
+
+    /// Speedups over one node, for each chain size, with the base schedule
+    /// (and also without the throughput buffer when `unbuffered`: one shared
+    /// slot a node).
+    pub fn scaling(&self, unbuffered: bool, mut progress: impl FnMut(&ScalingPoint)) -> Result<Vec<ScalingPoint>> {
+        let base = self.base;
+        let t1 = self.one.virtual_s;
+        let link_bound = t1 / (self.least_link_bytes()? * 10.0 / base.baud as f64);
+        let mut series = vec![(true, base.schedule.clone())];
+        if unbuffered {
+            let schedule = Schedule {
+                slots: 1,
+                credits: Credits::Shared,
+                ..base.schedule.clone()
+            };
+            series.push((false, schedule));
+        }
+        let mut out = Vec::new();
+        for (buffered, schedule) in series {
+            for &n in self.nodes {
+                let s = VirtualSettings {
+                    nodes: n,
+                    schedule: schedule.clone(),
+                    ..base.clone()
+                };
+                let r = self.run(&s)?;
+                let speedup = t1 / r.virtual_s;
+                let p = ScalingPoint {
+                    nodes: n,
+                    virtual_s: r.virtual_s,
+                    speedup,
+                    efficiency: speedup / n as f64,
+                    buffered,
+                    slots: schedule.slots,
+                    slot_policy: match schedule.credits {
+                        Credits::Shared => schedule.slots.to_string(),
+                        Credits::RoundTrip => "round-trip".into(),
+                        Credits::Paper => "paper".into(),
+                    },
+                    patch: schedule.patch,
+                    encoding: format!("{:?}", schedule.encoding),
+                    bytes_per_pixel: r.return_bytes as f64 / r.pixels.max(1) as f64,
+                    overhead: r.pixel_frame_bytes as f64 / r.payload_bytes.max(1) as f64 - 1.0,
+                    link_bound,
+                    of_bound: speedup / link_bound.min(n as f64),
+                    least_busy: r.busy.iter().copied().fold(f64::MAX, f64::min),
+                    faults: r.faults.clone(),
+                };
+                progress(&p);
+                out.push(p);
+            }
+        }
+        Ok(out)
+    }
 }

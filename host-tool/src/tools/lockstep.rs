@@ -76,7 +76,7 @@ pub fn check(
             emulated_s: e.stats.wall_s,
             virtual_s: v.virtual_s,
             ratio: v.virtual_s / e.stats.wall_s,
-            emulated_cycles_per_pixel: e.stats.cycles_per_pixel.unwrap_or(0.0),
+            emulated_cycles_per_pixel: e.stats.cost.cycles_per_pixel.unwrap_or(0.0),
             model_cycles_per_pixel: cost.cycles as f64 / pixels,
             same_picture: e.rgb == v.rgb,
         };

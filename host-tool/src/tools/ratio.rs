@@ -2,9 +2,8 @@
 //! virtual time: the host's replies are delayed until a patch's compute
 //! time stands in a given ratio to the wait for the next request.
 
-use super::bench::{baseline, run_virtual, VirtualRun, VirtualSettings};
+use super::bench::{Sweep, VirtualRun, VirtualSettings};
 use crate::control::{Credits, PatchRecord, Schedule};
-use crate::scene::Scene;
 use anyhow::Result;
 use serde::Serialize;
 use std::time::Duration;
@@ -62,70 +61,66 @@ pub fn compute_over_round_trip(run: &VirtualRun, hz: f64) -> f64 {
     (compute / patches as f64) / (gaps / n_gaps.max(1) as f64)
 }
 
-/// The paper's unbuffered chain (one slot a node, 2n requests out, the
-/// surplus held by the last node), made to wait: for each chain size the
-/// host's reply latency is searched (bisection) until a patch's compute
-/// time is `target` times the wait for the next request (1: equal; one
-/// node is simply given a latency of a patch time over `target`). Speedup is steady speed over
-/// one buffered node's, against (N+1)/2.
-pub fn unbuffered_ratio(
-    scene: &Scene,
-    base: &VirtualSettings,
-    nodes: &[usize],
-    target: f64,
-    mut progress: impl FnMut(&RatioPoint),
-) -> Result<Vec<RatioPoint>> {
-    let (cost, one) = baseline(scene, base)?;
-    let patch_s = one.virtual_s / one.patches.max(1) as f64;
-    let rate1 = one.pixels as f64 / one.virtual_s;
-    let run = |n: usize, latency_s: f64| -> Result<(VirtualRun, f64)> {
-        let s = VirtualSettings {
-            nodes: n,
-            schedule: Schedule {
-                slots: 1,
-                credits: Credits::Paper,
-                ..base.schedule.clone()
-            },
-            host_latency: Duration::from_secs_f64(latency_s),
-            ..base.clone()
+impl Sweep<'_> {
+    /// The paper's unbuffered chain (one slot a node, 2n requests out, the
+    /// surplus held by the last node), made to wait: for each chain size the
+    /// host's reply latency is searched (bisection) until a patch's compute
+    /// time is `target` times the wait for the next request (1: equal; one
+    /// node is simply given a latency of a patch time over `target`). Speedup is steady speed over
+    /// one buffered node's, against (N+1)/2.
+    pub fn unbuffered_ratio(&self, target: f64, mut progress: impl FnMut(&RatioPoint)) -> Result<Vec<RatioPoint>> {
+        let (base, one) = (self.base, &self.one);
+        let patch_s = one.virtual_s / one.patches.max(1) as f64;
+        let rate1 = one.pixels as f64 / one.virtual_s;
+        let run = |n: usize, latency_s: f64| -> Result<(VirtualRun, f64)> {
+            let s = VirtualSettings {
+                nodes: n,
+                schedule: Schedule {
+                    slots: 1,
+                    credits: Credits::Paper,
+                    ..base.schedule.clone()
+                },
+                host_latency: Duration::from_secs_f64(latency_s),
+                ..base.clone()
+            };
+            let r = self.run(&s)?;
+            let ratio = compute_over_round_trip(&r, base.cpu_hz as f64);
+            Ok((r, ratio))
         };
-        let r = run_virtual(scene, &s, &cost)?;
-        let ratio = compute_over_round_trip(&r, base.cpu_hz as f64);
-        Ok((r, ratio))
-    };
-    let mut out = Vec::new();
-    for &n in nodes {
-        let (lo, hi) = (0.0, 8.0 * patch_s);
-        let latency = if n == 1 {
-            patch_s / target
-        } else {
-            let (mut lo, mut hi) = (lo, hi);
-            for _ in 0..14 {
-                let mid = (lo + hi) / 2.0;
-                if run(n, mid)?.1 > target {
-                    lo = mid;
-                } else {
-                    hi = mid;
+        let mut out = Vec::new();
+        for &n in self.nodes {
+            let (lo, hi) = (0.0, 8.0 * patch_s);
+            let latency = if n == 1 {
+                patch_s / target
+            } else {
+                let (mut lo, mut hi) = (lo, hi);
+                for _ in 0..14 {
+                    let mid = (lo + hi) / 2.0;
+                    if run(n, mid)?.1 > target {
+                        lo = mid;
+                    } else {
+                        hi = mid;
+                    }
                 }
-            }
-            (lo + hi) / 2.0
-        };
-        let (r, ratio) = run(n, latency)?;
-        let speedup = steady_rate(&r) / rate1;
-        let paper = (n as f64 + 1.0) / 2.0;
-        let e = ratio.min(1e9) / (1.0 + ratio.min(1e9));
-        let model = 1.0 + (n as f64 - 1.0) * e;
-        let p = RatioPoint {
-            latency_ms: latency * 1e3,
-            nodes: n,
-            speedup,
-            paper,
-            deviation: speedup / paper - 1.0,
-            compute_over_round_trip: ratio,
-            model,
-        };
-        progress(&p);
-        out.push(p);
+                (lo + hi) / 2.0
+            };
+            let (r, ratio) = run(n, latency)?;
+            let speedup = steady_rate(&r) / rate1;
+            let paper = (n as f64 + 1.0) / 2.0;
+            let e = ratio.min(1e9) / (1.0 + ratio.min(1e9));
+            let model = 1.0 + (n as f64 - 1.0) * e;
+            let p = RatioPoint {
+                latency_ms: latency * 1e3,
+                nodes: n,
+                speedup,
+                paper,
+                deviation: speedup / paper - 1.0,
+                compute_over_round_trip: ratio,
+                model,
+            };
+            progress(&p);
+            out.push(p);
+        }
+        Ok(out)
     }
-    Ok(out)
 }
