@@ -3,6 +3,7 @@
 import { RP2040, Simulator } from 'rp2040js';
 import { loadSegments, FLASH_BASE } from './image.js';
 import { SINK } from './wire.js';
+import { writeFileSync } from 'node:fs';
 
 const NS_PER_CYCLE = 8; // rp2040js counts cycles at a fixed 125 MHz
 const UARTDR = 0x00;
@@ -77,6 +78,48 @@ function fastMemory(rp) {
   rp.writeUint32 = fastWrite32;
 }
 
+/*
+ * With RAYCHAIN_RP2040_PROFILE=PREFIX set, each board samples its PC every
+ * PROFILE_EVERY cycles and keeps the counts in PREFIX.boardN ("pc count" a
+ * line, rewritten as samples come in, so a killed chain leaves them too);
+ * profile.js names the functions. Off, the hot loop is untouched.
+ */
+const PROFILE = process.env.RAYCHAIN_RP2040_PROFILE;
+const PROFILE_EVERY = 97; // prime, so no loop's period aliases with it
+const PROFILE_FLUSH = 1 << 16; // samples between rewrites of the file
+
+class Profile {
+  constructor(path) {
+    this.path = path;
+    this.counts = new Map();
+    this.nextSample = 0;
+    this.unsaved = 0;
+    process.on('exit', () => this.save());
+  }
+
+  /** The hot loop of Board.step, sampling. */
+  run(core, clock, next, board) {
+    do {
+      const t = clock.nanosCounter + core.executeInstruction() * NS_PER_CYCLE;
+      if (core.cycles >= this.nextSample) {
+        this.nextSample = core.cycles + PROFILE_EVERY;
+        const pc = core.PC >>> 0;
+        this.counts.set(pc, (this.counts.get(pc) ?? 0) + 1);
+        if (++this.unsaved >= PROFILE_FLUSH) this.save();
+      }
+      const alarm = clock.nextAlarm;
+      if (alarm !== null && alarm.nanos <= t) clock.tick(t - clock.nanosCounter);
+      else clock.nanosCounter = t;
+    } while (clock.nanosCounter < next && !core.waiting && !board.dead);
+  }
+
+  save() {
+    this.unsaved = 0;
+    const lines = [...this.counts].map(([pc, n]) => `${pc.toString(16)} ${n}`);
+    writeFileSync(this.path, lines.join('\n') + '\n');
+  }
+}
+
 export class Board {
   /**
    * @param {number} index place in the chain, 0 nearest the host
@@ -103,6 +146,7 @@ export class Board {
     this.bauds = [0, 0]; // as the firmware programmed UARTIBRD/FBRD
     this.txLevel = [null, null]; // per UART: re-evaluates its TX interrupt (see connect)
     this.baudWarned = false;
+    this.profile = PROFILE ? new Profile(`${PROFILE}.board${index}`) : null;
   }
 
   /** Total cycles executed (sleep in WFI is not counted). */
@@ -258,6 +302,10 @@ export class Board {
       // The hot loop: nothing but instructions until the next event. The
       // clock's tick() is only needed when an alarm falls due; otherwise
       // moving its counter is the same thing, for less.
+      if (this.profile) {
+        this.profile.run(core, clock, next, this);
+        continue;
+      }
       do {
         const t = clock.nanosCounter + core.executeInstruction() * NS_PER_CYCLE;
         const alarm = clock.nextAlarm;

@@ -73,3 +73,51 @@ export function loadSegments(rp2040, segments) {
     else rp2040.flash.set(data, paddr - FLASH_BASE);
   }
 }
+
+/** Rust's legacy mangling (`_ZN…E`) made readable; other names as they are. */
+export function demangle(name) {
+  if (!name.startsWith('_ZN')) return name;
+  const parts = [];
+  let i = 3;
+  while (i < name.length && name[i] !== 'E') {
+    const m = /^\d+/.exec(name.slice(i));
+    if (!m) return name;
+    i += m[0].length;
+    parts.push(name.slice(i, i + Number(m[0])));
+    i += Number(m[0]);
+  }
+  if (parts.length > 1 && /^h[0-9a-f]{16}$/.test(parts[parts.length - 1])) parts.pop();
+  const escapes = { LT: '<', GT: '>', C: ',', RF: '&', BP: '*', SP: '@', u20: ' ', u27: "'", u7b: '{', u7d: '}', u5b: '[', u5d: ']', u3b: ';', u7e: '~', u21: '!', u3d: '=' };
+  return parts
+    .map((p) => p.replace(/^_\$/, '$').replace(/\$([A-Za-z0-9]+)\$/g, (all, e) => escapes[e] ?? all).replace(/\.\./g, '::'))
+    .join('::');
+}
+
+/** The function symbols of a 32-bit ARM ELF, by address (Thumb bit cleared), demangled. */
+export function readSymbols(path) {
+  const buf = readFile(path, 'firmware ELF');
+  const bad = (why) => new ImageError(`firmware ELF ${path}: ${why}`);
+  if (buf.length < 52 || buf.readUInt32BE(0) !== 0x7f454c46 || buf[4] !== 1 || buf[5] !== 1) throw bad('not a 32-bit little-endian ELF');
+  const shoff = buf.readUInt32LE(32);
+  const shentsize = buf.readUInt16LE(46);
+  const shnum = buf.readUInt16LE(48);
+  if (shentsize < 40 || shoff + shnum * shentsize > buf.length) throw bad('section headers out of the file');
+  const section = (i) => {
+    const h = shoff + i * shentsize;
+    return { type: buf.readUInt32LE(h + 4), offset: buf.readUInt32LE(h + 16), size: buf.readUInt32LE(h + 20), link: buf.readUInt32LE(h + 24) };
+  };
+  const symbols = [];
+  for (let i = 0; i < shnum; i++) {
+    const symtab = section(i);
+    if (symtab.type !== 2) continue; // SHT_SYMTAB
+    const strtab = section(symtab.link);
+    for (let s = symtab.offset; s + 16 <= symtab.offset + symtab.size; s += 16) {
+      if ((buf[s + 12] & 0xf) !== 2) continue; // STT_FUNC
+      const start = strtab.offset + buf.readUInt32LE(s);
+      const end = buf.indexOf(0, start);
+      symbols.push({ addr: buf.readUInt32LE(s + 4) & ~1, size: buf.readUInt32LE(s + 8), name: demangle(buf.toString('latin1', start, end)) });
+    }
+  }
+  if (symbols.length === 0) throw bad('no function symbols (stripped?)');
+  return symbols.sort((a, b) => a.addr - b.addr);
+}
