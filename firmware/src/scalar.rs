@@ -118,72 +118,69 @@ impl core::ops::Sub for Q16 {
 
 impl core::ops::Mul for Q16 {
     type Output = Q16;
-    /// (a·b) >> 16 from 16-bit halves in 32-bit arithmetic: a v6-M core has
-    /// a 32-bit multiply but no 32×32→64 one.
+    /// (a·b) >> 16, rounded half away from zero. Where both factors are
+    /// below 128 in size, as the fitted scene keeps most of them, from
+    /// signed 16-bit halves in 32-bit words with no branch: a v6-M core has a
+    /// one-cycle 32-bit multiply but no 32×32→64 one (on the emulated RP2040
+    /// a third of Q16.16's cycles went on multiplying through magnitudes).
+    #[inline]
     fn mul(self, o: Q16) -> Q16 {
-        let neg = (self.0 < 0) != (o.0 < 0);
-        let (a, b) = (self.0.unsigned_abs(), o.0.unsigned_abs());
-        let (ah, al, bh, bl) = (a >> 16, a & 0xFFFF, b >> 16, b & 0xFFFF);
-        if ah | bh == 0 {
-            // Both below 1 (unit vectors, colours): one multiply. The sum
-            // stays below 2^32: 65535² + 2^15 < 2^32.
-            let m = ((al * bl + (1 << 15)) >> 16) as i32;
-            return Q16(if neg { -m } else { m });
+        // a = ah·2^16 + al with ah signed and al in [0, 2^16).
+        let (ah, al) = (self.0 >> 16, self.0 & 0xFFFF);
+        let (bh, bl) = (o.0 >> 16, o.0 & 0xFFFF);
+        if ((ah + 128) | (bh + 128)) as u32 >= 256 {
+            return Q16::mul_wide(self, o);
         }
-        if ah == 0 || bh == 0 {
-            // One below 1 (a direction times a position): two multiplies.
-            let (small, big_h) = if ah == 0 { (al, bh) } else { (bl, ah) };
-            let low = (al * bl + (1 << 15)) >> 16;
-            return match (small * big_h).checked_add(low).filter(|&m| m <= i32::MAX as u32) {
-                Some(m) => Q16(if neg { -(m as i32) } else { m as i32 }),
-                None if neg => Q16::MIN,
-                None => Q16::MAX,
-            };
-        }
-        let hh = ah * bh;
-        // Round to nearest: half a unit in the last place on the low product.
-        let sum = (ah * bl)
-            .checked_add(al * bh)
-            .and_then(|m| m.checked_add((al * bl).saturating_add(1 << 15) >> 16))
-            .and_then(|m| m.checked_add(hh << 16))
-            .filter(|&m| hh < 1 << 15 && m <= i32::MAX as u32);
-        match sum {
-            Some(m) => Q16(if neg { -(m as i32) } else { m as i32 }),
-            None => {
-                if neg {
-                    Q16::MIN
-                } else {
-                    Q16::MAX
-                }
-            }
-        }
+        // |ah|, |bh| ≤ 128: the sum below stays under 2^31 in size.
+        let low = al as u32 * bl as u32;
+        // Half away from zero: +2^15 on a positive product, +2^15 − 1 on a
+        // negative one (the shift, a floor, then rounds its magnitude half up).
+        let half = ((1 << 15) + ((self.0 ^ o.0) >> 31)) as u32;
+        let rounded = (low >> 16) + (((low & 0xFFFF) + half) >> 16);
+        Q16(((ah * bh) << 16) + ah * bl + al * bh + rounded as i32)
+    }
+}
+
+impl Q16 {
+    /// The product of any two words, as `mul` rounds it, saturated.
+    #[inline(never)]
+    #[cold]
+    fn mul_wide(self, o: Q16) -> Q16 {
+        let p = self.0 as i64 * o.0 as i64;
+        let half = if p < 0 { (1 << 15) - 1 } else { 1 << 15 };
+        Self::saturate((p + half) >> 16)
     }
 }
 
 impl core::ops::Div for Q16 {
     type Output = Q16;
-    /// (a << 16) / b by shift-and-subtract on 32-bit words, saturating.
+    /// (a << 16) / b by long division on 32-bit words, as many bits a step
+    /// as the remainder has room for, saturating. Each step is one 32-bit
+    /// divide, which an RP2040 does in its SIO divider (rp2040-hal routes
+    /// `/` there): one step where |b| < 1, two or three for most others,
+    /// against sixteen subtract-and-shift rounds.
     fn div(self, o: Q16) -> Q16 {
         let neg = (self.0 < 0) != (o.0 < 0);
         let (a, b) = (self.0.unsigned_abs(), o.0.unsigned_abs());
         if b == 0 {
             return if self.0 < 0 { Q16::MIN } else { Q16::MAX };
         }
-        // Integer part (often 0, sparing v6-M a library divide), then 16
-        // fraction bits one at a time.
         let q_int = if a < b { 0 } else { a / b };
         if q_int >= 1 << 15 {
             return if neg { Q16::MIN } else { Q16::MAX };
         }
         let mut rem = a - q_int * b;
-        let mut q = q_int << 16;
-        for bit in (0..16).rev() {
-            // rem < b ≤ 2^31, so doubling it still fits 32 bits.
-            rem <<= 1;
-            if rem >= b {
-                rem -= b;
-                q |= 1 << bit;
-            }
+        let mut q = q_int;
+        let mut bits = 16;
+        while bits > 0 {
+            // rem < b ≤ 2^31: at least one bit of room, and rem << s over b
+            // is below 2^s.
+            let s = rem.leading_zeros().min(bits);
+            let n = rem << s;
+            let d = n / b;
+            rem = n - d * b;
+            q = (q << s) | d;
+            bits -= s;
         }
         // Round to nearest.
         if rem >= b - rem {
@@ -322,6 +319,54 @@ mod tests {
         assert_eq!(Q16::from_f32(-1e9), Q16::MIN);
         assert_eq!(Q16::from_f32(f32::NAN), Q16::ZERO);
         assert_eq!(-Q16::MIN, Q16::MAX);
+    }
+
+    /// Every word, edges and a deterministic spread, against exact
+    /// arithmetic on i64: products and quotients rounded half away from
+    /// zero, magnitudes saturated at i32::MAX.
+    #[test]
+    fn q16_mul_and_div_are_exact_over_many_words() {
+        let mut x = 0x2545_f491_u32;
+        let mut words = [0i32; 3010];
+        let edges = [
+            0,
+            1,
+            -1,
+            1 << 15,
+            -(1 << 15),
+            1 << 16,
+            -(1 << 16),
+            i32::MAX,
+            -i32::MAX,
+            i32::MIN,
+        ];
+        words[..edges.len()].copy_from_slice(&edges);
+        for (i, w) in words[edges.len()..].iter_mut().enumerate() {
+            // xorshift, at every magnitude: shifted right by 0 to 31.
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            *w = (x as i32) >> (i % 32);
+        }
+        for &a in &words {
+            for &b in words.iter().step_by(7) {
+                let neg = (a < 0) != (b < 0);
+                let sign = if neg { -1 } else { 1 };
+                let (ma, mb) = ((a as i64).abs(), (b as i64).abs());
+                let want = (((ma * mb) + (1 << 15)) >> 16).min(i32::MAX as i64) * sign;
+                assert_eq!((Q16(a) * Q16(b)).0 as i64, want, "{a} * {b}");
+                let want = if b == 0 {
+                    if a < 0 {
+                        -(i32::MAX as i64)
+                    } else {
+                        i32::MAX as i64
+                    }
+                } else {
+                    ((2 * (ma << 16) + mb) / (2 * mb)).min(i32::MAX as i64) * sign
+                };
+                assert_eq!((Q16(a) / Q16(b)).0 as i64, want, "{a} / {b}");
+            }
+        }
     }
 
     #[test]
