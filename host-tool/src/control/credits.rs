@@ -1,5 +1,6 @@
 //! The credit scheme: how many patches the host may have out at each node.
 
+use super::patches::RESULT_FRAME_BYTES;
 use protocol::{NodeInfo, Pixels};
 
 /// How the host gives out credits.
@@ -32,9 +33,6 @@ impl Credits {
         }
     }
 }
-
-/// What a result's frame adds to its pixel bytes.
-const RESULT_FRAMING: f64 = 32.0;
 
 /// Credits at the start of a render, before any patch time is known.
 pub fn first_credits(chain: &[NodeInfo], credits: Credits) -> usize {
@@ -92,7 +90,7 @@ impl NodeCredits {
             return self.planned_link_bound;
         }
         let (s, bytes, _, n) = self.measured;
-        let frame_bytes = bytes + n as f64 * RESULT_FRAMING;
+        let frame_bytes = bytes + n as f64 * RESULT_FRAME_BYTES;
         s / (frame_bytes * 10.0 / self.baud.max(1) as f64)
     }
 
@@ -117,7 +115,7 @@ impl NodeCredits {
         }
         let (s, bytes, px, _) = self.measured;
         let patch_s = s / px * self.mean_patch_px;
-        Some((patch_s, bytes / px * self.mean_patch_px + RESULT_FRAMING))
+        Some((patch_s, bytes / px * self.mean_patch_px + RESULT_FRAME_BYTES))
     }
 
     pub fn policy(&self) -> Credits {
