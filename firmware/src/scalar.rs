@@ -22,6 +22,11 @@ pub trait Scalar:
         Self::ONE / self.sqrt()
     }
     fn floor_i32(self) -> i32;
+    /// Whether `self * o` takes this type's slow path: what a cost model
+    /// needs to price a multiply (never, where every multiply costs the same).
+    fn mul_is_wide(self, _o: Self) -> bool {
+        false
+    }
     fn abs(self) -> Self {
         if self < Self::ZERO {
             -self
@@ -126,11 +131,11 @@ impl core::ops::Mul for Q16 {
     #[inline]
     fn mul(self, o: Q16) -> Q16 {
         // a = ah·2^16 + al with ah signed and al in [0, 2^16).
-        let (ah, al) = (self.0 >> 16, self.0 & 0xFFFF);
-        let (bh, bl) = (o.0 >> 16, o.0 & 0xFFFF);
-        if ((ah + 128) | (bh + 128)) as u32 >= 256 {
+        if self.mul_is_wide(o) {
             return Q16::mul_wide(self, o);
         }
+        let (ah, al) = (self.0 >> 16, self.0 & 0xFFFF);
+        let (bh, bl) = (o.0 >> 16, o.0 & 0xFFFF);
         // |ah|, |bh| ≤ 128: the sum below stays under 2^31 in size.
         let low = al as u32 * bl as u32;
         // Half away from zero: +2^15 on a positive product, +2^15 − 1 on a
@@ -201,6 +206,11 @@ impl core::ops::Neg for Q16 {
 impl Scalar for Q16 {
     const ZERO: Self = Q16(0);
     const ONE: Self = Q16(1 << 16);
+    /// A factor of 128 or more in size: the 64-bit product.
+    #[inline]
+    fn mul_is_wide(self, o: Q16) -> bool {
+        (((self.0 >> 16) + 128) | ((o.0 >> 16) + 128)) as u32 >= 256
+    }
     fn from_f32(v: f32) -> Self {
         // `as` saturates and maps NaN to 0 on every target.
         Q16((((v as f64) * 65536.0) as i32).max(-i32::MAX))

@@ -22,6 +22,8 @@ pub struct Ops {
     pub pixels: u64,
     pub add: u64,
     pub mul: u64,
+    /// Of the multiplies, those on the number type's slow path.
+    pub wide_mul: u64,
     pub div: u64,
     pub sqrt: u64,
     pub rsqrt: u64,
@@ -30,14 +32,19 @@ pub struct Ops {
 }
 
 impl Ops {
-    pub const KINDS: [&'static str; 8] = ["pixel", "add", "mul", "div", "sqrt", "rsqrt", "compare", "convert"];
+    pub const KINDS: [&'static str; Ops::N] = [
+        "pixel", "add", "mul", "wide mul", "div", "sqrt", "rsqrt", "compare", "convert",
+    ];
+    /// How many kinds: the features of a fit.
+    pub const N: usize = 9;
 
     /// The counts as features of the fit, led by the pixels themselves.
-    pub fn features(&self) -> [f64; 8] {
+    pub fn features(&self) -> [f64; Ops::N] {
         [
             self.pixels as f64,
             self.add as f64,
             self.mul as f64,
+            self.wide_mul as f64,
             self.div as f64,
             self.sqrt as f64,
             self.rsqrt as f64,
@@ -50,6 +57,7 @@ impl Ops {
         self.pixels += o.pixels;
         self.add += o.add;
         self.mul += o.mul;
+        self.wide_mul += o.wide_mul;
         self.div += o.div;
         self.sqrt += o.sqrt;
         self.rsqrt += o.rsqrt;
@@ -87,8 +95,23 @@ macro_rules! counted_op {
 }
 counted_op!(Add, add, add);
 counted_op!(Sub, sub, add);
-counted_op!(Mul, mul, mul);
 counted_op!(Div, div, div);
+
+impl<S: Scalar> Mul for Counted<S> {
+    type Output = Self;
+    fn mul(self, o: Self) -> Self {
+        count_mul(self.0.mul_is_wide(o.0));
+        Counted(self.0 * o.0)
+    }
+}
+
+/// A multiply, and whether it took the slow path.
+fn count_mul(wide: bool) {
+    count(|c| {
+        c.mul += 1;
+        c.wide_mul += wide as u64;
+    });
+}
 
 impl<S: Scalar> Neg for Counted<S> {
     type Output = Self;
@@ -170,7 +193,7 @@ pub fn count_ops(world: &World) -> Result<Vec<Ops>> {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct FormatModel {
     /// Weights in [`Ops::KINDS`] order: instructions per operation.
-    pub weights: [f64; 8],
+    pub weights: [f64; Ops::N],
     /// How well the fit matches QEMU on the calibration patches.
     pub fit: FitQuality,
 }
@@ -240,7 +263,11 @@ pub struct PatchEstimate {
 }
 
 pub fn estimate_patches(world: &World, patches: &[(u16, u16, u8, u8)]) -> Vec<PatchEstimate> {
-    fn run<S: Scalar>(world: &World, patches: &[(u16, u16, u8, u8)], weights: [f64; 8]) -> Option<Vec<PatchEstimate>> {
+    fn run<S: Scalar>(
+        world: &World,
+        patches: &[(u16, u16, u8, u8)],
+        weights: [f64; Ops::N],
+    ) -> Option<Vec<PatchEstimate>> {
         let tracer = Tracer::<Counted<S>>::new(world).ok()?;
         Some(
             patches
@@ -272,7 +299,7 @@ pub fn estimate_patches(world: &World, patches: &[(u16, u16, u8, u8)]) -> Vec<Pa
                 .collect(),
         )
     }
-    let weights = CostModel::calibrated().map_or([1.0; 8], |m| m.format(world.number).weights);
+    let weights = CostModel::calibrated().map_or([1.0; Ops::N], |m| m.format(world.number).weights);
     let cost = match world.number {
         NumberFormat::F32 => run::<f32>(world, patches, weights),
         NumberFormat::Fixed16 => run::<Q16>(world, patches, weights),
@@ -284,7 +311,7 @@ pub fn estimate_patches(world: &World, patches: &[(u16, u16, u8, u8)]) -> Vec<Pa
     cost.unwrap_or_else(|| vec![unknown; patches.len()])
 }
 
-pub fn predict(weights: &[f64; 8], ops: &Ops) -> f64 {
+pub fn predict(weights: &[f64; Ops::N], ops: &Ops) -> f64 {
     weights.iter().zip(ops.features()).map(|(w, f)| w * f).sum()
 }
 
@@ -301,8 +328,8 @@ pub fn patch_ops(per_pixel: &[Ops], width: u16, (x, y, w, h): (u16, u16, u8, u8)
 
 /// Least squares with non-negative weights (an operation cannot save
 /// instructions): solve, drop the most negative weight, solve again.
-pub fn fit_weights(rows: &[([f64; 8], f64)]) -> Result<[f64; 8]> {
-    let mut active: Vec<usize> = (0..8).collect();
+pub fn fit_weights(rows: &[([f64; Ops::N], f64)]) -> Result<[f64; Ops::N]> {
+    let mut active: Vec<usize> = (0..Ops::N).collect();
     loop {
         let k = active.len();
         if k == 0 || rows.len() < k {
@@ -340,7 +367,7 @@ pub fn fit_weights(rows: &[([f64; 8], f64)]) -> Result<[f64; 8]> {
                 active.remove(i);
             }
             None => {
-                let mut out = [0.0; 8];
+                let mut out = [0.0; Ops::N];
                 for (i, &j) in active.iter().enumerate() {
                     out[j] = w[i];
                 }
@@ -380,24 +407,26 @@ mod tests {
 
     #[test]
     fn the_fit_recovers_known_weights() {
-        let truth = [500.0, 20.0, 45.0, 300.0, 0.0, 0.0, 6.0, 30.0];
+        let truth = [500.0, 20.0, 45.0, 90.0, 300.0, 0.0, 0.0, 6.0, 30.0];
         let mut seed = 12345u64;
         let mut next = |scale: f64| {
             seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             (seed >> 33) as f64 / (1u64 << 31) as f64 * scale
         };
-        let rows: Vec<([f64; 8], f64)> = (0..40)
+        let rows: Vec<([f64; Ops::N], f64)> = (0..40)
             .map(|_| {
-                let f = [
+                let mut f = [
                     64.0,
                     1000.0 + next(500.0),
                     800.0 + next(400.0),
+                    0.0,
                     next(20.0),
                     0.0,
                     0.0,
                     300.0 + next(100.0),
                     50.0 + next(50.0),
                 ];
+                f[3] = next(100.0);
                 let y = truth.iter().zip(f).map(|(w, v)| w * v).sum();
                 (f, y)
             })

@@ -3,7 +3,7 @@
 //! an emulated board.
 
 use crate::control::Schedule;
-use crate::cost::{count_ops, fit_weights, patch_ops, predict, CostModel, FitQuality, FormatModel};
+use crate::cost::{count_ops, fit_weights, patch_ops, predict, CostModel, FitQuality, FormatModel, Ops};
 use crate::scene::Scene;
 use anyhow::{anyhow, Result};
 use protocol::{NumberFormat, PixelEncoding};
@@ -66,7 +66,7 @@ pub fn calibrate(
         }
         // Relative errors, not absolute: the heavy scene must not drown the
         // light ones, whose patches are the ones a tail is made of.
-        let relative: Vec<([f64; 8], f64)> = rows
+        let relative: Vec<([f64; Ops::N], f64)> = rows
             .iter()
             .map(|(o, y)| (o.features().map(|v| v / y.max(1.0)), 1.0))
             .collect();
