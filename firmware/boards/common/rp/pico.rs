@@ -1,0 +1,172 @@
+//! What every Raspberry Pi Pico board of raychain decides, over whichever
+//! rp-rs HAL the board crate names `hal` (rp2040-hal, rp235x-hal): their
+//! UART, GPIO and clock APIs are the same, their types are not, so this is
+//! one source compiled into each board (`#[path]`) rather than a crate.
+//! The board gives [`crate::BOARD`], [`crate::HARD_FLOAT`], its timer type
+//! `crate::BoardTimer` and a `board_timer!` macro that makes it.
+//!
+//! - UART0 (GP0 TX, GP1 RX) is the upstream link: to the previous Pico, or
+//!   for the first board to the PC through a 3.3 V USB-serial adapter;
+//! - UART1 (GP4 TX, GP5 RX) is the downstream link, to the next Pico;
+//! - both run at `RAYCHAIN_BAUD` (build time, 1 Mbaud by default), 8N1,
+//!   received and sent by interrupt through fixed queues;
+//! - the clock is the 1 MHz timer; SysTick wakes WFI every millisecond;
+//! - the LED (GP25) blinks slowly when idle, is lit while rendering and
+//!   flickers fast when a neighbour was lost;
+//! - logs go out as defmt over RTT, to the probe.
+
+use crate::hal::{
+    self,
+    clocks::init_clocks_and_plls,
+    gpio::{bank0, FunctionUart, Pin, PullDown},
+    pac::{self, interrupt},
+    uart::{DataBits, Enabled, Reader, StopBits, UartConfig, UartDevice, UartPeripheral, ValidUartPinout, Writer},
+    Clock as _, Sio, Watchdog,
+};
+use cortex_m::peripheral::NVIC;
+use cortex_m_rt::exception;
+use embedded_hal::digital::OutputPin;
+use firmware::board::parse_baud;
+use firmware::irq_link::{IrqRx, IrqTx, RxQueue, TxQueue};
+use firmware::node::{Clock, Config};
+use fugit::{HertzU32, RateExtU32};
+
+const XTAL_HZ: u32 = 12_000_000;
+const BAUD: u32 = parse_baud(env!("RAYCHAIN_BAUD"));
+const RX_QUEUE: usize = 2048;
+/// Enough to keep the 32-byte FIFO fed between two polls of the node.
+const TX_QUEUE: usize = 512;
+
+type UpPins = (
+    Pin<bank0::Gpio0, FunctionUart, PullDown>,
+    Pin<bank0::Gpio1, FunctionUart, PullDown>,
+);
+type DownPins = (
+    Pin<bank0::Gpio4, FunctionUart, PullDown>,
+    Pin<bank0::Gpio5, FunctionUart, PullDown>,
+);
+
+static UP_QUEUE: RxQueue<RX_QUEUE> = RxQueue::new();
+static UP_RX: IrqRx<Reader<pac::UART0, UpPins>, RX_QUEUE> = IrqRx::new(&UP_QUEUE);
+static DOWN_QUEUE: RxQueue<RX_QUEUE> = RxQueue::new();
+static DOWN_RX: IrqRx<Reader<pac::UART1, DownPins>, RX_QUEUE> = IrqRx::new(&DOWN_QUEUE);
+static UP_TX_QUEUE: TxQueue<TX_QUEUE> = TxQueue::new();
+static UP_TX: IrqTx<Writer<pac::UART0, UpPins>, TX_QUEUE> = IrqTx::new(&UP_TX_QUEUE);
+static DOWN_TX_QUEUE: TxQueue<TX_QUEUE> = TxQueue::new();
+static DOWN_TX: IrqTx<Writer<pac::UART1, DownPins>, TX_QUEUE> = IrqTx::new(&DOWN_TX_QUEUE);
+
+/// What the FIFO took of `bytes`.
+fn write_fifo<D: UartDevice, P: ValidUartPinout<D>>(w: &mut Writer<D, P>, bytes: &[u8]) -> usize {
+    w.write_raw(bytes).map_or(0, |rest| bytes.len() - rest.len())
+}
+
+/// The TX interrupt fires while the FIFO is at most half full.
+fn arm<D: UartDevice, P: ValidUartPinout<D>>(w: &mut Writer<D, P>, on: bool) {
+    if on {
+        w.enable_tx_interrupt();
+    } else {
+        w.disable_tx_interrupt();
+    }
+}
+
+fn pump_up() {
+    UP_TX.pump(write_fifo, arm);
+}
+
+fn pump_down() {
+    DOWN_TX.pump(write_fifo, arm);
+}
+
+/// A UART at the link's rate, receiving by interrupt.
+fn link<D: UartDevice, P: ValidUartPinout<D>>(
+    device: D,
+    pins: P,
+    resets: &mut pac::RESETS,
+    peripheral_hz: HertzU32,
+) -> UartPeripheral<Enabled, D, P> {
+    let config = UartConfig::new(BAUD.Hz(), DataBits::Eight, None, StopBits::One);
+    let mut uart = UartPeripheral::new(device, pins, resets)
+        .enable(config, peripheral_hz)
+        .unwrap();
+    uart.enable_rx_interrupt();
+    uart
+}
+
+/// Microseconds from the chip's 64-bit timer.
+struct TimerClock(crate::BoardTimer);
+
+impl Clock for TimerClock {
+    fn now(&self) -> u64 {
+        self.0.get_counter().ticks()
+    }
+}
+
+#[hal::entry]
+fn main() -> ! {
+    let mut pac = pac::Peripherals::take().unwrap();
+    let mut core = cortex_m::Peripherals::take().unwrap();
+    let mut watchdog = Watchdog::new(pac.WATCHDOG);
+    let clocks = init_clocks_and_plls(
+        XTAL_HZ,
+        pac.XOSC,
+        pac.CLOCKS,
+        pac.PLL_SYS,
+        pac.PLL_USB,
+        &mut pac.RESETS,
+        &mut watchdog,
+    )
+    .ok()
+    .unwrap();
+    let sio = Sio::new(pac.SIO);
+    let pins = hal::gpio::Pins::new(pac.IO_BANK0, pac.PADS_BANK0, sio.gpio_bank0, &mut pac.RESETS);
+    let uart_hz = clocks.peripheral_clock.freq();
+
+    let up_pins: UpPins = (pins.gpio0.into_function(), pins.gpio1.into_function());
+    let (up_reader, up_writer) = link(pac.UART0, up_pins, &mut pac.RESETS, uart_hz).split();
+    UP_RX.install(up_reader);
+    UP_TX.install(up_writer);
+    let down_pins: DownPins = (pins.gpio4.into_function(), pins.gpio5.into_function());
+    let (down_reader, down_writer) = link(pac.UART1, down_pins, &mut pac.RESETS, uart_hz).split();
+    DOWN_RX.install(down_reader);
+    DOWN_TX.install(down_writer);
+
+    // SAFETY: the handlers only touch their halves and queues, behind critical sections.
+    unsafe {
+        NVIC::unmask(pac::Interrupt::UART0_IRQ);
+        NVIC::unmask(pac::Interrupt::UART1_IRQ);
+    }
+    // A millisecond tick, only to wake WFI for the node's timers.
+    raychain_board::start_systick(&mut core.SYST, clocks.system_clock.freq().to_Hz() / 1000 - 1);
+
+    let mut led = pins.gpio25.into_push_pull_output();
+    let clock = TimerClock(board_timer!(pac, &clocks));
+    let config = Config {
+        board: crate::BOARD,
+        tick_hz: 1_000_000,
+        hard_float: crate::HARD_FLOAT,
+        // Time for the next board to answer enumeration: ample at any baud.
+        neighbour_timeout: 50_000,
+    };
+    defmt::info!("raychain node on {=str} at {=u32} baud", crate::BOARD, BAUD);
+    let node = raychain_board::node(config).unwrap();
+    let (up, down) = (UP_RX.link(UP_TX.link(pump_up)), DOWN_RX.link(DOWN_TX.link(pump_down)));
+    let show = |lit: bool| {
+        let _ = if lit { led.set_high() } else { led.set_low() };
+    };
+    raychain_board::run(node, up, down, &clock, 1000, show)
+}
+
+#[interrupt]
+fn UART0_IRQ() {
+    UP_RX.on_interrupt(|r, buf| r.read_raw(buf).unwrap_or(0));
+    pump_up();
+}
+
+#[interrupt]
+fn UART1_IRQ() {
+    DOWN_RX.on_interrupt(|r, buf| r.read_raw(buf).unwrap_or(0));
+    pump_down();
+}
+
+#[exception]
+fn SysTick() {}
