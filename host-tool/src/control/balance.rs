@@ -185,10 +185,20 @@ impl<'a> Balance<'a> {
                 *h += 1;
             }
         }
-        // Far nodes first: their requests have the furthest to go.
+        // Far nodes first: their requests have the furthest to go. At the
+        // end of a self-tuned render, when fewer patches wait than the nodes
+        // could take, near nodes first: a far node's result is the longest
+        // on its way back (whitted at 128 nodes: 43.6 -> 52.6 times one).
+        let end = self.credits.policy() == Credits::RoundTrip && self.pending.len() < self.credits.total();
+        let order: Vec<usize> = if end {
+            (0..held.len()).collect()
+        } else {
+            (0..held.len()).rev().collect()
+        };
         loop {
             let mut sent = false;
-            for (j, h) in held.iter_mut().enumerate().rev() {
+            for &j in &order {
+                let h = &mut held[j];
                 if *h < self.credits.of(j) {
                     if !self.send_next(job, j as u16, now, send)? {
                         return self.send_backups(job, &mut held, now, send);
