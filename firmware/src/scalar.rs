@@ -130,10 +130,10 @@ impl core::ops::Mul for Q16 {
     /// a third of Q16.16's cycles went on multiplying through magnitudes).
     #[inline]
     fn mul(self, o: Q16) -> Q16 {
-        // a = ah·2^16 + al with ah signed and al in [0, 2^16).
         if self.mul_is_wide(o) {
             return Q16::mul_wide(self, o);
         }
+        // a = ah·2^16 + al with ah signed and al in [0, 2^16).
         let (ah, al) = (self.0 >> 16, self.0 & 0xFFFF);
         let (bh, bl) = (o.0 >> 16, o.0 & 0xFFFF);
         // |ah|, |bh| ≤ 128: the sum below stays under 2^31 in size.

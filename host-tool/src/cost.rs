@@ -426,6 +426,7 @@ mod tests {
                     300.0 + next(100.0),
                     50.0 + next(50.0),
                 ];
+                // Drawn last, so the other kinds see the draws they always had.
                 f[3] = next(100.0);
                 let y = truth.iter().zip(f).map(|(w, v)| w * v).sum();
                 (f, y)

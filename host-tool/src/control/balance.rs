@@ -190,14 +190,10 @@ impl<'a> Balance<'a> {
         // could take, near nodes first: a far node's result is the longest
         // on its way back (whitted at 128 nodes: 43.6 -> 52.6 times one).
         let end = self.credits.policy() == Credits::RoundTrip && self.pending.len() < self.credits.total();
-        let order: Vec<usize> = if end {
-            (0..held.len()).collect()
-        } else {
-            (0..held.len()).rev().collect()
-        };
+        let n = held.len();
         loop {
             let mut sent = false;
-            for &j in &order {
+            for j in (0..n).map(|i| if end { i } else { n - 1 - i }) {
                 let h = &mut held[j];
                 if *h < self.credits.of(j) {
                     if !self.send_next(job, j as u16, now, send)? {

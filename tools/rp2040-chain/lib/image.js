@@ -30,18 +30,24 @@ export function readBootrom(path) {
   return words;
 }
 
-/**
- * The loadable parts of a 32-bit little-endian ARM ELF: every PT_LOAD with
- * bytes in the file, placed by its physical (load) address, which is where
- * the image sits in flash (.data's p_vaddr is in RAM; its p_paddr in flash).
- */
-export function readElf(path) {
+/** A 32-bit little-endian ARM ELF's bytes, and how to say what is wrong with it. */
+function readArmElf(path) {
   const buf = readFile(path, 'firmware ELF');
   const bad = (why) => new ImageError(`firmware ELF ${path}: ${why}`);
   if (buf.length < 52 || buf.readUInt32BE(0) !== 0x7f454c46) throw bad('not an ELF file');
   if (buf[4] !== 1) throw bad('not a 32-bit ELF');
   if (buf[5] !== 1) throw bad('not little endian');
   if (buf.readUInt16LE(18) !== 40) throw bad('not an ARM ELF (e_machine is not EM_ARM)');
+  return { buf, bad };
+}
+
+/**
+ * The loadable parts of a 32-bit little-endian ARM ELF: every PT_LOAD with
+ * bytes in the file, placed by its physical (load) address, which is where
+ * the image sits in flash (.data's p_vaddr is in RAM; its p_paddr in flash).
+ */
+export function readElf(path) {
+  const { buf, bad } = readArmElf(path);
   const phoff = buf.readUInt32LE(28);
   const phentsize = buf.readUInt16LE(42);
   const phnum = buf.readUInt16LE(44);
@@ -95,9 +101,7 @@ export function demangle(name) {
 
 /** The function symbols of a 32-bit ARM ELF, by address (Thumb bit cleared), demangled. */
 export function readSymbols(path) {
-  const buf = readFile(path, 'firmware ELF');
-  const bad = (why) => new ImageError(`firmware ELF ${path}: ${why}`);
-  if (buf.length < 52 || buf.readUInt32BE(0) !== 0x7f454c46 || buf[4] !== 1 || buf[5] !== 1) throw bad('not a 32-bit little-endian ELF');
+  const { buf, bad } = readArmElf(path);
   const shoff = buf.readUInt32LE(32);
   const shentsize = buf.readUInt16LE(46);
   const shnum = buf.readUInt16LE(48);
