@@ -270,10 +270,11 @@ fn over_capacity_scene_is_refused_before_anything_is_sent() {
     let mut frame = [0u8; protocol::MAX_FRAME];
     let t = c.timing;
     let enumerate = host_tool::control::enumeration(t, Schedule::default().slots);
-    let enumerate = protocol::encode(&enumerate, &mut frame).unwrap();
-    // Heartbeats are all that may follow it: each is a frame of its own.
+    let enumerate = protocol::encode(&enumerate, protocol::Trailer::default(), &mut frame).unwrap();
+    // Heartbeats and acknowledgements are all that may follow it: each a
+    // frame of its own, all of one length.
     let mut hb = [0u8; 16];
-    let hb = protocol::encode(&protocol::Message::Heartbeat, &mut hb).unwrap() as u64;
+    let hb = protocol::encode(&protocol::Message::Heartbeat, protocol::Trailer::default(), &mut hb).unwrap() as u64;
     let sent = c.conn.counts().bytes_tx - enumerate as u64;
     assert_eq!(sent % hb, 0, "{sent} bytes beyond the enumeration");
 }

@@ -187,15 +187,21 @@ fn noisy_links_corrupt_frames_but_not_the_picture() {
     assert_eq!(f.detected, 0, "noise is not a failure: {f:?}");
 }
 
+/// Every link acknowledges what it carries and repeats what was damaged,
+/// so heavy noise costs link time, not patches: no node is given up and
+/// the host renders nothing itself.
 #[test]
-fn heavy_noise_still_completes() {
+fn heavy_noise_on_eight_boards_keeps_the_picture() {
     let _serial = one_chain_at_a_time();
     let r = render_faulty(ChainConfig {
         faults: vec![Fault::Noise { p: 1e-3 }],
-        ..sim(3)
+        ..sim(8)
     });
     assert!(png_bytes(&r) == reference(), "noise 1e-3: picture differs");
-    assert!(r.stats.faults.patches_reissued > 0);
+    let f = &r.stats.faults;
+    assert!(f.frames_dropped > 0, "noise at 1e-3 should damage frames: {f:?}");
+    assert_eq!((f.detected, f.rendered_by_host), (0, 0), "{f:?}");
+    assert_rendered_by_the_chain(&r);
 }
 
 #[test]

@@ -167,6 +167,57 @@ fn the_default_schedule_keeps_a_long_chain_busy_where_the_papers_does_not() {
     assert!(paper < tuned - 0.05, "the paper's {paper:.3} against {tuned:.3}");
 }
 
+/// The link layer's repeats cost little time and no pixel: on 6 boards at
+/// the defaults, noise of 1e-4 a byte costs at most 5%, 1e-3 at most 30%,
+/// and 1e-2 still completes, each with the fault-free picture; a link
+/// garbled for half a second, under the timeout, loses no node.
+#[test]
+fn retransmission_keeps_noise_cheap_and_pictures_identical() {
+    let scene = load_scene("whitted.toml", Some((160, 120)));
+    let clean = VirtualSettings {
+        nodes: 6,
+        ..VirtualSettings::default()
+    };
+    let cost = scene_cost(&scene, &clean).unwrap();
+    let base = run_virtual(&scene, &clean, &cost).unwrap();
+    for (p, most) in [(1e-4, 1.05), (1e-3, 1.3), (1e-2, f64::INFINITY)] {
+        let noisy = VirtualSettings {
+            noise: p,
+            ..clean.clone()
+        };
+        let r = run_virtual(&scene, &noisy, &cost).unwrap();
+        let ratio = r.virtual_s / base.virtual_s;
+        eprintln!(
+            "noise {p:e}: {:.3} s against {:.3} s ({ratio:.3}x)",
+            r.virtual_s, base.virtual_s
+        );
+        assert!(r.rgb == base.rgb, "noise {p:e}: picture differs");
+        assert!(ratio <= most, "noise {p:e} costs {ratio:.3}x");
+        assert_eq!(r.faults.detected, 0, "noise {p:e} lost a node: {:?}", r.faults);
+    }
+    let burst = VirtualSettings {
+        bursts: vec![board_sim::Fault::Burst {
+            a: 2,
+            b: 3,
+            at: board_sim::When::Seconds(0.5),
+            secs: 0.5,
+        }],
+        ..clean.clone()
+    };
+    let r = run_virtual(&scene, &burst, &cost).unwrap();
+    assert!(r.rgb == base.rgb, "burst: picture differs");
+    assert_eq!(
+        r.faults.detected, 0,
+        "a burst under the timeout lost a node: {:?}",
+        r.faults
+    );
+    // Buffered credits may hide the half second; that it struck shows in the time.
+    assert!(
+        r.virtual_s != base.virtual_s,
+        "the burst changed nothing: did it strike?"
+    );
+}
+
 #[test]
 fn noise_in_virtual_time_costs_time_not_pixels_and_repeats() {
     let scene = load_scene("whitted.toml", Some((96, 64)));

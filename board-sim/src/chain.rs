@@ -274,6 +274,9 @@ impl Chain {
                 }
                 | Fault::Reboot {
                     at: When::Seconds(s), ..
+                }
+                | Fault::Burst {
+                    at: When::Seconds(s), ..
                 } => Some((*s, *f)),
                 _ => None,
             })
@@ -299,7 +302,7 @@ impl Chain {
             .unwrap()
             .iter()
             .filter(|f| {
-                matches!(f, Fault::Kill { at: When::Share(s), .. } | Fault::Cut { at: When::Share(s), .. } | Fault::Stall { at: When::Share(s), .. } | Fault::Reboot { at: When::Share(s), .. } if share >= *s)
+                matches!(f, Fault::Kill { at: When::Share(s), .. } | Fault::Cut { at: When::Share(s), .. } | Fault::Stall { at: When::Share(s), .. } | Fault::Reboot { at: When::Share(s), .. } | Fault::Burst { at: When::Share(s), .. } if share >= *s)
             })
             .copied()
             .collect();
@@ -318,6 +321,14 @@ impl Chain {
         self.strike(f);
     }
 
+    /// Both directions of the link between nodes `a` and `b`.
+    fn wires_between(&self, a: usize, b: usize) -> impl Iterator<Item = &Arc<Wire>> {
+        self.links
+            .iter()
+            .filter(move |((x, y), _)| (*x, *y) == (a, b))
+            .flat_map(|(_, wires)| wires.iter())
+    }
+
     fn strike(&self, f: Fault) {
         match f {
             Fault::Kill { node, .. } => {
@@ -330,13 +341,22 @@ impl Chain {
                 }
             }
             Fault::Cut { a, b, .. } => {
-                for ((x, y), wires) in &self.links {
-                    if (*x, *y) == (a, b) {
-                        for w in wires {
-                            w.faults.severed.store(true, Ordering::Relaxed);
-                        }
-                    }
+                for w in self.wires_between(a, b) {
+                    w.faults.severed.store(true, Ordering::Relaxed);
                 }
+            }
+            Fault::Burst { a, b, secs, .. } => {
+                let wires: Vec<Arc<Wire>> = self.wires_between(a, b).cloned().collect();
+                let before: Vec<u64> = wires.iter().map(|w| w.faults.noise.load(Ordering::Relaxed)).collect();
+                for w in &wires {
+                    w.faults.noise.store(crate::BURST_NOISE.to_bits(), Ordering::Relaxed);
+                }
+                std::thread::spawn(move || {
+                    std::thread::sleep(Duration::from_secs_f64(secs));
+                    for (w, p) in wires.iter().zip(before) {
+                        w.faults.noise.store(p, Ordering::Relaxed);
+                    }
+                });
             }
             Fault::Noise { p } => {
                 for w in &self.all_wires {

@@ -25,7 +25,13 @@ pub enum Fault {
     Stall { node: usize, at: When, secs: f64 },
     /// `reboot:K@T`: node K restarts, forgetting its id and its scene.
     Reboot { node: usize, at: When },
+    /// `burst:A-B@T+D`: the link between nodes A and B garbles every byte
+    /// for D seconds, both ways, then carries them again.
+    Burst { a: usize, b: usize, at: When, secs: f64 },
 }
+
+/// The chance a byte is hit during a burst: every one.
+pub const BURST_NOISE: f64 = 1.0;
 
 impl fmt::Display for When {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
@@ -65,11 +71,33 @@ impl FromStr for Fault {
                 .map_err(|_| format!("bad node {s:?} in fault {spec:?}"))
         };
         let (kind, rest) = spec.split_once(':').ok_or_else(|| {
-            format!("fault {spec:?}: expected kill:K@T, cut:A-B@T, noise:P, stall:K@T+D or reboot:K@T")
+            format!("fault {spec:?}: expected kill:K@T, cut:A-B@T, noise:P, burst:A-B@T+D, stall:K@T+D or reboot:K@T")
         })?;
         fn at<'a>(spec: &str, s: &'a str) -> Result<(&'a str, &'a str), String> {
             s.split_once('@').ok_or_else(|| format!("fault {spec:?} needs @TIME"))
         }
+        // T+D: a start and a duration in seconds.
+        let span = |t: &str, form: &str| -> Result<(When, f64), String> {
+            let (t, d) = t
+                .split_once('+')
+                .ok_or_else(|| format!("fault {spec:?}: expected {form}"))?;
+            let secs: f64 = d
+                .parse()
+                .ok()
+                .filter(|v: &f64| *v >= 0.0)
+                .ok_or_else(|| format!("fault {spec:?}: bad duration {d:?}"))?;
+            Ok((t.parse()?, secs))
+        };
+        let neighbours = |ab: &str, form: &str| -> Result<(usize, usize), String> {
+            let (a, b) = ab
+                .split_once('-')
+                .ok_or_else(|| format!("fault {spec:?}: expected {form}"))?;
+            let (a, b) = (node(a)?, node(b)?);
+            if a.abs_diff(b) != 1 {
+                return Err(format!("fault {spec:?}: nodes {a} and {b} are not neighbours"));
+            }
+            Ok((a.min(b), a.max(b)))
+        };
         match kind {
             "kill" => {
                 let (k, t) = at(spec, rest)?;
@@ -87,18 +115,14 @@ impl FromStr for Fault {
             }
             "cut" => {
                 let (ab, t) = at(spec, rest)?;
-                let (a, b) = ab
-                    .split_once('-')
-                    .ok_or_else(|| format!("fault {spec:?}: expected cut:A-B@T"))?;
-                let (a, b) = (node(a)?, node(b)?);
-                if a.abs_diff(b) != 1 {
-                    return Err(format!("fault {spec:?}: nodes {a} and {b} are not neighbours"));
-                }
-                Ok(Fault::Cut {
-                    a: a.min(b),
-                    b: a.max(b),
-                    at: t.parse()?,
-                })
+                let (a, b) = neighbours(ab, "cut:A-B@T")?;
+                Ok(Fault::Cut { a, b, at: t.parse()? })
+            }
+            "burst" => {
+                let (ab, t) = at(spec, rest)?;
+                let (a, b) = neighbours(ab, "burst:A-B@T+D")?;
+                let (at, secs) = span(t, "burst:A-B@T+D")?;
+                Ok(Fault::Burst { a, b, at, secs })
             }
             "noise" => {
                 let p: f64 = rest.parse().map_err(|_| format!("fault {spec:?}: bad probability"))?;
@@ -109,17 +133,10 @@ impl FromStr for Fault {
             }
             "stall" => {
                 let (k, t) = at(spec, rest)?;
-                let (t, d) = t
-                    .split_once('+')
-                    .ok_or_else(|| format!("fault {spec:?}: expected stall:K@T+D"))?;
-                let secs: f64 = d
-                    .parse()
-                    .ok()
-                    .filter(|v: &f64| *v >= 0.0)
-                    .ok_or_else(|| format!("fault {spec:?}: bad duration {d:?}"))?;
+                let (at, secs) = span(t, "stall:K@T+D")?;
                 Ok(Fault::Stall {
                     node: node(k)?,
-                    at: t.parse()?,
+                    at,
                     secs,
                 })
             }

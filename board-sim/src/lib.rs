@@ -11,6 +11,6 @@ pub mod uart;
 pub mod virtual_time;
 
 pub use chain::{Chain, ChainConfig, HostLinks};
-pub use fault::{Fault, When};
+pub use fault::{Fault, When, BURST_NOISE};
 pub use uart::{HostReader, HostWriter, Uart};
 pub use virtual_time::{PixelModel, VirtualChain, VirtualConfig, VirtualCounters};

@@ -15,7 +15,7 @@
 
 use crate::uart::{RX_RING, TX_FIFO};
 use firmware::node::{Activity, Clock, Config, Node};
-use protocol::{encode, Decoder, Event, Message, MAX_FRAME};
+use protocol::{Heard, HostEnd, Message};
 use std::cell::{Cell, RefCell};
 use std::cmp::Reverse;
 use std::collections::{BinaryHeap, VecDeque};
@@ -81,6 +81,8 @@ struct Wire {
     /// line's own random state.
     noise: f64,
     rng: u64,
+    /// Every byte sent before this time is garbled (`burst:A-B@T+D`).
+    garbled_until: u64,
 }
 
 impl Wire {
@@ -99,6 +101,7 @@ impl Wire {
             noise,
             // Fixed per line, so that runs repeat.
             rng: 0x9e37_79b9_7f4a_7c15 ^ ((from as u64) << 32 | to as u64).wrapping_mul(0x2545_f491_4f6c_dd1d) | 1,
+            garbled_until: 0,
         }
     }
 
@@ -136,7 +139,12 @@ impl Wire {
             if b == 0 {
                 frames.push(end);
             }
-            if let Some(b) = crate::uart::through_noise(&mut self.rng, self.noise, b) {
+            let noise = if end <= self.garbled_until {
+                crate::BURST_NOISE
+            } else {
+                self.noise
+            };
+            if let Some(b) = crate::uart::through_noise(&mut self.rng, noise, b) {
                 self.flight.push_back((end, b));
             }
         }
@@ -291,7 +299,7 @@ pub struct VirtualChain {
     host_up: Rc<RefCell<Wire>>,
     /// When each frame on its way to the host arrives.
     host_frames: VecDeque<u64>,
-    decoder: Decoder,
+    host: HostEnd,
     config: VirtualConfig,
     counters: VirtualCounters,
 }
@@ -354,7 +362,7 @@ impl VirtualChain {
             host_down,
             host_up,
             host_frames: VecDeque::new(),
-            decoder: Decoder::new(),
+            host: HostEnd::default(),
             config,
             counters: VirtualCounters::default(),
         };
@@ -373,6 +381,21 @@ impl VirtualChain {
     /// (after [`VirtualChain::recv`] came back empty at `t_ns`).
     pub fn advance_to(&mut self, t_ns: u64) {
         self.now.set(self.now.get().max(t_ns));
+    }
+
+    /// The link between nodes `a` and `b` garbles every byte, both ways,
+    /// from now until `until_ns`. False if they are not neighbours here.
+    pub fn garble(&mut self, a: usize, b: usize, until_ns: u64) -> bool {
+        let (a, b) = (a.min(b), a.max(b));
+        if b != a + 1 || b >= self.nodes.len() {
+            return false;
+        }
+        // Node b's upward link is the pair of wires to node a.
+        let n = &self.nodes[b];
+        for w in [&n.up.rx, &n.up.tx].into_iter().flatten() {
+            w.borrow_mut().garbled_until = until_ns;
+        }
+        true
     }
 
     pub fn counters(&self) -> VirtualCounters {
@@ -401,14 +424,21 @@ impl VirtualChain {
     /// The host sends a message `delay_ns` from now (its reply latency: a
     /// USB serial adapter's latency timer, say).
     pub fn send_after(&mut self, msg: &Message, delay_ns: u64) {
-        let mut buf = [0u8; MAX_FRAME];
-        let Ok(n) = encode(msg, &mut buf) else { return };
+        self.host.send(msg);
+        self.host_transmit(self.now.get() + delay_ns);
+    }
+
+    /// Puts what the host's link layer has ready on the wire down, from `at`.
+    fn host_transmit(&mut self, at: u64) {
         let mut frames = Vec::new();
         {
             // The PC has a deep buffer: no FIFO limit on the host's side.
             let mut w = self.host_down.borrow_mut();
-            w.staged.extend_from_slice(&buf[..n]);
-            w.commit(self.now.get() + delay_ns, &mut frames);
+            self.host.output(&mut w.staged);
+            if w.staged.is_empty() {
+                return;
+            }
+            w.commit(at, &mut frames);
         }
         for t in frames {
             self.wake(0, t);
@@ -459,12 +489,17 @@ impl VirtualChain {
         let mut got = None;
         while let Some(b) = w.rx.pop_front() {
             self.counters.host_bytes_up += 1;
-            match self.decoder.push(b) {
-                Some(Event::Message(m)) => {
+            match self.host.push(b) {
+                Some(Heard::Message(m)) => {
                     got = Some(m);
                     break;
                 }
-                Some(Event::Dropped { .. }) => self.counters.host_frames_dropped += 1,
+                // Heartbeats are passed up so the host hears them.
+                Some(Heard::Link) => {
+                    got = Some(Message::Heartbeat);
+                    break;
+                }
+                Some(Heard::Dropped { .. }) => self.counters.host_frames_dropped += 1,
                 None => {}
             }
         }
@@ -473,6 +508,8 @@ impl VirtualChain {
         if was_held {
             self.wake(from, now);
         }
+        // Acknowledgements and repeats go at once.
+        self.host_transmit(now);
         got
     }
 

@@ -464,7 +464,7 @@ fn detect_ms(fired: &[transport::Fired], started: Duration, detections: &[(u16, 
                     f.at <= found
                         && match f.fault {
                             Fault::Kill { node, .. } | Fault::Stall { node, .. } => node == n,
-                            Fault::Cut { a, b, .. } => a == n || b == n,
+                            Fault::Cut { a, b, .. } | Fault::Burst { a, b, .. } => a == n || b == n,
                             Fault::Reboot { node, .. } => node == n,
                             Fault::Noise { .. } => false,
                         }

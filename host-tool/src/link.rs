@@ -1,14 +1,16 @@
 //! The host's end of the chain: any byte stream (serial port, board-sim,
 //! QEMU socket), with a reader thread per port that turns bytes into
-//! messages, heartbeats on quiet ports, and a record of when each port was
-//! last heard. With bypass wiring the host has a spare port to node 1.
+//! messages, a writer thread per port that sends what the link layer has
+//! ready (messages, acknowledgements, repeats, heartbeats on a quiet port),
+//! and a record of when each port was last heard. With bypass wiring the
+//! host has a spare port to node 1.
 
 use crate::transport::{LinkCounts, Transport};
-use protocol::{encode, Decoder, DropReason, Event, Message, MAX_FRAME};
+use protocol::{DropReason, Heard, HostEnd, Message};
 use std::io::{ErrorKind, Read, Write};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
-use std::sync::{Arc, Mutex};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -43,7 +45,10 @@ pub type Halves = (Box<dyn Read + Send>, Box<dyn Write + Send>);
 const NEVER: u64 = u64::MAX;
 
 struct Port {
-    writer: Mutex<Box<dyn Write + Send>>,
+    /// The link layer, shared by the reader (acknowledgements in) and the
+    /// writer (frames out); `ready` wakes the writer.
+    end: Mutex<HostEnd>,
+    ready: Condvar,
     counters: HostCounters,
     /// Milliseconds since the connection's epoch.
     heard_ms: AtomicU64,
@@ -51,18 +56,19 @@ struct Port {
 }
 
 impl Port {
-    fn write_frame(&self, msg: &Message, epoch: Instant) -> std::io::Result<()> {
-        let mut frame = [0u8; MAX_FRAME];
-        let n = encode(msg, &mut frame).map_err(|e| std::io::Error::other(format!("cannot encode {msg:?}: {e:?}")))?;
-        let mut w = self.writer.lock().unwrap_or_else(|e| e.into_inner());
-        w.write_all(&frame[..n])?;
-        w.flush()?;
-        self.counters.bytes_tx.fetch_add(n as u64, Ordering::Relaxed);
-        self.sent_ms
-            .store(epoch.elapsed().as_millis() as u64, Ordering::Relaxed);
-        Ok(())
+    fn end(&self) -> MutexGuard<'_, HostEnd> {
+        self.end.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn send(&self, msg: &Message) {
+        self.end().send(msg);
+        self.ready.notify_one();
     }
 }
+
+/// Heartbeat period in ms ([`crate::transport::FIRST_HEARTBEAT`] before
+/// [`Transport::keep_alive`]).
+type Period = Arc<AtomicU64>;
 
 /// A connection to node 0 (and, with bypass wiring, to node 1).
 pub struct Connection {
@@ -71,6 +77,7 @@ pub struct Connection {
     rx: Receiver<Incoming>,
     epoch: Instant,
     stop: Arc<AtomicBool>,
+    heartbeat_ms: Period,
     threads: Vec<JoinHandle<()>>,
     /// Keeps whatever owns the other end alive (a sim chain, QEMU processes).
     _backing: Box<dyn Send>,
@@ -82,11 +89,13 @@ impl Connection {
         let (tx, rx) = mpsc::channel();
         let stop = Arc::new(AtomicBool::new(false));
         let epoch = Instant::now();
+        let heartbeat_ms = Period::new(AtomicU64::new(crate::transport::FIRST_HEARTBEAT.as_millis() as u64));
         let mut ports = Vec::new();
         let mut threads = Vec::new();
         for (i, (reader, writer)) in std::iter::once(primary).chain(spare).enumerate() {
             let port = Arc::new(Port {
-                writer: Mutex::new(writer),
+                end: Mutex::new(HostEnd::default()),
+                ready: Condvar::new(),
                 counters: HostCounters::default(),
                 heard_ms: AtomicU64::new(NEVER),
                 sent_ms: AtomicU64::new(0),
@@ -98,6 +107,13 @@ impl Connection {
                     .spawn(move || read_loop(reader, t, p, s, epoch))
                     .expect("spawn port reader"),
             );
+            let (p, t, s, h) = (port.clone(), tx.clone(), stop.clone(), heartbeat_ms.clone());
+            threads.push(
+                std::thread::Builder::new()
+                    .name(format!("port{i}-writer"))
+                    .spawn(move || write_loop(writer, t, p, s, h, epoch))
+                    .expect("spawn port writer"),
+            );
             ports.push(port);
         }
         Connection {
@@ -106,6 +122,7 @@ impl Connection {
             rx,
             epoch,
             stop,
+            heartbeat_ms,
             threads,
             _backing: backing,
         }
@@ -124,32 +141,18 @@ impl Connection {
 }
 
 impl Transport for Connection {
-    /// A thread sends the heartbeats, on each port (node 1 on the spare too).
+    /// Each port's writer sends the heartbeats (node 1 on the spare too).
     fn keep_alive(&mut self, period: Duration) {
-        let (ports, stop, epoch) = (self.ports.clone(), self.stop.clone(), self.epoch);
-        let ms = period.as_millis().max(1) as u64;
-        self.threads.push(
-            std::thread::Builder::new()
-                .name("heartbeat".into())
-                .spawn(move || {
-                    while !stop.load(Ordering::Relaxed) {
-                        let now = epoch.elapsed().as_millis() as u64;
-                        for p in &ports {
-                            if now.saturating_sub(p.sent_ms.load(Ordering::Relaxed)) >= ms {
-                                let _ = p.write_frame(&Message::Heartbeat, epoch);
-                            }
-                        }
-                        std::thread::sleep(Duration::from_millis((ms / 2).max(1)));
-                    }
-                })
-                .expect("spawn heartbeat"),
-        );
+        self.heartbeat_ms
+            .store(period.as_millis().max(1) as u64, Ordering::Relaxed);
+        for p in &self.ports {
+            p.ready.notify_one();
+        }
     }
 
     fn send(&mut self, msg: &Message) -> anyhow::Result<()> {
-        self.ports[self.active]
-            .write_frame(msg, self.epoch)
-            .map_err(|e| anyhow::anyhow!("writing to the chain: {e}"))
+        self.ports[self.active].send(msg);
+        Ok(())
     }
 
     fn recv_until(&mut self, deadline: Duration) -> Option<Incoming> {
@@ -214,6 +217,9 @@ impl Transport for Connection {
 impl Drop for Connection {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
+        for p in &self.ports {
+            p.ready.notify_one();
+        }
         for t in self.threads.drain(..) {
             let _ = t.join();
         }
@@ -227,7 +233,6 @@ fn read_loop(
     stop: Arc<AtomicBool>,
     epoch: Instant,
 ) {
-    let mut decoder = Decoder::new();
     let mut buf = [0u8; 4096];
     let counters = &shared.counters;
     while !stop.load(Ordering::Relaxed) {
@@ -251,22 +256,27 @@ fn read_loop(
             }
         };
         counters.bytes_rx.fetch_add(n as u64, Ordering::Relaxed);
+        let mut end = shared.end();
         for &b in &buf[..n] {
             if b != 0 {
                 counters.nonzero_rx.fetch_add(1, Ordering::Relaxed);
             }
-            let item = match decoder.push(b) {
-                Some(Event::Message(m)) => {
+            let item = match end.push(b) {
+                Some(Heard::Message(m)) => {
                     counters.frames_rx.fetch_add(1, Ordering::Relaxed);
                     shared
                         .heard_ms
                         .store(epoch.elapsed().as_millis() as u64, Ordering::Relaxed);
-                    if m == Message::Heartbeat {
-                        continue;
-                    }
                     Incoming::Message(m)
                 }
-                Some(Event::Dropped {
+                Some(Heard::Link) => {
+                    counters.frames_rx.fetch_add(1, Ordering::Relaxed);
+                    shared
+                        .heard_ms
+                        .store(epoch.elapsed().as_millis() as u64, Ordering::Relaxed);
+                    continue;
+                }
+                Some(Heard::Dropped {
                     reason: DropReason::Undecodable,
                     payload,
                 }) => {
@@ -276,7 +286,7 @@ fn read_loop(
                         None => continue,
                     }
                 }
-                Some(Event::Dropped { .. }) => {
+                Some(Heard::Dropped { .. }) => {
                     counters.frames_dropped.fetch_add(1, Ordering::Relaxed);
                     continue;
                 }
@@ -286,6 +296,55 @@ fn read_loop(
                 return;
             }
         }
+        drop(end);
+        // Acknowledgements and repeats to send.
+        shared.ready.notify_one();
+    }
+}
+
+/// Sends whatever the port's link layer has ready, and a heartbeat when the
+/// port has been quiet for the period.
+fn write_loop(
+    mut port: Box<dyn Write + Send>,
+    tx: Sender<Incoming>,
+    shared: Arc<Port>,
+    stop: Arc<AtomicBool>,
+    heartbeat_ms: Period,
+    epoch: Instant,
+) {
+    let mut bytes = Vec::new();
+    while !stop.load(Ordering::Relaxed) {
+        let mut end = shared.end();
+        bytes.clear();
+        end.output(&mut bytes);
+        if bytes.is_empty() {
+            let now = epoch.elapsed().as_millis() as u64;
+            let period = heartbeat_ms.load(Ordering::Relaxed);
+            let quiet = now.saturating_sub(shared.sent_ms.load(Ordering::Relaxed));
+            if period > 0 && quiet >= period {
+                end.send(&Message::Heartbeat);
+                continue;
+            }
+            let wait = if period > 0 {
+                period - quiet
+            } else {
+                READ_POLL.as_millis() as u64
+            };
+            let _ = shared.ready.wait_timeout(end, Duration::from_millis(wait.max(1)));
+            continue;
+        }
+        drop(end);
+        if let Err(e) = port.write_all(&bytes).and_then(|()| port.flush()) {
+            let _ = tx.send(Incoming::Closed(format!("writing to the chain: {e}")));
+            return;
+        }
+        shared
+            .counters
+            .bytes_tx
+            .fetch_add(bytes.len() as u64, Ordering::Relaxed);
+        shared
+            .sent_ms
+            .store(epoch.elapsed().as_millis() as u64, Ordering::Relaxed);
     }
 }
 

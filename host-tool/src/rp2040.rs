@@ -12,7 +12,7 @@ use crate::control::LinkTiming;
 use crate::link::Incoming;
 use crate::transport::{LinkCounts, Steppable};
 use anyhow::{bail, Context, Result};
-use protocol::{encode, Decoder, DropReason, Event, Message, MAX_FRAME};
+use protocol::{DropReason, Heard, HostEnd, Message};
 use std::collections::VecDeque;
 use std::io::{BufReader, Read, Write};
 use std::path::{Path, PathBuf};
@@ -126,7 +126,7 @@ pub struct Rp2040Chain {
     child: Child,
     stdin: ChildStdin,
     replies: Receiver<Reply>,
-    decoder: Decoder,
+    host: HostEnd,
     now_ns: u64,
     incoming: VecDeque<Incoming>,
     closed: Option<String>,
@@ -192,7 +192,7 @@ impl Rp2040Chain {
             child,
             stdin,
             replies,
-            decoder: Decoder::new(),
+            host: HostEnd::default(),
             now_ns: 0,
             incoming: VecDeque::new(),
             closed: None,
@@ -224,9 +224,11 @@ impl Rp2040Chain {
     fn take_bytes(&mut self, bytes: &[u8]) {
         self.counts.bytes_rx += bytes.len() as u64;
         for &b in bytes {
-            match self.decoder.push(b) {
-                Some(Event::Message(m)) => self.incoming.push_back(Incoming::Message(m)),
-                Some(Event::Dropped { reason, payload }) => {
+            match self.host.push(b) {
+                Some(Heard::Message(m)) => self.incoming.push_back(Incoming::Message(m)),
+                // Heartbeats are passed up so the host hears them.
+                Some(Heard::Link) => self.incoming.push_back(Incoming::Message(Message::Heartbeat)),
+                Some(Heard::Dropped { reason, payload }) => {
                     self.counts.frames_dropped += 1;
                     if reason == DropReason::Undecodable {
                         if let Some((id, protocol)) = crate::link::foreign_node_info(payload) {
@@ -237,6 +239,20 @@ impl Rp2040Chain {
                 None => {}
             }
         }
+    }
+
+    /// Writes what the host's link layer has ready to board 0's UART.
+    fn transmit(&mut self) -> Result<()> {
+        let mut record = vec![b'S', 0, 0, 0, 0];
+        self.host.output(&mut record);
+        let n = record.len() - 5;
+        if n == 0 {
+            return Ok(());
+        }
+        record[1..5].copy_from_slice(&(n as u32).to_le_bytes());
+        self.write(&record)?;
+        self.counts.bytes_tx += n as u64;
+        Ok(())
     }
 
     /// Cycles board `node` has executed since it started (its 'C' record).
@@ -253,15 +269,8 @@ impl Rp2040Chain {
 
 impl Steppable for Rp2040Chain {
     fn send(&mut self, msg: &Message) -> Result<()> {
-        let mut frame = [0u8; MAX_FRAME];
-        let n = encode(msg, &mut frame).map_err(|e| anyhow::anyhow!("cannot encode {msg:?}: {e:?}"))?;
-        let mut record = Vec::with_capacity(n + 5);
-        record.push(b'S');
-        record.extend_from_slice(&(n as u32).to_le_bytes());
-        record.extend_from_slice(&frame[..n]);
-        self.write(&record)?;
-        self.counts.bytes_tx += n as u64;
-        Ok(())
+        self.host.send(msg);
+        self.transmit()
     }
 
     fn recv(&mut self, until_ns: u64) -> Option<Incoming> {
@@ -285,6 +294,10 @@ impl Steppable for Rp2040Chain {
                 Ok(Reply::Output { now_ns, bytes }) => {
                     self.now_ns = self.now_ns.max(now_ns);
                     self.take_bytes(&bytes);
+                    // Acknowledgements and repeats go at once.
+                    if let Err(e) = self.transmit() {
+                        self.closed = Some(format!("{e:#}"));
+                    }
                 }
                 Ok(Reply::Closed(why)) => {
                     self.closed = Some(format!("the emulated chain closed: {why}{}", self.why_stopped()));

@@ -12,6 +12,12 @@ use anyhow::Result;
 use protocol::Message;
 use std::time::Duration;
 
+/// The heartbeat period before [`Transport::keep_alive`] sets one: the link
+/// layer needs one from the start, as a fresh link's first frame is sent
+/// again in place of each heartbeat until it is answered (a board still
+/// booting misses it).
+pub const FIRST_HEARTBEAT: Duration = Duration::from_millis(100);
+
 /// Byte and frame counts of the host's link to node 0.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct LinkCounts {
@@ -87,13 +93,18 @@ pub trait Steppable {
     fn kill(&mut self, _node: usize) -> bool {
         false
     }
+    /// The link between nodes `a` and `b` garbles every byte until
+    /// `until_ns`. Says whether the chain can do that.
+    fn garble(&mut self, _a: usize, _b: usize, _until_ns: u64) -> bool {
+        false
+    }
 }
 
 /// A [`Steppable`] chain as a [`Transport`]: heartbeats on the host's side
 /// and its own faults, in the chain's time.
 pub struct Stepped<C> {
     pub chain: C,
-    heartbeat_ns: Option<u64>,
+    heartbeat_ns: u64,
     last_sent: u64,
     /// Items the chain passed up, heartbeats included.
     frames_rx: u64,
@@ -105,12 +116,13 @@ pub struct Stepped<C> {
 }
 
 impl<C: Steppable> Stepped<C> {
-    /// `faults` are the kills this chain can carry out (see [`Steppable::kill`]).
+    /// `faults` are the kills and bursts this chain can carry out (see
+    /// [`Steppable::kill`] and [`Steppable::garble`]).
     pub fn new(chain: C, faults: Vec<board_sim::Fault>) -> Self {
         let now = chain.now_ns();
         Stepped {
             chain,
-            heartbeat_ns: None,
+            heartbeat_ns: FIRST_HEARTBEAT.as_nanos() as u64,
             last_sent: now,
             frames_rx: 0,
             last_heard: now,
@@ -134,16 +146,19 @@ impl<C: Steppable> Stepped<C> {
         let (now_due, later): (Vec<_>, Vec<_>) = self
             .faults
             .drain(..)
-            .partition(|f| matches!(f, Fault::Kill { at, .. } if due(at)));
+            .partition(|f| matches!(f, Fault::Kill { at, .. } | Fault::Burst { at, .. } if due(at)));
         self.faults = later;
         for f in now_due {
-            if let Fault::Kill { node, .. } = f {
-                if self.chain.kill(node) {
-                    self.fired.push(Fired {
-                        fault: f,
-                        at: Duration::from_nanos(now),
-                    });
-                }
+            let struck = match f {
+                Fault::Kill { node, .. } => self.chain.kill(node),
+                Fault::Burst { a, b, secs, .. } => self.chain.garble(a, b, now + (secs * 1e9) as u64),
+                _ => false,
+            };
+            if struck {
+                self.fired.push(Fired {
+                    fault: f,
+                    at: Duration::from_nanos(now),
+                });
             }
         }
     }
@@ -159,7 +174,7 @@ impl<C: Steppable> Transport for Stepped<C> {
         let deadline = deadline.as_nanos() as u64;
         loop {
             self.fire_due();
-            let beat = self.heartbeat_ns.map_or(u64::MAX, |h| self.last_sent + h);
+            let beat = self.last_sent + self.heartbeat_ns;
             let until = beat.min(deadline);
             let item = self.chain.recv(until);
             self.frames_rx += item.is_some() as u64;
@@ -195,7 +210,7 @@ impl<C: Steppable> Transport for Stepped<C> {
     }
 
     fn keep_alive(&mut self, period: Duration) {
-        self.heartbeat_ns = Some(period.as_nanos().max(1) as u64);
+        self.heartbeat_ns = period.as_nanos().max(1) as u64;
     }
 
     fn silence(&self) -> Duration {

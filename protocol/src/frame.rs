@@ -1,4 +1,9 @@
-//! Framing: COBS (the `cobs` crate) over the postcard bytes plus a CRC, ended by `0x00`.
+//! Framing: COBS (the `cobs` crate) over the postcard bytes, a link
+//! trailer and a CRC, ended by `0x00`.
+//!
+//! The trailer (three bytes: flags, sequence number, acknowledgement) is the
+//! link layer's, read by [`crate::arq`]; it comes after the message so that
+//! a `NodeInfo`'s version prefix stays first in every protocol version.
 //!
 //! The CRC is CRC-32C (Castagnoli). Frames run up to about a kilobyte and
 //! links may flip or drop bytes at rates near 1e-4; a 16-bit check would let
@@ -12,13 +17,41 @@ use crate::message::Message;
 /// Largest postcard encoding of one [`Message`]. Fixes every frame buffer.
 pub const MAX_PAYLOAD: usize = 1024;
 const CRC_LEN: usize = 4;
+/// Bytes of [`Trailer`] on the wire.
+pub const TRAILER_LEN: usize = 3;
 /// Largest encoded frame on the wire, delimiter included: COBS adds one byte
 /// per 254 and one at the start.
 pub const MAX_FRAME: usize = frame_len_bound(MAX_PAYLOAD);
 
 /// Longest frame a message of `payload` postcard bytes can make.
 pub const fn frame_len_bound(payload: usize) -> usize {
-    (payload + CRC_LEN) + (payload + CRC_LEN) / 254 + 2 + 1
+    let raw = payload + TRAILER_LEN + CRC_LEN;
+    raw + raw / 254 + 2 + 1
+}
+
+/// What the link layer adds to every frame (see [`crate::arq`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Trailer {
+    /// [`crate::arq::flag`] bits.
+    pub flags: u8,
+    /// A data frame's sequence number; on any other frame the sender's next.
+    pub seq: u8,
+    /// The next sequence number the sender of this frame expects to receive.
+    pub ack: u8,
+}
+
+impl Trailer {
+    fn to_bytes(self) -> [u8; TRAILER_LEN] {
+        [self.flags, self.seq, self.ack]
+    }
+
+    fn from_bytes(b: &[u8]) -> Self {
+        Trailer {
+            flags: b[0],
+            seq: b[1],
+            ack: b[2],
+        }
+    }
 }
 
 /// Most postcard bytes of any message a node sends up in answer to one
@@ -54,11 +87,31 @@ pub enum EncodeError {
 }
 
 /// Encodes `msg` as one complete frame into `out`; returns the frame length.
-pub fn encode(msg: &Message, out: &mut [u8]) -> Result<usize, EncodeError> {
-    let mut raw = [0u8; MAX_PAYLOAD + CRC_LEN];
-    let used = postcard::to_slice(msg, &mut raw[..MAX_PAYLOAD])
+pub fn encode(msg: &Message, trailer: Trailer, out: &mut [u8]) -> Result<usize, EncodeError> {
+    let mut payload = [0u8; MAX_PAYLOAD];
+    let used = postcard::to_slice(msg, &mut payload)
         .map_err(|_| EncodeError::TooLarge)?
         .len();
+    encode_payload([&payload[..used], &[]], trailer, out)
+}
+
+/// Postcard bytes of `msg` into `out`; returns how many.
+pub fn serialize(msg: &Message, out: &mut [u8]) -> Result<usize, EncodeError> {
+    Ok(postcard::to_slice(msg, out).map_err(|_| EncodeError::TooLarge)?.len())
+}
+
+/// Frames a message already in postcard bytes, given in two parts (as a
+/// ring buffer holds it).
+pub fn encode_payload(parts: [&[u8]; 2], trailer: Trailer, out: &mut [u8]) -> Result<usize, EncodeError> {
+    let mut raw = [0u8; MAX_PAYLOAD + TRAILER_LEN + CRC_LEN];
+    let used = parts[0].len() + parts[1].len();
+    if used > MAX_PAYLOAD {
+        return Err(EncodeError::TooLarge);
+    }
+    raw[..parts[0].len()].copy_from_slice(parts[0]);
+    raw[parts[0].len()..used].copy_from_slice(parts[1]);
+    raw[used..used + TRAILER_LEN].copy_from_slice(&trailer.to_bytes());
+    let used = used + TRAILER_LEN;
     let crc = checksum(&raw[..used]).to_le_bytes();
     raw[used..used + CRC_LEN].copy_from_slice(&crc);
     let n = cobs_encode(&raw[..used + CRC_LEN], out).ok_or(EncodeError::TooLarge)?;
@@ -103,7 +156,7 @@ pub enum DropReason {
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 pub enum Event<'a> {
-    Message(Message),
+    Message(Message, Trailer),
     /// A frame was dropped. For [`DropReason::Undecodable`] the CRC-checked
     /// payload is given so a caller can still read a version prefix.
     Dropped {
@@ -127,6 +180,10 @@ pub struct Decoder {
     buf: [u8; MAX_FRAME],
     len: usize,
     overflow: bool,
+    /// Length of the last dropped frame's payload (see [`Event::Dropped`]).
+    dropped_len: usize,
+    /// Length of the last sound frame's payload.
+    payload_len: usize,
     pub stats: DecoderStats,
 }
 
@@ -142,6 +199,8 @@ impl Decoder {
             buf: [0; MAX_FRAME],
             len: 0,
             overflow: false,
+            dropped_len: 0,
+            payload_len: 0,
             stats: DecoderStats {
                 frames: 0,
                 dropped: 0,
@@ -158,6 +217,19 @@ impl Decoder {
 
     /// Pushes one byte. Returns an event when the byte ends a frame.
     pub fn push(&mut self, byte: u8) -> Option<Event<'_>> {
+        let trailer = match self.push_frame(byte)? {
+            Ok(t) => t,
+            Err(reason) => return Some(Event::Dropped { reason, payload: &[] }),
+        };
+        match postcard::from_bytes::<Message>(self.payload()) {
+            Ok(msg) => Some(Event::Message(msg, trailer)),
+            Err(_) => Some(self.dropped(DropReason::Undecodable, self.payload_len)),
+        }
+    }
+
+    /// Pushes one byte. When it ends a frame, gives the frame's trailer if
+    /// it is sound (its payload is then [`Decoder::payload`]), or why not.
+    pub fn push_frame(&mut self, byte: u8) -> Option<Result<Trailer, DropReason>> {
         self.stats.bytes = self.stats.bytes.wrapping_add(1);
         if byte != 0 {
             if self.len < self.buf.len() {
@@ -169,34 +241,47 @@ impl Decoder {
             return None;
         }
         let len = core::mem::replace(&mut self.len, 0);
+        self.payload_len = 0;
+        let broken = |d: &mut Self, reason| {
+            d.dropped(reason, 0);
+            Some(Err(reason))
+        };
         if core::mem::replace(&mut self.overflow, false) {
-            return Some(self.dropped(DropReason::Oversize, 0));
+            return broken(self, DropReason::Oversize);
         }
         if len == 0 {
             // Back-to-back delimiters: a sender may use them to resync.
             return None;
         }
         let Some(n) = cobs_decode_in_place(&mut self.buf[..len]) else {
-            return Some(self.dropped(DropReason::Cobs, 0));
+            return broken(self, DropReason::Cobs);
         };
-        if n < CRC_LEN + 1 {
-            return Some(self.dropped(DropReason::Cobs, 0));
+        if n < TRAILER_LEN + CRC_LEN + 1 {
+            return broken(self, DropReason::Cobs);
         }
-        let (payload, crc) = self.buf[..n].split_at(n - CRC_LEN);
-        if checksum(payload).to_le_bytes() != crc {
-            return Some(self.dropped(DropReason::Crc, 0));
+        let (checked, crc) = self.buf[..n].split_at(n - CRC_LEN);
+        if checksum(checked).to_le_bytes() != crc {
+            return broken(self, DropReason::Crc);
         }
-        match postcard::from_bytes::<Message>(payload) {
-            Ok(msg) => {
-                self.stats.frames = self.stats.frames.wrapping_add(1);
-                Some(Event::Message(msg))
-            }
-            Err(_) => Some(self.dropped(DropReason::Undecodable, n - CRC_LEN)),
-        }
+        self.payload_len = checked.len() - TRAILER_LEN;
+        self.stats.frames = self.stats.frames.wrapping_add(1);
+        Some(Ok(Trailer::from_bytes(&checked[self.payload_len..])))
+    }
+
+    /// The payload of the last sound frame, until the next byte.
+    pub fn payload(&self) -> &[u8] {
+        &self.buf[..self.payload_len]
+    }
+
+    /// The payload of the last frame dropped as [`DropReason::Undecodable`]
+    /// (empty for other drops), until the next byte.
+    pub fn dropped_payload(&self) -> &[u8] {
+        &self.buf[..self.dropped_len]
     }
 
     fn dropped(&mut self, reason: DropReason, payload_len: usize) -> Event<'_> {
         self.stats.dropped = self.stats.dropped.wrapping_add(1);
+        self.dropped_len = payload_len;
         Event::Dropped {
             reason,
             payload: &self.buf[..payload_len],
@@ -218,7 +303,7 @@ mod tests {
 
     fn frame(msg: &Message) -> heapless::Vec<u8, MAX_FRAME> {
         let mut out = [0u8; MAX_FRAME];
-        let n = encode(msg, &mut out).unwrap();
+        let n = encode(msg, Trailer::default(), &mut out).unwrap();
         Vec::from_slice(&out[..n]).unwrap()
     }
 
@@ -226,7 +311,7 @@ mod tests {
         let mut msgs = Vec::new();
         let before = d.stats.dropped;
         for &b in bytes {
-            if let Some(Event::Message(m)) = d.push(b) {
+            if let Some(Event::Message(m, _)) = d.push(b) {
                 msgs.push(m).unwrap();
             }
         }
@@ -349,7 +434,7 @@ mod tests {
             let mut got = std::vec::Vec::new();
             for c in stream.chunks(chunk) {
                 for &b in c {
-                    if let Some(Event::Message(m)) = d.push(b) {
+                    if let Some(Event::Message(m, _)) = d.push(b) {
                         got.push(m);
                     }
                 }
@@ -413,7 +498,8 @@ mod tests {
         // A valid frame (good CRC) carrying a variant this version lacks.
         let payload = [200u8, 1, 2, 3];
         let mut raw = std::vec::Vec::from(payload);
-        raw.extend_from_slice(&checksum(&payload).to_le_bytes());
+        raw.extend_from_slice(&[0; TRAILER_LEN]);
+        raw.extend_from_slice(&checksum(&raw).to_le_bytes());
         let mut out = [0u8; 64];
         let n = cobs_encode(&raw, &mut out).unwrap();
         let mut d = Decoder::new();

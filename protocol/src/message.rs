@@ -8,8 +8,8 @@
 use heapless::{String, Vec};
 use serde::{Deserialize, Serialize};
 
-/// Bumped on any change to [`Message`] or [`crate::World`].
-pub const PROTOCOL_VERSION: u16 = 4;
+/// Bumped on any change to [`Message`], [`crate::World`] or the framing.
+pub const PROTOCOL_VERSION: u16 = 5;
 
 /// Bytes of world model per [`Message::SceneSegment`].
 pub const SEGMENT_BYTES: usize = 192;

@@ -13,19 +13,28 @@ use protocol::*;
 
 const FIXTURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/frames.hex");
 
+/// The link trailer of every recorded frame: a data frame, acknowledged.
+const TRAILER: Trailer = Trailer {
+    flags: protocol::arq::flag::DATA | protocol::arq::flag::ACK,
+    seq: 7,
+    ack: 9,
+};
+
 fn frame(msg: &Message) -> std::vec::Vec<u8> {
     let mut out = [0u8; MAX_FRAME];
-    let n = encode(msg, &mut out).unwrap();
+    let n = encode(msg, TRAILER, &mut out).unwrap();
     out[..n].to_vec()
 }
 
 fn raw_len_and_tail(msg: &Message) -> (usize, usize) {
-    // postcard bytes plus CRC, and the run of non-zero bytes that ends them:
-    // what decides how COBS closes the frame.
+    // postcard bytes, trailer and CRC, and the run of non-zero bytes that
+    // ends them: what decides how COBS closes the frame.
     let mut buf = [0u8; MAX_PAYLOAD];
     let used = postcard::to_slice(msg, &mut buf).unwrap();
     let mut raw = used.to_vec();
-    raw.extend_from_slice(&checksum(used).to_le_bytes());
+    raw.extend_from_slice(&[TRAILER.flags, TRAILER.seq, TRAILER.ack]);
+    let crc = checksum(&raw).to_le_bytes();
+    raw.extend_from_slice(&crc);
     let tail = raw.iter().rev().take_while(|&&b| b != 0).count();
     (raw.len(), tail)
 }
@@ -44,11 +53,11 @@ fn pixels(patch: u32, encoding: PixelEncoding, data: &[u8]) -> Message {
 }
 
 /// A Pixels frame whose last zero is followed by exactly `tail` non-zero
-/// bytes (CRC included): found by trying patch numbers until the CRC has no
+/// bytes (trailer and CRC included): found by trying patch numbers until the CRC has no
 /// zero byte. `tail` a multiple of 254 is where COBS encoders differ on
 /// whether to close the frame with an empty block.
 fn pixels_with_tail(tail: usize) -> Message {
-    let after_zero = tail - 4;
+    let after_zero = tail - 4 - 3;
     let mut data = std::vec![0x5Au8; after_zero + 9];
     data[8] = 0;
     for patch in 1..10_000 {
@@ -287,7 +296,10 @@ fn decoder_reads_the_recorded_frames_back() {
     for f in recorded() {
         for &b in &f {
             match d.push(b) {
-                Some(Event::Message(m)) => got.push(m),
+                Some(Event::Message(m, t)) => {
+                    assert_eq!(t, TRAILER);
+                    got.push(m)
+                }
                 Some(Event::Dropped { reason, .. }) => panic!("frame {} dropped: {reason:?}", got.len()),
                 None => {}
             }

@@ -33,7 +33,7 @@ mod throughput;
 
 use control::SceneStore;
 use heapless::Deque;
-pub use port::{Link, NoLink};
+pub use port::{Link, NoLink, ARQ_BYTES};
 use port::{Port, Side};
 use protocol::{
     Message, NodeId, NumberFormat, Patch, PixelEncoding, SceneCapacity, MAX_LIGHTS, MAX_MATERIALS, MAX_PLANES,
@@ -106,11 +106,14 @@ pub const FORMATS: u8 = NumberFormat::F32.bit() | NumberFormat::Fixed16.bit();
 const DEFAULT_HEARTBEAT_MS: u16 = 25;
 const DEFAULT_TIMEOUT_MS: u16 = 250;
 
+/// Links a node has: up, down and a spare each way.
+pub const LINKS: usize = 4;
+
 pub struct Node {
     config: Config,
     id: NodeId,
     host_protocol: u16,
-    ports: [Port; 4],
+    ports: [Port; LINKS],
     /// Where the host's requests come from, and so where answers go.
     active_up: Side,
     /// Where requests go on to.
@@ -178,6 +181,11 @@ impl Node {
         }
     }
 
+    /// What each link's ARQ did: up, down, up spare, down spare.
+    pub fn link_stats(&self) -> [protocol::ArqStats; LINKS] {
+        self.ports.each_ref().map(|p| p.arq.stats)
+    }
+
     /// A patch is being rendered (or its result waits to go up).
     pub fn rendering(&self) -> bool {
         self.rendering.is_some()
@@ -224,7 +232,7 @@ impl Node {
         self.transmit_all(up, down, up_spare, down_spare);
         // render, at low priority: one pixel.
         self.render_pixel(clock);
-        let queued = self.ports.iter().any(|p| !p.tx.is_empty());
+        let queued = self.ports.iter().any(|p| p.arq.has_output());
         if self.rendering.is_some() || queued {
             Activity::Busy
         } else {

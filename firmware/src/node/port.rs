@@ -1,15 +1,19 @@
-//! The links under the paper's processes: a [`Port`] per link frames what
-//! goes out into a queue, decodes what comes in, counts both, and keeps the
-//! link alive with heartbeats; the node loses a neighbour gone silent and
-//! switches to its spare link.
+//! The links under the paper's processes: a [`Port`] per link queues what
+//! goes out until the other end acknowledges it (protocol's [`Arq`]),
+//! decodes what comes in, counts both, and keeps the link alive with
+//! heartbeats; the node loses a neighbour gone silent and switches to its
+//! spare link.
 
 use super::{Downstream, Node};
 use embedded_io::{ErrorType, Read, ReadReady, Write, WriteReady};
-use heapless::Deque;
-use protocol::{encode, Decoder, Event, LinkCounters, Message, MAX_FRAME};
+use protocol::{Arq, Heard, LinkCounters, Message, MAX_PAYLOAD};
 
-/// Output queue per link: room for a frame being sent plus two waiting.
-const TX_QUEUE: usize = 3 * MAX_FRAME;
+/// Messages held per link until acknowledged: the largest three.
+const TX_QUEUE: usize = 3 * MAX_PAYLOAD;
+
+/// RAM of one link's ARQ state (its queue, window and the frame on its way
+/// out, and the decoder of what comes in), as `raychain sizes` reports it.
+pub const ARQ_BYTES: usize = core::mem::size_of::<Arq<TX_QUEUE>>();
 /// Bytes taken from a UART per read call.
 const RX_CHUNK: usize = 32;
 
@@ -58,11 +62,10 @@ pub(super) enum Side {
 }
 
 pub(super) struct Port {
-    decoder: Decoder,
+    pub(super) arq: Arq<TX_QUEUE>,
     chunk: [u8; RX_CHUNK],
     chunk_len: usize,
     chunk_pos: usize,
-    pub(super) tx: Deque<u8, TX_QUEUE>,
     pub(super) counters: LinkCounters,
     /// When a frame last arrived, once one has.
     heard: Option<u64>,
@@ -75,11 +78,10 @@ pub(super) struct Port {
 impl Port {
     pub(super) const fn new() -> Self {
         Port {
-            decoder: Decoder::new(),
+            arq: Arq::new(),
             chunk: [0; RX_CHUNK],
             chunk_len: 0,
             chunk_pos: 0,
-            tx: Deque::new(),
             counters: LinkCounters {
                 bytes_rx: 0,
                 bytes_tx: 0,
@@ -92,12 +94,12 @@ impl Port {
     }
 
     pub(super) fn has_room(&self) -> bool {
-        self.has_room_for(MAX_FRAME)
+        self.has_room_for(MAX_PAYLOAD)
     }
 
-    /// Whether a frame of up to `bytes` can be queued now.
+    /// Whether a message of up to `bytes` postcard bytes can be queued now.
     pub(super) fn has_room_for(&self, bytes: usize) -> bool {
-        TX_QUEUE - self.tx.len() >= bytes
+        self.arq.has_room_for(bytes)
     }
 
     fn alive(&self) -> bool {
@@ -107,16 +109,8 @@ impl Port {
     /// Queues `msg` as one frame. Callers check [`Port::has_room`] first, so
     /// a `false` here only means a message that could never be encoded.
     pub(super) fn send(&mut self, msg: &Message, now: u64) -> bool {
-        if self.lost {
+        if self.lost || !self.arq.send(msg) {
             return false;
-        }
-        let mut frame = [0u8; MAX_FRAME];
-        let Ok(n) = encode(msg, &mut frame) else { return false };
-        if TX_QUEUE - self.tx.len() < n {
-            return false;
-        }
-        for &b in &frame[..n] {
-            let _ = self.tx.push_back(b);
         }
         self.sent = now;
         true
@@ -125,7 +119,7 @@ impl Port {
     /// Marks the neighbour lost and forgets what was queued for it.
     fn lose(&mut self) {
         self.lost = true;
-        self.tx.clear();
+        self.arq.clear();
     }
 
     /// Next received frame, if one completes from bytes the link has ready.
@@ -143,7 +137,7 @@ impl Port {
                     }
                     // A UART error (overrun, framing) has lost bytes mid-frame.
                     Err(_) => {
-                        self.decoder.reset();
+                        self.arq.line_error();
                         self.counters.frames_dropped = self.counters.frames_dropped.wrapping_add(1);
                         return None;
                     }
@@ -152,12 +146,13 @@ impl Port {
             }
             let byte = self.chunk[self.chunk_pos];
             self.chunk_pos += 1;
-            match self.decoder.push(byte) {
-                Some(Event::Message(m)) => {
+            match self.arq.push(byte) {
+                Some(Heard::Message(m)) => {
                     self.heard = Some(now);
                     return Some(m);
                 }
-                Some(Event::Dropped { .. }) => {
+                Some(Heard::Link) => self.heard = Some(now),
+                Some(Heard::Dropped { .. }) => {
                     self.counters.frames_dropped = self.counters.frames_dropped.wrapping_add(1);
                 }
                 None => {}
@@ -166,13 +161,14 @@ impl Port {
     }
 
     fn transmit<L: Link>(&mut self, link: &mut L) {
-        while !self.tx.is_empty() && link.write_ready().unwrap_or(false) {
-            let (front, _) = self.tx.as_slices();
-            match link.write(front) {
+        while link.write_ready().unwrap_or(false) {
+            let out = self.arq.outgoing();
+            if out.is_empty() {
+                return;
+            }
+            match link.write(out) {
                 Ok(n) if n > 0 => {
-                    for _ in 0..n {
-                        self.tx.pop_front();
-                    }
+                    self.arq.wrote(n);
                     self.counters.bytes_tx = self.counters.bytes_tx.wrapping_add(n as u32);
                 }
                 _ => return,
@@ -227,8 +223,14 @@ impl Node {
 
     /// Takes every frame `link` has ready, as long as what it may make the
     /// node send has room: requests from above, results from below.
+    ///
+    /// Every byte is read, so acknowledgements always get through; a data
+    /// frame that finds no room is refused by the link layer, which holds
+    /// the sender back and asks for it again once there is room.
     pub(super) fn receive_from<L: Link>(&mut self, side: Side, link: &mut L, now: u64) {
-        while self.room_for(side) {
+        loop {
+            let room = self.room_for(side);
+            self.ports[side as usize].arq.set_ready(room);
             let Some(msg) = self.ports[side as usize].receive(link, now) else {
                 break;
             };
@@ -275,7 +277,7 @@ impl Node {
         }
         // Keep quiet links alive.
         for p in &mut self.ports {
-            if p.tx.is_empty() && now.saturating_sub(p.sent) >= self.heartbeat {
+            if !p.arq.has_output() && now.saturating_sub(p.sent) >= self.heartbeat {
                 p.send(&Message::Heartbeat, now);
             }
         }

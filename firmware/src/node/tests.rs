@@ -6,16 +6,21 @@ use super::*;
 use core::cell::Cell;
 use embedded_io::{Read, ReadReady, Write, WriteReady};
 use heapless::Vec;
-use protocol::{checksum, encode, Camera, Decoder, ErrorCode, Event, Material, Pixels, Sphere, World, MAX_FRAME};
+use protocol::{checksum, Arq, Camera, ErrorCode, Heard, Material, Pixels, Sphere, World};
 use std::collections::VecDeque;
 use std::vec::Vec as StdVec;
 
-/// An in-memory UART: bytes pushed into `rx` are read by the node,
-/// bytes the node writes land in `tx`.
+/// An in-memory UART with the other end's link layer: bytes in `rx` are
+/// read by the node, bytes the node writes land in `tx`, and the other end
+/// acknowledges them as a neighbour would.
 #[derive(Default)]
 struct Pipe {
     rx: VecDeque<u8>,
     tx: StdVec<u8>,
+    peer: std::boxed::Box<Arq<{ 64 * 1024 }>>,
+    /// Messages for the node beyond the other end's window.
+    queued: VecDeque<Message>,
+    inbox: StdVec<Message>,
 }
 impl embedded_io::ErrorType for Pipe {
     type Error = core::convert::Infallible;
@@ -50,19 +55,35 @@ impl Write for Pipe {
 }
 impl Pipe {
     fn push(&mut self, m: &Message) {
-        let mut f = [0u8; MAX_FRAME];
-        let n = encode(m, &mut f).unwrap();
-        self.rx.extend(&f[..n]);
+        self.queued.push_back(m.clone());
+        self.exchange();
     }
-    fn take(&mut self) -> StdVec<Message> {
-        let mut d = Decoder::new();
-        let mut out = StdVec::new();
+    /// The other end reads what the node wrote and answers.
+    fn exchange(&mut self) {
+        while let Some(m) = self.queued.front() {
+            if !self.peer.send(m) {
+                break;
+            }
+            self.queued.pop_front();
+        }
         for b in self.tx.drain(..) {
-            if let Some(Event::Message(m)) = d.push(b) {
-                out.push(m);
+            if let Some(Heard::Message(m)) = self.peer.push(b) {
+                self.inbox.push(m);
             }
         }
-        out
+        loop {
+            let out = self.peer.outgoing();
+            if out.is_empty() {
+                break;
+            }
+            self.rx.extend(out.iter());
+            let n = out.len();
+            self.peer.wrote(n);
+        }
+    }
+    fn take(&mut self) -> StdVec<Message> {
+        self.exchange();
+        core::mem::take(&mut self.inbox)
     }
 }
 
@@ -152,6 +173,8 @@ impl Rig {
     fn poll(&mut self) {
         for _ in 0..4 {
             self.node.poll(&mut self.up, &mut self.down, &self.clock);
+            self.up.exchange();
+            self.down.exchange();
         }
     }
     fn load(&mut self, job: u16) {
@@ -340,7 +363,7 @@ fn last_node_keeps_the_surplus_and_refuses_only_past_its_limit() {
     for p in 0..=MAX_SLOTS as u32 {
         r.up.push(&render(1, p));
     }
-    r.node.poll(&mut r.up, &mut r.down, &r.clock);
+    r.poll();
     let errors: StdVec<Message> =
         r.up.take()
             .into_iter()
@@ -411,21 +434,15 @@ fn wrong_checksum_is_reported() {
 
 /// Random messages that decode: random bytes postcard happens to accept,
 /// so every variant and field value gets tried, not only garbage.
-fn random_frames(seeds: &[StdVec<u8>]) -> StdVec<u8> {
-    let mut out = StdVec::new();
-    for bytes in seeds {
-        if let Ok(m) = postcard::from_bytes::<Message>(bytes) {
-            let mut f = [0u8; MAX_FRAME];
-            if let Ok(n) = encode(&m, &mut f) {
-                out.extend_from_slice(&f[..n]);
-            }
-        }
-    }
-    out
+fn random_messages(seeds: &[StdVec<u8>]) -> StdVec<Message> {
+    seeds
+        .iter()
+        .filter_map(|bytes| postcard::from_bytes::<Message>(bytes).ok())
+        .collect()
 }
 
 #[test]
-fn random_frames_cover_most_message_kinds() {
+fn random_messages_cover_most_kinds() {
     let mut s = 12345u64;
     let seeds: StdVec<StdVec<u8>> = (0..2000)
         .map(|_| {
@@ -437,13 +454,7 @@ fn random_frames_cover_most_message_kinds() {
                 .collect()
         })
         .collect();
-    let mut d = Decoder::new();
-    let mut kinds = std::collections::HashSet::new();
-    for b in random_frames(&seeds) {
-        if let Some(Event::Message(m)) = d.push(b) {
-            kinds.insert(core::mem::discriminant(&m));
-        }
-    }
+    let kinds: std::collections::HashSet<_> = random_messages(&seeds).iter().map(core::mem::discriminant).collect();
     assert!(kinds.len() >= 10, "only {} kinds of message generated", kinds.len());
 }
 
@@ -457,8 +468,12 @@ proptest::proptest! {
     ) {
         let mut r = Rig::new();
         r.load(1);
-        r.up.rx.extend(random_frames(&up));
-        r.down.rx.extend(random_frames(&down));
+        for m in random_messages(&up) {
+            r.up.push(&m);
+        }
+        for m in random_messages(&down) {
+            r.down.push(&m);
+        }
         for t in ticks {
             r.clock.0.set(r.clock.0.get() + t);
             r.poll();

@@ -117,8 +117,10 @@ pub struct ScalingArgs {
     /// node), the paper's comparison.
     #[arg(long)]
     unbuffered: bool,
-    /// A fault on every link of the virtual chain: noise:P hits each byte
-    /// (a bit flipped or the byte lost) with probability P.
+    /// A fault of the virtual chain's links: noise:P hits each byte on
+    /// every link (a bit flipped or the byte lost) with probability P;
+    /// burst:A-B@T+D garbles the link between nodes A and B for D seconds
+    /// from T seconds into the render.
     #[arg(long, value_name = "SPEC")]
     fault: Vec<board_sim::Fault>,
     /// The arithmetic the boards run: f32 (soft float on an RP2040) or fixed.
@@ -189,16 +191,23 @@ fn scaling(args: ScalingArgs) -> Result<()> {
         super::check_writable(path)?;
     }
     let mut noise = 0.0;
+    let mut bursts = Vec::new();
     for f in &args.fault {
         match f {
             board_sim::Fault::Noise { p } => noise = *p,
-            other => bail!("--fault {other:?}: only noise:P runs in virtual time; the others run on --sim chains"),
+            // Chains too short for the link render without it.
+            board_sim::Fault::Burst { b, .. } if args.nodes.iter().any(|&n| *b < n) => bursts.push(*f),
+            board_sim::Fault::Burst { b, .. } => bail!("--fault {f:?}: node {b} is beyond every chain of --nodes"),
+            other => bail!(
+                "--fault {other:?}: only noise:P and burst:A-B@T+D run in virtual time; the others run on --sim chains"
+            ),
         }
     }
     let base = VirtualSettings {
         frame_cycles: args.frame_cycles,
         byte_cycles: args.byte_cycles,
         noise,
+        bursts,
         ..virtual_settings(&args.scene, &scene, &args.schedule, number, args.baud)?
     };
     let title = format!(
@@ -245,6 +254,14 @@ fn scaling(args: ScalingArgs) -> Result<()> {
             println!(
                 "      faults: {} frames dropped, {} audits, {} patches reissued, {} nodes lost {:?}, {} patches rendered by the host",
                 f.frames_dropped, f.audits, f.patches_reissued, f.detected, f.lost, f.rendered_by_host
+            );
+        }
+        if let Some(c) = &p.fault_free {
+            println!(
+                "      without noise {:.3} s: the noise costs {:.3}x; picture {}",
+                c.virtual_s,
+                c.cost,
+                if c.same_picture { "identical" } else { "DIFFERS" }
             );
         }
     })?;

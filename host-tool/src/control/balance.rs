@@ -474,7 +474,7 @@ impl<'a> Balance<'a> {
 /// The bytes a result takes on the wire, framing included.
 fn frame_len(px: &Pixels) -> u32 {
     let mut frame = [0u8; protocol::MAX_FRAME];
-    protocol::encode(&Message::Pixels(px.clone()), &mut frame).map_or(0, |n| n as u32)
+    protocol::encode(&Message::Pixels(px.clone()), protocol::Trailer::default(), &mut frame).map_or(0, |n| n as u32)
 }
 
 /// Decodes a patch's pixels whole before touching the picture, so a bad

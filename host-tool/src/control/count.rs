@@ -154,9 +154,15 @@ mod tests {
         crate::link::Connection::new((Box::new(answer), Box::new(Ear(spoken))), None, Box::new(()))
     }
 
-    fn frame(m: &Message) -> Vec<u8> {
+    /// Node 0's data frame number `seq`.
+    fn frame(seq: u8, m: &Message) -> Vec<u8> {
         let mut f = [0u8; MAX_FRAME];
-        let n = encode(m, &mut f).unwrap();
+        let trailer = protocol::Trailer {
+            flags: protocol::arq::flag::DATA,
+            seq,
+            ack: 0,
+        };
+        let n = encode(m, trailer, &mut f).unwrap();
         f[..n].to_vec()
     }
 
@@ -190,9 +196,9 @@ mod tests {
     fn enumeration_collects_the_count() {
         let nodes = enumerate_replayed(
             &[
-                frame(&info(1, PROTOCOL_VERSION)),
-                frame(&info(0, PROTOCOL_VERSION)),
-                frame(&Message::EnumerateEnd { nodes: 2 }),
+                frame(0, &info(1, PROTOCOL_VERSION)),
+                frame(1, &info(0, PROTOCOL_VERSION)),
+                frame(2, &Message::EnumerateEnd { nodes: 2 }),
             ],
             Duration::from_secs(2),
         )
@@ -204,9 +210,9 @@ mod tests {
     fn enumeration_names_a_node_of_another_protocol_version() {
         let e = enumerate_replayed(
             &[
-                frame(&info(0, PROTOCOL_VERSION)),
-                frame(&info(1, PROTOCOL_VERSION + 1)),
-                frame(&Message::EnumerateEnd { nodes: 2 }),
+                frame(0, &info(0, PROTOCOL_VERSION)),
+                frame(1, &info(1, PROTOCOL_VERSION + 1)),
+                frame(2, &Message::EnumerateEnd { nodes: 2 }),
             ],
             Duration::from_secs(2),
         )
@@ -221,9 +227,13 @@ mod tests {
     #[test]
     fn enumeration_names_a_node_it_cannot_decode() {
         // A future NodeInfo: same stable prefix (variant 1, version, id), new layout after it.
+        // In a link-layer data frame, as every version since 5 sends it; not
+        // being read, it takes no place in the sequence.
         let payload = [1u8, 9, 4, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff];
         let mut raw = payload.to_vec();
-        raw.extend_from_slice(&protocol::checksum(&payload).to_le_bytes());
+        raw.extend_from_slice(&[protocol::arq::flag::DATA, 1, 1]);
+        let crc = protocol::checksum(&raw).to_le_bytes();
+        raw.extend_from_slice(&crc);
         // No zero inside, so COBS is one block: length code, bytes, delimiter.
         assert!(!raw.contains(&0));
         let mut cobs = vec![0u8; raw.len() + 2];
@@ -232,9 +242,9 @@ mod tests {
         cobs[raw.len() + 1] = 0;
         let e = enumerate_replayed(
             &[
-                frame(&info(0, PROTOCOL_VERSION)),
+                frame(0, &info(0, PROTOCOL_VERSION)),
                 cobs,
-                frame(&Message::EnumerateEnd { nodes: 2 }),
+                frame(1, &Message::EnumerateEnd { nodes: 2 }),
             ],
             Duration::from_secs(2),
         )
@@ -270,10 +280,10 @@ mod tests {
             let clean = before.last().is_none_or(|&b| b == 0);
             let frames = [
                 before,
-                frame(&info(0, PROTOCOL_VERSION)),
+                frame(0, &info(0, PROTOCOL_VERSION)),
                 junk[at..].to_vec(),
                 vec![0],
-                frame(&Message::EnumerateEnd { nodes: 1 }),
+                frame(1, &Message::EnumerateEnd { nodes: 1 }),
             ];
             match enumerate_replayed(&frames, Duration::from_millis(300)) {
                 Ok(nodes) => {

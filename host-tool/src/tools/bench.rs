@@ -35,6 +35,8 @@ pub struct VirtualSettings {
     pub host_latency: Duration,
     /// Each byte on every link is hit with this probability (`noise:P`).
     pub noise: f64,
+    /// Links garbled for a while (`burst:A-B@T+D`), from the render's start.
+    pub bursts: Vec<board_sim::Fault>,
 }
 
 impl Default for VirtualSettings {
@@ -51,6 +53,7 @@ impl Default for VirtualSettings {
             byte_cycles: 60,
             host_latency: Duration::ZERO,
             noise: 0.0,
+            bursts: Vec::new(),
         }
     }
 }
@@ -128,11 +131,11 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
             chain: VirtualChain::new(config),
             latency_ns: 0,
         },
-        Vec::new(),
+        s.bursts.clone(),
     );
     // Generous: a slow host (see `host_latency`) must not look like a
     // failure. On noisy links what is lost is found as on the Pico chain.
-    let noisy = s.noise > 0.0;
+    let noisy = s.noise > 0.0 || !s.bursts.is_empty();
     let timing = if noisy {
         crate::rp2040::TIMING
     } else {
@@ -174,6 +177,7 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
     };
     host.chain.latency_ns = s.host_latency.as_nanos() as u64;
     let up_before = host.counts().bytes_rx;
+    host.arm();
     let outcome = control::render(&mut host, &infos, &render_job, |_, _, _| {})?;
     // Without noise nothing corrupts bytes in virtual time: a dropped frame is a bug.
     let dropped = host.frames_dropped();
@@ -246,6 +250,10 @@ impl Steppable for VirtualLink {
         self.chain.now_ns()
     }
 
+    fn garble(&mut self, a: usize, b: usize, until_ns: u64) -> bool {
+        self.chain.garble(a, b, until_ns)
+    }
+
     fn counts(&self) -> LinkCounts {
         let c = self.chain.counters();
         LinkCounts {
@@ -285,6 +293,19 @@ pub struct ScalingPoint {
     pub least_busy: f64,
     /// What the faults of a noisy run cost (all zero without).
     pub faults: control::FaultFigures,
+    /// On noisy links: the same chain's time without faults, and whether
+    /// its picture is the noisy run's, byte for byte.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fault_free: Option<FaultFree>,
+}
+
+/// A noisy run's fault-free twin.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct FaultFree {
+    pub virtual_s: f64,
+    /// The noisy run's time over this one's.
+    pub cost: f64,
+    pub same_picture: bool,
 }
 
 /// One scene swept over chain sizes: priced once, and rendered once on one
@@ -367,6 +388,20 @@ impl<'a> Sweep<'a> {
                 };
                 let r = self.run(&s)?;
                 let speedup = t1 / r.virtual_s;
+                let fault_free = if s.noise > 0.0 || !s.bursts.is_empty() {
+                    let clean = self.run(&VirtualSettings {
+                        noise: 0.0,
+                        bursts: Vec::new(),
+                        ..s.clone()
+                    })?;
+                    Some(FaultFree {
+                        virtual_s: clean.virtual_s,
+                        cost: r.virtual_s / clean.virtual_s,
+                        same_picture: clean.rgb == r.rgb,
+                    })
+                } else {
+                    None
+                };
                 let p = ScalingPoint {
                     nodes: n,
                     virtual_s: r.virtual_s,
@@ -387,6 +422,7 @@ impl<'a> Sweep<'a> {
                     of_bound: speedup / link_bound.min(n as f64),
                     least_busy: r.busy.iter().copied().fold(f64::MAX, f64::min),
                     faults: r.faults.clone(),
+                    fault_free,
                 };
                 progress(&p);
                 out.push(p);

@@ -74,5 +74,14 @@ pub fn print_table() -> Result<()> {
             bail!("{board} {target} does not fit an RP2040");
         }
     }
+    // Measured on the host: the 32-bit targets' layout is the same bytes
+    // with narrower counters, so this is an upper bound.
+    let links = firmware::node::LINKS;
+    let arq = firmware::node::ARQ_BYTES;
+    println!(
+        "of the static RAM, link ARQ (queue, window, outgoing frame, decoder): {links} links x {:.1} KiB = {:.1} KiB",
+        arq as f64 / 1024.0,
+        (links * arq) as f64 / 1024.0
+    );
     Ok(())
 }

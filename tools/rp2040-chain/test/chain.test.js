@@ -1,7 +1,7 @@
 // The real firmware on emulated boards, through chain.js --stdio.
 import { after, test } from 'node:test';
 import assert from 'node:assert/strict';
-import { StdioChain, ENUMERATE, MSG, PROTOCOL_VERSION, frames, missingImages } from './helpers.js';
+import { StdioChain, ENUMERATE, FLAG, MSG, PROTOCOL_VERSION, ackFrame, frames, missingImages } from './helpers.js';
 
 after(() => StdioChain.stopAll());
 
@@ -28,7 +28,11 @@ async function enumerate(chain, { kill = [], limitNs = 2e9 } = {}) {
     pending = Buffer.from(rest);
     // 'R' stops at each frame end, so a record ends at most one frame.
     assert.ok(fs.length <= 1, `one 'R' returned ${fs.length} frames`);
-    for (const f of fs) got.push({ ...f, at: r.now, wireBytes: r.bytes.length });
+    for (const f of fs) {
+      got.push({ ...f, at: r.now, wireBytes: r.bytes.length });
+      // Acknowledged as the host's link layer does, or node 0 holds the rest.
+      if (f.flags & FLAG.DATA) chain.send(ackFrame(1, (f.seq + 1) & 0xff));
+    }
     if (got.some((f) => f.variant === MSG.ENUMERATE_END) || r.now >= limitNs) break;
   }
   return { records, got };
@@ -63,7 +67,7 @@ for (const n of [1, 3]) {
     }
     assert.equal(enumerateEnd(got), n);
     // Board 0's TX is paced: a frame ends no sooner than its bytes take on the wire after the last.
-    const replies = got.filter((f) => f.variant !== MSG.HEARTBEAT);
+    const replies = got.filter((f) => f.flags & FLAG.DATA);
     for (let k = 1; k < replies.length; k++) {
       const gap = replies[k].at - replies[k - 1].at;
       assert.ok(gap >= replies[k].wireBytes * BYTE_NS, `frame ${k}: ${replies[k].wireBytes} bytes arrived ${gap} ns after the last`);

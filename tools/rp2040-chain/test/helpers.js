@@ -1,5 +1,6 @@
 // Shared by the tests: where the images are, a driver for chain.js --stdio,
-// and the wire's framing (COBS + CRC-32C), to check what the boards send.
+// and the wire's framing (COBS over message, link trailer and CRC-32C), to
+// check what the boards send and to acknowledge it as the host does.
 import { spawn } from 'node:child_process';
 import { existsSync, readFileSync } from 'node:fs';
 import { dirname, join, resolve } from 'node:path';
@@ -21,12 +22,43 @@ export function missingImages() {
   return null;
 }
 
-// The Enumerate frame `raychain scan --port PTY` writes (next_id 0, protocol
-// 2, heartbeat 100 ms, timeout 2000 ms, 2 slots), as captured from
-// `chain.js --pty --trace` while the host-tool scanned it.
-export const ENUMERATE = Buffer.from('01010a0264d00f02b03f1ff600', 'hex');
-
 export const MSG = { ENUMERATE: 0, NODE_INFO: 1, ENUMERATE_END: 2, HEARTBEAT: 11 };
+
+// protocol/src/arq.rs's trailer flags.
+export const FLAG = { DATA: 1, SYN: 2, ACK: 4, NAK: 8 };
+
+// The postcard bytes of the Enumerate `raychain scan` sends (next_id 0,
+// protocol 2, heartbeat 100 ms, timeout 2000 ms, 2 slots).
+const ENUMERATE_MSG = Buffer.from('00000264d00f02', 'hex');
+
+/** A frame: COBS(message ++ trailer [flags, seq, ack] ++ CRC-32C) 0x00. */
+export function frame(msg, flags, seq, ack) {
+  const raw = Buffer.concat([msg, Buffer.from([flags, seq, ack])]);
+  const crc = Buffer.alloc(4);
+  crc.writeUInt32LE(crc32c(raw));
+  return Buffer.concat([cobsEncode(Buffer.concat([raw, crc])), Buffer.from([0])]);
+}
+
+/** The host's bare acknowledgement: it has sent `next` frames, and expects `ack`. */
+export function ackFrame(next, ack) {
+  return frame(Buffer.from([MSG.HEARTBEAT]), FLAG.ACK, next, ack);
+}
+
+/** COBS-encodes `bytes` (no delimiter). */
+function cobsEncode(bytes) {
+  const out = [0];
+  let code = 0;
+  for (const b of bytes) {
+    if (b !== 0) out.push(b);
+    if (b === 0 || out.length - code === 0xff) {
+      out[code] = out.length - code;
+      code = out.length;
+      out.push(0);
+    }
+  }
+  out[code] = out.length - code;
+  return Buffer.from(out);
+}
 
 // The protocol version the firmware answers with, read from the one
 // definition of the wire, so a bump there needs no edit here.
@@ -133,9 +165,10 @@ export function crc32c(bytes) {
 }
 
 /**
- * Splits a byte stream into checked messages: { msg, variant } for each
- * frame whose CRC-32C (little endian, after the message) is right; throws
- * on a damaged one. A trailing partial frame is returned as `rest`.
+ * Splits a byte stream into checked messages: { msg, variant, flags, seq }
+ * for each frame whose CRC-32C (little endian, after the message and the
+ * trailer) is right; throws on a damaged one. A trailing partial frame is
+ * returned as `rest`.
  */
 export function frames(bytes) {
   const out = [];
@@ -144,10 +177,15 @@ export function frames(bytes) {
     if (bytes[i] !== 0) continue;
     const raw = cobsDecode(bytes.subarray(start, i));
     start = i + 1;
-    if (raw === null || raw.length < 5) throw new Error(`malformed frame ending at byte ${i}`);
-    const msg = raw.subarray(0, raw.length - 4);
-    if (crc32c(msg) !== raw.readUInt32LE(raw.length - 4)) throw new Error(`bad CRC-32C in frame ending at byte ${i}`);
-    out.push({ msg, variant: msg[0] });
+    if (raw === null || raw.length < 8) throw new Error(`malformed frame ending at byte ${i}`);
+    const checked = raw.subarray(0, raw.length - 4);
+    if (crc32c(checked) !== raw.readUInt32LE(raw.length - 4)) throw new Error(`bad CRC-32C in frame ending at byte ${i}`);
+    const msg = checked.subarray(0, checked.length - 3);
+    const [flags, seq] = checked.subarray(checked.length - 3);
+    out.push({ msg, variant: msg[0], flags, seq });
   }
   return { frames: out, rest: bytes.subarray(start) };
 }
+
+// The host's first frame: data number 0 of a fresh link.
+export const ENUMERATE = frame(ENUMERATE_MSG, FLAG.DATA | FLAG.SYN, 0, 0);

@@ -261,6 +261,7 @@ mod tests {
                     link_bound: 16.0,
                     of_bound: 0.9,
                     faults: Default::default(),
+                    fault_free: None,
                     least_busy: 0.9,
                 }
             })

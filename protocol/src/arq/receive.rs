@@ -1,0 +1,157 @@
+//! The receiving half: frames in order delivered once, pieces put back
+//! together, repeats asked for, and the sender held back while there is
+//! no room.
+
+use super::{flag, Arq, Heard, LOSS_SPAN, WINDOW};
+use crate::frame::{DropReason, Trailer, MAX_PAYLOAD};
+use crate::Message;
+
+impl<const BYTES: usize> Arq<BYTES> {
+    /// Says whether the user takes a message now. A change is told to the
+    /// peer at once; on getting room, what was refused is asked for again.
+    pub fn set_ready(&mut self, ready: bool) {
+        if ready == self.ready {
+            return;
+        }
+        self.ready = ready;
+        self.ack_due = true;
+        if ready && core::mem::take(&mut self.refused) {
+            self.nakked = None;
+            self.want_repeat();
+        }
+    }
+
+    /// Forgets a partial frame after a UART error; the sender is asked for
+    /// a repeat.
+    pub fn line_error(&mut self) {
+        self.decoder.reset();
+        self.want_repeat();
+    }
+
+    /// Takes one received byte.
+    pub fn push(&mut self, byte: u8) -> Option<Heard<'_>> {
+        self.rx_bytes = self.rx_bytes.saturating_add(1);
+        if self.rx_bytes > LOSS_SPAN {
+            (self.rx_bytes, self.rx_losses) = (self.rx_bytes / 2, self.rx_losses / 2);
+        }
+        let t = match self.decoder.push_frame(byte)? {
+            Ok(t) => t,
+            Err(reason) => {
+                self.rx_losses += 1;
+                self.want_repeat();
+                return Some(Heard::Dropped { reason, payload: &[] });
+            }
+        };
+        let more = t.flags & flag::MORE != 0;
+        // A whole message in one frame is read before its trailer is
+        // trusted: a node of another protocol version has no trailer, and
+        // its version must still be read.
+        let single = if !more && self.reasm_len == 0 {
+            match postcard::from_bytes::<Message>(self.decoder.payload()) {
+                Ok(m) => Some(m),
+                Err(_) => {
+                    return Some(Heard::Dropped {
+                        reason: DropReason::Undecodable,
+                        payload: self.decoder.payload(),
+                    })
+                }
+            }
+        } else {
+            None
+        };
+        if t.flags & flag::ACK != 0 {
+            self.acknowledged(t.ack, t.flags & flag::NAK != 0);
+        }
+        self.peer_busy = t.flags & flag::BUSY != 0;
+        if !self.in_order(t) {
+            return Some(Heard::Link);
+        }
+        if !self.ready {
+            self.refused = true;
+            self.stats.refused = self.stats.refused.wrapping_add(1);
+            return Some(Heard::Link);
+        }
+        self.expected = Some(t.seq.wrapping_add(1));
+        self.ack_due = true;
+        if let Some(m) = single {
+            return Some(Heard::Message(m));
+        }
+        let piece = self.decoder.payload();
+        let end = self.reasm_len + piece.len();
+        if end > MAX_PAYLOAD {
+            self.reasm_len = 0;
+            return Some(Heard::Dropped {
+                reason: DropReason::Oversize,
+                payload: &[],
+            });
+        }
+        self.reasm[self.reasm_len..end].copy_from_slice(piece);
+        self.reasm_len = end;
+        if more {
+            return Some(Heard::Link);
+        }
+        let whole = &self.reasm[..core::mem::take(&mut self.reasm_len)];
+        Some(match postcard::from_bytes::<Message>(whole) {
+            Ok(m) => Heard::Message(m),
+            Err(_) => Heard::Dropped {
+                reason: DropReason::Undecodable,
+                payload: whole,
+            },
+        })
+    }
+
+    /// Whether frame `t` is the data frame to deliver next; keeps the
+    /// numbering and asks for repeats.
+    fn in_order(&mut self, t: Trailer) -> bool {
+        let syn = t.flags & flag::SYN != 0;
+        let data = t.flags & flag::DATA != 0;
+        let Some(e) = self.expected else {
+            // Not synchronised yet: take the sender's numbering as it comes.
+            self.resync(t.seq);
+            return data;
+        };
+        let behind = (1..=WINDOW as u8).contains(&e.wrapping_sub(t.seq));
+        let ahead = (1..=WINDOW as u8).contains(&t.seq.wrapping_sub(e));
+        if !data {
+            // Everything before this frame was sent before it: a sender
+            // further on than this end means the tail was lost.
+            if syn && !behind {
+                self.resync(t.seq);
+            } else if !behind && t.seq != e {
+                self.nakked = None;
+                self.want_repeat();
+            }
+            return false;
+        }
+        if t.seq == e {
+            return true;
+        }
+        if syn && !behind {
+            self.resync(t.seq);
+            return true;
+        }
+        self.stats.discarded = self.stats.discarded.wrapping_add(1);
+        if ahead {
+            self.want_repeat();
+        } else {
+            // A repeat of one delivered (its acknowledgement was lost), or
+            // a number from elsewhere: say where this end is.
+            self.ack_due = true;
+        }
+        false
+    }
+
+    fn resync(&mut self, seq: u8) {
+        self.expected = Some(seq);
+        self.reasm_len = 0;
+    }
+
+    fn want_repeat(&mut self) {
+        // Not while refusing: what comes then is asked for once there is room.
+        if self.ready && self.expected.is_some() && self.nakked != self.expected {
+            self.nakked = self.expected;
+            self.nak_due = true;
+            self.stats.naks = self.stats.naks.wrapping_add(1);
+        }
+    }
+}
