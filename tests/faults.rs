@@ -259,7 +259,7 @@ fn a_death_is_found_after_it_strikes() {
 }
 
 #[test]
-fn a_rebooted_node_is_excluded_and_the_nodes_beyond_keep_working() {
+fn a_rebooted_node_rejoins_and_the_nodes_beyond_keep_working() {
     let _serial = one_chain_at_a_time();
     let r = render_faulty(chain(
         4,
@@ -270,7 +270,7 @@ fn a_rebooted_node_is_excluded_and_the_nodes_beyond_keep_working() {
     ));
     assert!(png_bytes(&r) == reference(), "reboot: picture differs");
     let f = &r.stats.faults;
-    assert_eq!(f.lost, [1], "the rebooted node is excluded: {f:?}");
+    assert_eq!(f.lost, [1], "the rebooted node is taken out: {f:?}");
     let found = f.detections[0].1;
     for n in [0u16, 2, 3] {
         assert!(
@@ -278,6 +278,21 @@ fn a_rebooted_node_is_excluded_and_the_nodes_beyond_keep_working() {
             "node {n} kept rendering after the reboot"
         );
     }
+    // And it comes back: counted again, sent the scene, given work.
+    let &[(1, back)] = &f.rejoined[..] else {
+        panic!("node 1 did not rejoin: {f:?}")
+    };
+    let after = r
+        .records
+        .iter()
+        .filter(|p| p.node == Some(1) && p.received.as_secs_f64() > back)
+        .count();
+    assert!(
+        after > 0,
+        "node 1 rendered nothing after it rejoined at {back:.3} s: {f:?}"
+    );
+    let spans = &r.stats.nodes[1].spans;
+    assert!(spans.len() == 2 && spans[0].1 < back && spans[1].0 > back, "{spans:?}");
 }
 
 #[test]

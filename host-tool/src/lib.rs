@@ -387,6 +387,7 @@ fn figures(
                 },
                 cost: PerPixel::of(c.ticks, ticks as f64 / hz, pixels),
                 lost: !outcome.reachable.contains(&info.id),
+                spans: spans(&recs, info.id, &outcome.faults),
             }
         })
         .collect();
@@ -473,4 +474,21 @@ fn detect_ms(fired: &[transport::Fired], started: Duration, detections: &[(u16, 
                 .reduce(f64::min)
         })
         .reduce(f64::max)
+}
+
+/// When `node`'s results came back: one span, or one before it was lost
+/// and one after it rejoined.
+fn spans(recs: &[&control::PatchRecord], node: u16, faults: &control::FaultFigures) -> Vec<(f64, f64)> {
+    let times: Vec<f64> = recs.iter().map(|r| r.received.as_secs_f64()).collect();
+    let cuts = faults.rejoined.iter().filter(|(n, _)| *n == node).map(|&(_, at)| at);
+    let mut out = Vec::new();
+    let mut from = f64::NEG_INFINITY;
+    for to in cuts.chain([f64::INFINITY]) {
+        let part: Vec<f64> = times.iter().copied().filter(|&t| t > from && t <= to).collect();
+        if let (Some(a), Some(b)) = (part.first(), part.last()) {
+            out.push((*a, *b));
+        }
+        from = to;
+    }
+    out
 }

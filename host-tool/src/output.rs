@@ -215,6 +215,10 @@ pub struct NodeFigures {
     pub cost: PerPixel,
     /// Found failed, or cut off, during the render.
     pub lost: bool,
+    /// When its results came back, in seconds since the render started:
+    /// first and last, one span per stretch in the chain (two for a board
+    /// that rebooted and rejoined).
+    pub spans: Vec<(f64, f64)>,
 }
 
 #[derive(Debug, Serialize, Clone)]
@@ -318,6 +322,15 @@ impl Stats {
                 write!(out, ", {} patch(es) rendered by the host", f.rendered_by_host)?;
             }
             writeln!(out)?;
+        }
+        for n in self.nodes.iter().filter(|n| n.spans.len() > 1) {
+            let spans: Vec<String> = n.spans.iter().map(|(a, b)| format!("{a:.2}-{b:.2} s")).collect();
+            writeln!(
+                out,
+                "node {} rebooted and rejoined: results {}",
+                n.id,
+                spans.join(" and ")
+            )?;
         }
         Ok(())
     }

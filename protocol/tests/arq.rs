@@ -188,10 +188,10 @@ fn a_noisy_link_delivers_everything_once_in_order() {
 
 #[test]
 fn a_lossy_link_cuts_messages_small_and_a_clean_one_does_not() {
-    // A link not yet known to be clean cuts small.
+    // A link not yet known to be clean cuts small; on a clean one, past its
+    // first half kilobyte, a message goes in one frame: the bytes are the
+    // messages' own and little more.
     assert_eq!(End::new().fragment(), protocol::arq::MIN_FRAGMENT);
-    // On a clean link, past its first kilobytes, a message goes in one
-    // frame: the bytes are the messages' own and little more.
     let (_, _, clean_bytes) = exchange(
         100,
         Use {

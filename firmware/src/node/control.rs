@@ -92,15 +92,25 @@ impl Node {
             slots,
         };
         self.down().send(&next, now);
-        self.downstream = Downstream::Probing {
-            deadline: now.saturating_add(self.config.neighbour_timeout),
-        };
+        // A count again mid-job (a board rejoining) leaves a neighbour that
+        // is known to be there alone: it answers, and the last node ends it.
+        if self.downstream != Downstream::Present {
+            self.downstream = Downstream::Probing {
+                deadline: now.saturating_add(self.config.neighbour_timeout),
+            };
+        }
     }
 
     /// Enumeration's end of chain: nobody answered below, so this node is
     /// the last and turns the count around, as the paper's last transputer.
     pub(super) fn end_count_if_last(&mut self, now: u64) {
         if let Downstream::Probing { deadline } = self.downstream {
+            // Heard from below while probing, if only its link layer: there.
+            let since = deadline.saturating_sub(self.config.neighbour_timeout);
+            if self.ports[Side::Down as usize].heard.is_some_and(|t| t >= since) {
+                self.downstream = Downstream::Present;
+                return;
+            }
             if now >= deadline {
                 self.downstream = Downstream::Absent;
                 let nodes = self.id.wrapping_add(1);
@@ -110,10 +120,20 @@ impl Node {
         }
     }
 
-    /// A new world model follows: forget the last job and its work.
+    /// Whether this node holds job `job`'s scene, whole.
+    fn holds_scene(&self, job: u16) -> bool {
+        self.scene.as_ref().is_some_and(|(j, _)| *j == job)
+    }
+
+    /// A new world model follows: forget the last job and its work. The
+    /// job's own scene sent again (for a board that rejoins) is passed on
+    /// by a node that holds it, and changes nothing here.
     pub(super) fn begin_scene(&mut self, job: u16, len: u32, checksum: u32, encoding: PixelEncoding, now: u64) {
         if self.host_protocol != PROTOCOL_VERSION {
             return self.error(ErrorCode::ProtocolMismatch, now);
+        }
+        if self.holds_scene(job) && self.store.checksum == checksum {
+            return;
         }
         let fits = (len as usize) <= MAX_WORLD_BYTES;
         let s = &mut self.store;
@@ -130,6 +150,9 @@ impl Node {
 
     /// Stores one segment; the last one checked, decoded and acknowledged.
     pub(super) fn store_segment(&mut self, job: u16, offset: usize, data: &[u8], now: u64) {
+        if self.holds_scene(job) {
+            return;
+        }
         let s = &mut self.store;
         if s.failed || job != s.job {
             return;

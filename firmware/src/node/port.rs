@@ -68,7 +68,7 @@ pub(super) struct Port {
     chunk_pos: usize,
     pub(super) counters: LinkCounters,
     /// When a frame last arrived, once one has.
-    heard: Option<u64>,
+    pub(super) heard: Option<u64>,
     /// When a frame was last queued.
     sent: u64,
     /// Silent past the timeout; nothing more is sent here this job.
@@ -91,10 +91,6 @@ impl Port {
             sent: 0,
             lost: false,
         }
-    }
-
-    pub(super) fn has_room(&self) -> bool {
-        self.has_room_for(MAX_PAYLOAD)
     }
 
     /// Whether a message of up to `bytes` postcard bytes can be queued now.
@@ -207,17 +203,18 @@ impl Node {
         self.port(s)
     }
 
-    /// Room for whatever one incoming frame can make the node send.
-    fn room_for(&self, from: Side) -> bool {
+    /// Room for whatever `frames` incoming frames can make the node send.
+    fn room_for(&self, from: Side, frames: usize) -> bool {
         let up = &self.ports[self.active_up as usize];
+        let down = &self.ports[self.active_down as usize];
         match from {
             // A message from above is passed down whole, and answered up
             // with a short reply at most: results queued up must not hold
             // back the requests that keep the chain busy.
             Side::Up | Side::UpSpare => {
-                up.has_room_for(protocol::REPLY_ROOM) && self.ports[self.active_down as usize].has_room()
+                up.has_room_for(frames * protocol::REPLY_ROOM) && down.has_room_for(frames * MAX_PAYLOAD)
             }
-            Side::Down | Side::DownSpare => up.has_room(),
+            Side::Down | Side::DownSpare => up.has_room_for(frames * MAX_PAYLOAD),
         }
     }
 
@@ -229,8 +226,8 @@ impl Node {
     /// the sender back and asks for it again once there is room.
     pub(super) fn receive_from<L: Link>(&mut self, side: Side, link: &mut L, now: u64) {
         loop {
-            let room = self.room_for(side);
-            self.ports[side as usize].arq.set_ready(room);
+            let (room, ample) = (self.room_for(side, 1), self.room_for(side, 2));
+            self.ports[side as usize].arq.set_room(room, ample);
             let Some(msg) = self.ports[side as usize].receive(link, now) else {
                 break;
             };

@@ -20,6 +20,9 @@ struct Pipe {
     peer: std::boxed::Box<Arq<{ 64 * 1024 }>>,
     /// Messages for the node beyond the other end's window.
     queued: VecDeque<Message>,
+    /// Nobody at the other end: what the node writes is read, never
+    /// answered.
+    absent: bool,
     inbox: StdVec<Message>,
 }
 impl embedded_io::ErrorType for Pipe {
@@ -71,7 +74,7 @@ impl Pipe {
                 self.inbox.push(m);
             }
         }
-        loop {
+        while !self.absent {
             let out = self.peer.outgoing();
             if out.is_empty() {
                 break;
@@ -251,9 +254,18 @@ fn render(job: u16, patch: u32) -> Message {
     Message::Render(corner(job, patch))
 }
 
+/// A request addressed to node `to`.
+fn render_to(job: u16, patch: u32, to: u16) -> Message {
+    Message::Render(Patch {
+        to,
+        ..corner(job, patch)
+    })
+}
+
 #[test]
 fn last_node_turns_the_count_around() {
     let mut r = Rig::new();
+    r.down.absent = true;
     r.up.push(&enumerate(3, 2));
     r.poll();
     assert_eq!(r.down.take(), [enumerate(4, 2)]);
@@ -354,6 +366,7 @@ fn routing_does_not_wait_for_a_patch_in_progress() {
 #[test]
 fn last_node_keeps_the_surplus_and_refuses_only_past_its_limit() {
     let mut r = Rig::new();
+    r.down.absent = true;
     r.up.push(&enumerate(0, 1));
     r.poll();
     r.clock.0.set(2000);
@@ -502,4 +515,42 @@ proptest::proptest! {
         let answered = r.up.take().iter().any(|m| matches!(m, Message::NodeInfo(_)));
         proptest::prop_assert!(answered);
     }
+}
+
+#[test]
+fn the_jobs_scene_sent_again_keeps_the_work_under_way() {
+    let mut r = Rig::with_slots(2).loaded(1);
+    r.up.push(&render(1, 0));
+    r.poll();
+    assert!(r.node.rendering());
+    // For a board that rejoins, the host sends the job's scene again.
+    for m in scene(1, false) {
+        r.up.push(&m);
+    }
+    r.poll();
+    assert!(r.node.rendering(), "the patch under way was dropped");
+    assert!(
+        r.down.take().iter().any(|m| matches!(m, Message::SceneBegin { .. })),
+        "passed on"
+    );
+    assert!(!r
+        .up
+        .take()
+        .iter()
+        .any(|m| matches!(m, Message::SceneAck { .. } | Message::Error { .. })));
+}
+
+#[test]
+fn a_board_without_its_id_says_it_has_no_scene_whoever_a_request_is_for() {
+    let mut r = Rig::new();
+    r.up.push(&render_to(1, 0, 3));
+    r.poll();
+    assert_eq!(
+        r.up.take(),
+        [Message::Error {
+            node: protocol::UNCOUNTED,
+            code: ErrorCode::NoScene
+        }]
+    );
+    assert_eq!(r.down.take(), [render_to(1, 0, 3)], "and passes it on");
 }

@@ -8,6 +8,12 @@ impl Node {
     /// Keep one patch rendering and `slots - 1` waiting, pass the rest on.
     /// A patch addressed to another node always passes on.
     pub(super) fn throughput(&mut self, patch: Patch, now: u64) {
+        // A board that rebooted mid-job has lost its id as well as its
+        // scene, so it would not know the requests addressed to it: it says
+        // so at the first request of the job, whoever it is for.
+        if self.id == protocol::UNCOUNTED && self.scene.as_ref().is_none_or(|(job, _)| *job != patch.job) {
+            return self.pass_on_without_scene(patch, now);
+        }
         let held = self.rendering.is_some() as usize + self.waiting.len();
         let mine = patch.to == protocol::ANY_NODE || patch.to == self.id;
         // The last node keeps what nobody before it had room for, as the

@@ -258,7 +258,7 @@ fn scaling(args: ScalingArgs) -> Result<()> {
         }
         if let Some(c) = &p.fault_free {
             println!(
-                "      without noise {:.3} s: the noise costs {:.3}x; picture {}",
+                "      without the fault {:.3} s: it costs {:.3}x; picture {}",
                 c.virtual_s,
                 c.cost,
                 if c.same_picture { "identical" } else { "DIFFERS" }

@@ -3,6 +3,7 @@
 //! failure cost. [`super::render`] drives it over a transport.
 
 use super::credits::NodeCredits;
+use super::rejoin::{Rejoin, RejoinStep};
 use super::{Credits, Rect};
 use crate::link::Incoming;
 use anyhow::{anyhow, bail, Context, Result};
@@ -52,6 +53,9 @@ pub struct FaultFigures {
     pub rendered_by_host: u32,
     /// Nodes lost, in the order found.
     pub lost: Vec<u16>,
+    /// Boards that rebooted and came back, with when (seconds since the
+    /// render started): counted again, sent the scene, given work.
+    pub rejoined: Vec<(u16, f64)>,
     #[serde(skip)]
     /// Who was found failed, and when, since the render started.
     pub detections: Vec<(u16, Duration)>,
@@ -81,6 +85,10 @@ pub struct Balance<'a> {
     audit_seq: u16,
     /// Patches copied to a second node at the end ([`Balance::send_backups`]).
     backed_up: BTreeSet<usize>,
+    /// Boards that rebooted, on their way back.
+    pub rejoin: Rejoin,
+    /// What bringing a board back needs sent now.
+    pub rejoin_due: Option<RejoinStep>,
     on_patch: OnPatch<'a>,
 }
 
@@ -126,6 +134,8 @@ impl<'a> Balance<'a> {
             faults: FaultFigures::default(),
             audit_seq: 0,
             backed_up: BTreeSet::new(),
+            rejoin: Rejoin::default(),
+            rejoin_due: None,
             on_patch: Box::new(on_patch),
             list,
         }
@@ -338,6 +348,14 @@ impl<'a> Balance<'a> {
 
     /// Handles one incoming item; says whether something was lost.
     pub fn handle(&mut self, item: Incoming, job: u16, now: Duration) -> Result<bool> {
+        if let Incoming::Message(msg) = &item {
+            let (back, step) = self.rejoin.hear(msg, job, now);
+            if let Some(node) = back {
+                self.credits.restore(node as usize);
+                self.faults.rejoined.push((node, now.as_secs_f64()));
+            }
+            self.rejoin_due = self.rejoin_due.or(step);
+        }
         match item {
             Incoming::Message(Message::Pixels(px)) if px.job == job => self.accept(&px, now)?,
             Incoming::Message(Message::Error {
@@ -354,8 +372,9 @@ impl<'a> Balance<'a> {
                 self.lose(node, bypassed, now);
                 return Ok(true);
             }
-            // A node rebooted mid-render has no scene: it is out of this
-            // render. Uncounted, it can only be the host's own neighbour.
+            // A node rebooted mid-render has no scene: it is out until it is
+            // counted and loaded again. Uncounted, it can only be the host's
+            // own neighbour.
             Incoming::Message(Message::Error {
                 node,
                 code: ErrorCode::NoScene,
@@ -366,6 +385,7 @@ impl<'a> Balance<'a> {
                     node
                 };
                 self.lose(node, true, now);
+                self.rejoin.want(node);
                 return Ok(true);
             }
             // Every node acknowledged the scene before the render: a scene

@@ -181,6 +181,13 @@ impl NodeCredits {
             .collect()
     }
 
+    /// Puts node `n` back (it rebooted and came back).
+    pub fn restore(&mut self, n: usize) {
+        if let Some(r) = self.reachable.get_mut(n) {
+            *r = true;
+        }
+    }
+
     /// Takes node `n` out, and without a bypass everything beyond it too;
     /// false if it was out already.
     pub fn cut_off(&mut self, n: usize, bypassed: bool) -> bool {

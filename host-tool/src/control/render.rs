@@ -3,7 +3,9 @@
 //! and the nodes' counters at the end.
 
 use super::balance::{Balance, FaultFigures, PatchRecord};
-use super::{first_credits, job_patches, LinkTiming, Rect, Schedule};
+use super::{
+    enumeration, first_credits, job_patches, scene_messages, world_bytes, LinkTiming, Rect, RejoinStep, Schedule,
+};
 use crate::link::Incoming;
 use crate::transport::Transport;
 use anyhow::{bail, Result};
@@ -90,6 +92,8 @@ pub fn render<'a>(
             audit(&mut b, conn, job.job, job.timing, started)?;
             last_audit = conn.now();
         }
+        let now = since(conn);
+        rejoin(&mut b, conn, job, now)?;
         if conn.now().saturating_sub(last_heard) > job.stall_timeout {
             bail!(
                 "no result for {:?} with {} patch(es) outstanding: the chain has stopped answering",
@@ -109,6 +113,28 @@ pub fn render<'a>(
         refused: b.refused,
         faults: b.faults,
     })
+}
+
+/// Sends what bringing a rebooted board back needs: the count, then the
+/// scene once the board is counted.
+fn rejoin(b: &mut Balance, conn: &mut dyn Transport, job: &RenderJob, now: Duration) -> Result<()> {
+    let patience = job.timing.timeout * 8 + b.slowest() * 2;
+    let Some(step) = b.rejoin_due.take().or_else(|| b.rejoin.next(now, patience)) else {
+        return Ok(());
+    };
+    match step {
+        RejoinStep::Count => {
+            let slots = job.schedule.credits.asked_slots(job.schedule.slots);
+            conn.send(&enumeration(job.timing, slots))
+        }
+        RejoinStep::SendScene => {
+            let bytes = world_bytes(job.world)?;
+            for m in scene_messages(job.job, &bytes, job.schedule.encoding) {
+                conn.send(&m)?;
+            }
+            Ok(())
+        }
+    }
 }
 
 /// Asks every reachable node which patches it holds, and hands out again

@@ -145,11 +145,15 @@ pub struct Arq<const BYTES: usize> {
     reasm: [u8; MAX_PAYLOAD],
     reasm_len: usize,
     ack_due: bool,
+    /// Frames and bytes delivered since the last acknowledgement went.
+    unacked: usize,
+    unacked_bytes: usize,
     nak_due: bool,
     /// The number a NAK was last sent for: one NAK per gap.
     nakked: Option<u8>,
-    /// Whether this end's user takes a message now.
+    /// Whether this end's user takes a message now, and one more.
     ready: bool,
+    ample: bool,
     /// A data frame was refused while not ready.
     refused: bool,
     pub stats: ArqStats,
@@ -195,9 +199,12 @@ impl<const BYTES: usize> Arq<BYTES> {
             reasm: [0; MAX_PAYLOAD],
             reasm_len: 0,
             ack_due: false,
+            unacked: 0,
+            unacked_bytes: 0,
             nak_due: false,
             nakked: None,
             ready: true,
+            ample: true,
             refused: false,
             stats: ArqStats {
                 resent: 0,

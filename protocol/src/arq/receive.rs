@@ -3,22 +3,38 @@
 //! no room.
 
 use super::{flag, Arq, Heard, LOSS_SPAN, WINDOW};
+
+/// Frames, or bytes, received before a bare acknowledgement goes back.
+const ACK_FRAMES: usize = 4;
+const ACK_BYTES: usize = 512;
 use crate::frame::{DropReason, Trailer, MAX_PAYLOAD};
 use crate::Message;
 
 impl<const BYTES: usize> Arq<BYTES> {
-    /// Says whether the user takes a message now. A change is told to the
-    /// peer at once; on getting room, what was refused is asked for again.
-    pub fn set_ready(&mut self, ready: bool) {
+    /// Says whether the user takes a message now, and whether it would
+    /// take one more after it. Short of the second, the peer is told BUSY,
+    /// so that it holds back rather than send what would be refused; a
+    /// change is told at once, and on getting room again, what was refused
+    /// is asked for again.
+    pub fn set_room(&mut self, ready: bool, ample: bool) {
+        let ample = ready && ample;
+        if ample != self.ample {
+            self.ample = ample;
+            self.ack_due = true;
+        }
         if ready == self.ready {
             return;
         }
         self.ready = ready;
-        self.ack_due = true;
         if ready && core::mem::take(&mut self.refused) {
             self.nakked = None;
             self.want_repeat();
         }
+    }
+
+    /// [`Arq::set_room`] with no warning ahead: BUSY only once full.
+    pub fn set_ready(&mut self, ready: bool) {
+        self.set_room(ready, ready);
     }
 
     /// Forgets a partial frame after a UART error; the sender is asked for
@@ -72,7 +88,15 @@ impl<const BYTES: usize> Arq<BYTES> {
             return Some(Heard::Link);
         }
         self.expected = Some(t.seq.wrapping_add(1));
-        self.ack_due = true;
+        // Acknowledged at once when it matters to the sender: its window
+        // holds a few long frames, or it waits on a first (SYN) one. Short
+        // frames (requests) are acknowledged four at a time, or with
+        // whatever goes back first, or at the next heartbeat.
+        self.unacked += 1;
+        self.unacked_bytes += self.decoder.payload().len();
+        if self.unacked >= ACK_FRAMES || self.unacked_bytes >= ACK_BYTES || t.flags & flag::SYN != 0 {
+            self.ack_due = true;
+        }
         if let Some(m) = single {
             return Some(Heard::Message(m));
         }

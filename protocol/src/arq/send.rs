@@ -11,11 +11,11 @@ const FRAME_OVERHEAD: usize = TRAILER_LEN + 4 + 2 + 1;
 /// Frames acknowledged after a loss before the link counts as clean again.
 const LOSSY_FRAMES: u8 = 32;
 
+/// Bytes a link carries without a loss before messages go in one frame.
+const CLEAN_BYTES: u32 = 512;
+
 /// Pieces ahead of the last acknowledged one on a lossy link.
 const LOSSY_IN_FLIGHT: usize = 4;
-
-/// Bytes a link carries without a loss before messages go in one frame.
-const CLEAN_BYTES: u32 = 8 * 1024;
 
 impl<const BYTES: usize> Arq<BYTES> {
     /// Whether a message of up to `bytes` postcard bytes can be queued now.
@@ -49,15 +49,15 @@ impl<const BYTES: usize> Arq<BYTES> {
     /// a frame of `L` bytes gets through a line that hits each byte with
     /// probability `p` with probability `(1 - p)^L` and carries `L - h`
     /// bytes of message (`h` the frame's own); the best `L` is near
-    /// `sqrt(h / p)`. Either direction's loss counts: noise hits both.
-    ///
-    /// A link that has lost nothing yet counts as losing one frame in the
-    /// bytes it has carried, until it has carried 8 KiB.
+    /// `sqrt(h / p)`. Either direction's loss counts: noise hits both, and
+    /// a node hears the scene come down before its results go up.
     pub fn fragment(&self) -> usize {
         let best = |bytes: u32, losses: u32| {
             let frame = isqrt(FRAME_OVERHEAD as u64 * bytes as u64 / losses.max(1) as u64) as usize;
             frame.saturating_sub(FRAME_OVERHEAD).clamp(MIN_FRAGMENT, MAX_PAYLOAD)
         };
+        // Until a link has shown it is clean (a scene coming down does), it
+        // is taken to lose a frame in what it has carried.
         if self.tx_losses == 0 && self.rx_losses == 0 {
             let seen = self.tx_bytes.max(self.rx_bytes);
             return if seen >= CLEAN_BYTES {
@@ -175,7 +175,7 @@ impl<const BYTES: usize> Arq<BYTES> {
         if self.syn {
             flags |= flag::SYN;
         }
-        if !self.ready {
+        if !self.ample {
             flags |= flag::BUSY;
         }
         let ack = match self.expected {
@@ -188,7 +188,7 @@ impl<const BYTES: usize> Arq<BYTES> {
             }
             None => 0,
         };
-        self.ack_due = false;
+        (self.ack_due, self.unacked, self.unacked_bytes) = (false, 0, 0);
         Trailer { flags, seq, ack }
     }
 
