@@ -6,7 +6,7 @@ use super::*;
 use core::cell::Cell;
 use embedded_io::{Read, ReadReady, Write, WriteReady};
 use heapless::Vec;
-use protocol::{checksum, Arq, Camera, ErrorCode, Heard, Material, Pixels, Sphere, World};
+use protocol::{checksum, Camera, ErrorCode, Heard, HostEnd, Material, Pixels, Sphere, World};
 use std::collections::VecDeque;
 use std::vec::Vec as StdVec;
 
@@ -17,9 +17,7 @@ use std::vec::Vec as StdVec;
 struct Pipe {
     rx: VecDeque<u8>,
     tx: StdVec<u8>,
-    peer: std::boxed::Box<Arq<{ 64 * 1024 }>>,
-    /// Messages for the node beyond the other end's window.
-    queued: VecDeque<Message>,
+    peer: HostEnd,
     /// Nobody at the other end: what the node writes is read, never
     /// answered.
     absent: bool,
@@ -58,30 +56,20 @@ impl Write for Pipe {
 }
 impl Pipe {
     fn push(&mut self, m: &Message) {
-        self.queued.push_back(m.clone());
+        self.peer.send(m);
         self.exchange();
     }
     /// The other end reads what the node wrote and answers.
     fn exchange(&mut self) {
-        while let Some(m) = self.queued.front() {
-            if !self.peer.send(m) {
-                break;
-            }
-            self.queued.pop_front();
-        }
         for b in self.tx.drain(..) {
             if let Some(Heard::Message(m)) = self.peer.push(b) {
                 self.inbox.push(m);
             }
         }
-        while !self.absent {
-            let out = self.peer.outgoing();
-            if out.is_empty() {
-                break;
-            }
-            self.rx.extend(out.iter());
-            let n = out.len();
-            self.peer.wrote(n);
+        let mut out = StdVec::new();
+        self.peer.output(&mut out);
+        if !self.absent {
+            self.rx.extend(out);
         }
     }
     fn take(&mut self) -> StdVec<Message> {
@@ -254,6 +242,14 @@ fn render(job: u16, patch: u32) -> Message {
     Message::Render(corner(job, patch))
 }
 
+/// What a node without its id or the job's scene says.
+fn no_scene() -> Message {
+    Message::Error {
+        node: protocol::UNCOUNTED,
+        code: ErrorCode::NoScene,
+    }
+}
+
 /// A request addressed to node `to`.
 fn render_to(job: u16, patch: u32, to: u16) -> Message {
     Message::Render(Patch {
@@ -400,13 +396,7 @@ fn bad_requests_get_errors_not_panics() {
     r.up.push(&render(1, 1));
     r.poll();
     // Said once, and the requests go on to nodes that may hold the scene.
-    assert_eq!(
-        r.up.take(),
-        [Message::Error {
-            node: protocol::UNCOUNTED,
-            code: ErrorCode::NoScene
-        }]
-    );
+    assert_eq!(r.up.take(), [no_scene()]);
     assert_eq!(r.down.take(), [render(1, 0), render(1, 1)]);
     r.load(1);
     r.up.take();
@@ -545,12 +535,6 @@ fn a_board_without_its_id_says_it_has_no_scene_whoever_a_request_is_for() {
     let mut r = Rig::new();
     r.up.push(&render_to(1, 0, 3));
     r.poll();
-    assert_eq!(
-        r.up.take(),
-        [Message::Error {
-            node: protocol::UNCOUNTED,
-            code: ErrorCode::NoScene
-        }]
-    );
+    assert_eq!(r.up.take(), [no_scene()]);
     assert_eq!(r.down.take(), [render_to(1, 0, 3)], "and passes it on");
 }
