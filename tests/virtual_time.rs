@@ -5,7 +5,7 @@
 //! of the machine it runs on.
 
 use board_sim::ChainConfig;
-use host_tool::bench::{run_virtual, scene_cost, VirtualSettings};
+use host_tool::bench::{run_virtual, scene_cost, VirtualRun, VirtualSettings};
 use host_tool::{connect, run_render, RenderSettings, Target};
 use system_tests::*;
 
@@ -167,12 +167,14 @@ fn the_default_schedule_keeps_a_long_chain_busy_where_the_papers_does_not() {
     assert!(paper < tuned - 0.05, "the paper's {paper:.3} against {tuned:.3}");
 }
 
-/// The link layer's repeats cost little time and no pixel: on 6 boards at
-/// the defaults, noise of 1e-4 a byte costs at most 5%, 1e-3 at most 30%,
-/// and 1e-2 still completes, each with the fault-free picture; a link
-/// garbled for half a second, under the timeout, loses no node.
-#[test]
-fn retransmission_keeps_noise_cheap_and_pictures_identical() {
+/// Whitted's scene at 160×120 on six boards at the defaults, priced, and
+/// its fault-free run.
+fn whitted_on_six() -> (
+    host_tool::scene::Scene,
+    VirtualSettings,
+    host_tool::bench::SceneCost,
+    VirtualRun,
+) {
     let scene = load_scene("whitted.toml", Some((160, 120)));
     let clean = VirtualSettings {
         nodes: 6,
@@ -180,6 +182,29 @@ fn retransmission_keeps_noise_cheap_and_pictures_identical() {
     };
     let cost = scene_cost(&scene, &clean).unwrap();
     let base = run_virtual(&scene, &clean, &cost).unwrap();
+    (scene, clean, cost, base)
+}
+
+/// `clean` with link 2-3 garbled for `secs` from `at` seconds in.
+fn burst(clean: &VirtualSettings, at: f64, secs: f64) -> VirtualSettings {
+    VirtualSettings {
+        bursts: vec![board_sim::Fault::Burst {
+            a: 2,
+            b: 3,
+            at: board_sim::When::Seconds(at),
+            secs,
+        }],
+        ..clean.clone()
+    }
+}
+
+/// The link layer's repeats cost little time and no pixel: on 6 boards at
+/// the defaults, noise of 1e-4 a byte costs at most 5%, 1e-3 at most 30%,
+/// and 1e-2 still completes, each with the fault-free picture; a link
+/// garbled for half a second, under the timeout, loses no node.
+#[test]
+fn retransmission_keeps_noise_cheap_and_pictures_identical() {
+    let (scene, clean, cost, base) = whitted_on_six();
     for (p, most) in [(1e-4, 1.05), (1e-3, 1.3), (1e-2, f64::INFINITY)] {
         let noisy = VirtualSettings {
             noise: p,
@@ -195,16 +220,7 @@ fn retransmission_keeps_noise_cheap_and_pictures_identical() {
         assert!(ratio <= most, "noise {p:e} costs {ratio:.3}x");
         assert_eq!(r.faults.detected, 0, "noise {p:e} lost a node: {:?}", r.faults);
     }
-    let burst = VirtualSettings {
-        bursts: vec![board_sim::Fault::Burst {
-            a: 2,
-            b: 3,
-            at: board_sim::When::Seconds(0.5),
-            secs: 0.5,
-        }],
-        ..clean.clone()
-    };
-    let r = run_virtual(&scene, &burst, &cost).unwrap();
+    let r = run_virtual(&scene, &burst(&clean, 0.5, 0.5), &cost).unwrap();
     assert!(r.rgb == base.rgb, "burst: picture differs");
     assert_eq!(
         r.faults.detected, 0,
@@ -215,6 +231,26 @@ fn retransmission_keeps_noise_cheap_and_pictures_identical() {
     assert!(
         r.virtual_s != base.virtual_s,
         "the burst changed nothing: did it strike?"
+    );
+}
+
+/// A link garbled for longer than the timeout loses the node beyond it;
+/// once the link carries again, a count finds the node and it is given
+/// work again, with the picture the same.
+#[test]
+fn a_node_whose_link_comes_back_rejoins() {
+    let (scene, clean, cost, base) = whitted_on_six();
+    let r = run_virtual(&scene, &burst(&clean, 0.2, 1.5), &cost).unwrap();
+    assert!(r.rgb == base.rgb, "picture differs");
+    assert_eq!(r.faults.lost, [3], "{:?}", r.faults);
+    assert!(
+        r.faults.rejoined.iter().any(|&(n, _)| n == 3),
+        "node 3 did not rejoin: {:?}",
+        r.faults
+    );
+    eprintln!(
+        "{:.3} s against {:.3} s: {:?}",
+        r.virtual_s, base.virtual_s, r.faults.rejoined
     );
 }
 

@@ -127,12 +127,16 @@ impl Node {
 
     /// A new world model follows: forget the last job and its work. The
     /// job's own scene sent again (for a board that rejoins) is passed on
-    /// by a node that holds it, and changes nothing here.
+    /// by a node that holds it and acknowledged again, and changes nothing.
     pub(super) fn begin_scene(&mut self, job: u16, len: u32, checksum: u32, encoding: PixelEncoding, now: u64) {
         if self.host_protocol != PROTOCOL_VERSION {
             return self.error(ErrorCode::ProtocolMismatch, now);
         }
         if self.holds_scene(job) && self.store.checksum == checksum {
+            // Said again, so that a board whose link came back is known to
+            // hold it still.
+            let node = self.id;
+            self.up().send(&Message::SceneAck { node, job, checksum }, now);
             return;
         }
         let fits = (len as usize) <= MAX_WORLD_BYTES;

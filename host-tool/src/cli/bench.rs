@@ -255,6 +255,9 @@ fn scaling(args: ScalingArgs) -> Result<()> {
                 "      faults: {} frames dropped, {} audits, {} patches reissued, {} nodes lost {:?}, {} patches rendered by the host",
                 f.frames_dropped, f.audits, f.patches_reissued, f.detected, f.lost, f.rendered_by_host
             );
+            for (node, at) in &f.rejoined {
+                println!("      node {node} rejoined at {at:.3} s");
+            }
         }
         if let Some(c) = &p.fault_free {
             println!(

@@ -338,21 +338,40 @@ impl<'a> Balance<'a> {
 
     /// Node `node` is found failed (and, without a bypass, all beyond it).
     pub fn lose(&mut self, node: u16, bypassed: bool, now: Duration) {
-        if !self.credits.cut_off(node as usize, bypassed) {
+        if !self.take_out(node, bypassed, now) {
             return;
+        }
+        // Its link may come back: it is counted again after the audit. A
+        // count puts every node back on its own links, so not once a
+        // bypass carries the chain.
+        if bypassed {
+            self.rejoin.forbid();
+        } else {
+            self.rejoin.want(node);
+        }
+    }
+
+    /// Takes `node` out (and those beyond, unless `alone`) and counts the
+    /// loss; false if it was out already.
+    fn take_out(&mut self, node: u16, alone: bool, now: Duration) -> bool {
+        if !self.credits.cut_off(node as usize, alone) {
+            return false;
         }
         self.faults.detected += 1;
         self.faults.lost.push(node);
         self.faults.detections.push((node, now));
+        true
     }
 
     /// Handles one incoming item; says whether something was lost.
     pub fn handle(&mut self, item: Incoming, job: u16, now: Duration) -> Result<bool> {
         if let Incoming::Message(msg) = &item {
             let (back, step) = self.rejoin.hear(msg, job, now);
-            if let Some(node) = back {
-                self.credits.restore(node as usize);
+            if let Some(&node) = back.first() {
                 self.faults.rejoined.push((node, now.as_secs_f64()));
+            }
+            for n in back {
+                self.credits.restore(n as usize);
             }
             self.rejoin_due = self.rejoin_due.or(step);
         }
@@ -384,7 +403,9 @@ impl<'a> Balance<'a> {
                 } else {
                     node
                 };
-                self.lose(node, true, now);
+                // Only this node is out: the nodes beyond still hold the
+                // scene and it passes requests on.
+                self.take_out(node, true, now);
                 self.rejoin.want(node);
                 return Ok(true);
             }

@@ -118,7 +118,7 @@ pub fn render<'a>(
 /// Sends what bringing a rebooted board back needs: the count, then the
 /// scene once the board is counted.
 fn rejoin(b: &mut Balance, conn: &mut dyn Transport, job: &RenderJob, now: Duration) -> Result<()> {
-    let patience = job.timing.timeout * 8 + b.slowest() * 2;
+    let patience = job.timing.timeout * 4 + b.slowest() * 2;
     let Some(step) = b.rejoin_due.take().or_else(|| b.rejoin.next(now, patience)) else {
         return Ok(());
     };
