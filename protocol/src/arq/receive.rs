@@ -3,12 +3,12 @@
 //! no room.
 
 use super::{flag, Arq, Heard, LOSS_SPAN, WINDOW};
+use crate::frame::{DropReason, Trailer, MAX_PAYLOAD};
+use crate::Message;
 
 /// Frames, or bytes, received before a bare acknowledgement goes back.
 const ACK_FRAMES: usize = 4;
 const ACK_BYTES: usize = 512;
-use crate::frame::{DropReason, Trailer, MAX_PAYLOAD};
-use crate::Message;
 
 impl<const BYTES: usize> Arq<BYTES> {
     /// Says whether the user takes a message now, and whether it would
