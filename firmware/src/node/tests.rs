@@ -523,11 +523,14 @@ fn the_jobs_scene_sent_again_keeps_the_work_under_way() {
         r.down.take().iter().any(|m| matches!(m, Message::SceneBegin { .. })),
         "passed on"
     );
-    assert!(!r
-        .up
-        .take()
-        .iter()
-        .any(|m| matches!(m, Message::SceneAck { .. } | Message::Error { .. })));
+    // Acknowledged again, so the host knows this node still holds it.
+    let up = r.up.take();
+    assert!(
+        up.iter()
+            .any(|m| matches!(m, Message::SceneAck { node: 0, job: 1, .. })),
+        "{up:?}"
+    );
+    assert!(!up.iter().any(|m| matches!(m, Message::Error { .. })), "{up:?}");
 }
 
 #[test]
