@@ -321,16 +321,13 @@ fn write_loop(
             let now = epoch.elapsed().as_millis() as u64;
             let period = heartbeat_ms.load(Ordering::Relaxed);
             let quiet = now.saturating_sub(shared.sent_ms.load(Ordering::Relaxed));
-            if period > 0 && quiet >= period {
+            if quiet >= period {
                 end.send(&Message::Heartbeat);
                 continue;
             }
-            let wait = if period > 0 {
-                period - quiet
-            } else {
-                READ_POLL.as_millis() as u64
-            };
-            let _ = shared.ready.wait_timeout(end, Duration::from_millis(wait.max(1)));
+            let _ = shared
+                .ready
+                .wait_timeout(end, Duration::from_millis((period - quiet).max(1)));
             continue;
         }
         drop(end);

@@ -180,8 +180,6 @@ pub struct Decoder {
     buf: [u8; MAX_FRAME],
     len: usize,
     overflow: bool,
-    /// Length of the last dropped frame's payload (see [`Event::Dropped`]).
-    dropped_len: usize,
     /// Length of the last sound frame's payload.
     payload_len: usize,
     pub stats: DecoderStats,
@@ -199,7 +197,6 @@ impl Decoder {
             buf: [0; MAX_FRAME],
             len: 0,
             overflow: false,
-            dropped_len: 0,
             payload_len: 0,
             stats: DecoderStats {
                 frames: 0,
@@ -273,15 +270,8 @@ impl Decoder {
         &self.buf[..self.payload_len]
     }
 
-    /// The payload of the last frame dropped as [`DropReason::Undecodable`]
-    /// (empty for other drops), until the next byte.
-    pub fn dropped_payload(&self) -> &[u8] {
-        &self.buf[..self.dropped_len]
-    }
-
     fn dropped(&mut self, reason: DropReason, payload_len: usize) -> Event<'_> {
         self.stats.dropped = self.stats.dropped.wrapping_add(1);
-        self.dropped_len = payload_len;
         Event::Dropped {
             reason,
             payload: &self.buf[..payload_len],

@@ -116,7 +116,8 @@ fn exchange(n: u32, u: Use) -> (Vec<u32>, Vec<u32>, u64) {
             next_b += 1;
         }
         if b_busy {
-            b.set_ready(step % 5000 < 3000);
+            let room = step % 5000 < 3000;
+            b.set_room(room, room);
         }
         if reset_b_at == Some(step) {
             *b = End::new();

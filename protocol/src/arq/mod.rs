@@ -113,8 +113,10 @@ pub struct Arq<const BYTES: usize> {
     ring_start: u32,
     ends: Deque<u32, WINDOW>,
     /// The pieces cut so far and not acknowledged, in sequence order, each
-    /// with [`MORE_BIT`]; the first is number `base`.
+    /// with [`MORE_BIT`]; the first is number `base`. `cut` is their bytes:
+    /// the ring from its start, cut.
     pieces: Deque<u16, WINDOW>,
+    cut: usize,
     base: u8,
     /// Pieces sent since the last go-back, and sent at least once.
     sent: usize,
@@ -179,6 +181,7 @@ impl<const BYTES: usize> Arq<BYTES> {
             ring_start: 0,
             ends: Deque::new(),
             pieces: Deque::new(),
+            cut: 0,
             base: 0,
             sent: 0,
             sent_ever: 0,

@@ -32,11 +32,6 @@ impl<const BYTES: usize> Arq<BYTES> {
         }
     }
 
-    /// [`Arq::set_room`] with no warning ahead: BUSY only once full.
-    pub fn set_ready(&mut self, ready: bool) {
-        self.set_room(ready, ready);
-    }
-
     /// Forgets a partial frame after a UART error; the sender is asked for
     /// a repeat.
     pub fn line_error(&mut self) {

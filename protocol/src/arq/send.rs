@@ -80,15 +80,10 @@ impl<const BYTES: usize> Arq<BYTES> {
         }
     }
 
-    /// Bytes cut into pieces so far, from the ring's start.
-    fn cut(&self) -> usize {
-        self.pieces.iter().map(|&p| (p & !MORE_BIT) as usize).sum()
-    }
-
     /// Whether a data frame can go now: a piece to send again, or bytes to
     /// cut a new one from.
     fn data_ready(&self) -> bool {
-        let more = self.sent < self.pieces.len() || (self.cut() < self.ring.len() && !self.pieces.is_full());
+        let more = self.sent < self.pieces.len() || (self.cut < self.ring.len() && !self.pieces.is_full());
         more && self.sent < self.in_flight_limit() && !self.peer_busy && !(self.syn && self.sent > 0)
     }
 
@@ -111,6 +106,7 @@ impl<const BYTES: usize> Arq<BYTES> {
         self.ring.clear();
         self.ends.clear();
         self.pieces.clear();
+        self.cut = 0;
         (self.sent, self.sent_ever, self.go_back) = (0, 0, false);
         self.out_pos = self.out_len;
         self.syn = true;
@@ -148,6 +144,7 @@ impl<const BYTES: usize> Arq<BYTES> {
         self.lossy = self.lossy.saturating_sub(k as u8);
         for _ in 0..k {
             let len = self.pieces.pop_front().unwrap_or(0) & !MORE_BIT;
+            self.cut -= len as usize;
             for _ in 0..len {
                 self.ring.pop_front();
             }
@@ -195,15 +192,19 @@ impl<const BYTES: usize> Arq<BYTES> {
     /// Cuts the next piece from the bytes not yet cut: up to the piece
     /// size, and never past its message's end.
     fn cut_piece(&mut self) {
-        let at = self.ring_start.wrapping_add(self.cut() as u32);
+        let at = self.ring_start.wrapping_add(self.cut as u32);
         let Some(&end) = self.ends.iter().find(|&&e| e.wrapping_sub(at) as i32 > 0) else {
             return;
         };
         let left = end.wrapping_sub(at) as usize;
         let len = left.min(self.fragment());
-        let _ = self
+        if self
             .pieces
-            .push_back(len as u16 | if len < left { MORE_BIT } else { 0 });
+            .push_back(len as u16 | if len < left { MORE_BIT } else { 0 })
+            .is_ok()
+        {
+            self.cut += len;
+        }
     }
 
     /// Puts the next frame in `out`: data first, else a bare acknowledgement
