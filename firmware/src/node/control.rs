@@ -209,7 +209,7 @@ impl Node {
             elapsed_ticks: self.render_since.map_or(0, |t| now.wrapping_sub(t)),
         };
         self.up().send(&Message::NodeStats(stats), now);
-        self.down().send(&Message::Report, now);
+        self.send_down(&Message::Report, now);
     }
 
     /// The patches held here (rendering and waiting) up, the audit on down,
@@ -227,6 +227,6 @@ impl Node {
         }
         let node = self.id;
         self.up().send(&Message::Holding { node, seq, patches }, now);
-        self.down().send(&Message::Audit { seq }, now);
+        self.send_down(&Message::Audit { seq }, now);
     }
 }

@@ -265,11 +265,11 @@ impl Node {
                 checksum,
                 encoding,
             } => {
-                self.down().send(&msg, now);
+                self.send_down(&msg, now);
                 self.begin_scene(job, len, checksum, encoding, now)
             }
             Message::SceneSegment { job, offset, ref data } => {
-                self.down().send(&msg, now);
+                self.send_down(&msg, now);
                 self.store_segment(job, offset as usize, data, now);
             }
             Message::Render(patch) => {

@@ -203,6 +203,15 @@ impl Node {
         self.port(s)
     }
 
+    /// Passes `msg` down, unless this is the last node: nobody below would
+    /// acknowledge it, so it would sit in the link's queue until that was
+    /// full and the node refused the host's requests for want of room.
+    pub(super) fn send_down(&mut self, msg: &Message, now: u64) {
+        if self.downstream != Downstream::Absent {
+            self.down().send(msg, now);
+        }
+    }
+
     /// Room for whatever `frames` incoming frames can make the node send.
     fn room_for(&self, from: Side, frames: usize) -> bool {
         let up = &self.ports[self.active_up as usize];
@@ -212,7 +221,8 @@ impl Node {
             // with a short reply at most: results queued up must not hold
             // back the requests that keep the chain busy.
             Side::Up | Side::UpSpare => {
-                up.has_room_for(frames * protocol::REPLY_ROOM) && down.has_room_for(frames * MAX_PAYLOAD)
+                let last = self.downstream == Downstream::Absent;
+                up.has_room_for(frames * protocol::REPLY_ROOM) && (last || down.has_room_for(frames * MAX_PAYLOAD))
             }
             Side::Down | Side::DownSpare => up.has_room_for(frames * MAX_PAYLOAD),
         }

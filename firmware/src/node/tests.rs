@@ -277,6 +277,30 @@ fn last_node_turns_the_count_around() {
 }
 
 #[test]
+fn the_last_node_answers_reports_for_ever_and_passes_none_down() {
+    let mut r = Rig::new();
+    r.down.absent = true;
+    r.up.push(&enumerate(0, 2));
+    r.poll();
+    r.clock.0.set(1000);
+    r.poll();
+    r.up.take();
+    r.down.take();
+    // Far more than a link's queue holds: queued for nobody below, they
+    // would fill it and the node would refuse the host's requests.
+    for k in 0..500 {
+        r.up.push(&Message::Report);
+        r.poll();
+        let up = r.up.take();
+        assert!(
+            matches!(&up[..], [Message::NodeStats(s)] if s.node == 0),
+            "report {k}: {up:?}"
+        );
+        assert!(r.down.take().is_empty());
+    }
+}
+
+#[test]
 fn a_node_that_hears_from_below_is_not_last() {
     let mut r = Rig::new();
     r.up.push(&enumerate(0, 2));
