@@ -7,7 +7,7 @@
 //! clone); with RAYCHAIN_REQUIRE_RP2040 set (as .ci/run does) that is a failure.
 
 use host_tool::control::Order;
-use host_tool::rp2040::{bootrom, missing_tools, Rp2040Config, BOOTROM_ENV, TARGET, TIMING};
+use host_tool::rp2040::{bootrom, missing_tools, HostLink, Rp2040Config, BOOTROM_ENV, TARGET, TIMING};
 use host_tool::{connect, run_render, RenderSettings, Rendered, Target};
 use protocol::NumberFormat;
 use std::path::{Path, PathBuf};
@@ -154,6 +154,29 @@ fn a_pico_that_loses_power_mid_render_loses_no_pixel() {
         "detected {ms} ms after the cut, with a {t} ms timeout and a {p} ms heartbeat"
     );
     assert!(r.stats.nodes.iter().find(|n| n.id == 2).is_some_and(|n| n.lost));
+}
+
+#[test]
+fn the_host_on_pico_zeros_own_usb_gets_the_same_picture() {
+    let _serial = one_chain_at_a_time();
+    let Some(rom) = available() else { return };
+    let scene = load_scene("whitted.toml", Some((32, 32)));
+    let settings = RenderSettings::default();
+    let cfg = Rp2040Config {
+        host_link: HostLink::Usb,
+        ..config(2, rom)
+    };
+    let usb = render_pico(&scene, cfg, &settings);
+    assert_eq!(usb.chain.len(), 2, "both Picos counted over USB");
+    // Every patch came back from the boards, up the USB port: none lost,
+    // none left for the host to render.
+    assert_rendered_by_the_chain(&usb);
+    assert!(usb.stats.faults.lost.is_empty(), "{:?}", usb.stats.faults);
+    let s = render_sim_with(&scene, sim(2), &settings);
+    assert!(
+        png_bytes(&usb) == png_bytes(&s),
+        "the picture over USB differs from the sim's"
+    );
 }
 
 #[test]

@@ -107,6 +107,15 @@ impl<const N: usize> RxQueue<N> {
         critical_section::with(|cs| self.bytes.borrow_ref(cs).is_empty())
     }
 
+    /// Bytes the queue can still take: for a source that can hold back
+    /// what does not fit (USB makes its host wait), unlike a UART.
+    pub fn room(&self) -> usize {
+        critical_section::with(|cs| {
+            let q = self.bytes.borrow_ref(cs);
+            q.capacity() - q.len()
+        })
+    }
+
     /// Bytes lost to a full queue since start.
     pub fn overruns(&self) -> u32 {
         critical_section::with(|cs| *self.overruns.borrow_ref(cs))

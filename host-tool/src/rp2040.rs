@@ -46,6 +46,26 @@ pub struct Rp2040Config {
     pub faults: Vec<board_sim::Fault>,
     /// The link rate the firmware was built for (`RAYCHAIN_BAUD`).
     pub baud: u32,
+    /// What the host is plugged into on board 0.
+    pub host_link: HostLink,
+}
+
+/// Board 0's link to the host: its UART0 (through a USB-serial adapter),
+/// or its own USB port as a CDC-ACM serial port.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum HostLink {
+    #[default]
+    Uart,
+    Usb,
+}
+
+impl HostLink {
+    pub fn name(self) -> &'static str {
+        match self {
+            HostLink::Uart => "uart",
+            HostLink::Usb => "usb",
+        }
+    }
 }
 
 impl Rp2040Config {
@@ -56,6 +76,7 @@ impl Rp2040Config {
             firmware: None,
             faults: Vec::new(),
             baud: 1_000_000,
+            host_link: HostLink::Uart,
         }
     }
 }
@@ -173,6 +194,8 @@ impl Rp2040Chain {
                 &cfg.nodes.to_string(),
                 "--baud",
                 &cfg.baud.to_string(),
+                "--host-link",
+                cfg.host_link.name(),
                 "--stdio",
             ])
             .stdin(Stdio::piped())

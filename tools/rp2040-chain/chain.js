@@ -2,8 +2,9 @@
 // A chain of emulated RP2040s running the real raychain firmware, stepped
 // in lockstep on one emulated clock. See README.md for the record protocol.
 //
-//   node chain.js --elf FILE --bootrom FILE --boards N [--baud B] [--pty [--unthrottled] | --stdio] [--verbose] [--trace]
+//   node chain.js --elf FILE --bootrom FILE --boards N [--baud B] [--host-link uart|usb] [--pty [--unthrottled] | --stdio] [--verbose] [--trace]
 //
+// --host-link usb: the host on board 0's own USB port instead of its UART0;
 // --verbose: rp2040js's own info messages, and in --pty mode a progress line
 // every 5 s; --trace: in --pty mode, every chunk the host writes, with how
 // many frames had reached the host before it (bench.js replays such a trace);
@@ -14,7 +15,7 @@ import { Chain } from './lib/chain.js';
 import { serveStdio, ProtocolError } from './lib/stdio.js';
 import { servePty } from './lib/serve-pty.js';
 
-const USAGE = 'usage: chain.js --elf FILE --bootrom FILE --boards N [--baud B] [--pty [--unthrottled] | --stdio] [--verbose] [--trace]';
+const USAGE = 'usage: chain.js --elf FILE --bootrom FILE --boards N [--baud B] [--host-link uart|usb] [--pty [--unthrottled] | --stdio] [--verbose] [--trace]';
 
 function usage(msg) {
   process.stderr.write(`${msg}\n${USAGE}\n`);
@@ -22,7 +23,7 @@ function usage(msg) {
 }
 
 function parseArgs(argv) {
-  const o = { elf: null, bootrom: null, boards: 1, baud: 1_000_000, mode: 'stdio', verbose: false, trace: false, unthrottled: false };
+  const o = { elf: null, bootrom: null, boards: 1, baud: 1_000_000, hostLink: 'uart', mode: 'stdio', verbose: false, trace: false, unthrottled: false };
   for (let i = 0; i < argv.length; i++) {
     const a = argv[i];
     const value = () => {
@@ -38,7 +39,10 @@ function parseArgs(argv) {
     else if (a === '--bootrom') o.bootrom = value();
     else if (a === '--boards') o.boards = int('--boards', value(), 1, 255);
     else if (a === '--baud') o.baud = int('--baud', value(), 1200, 10_000_000);
-    else if (a === '--pty') o.mode = 'pty';
+    else if (a === '--host-link') {
+      o.hostLink = value();
+      if (o.hostLink !== 'uart' && o.hostLink !== 'usb') usage(`--host-link is uart or usb, not ${o.hostLink}`);
+    } else if (a === '--pty') o.mode = 'pty';
     else if (a === '--stdio') o.mode = 'stdio';
     else if (a === '--verbose' || a === '-v') o.verbose = true;
     else if (a === '--trace') o.trace = true;
@@ -64,7 +68,7 @@ async function main() {
     process.stderr.write(`error: ${e.message}\n`);
     process.exit(2);
   }
-  const chain = new Chain({ bootrom, segments, boards: o.boards, baud: o.baud, verbose: o.verbose });
+  const chain = new Chain({ bootrom, segments, boards: o.boards, baud: o.baud, hostLink: o.hostLink, verbose: o.verbose });
   if (o.mode === 'pty') await servePty(chain, o);
   else await serveStdio(chain, process.stdin, process.stdout);
 }

@@ -5,7 +5,7 @@ use board_sim::ChainConfig;
 use clap::Args;
 use host_tool::control::LinkTiming;
 use host_tool::qemu::{Machine, QemuConfig};
-use host_tool::rp2040::Rp2040Config;
+use host_tool::rp2040::{HostLink, Rp2040Config};
 use host_tool::Target;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -27,6 +27,10 @@ pub struct ChainArgs {
     /// The RP2040 boot ROM image for --rp2040 (or RAYCHAIN_RP2040_BOOTROM); not shipped with raychain.
     #[arg(long, value_name = "FILE", requires = "rp2040")]
     pub rp2040_bootrom: Option<PathBuf>,
+    /// On --rp2040: what the host is plugged into on board 0, its UART0 or
+    /// its own USB port (a CDC-ACM serial port).
+    #[arg(long, value_enum, default_value_t = HostLink::Uart, requires = "rp2040")]
+    pub host_link: HostLink,
     /// The QEMU board: an385 (Cortex-M3, thumbv6m build) or an386 (Cortex-M4F, hard float).
     #[arg(long, value_enum, default_value_t = Machine::An385)]
     pub qemu_machine: Machine,
@@ -136,6 +140,7 @@ impl ChainArgs {
                 firmware: self.firmware.clone(),
                 faults: self.fault.clone(),
                 baud: self.baud,
+                host_link: self.host_link,
                 ..Rp2040Config::new(nodes)
             }));
         }

@@ -79,6 +79,22 @@ function fastMemory(rp) {
 }
 
 /*
+ * rp2040js takes an exception's vector as the handler's PC with the Thumb
+ * bit still set, where the architecture clears it (ExceptionTaken:
+ * BranchTo(vector AND NOT 1)). Fetches mask the bit, PC-relative arithmetic
+ * does not: a handler with a jump table (`add r3, pc; ldrh r3, [r3, #4]`,
+ * as usb-device's control handling compiles to) reads its table a byte off
+ * and jumps astray. This clears it, as the chip does.
+ */
+function thumbVectors(core) {
+  const entry = core.exceptionEntry;
+  core.exceptionEntry = function (exceptionNumber) {
+    entry.call(this, exceptionNumber);
+    this.PC &= ~1;
+  };
+}
+
+/*
  * With RAYCHAIN_RP2040_PROFILE=PREFIX set, each board samples its PC every
  * PROFILE_EVERY cycles and keeps the counts in PREFIX.boardN ("pc count" a
  * line, rewritten as samples come in, so a killed chain leaves them too);
@@ -136,6 +152,7 @@ export class Board {
     this.clock = sim.clock;
     this.rp.logger = makeLogger(`board ${index}`, !!opts.verbose);
     fastMemory(this.rp);
+    thumbVectors(this.core);
     this.rp.loadBootrom(bootrom); // resets the chip, blanking flash: load the firmware after
     loadSegments(this.rp, segments);
     this.core.PC = FLASH_BASE; // boot2, which maps flash and jumps to the vector table

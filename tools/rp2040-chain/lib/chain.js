@@ -2,14 +2,19 @@
 //
 //   host ── board 0 ── board 1 ── ... ── board N-1 ── (nothing)
 //         UART0   UART1 UART0           UART0   UART1
+//    (or USB)
+//
+// With hostLink 'usb' the host is on board 0's own USB port (lib/usb.js)
+// and board 0's UART0 is loose, as on a Pico plugged into the PC.
 import { Board } from './board.js';
+import { UsbHost } from './usb.js';
 import { SINK, Wire } from './wire.js';
 
 const FIFO = 32;
 
 export class Chain {
   /**
-   * @param {{bootrom:Uint32Array, segments:object[], boards:number, baud:number, verbose?:boolean}} o
+   * @param {{bootrom:Uint32Array, segments:object[], boards:number, baud:number, hostLink?:'uart'|'usb', verbose?:boolean}} o
    */
   constructor(o) {
     // 8N1: a start bit, 8 data bits and a stop bit on the wire per byte.
@@ -34,25 +39,34 @@ export class Chain {
     this.hostTx = new Wire('host TX', this.byteNs, Infinity); // the host's adapter has no FIFO limit
     const up = this.boards.map((_, i) => new Wire(`board ${i} UART0 TX`, this.byteNs, FIFO));
     const down = this.boards.map((_, i) => new Wire(`board ${i} UART1 TX`, this.byteNs, FIFO));
+    const usb = o.hostLink === 'usb';
     this.boards.forEach((b, i) => {
-      b.connect(0, up[i], i === 0 ? this.hostTx : down[i - 1]);
+      const fromAbove = i > 0 ? down[i - 1] : usb ? null : this.hostTx;
+      b.connect(0, up[i], fromAbove);
       b.connect(1, down[i], i + 1 < o.boards ? up[i + 1] : null); // the last UART1 RX hears nothing
     });
     // The last board's UART1 TX keeps the default sink: an unconnected pin.
-    this.toHost = up[0];
-    up[0].rx = {
-      accept: (byte) => {
-        this.fromHost.push(byte);
-        if (byte === 0) this.frameEnds++;
-        return true;
-      },
+    const heard = (byte) => {
+      this.fromHost.push(byte);
+      if (byte === 0) this.frameEnds++;
     };
+    this.usb = usb ? new UsbHost(this.boards[0].rp, (bytes) => bytes.forEach(heard)) : null;
+    if (!usb) {
+      this.toHost = up[0];
+      up[0].rx = {
+        accept: (byte) => {
+          heard(byte);
+          return true;
+        },
+      };
+    }
     this.wires = [this.hostTx, ...up, ...down];
   }
 
-  /** Bytes from the host into board 0's UART0 RX, from now on, after any still queued. */
+  /** Bytes from the host into board 0, from now on, after any still queued. */
   send(bytes) {
-    for (const b of bytes) this.hostTx.write(b, this.now);
+    if (this.usb) this.usb.send(bytes);
+    else for (const b of bytes) this.hostTx.write(b, this.now);
   }
 
   /** Everything board 0 has sent the host so far, and forgets it. */
@@ -82,13 +96,13 @@ export class Chain {
       for (const w of wires) w.advance(t);
       let end = t + this.quantum;
       if (end > deadline) end = deadline;
-      if (untilFrameEnd) {
+      if (untilFrameEnd && toHost) {
         const z = toHost.arrivalOf(0);
         if (z < end) end = z; // stop on the very nanosecond the frame ended
       }
       for (const b of boards) b.runTo(end);
       this.now = end;
-      toHost.deliver(end);
+      toHost?.deliver(end);
       // Wires into nothing (the last UART1, a dead board) have no board to
       // take their bytes: let them fall off the end.
       for (const w of wires) if (w.rx === SINK) w.deliver(end);

@@ -78,6 +78,18 @@ for (const n of [1, 3]) {
   });
 }
 
+test("over board 0's own USB (its UART0 loose), 2 boards count themselves", { skip, timeout: 120e3 }, async () => {
+  const chain = new StdioChain(2, ['--host-link', 'usb']);
+  const { got } = await enumerate(chain);
+  assert.deepEqual(
+    nodeInfos(got).map((i) => i.id),
+    [0, 1],
+  );
+  assert.equal(enumerateEnd(got), 2);
+  assert.equal(await chain.quit(), 0);
+  assert.doesNotMatch(chain.stderr, /fault|locked up|emulator error/);
+});
+
 test('two runs give the same bytes at the same emulated times and the same cycles', { skip, timeout: 180e3 }, async () => {
   const once = async () => {
     const chain = new StdioChain(3);

@@ -7,6 +7,8 @@
 //!
 //! - UART0 (GP0 TX, GP1 RX) is the upstream link: to the previous Pico, or
 //!   for the first board to the PC through a 3.3 V USB-serial adapter;
+//! - or, while the PC holds the Pico's own USB serial port open, that port
+//!   is the upstream link instead (`usb.rs`);
 //! - UART1 (GP4 TX, GP5 RX) is the downstream link, to the next Pico;
 //! - both run at `RAYCHAIN_BAUD` (build time, 1 Mbaud by default), 8N1,
 //!   received and sent by interrupt through fixed queues;
@@ -30,6 +32,9 @@ use firmware::board::parse_baud;
 use firmware::irq_link::{IrqRx, IrqTx, RxQueue, TxQueue};
 use firmware::node::{Clock, Config};
 use fugit::{HertzU32, RateExtU32};
+
+#[path = "usb.rs"]
+mod usb;
 
 const XTAL_HZ: u32 = 12_000_000;
 const BAUD: u32 = parse_baud(env!("RAYCHAIN_BAUD"));
@@ -69,8 +74,14 @@ fn arm<D: UartDevice, P: ValidUartPinout<D>>(w: &mut Writer<D, P>, on: bool) {
     }
 }
 
+/// Upstream bytes go to whichever link is the host's now: USB while the PC
+/// holds it open, UART0 otherwise.
 fn pump_up() {
-    UP_TX.pump(write_fifo, arm);
+    if usb::is_open() {
+        UP_TX.pump(|_, bytes| usb::write(bytes), |w, _| arm(w, false));
+    } else {
+        UP_TX.pump(write_fifo, arm);
+    }
 }
 
 fn pump_down() {
@@ -140,6 +151,9 @@ fn main() -> ! {
 
     let mut led = pins.gpio25.into_push_pull_output();
     let clock = TimerClock(board_timer!(pac, &clocks));
+    usb::start(usb_bus!(pac, clocks));
+    // SAFETY: as for the UARTs: the handler touches the port and UP_QUEUE only.
+    unsafe { NVIC::unmask(pac::Interrupt::USBCTRL_IRQ) };
     let config = Config {
         board: crate::BOARD,
         tick_hz: 1_000_000,
@@ -158,7 +172,22 @@ fn main() -> ! {
 
 #[interrupt]
 fn UART0_IRQ() {
-    UP_RX.on_interrupt(|r, buf| r.read_raw(buf).unwrap_or(0));
+    // Once USB is the host link, UART0's pin is loose: drain what it hears.
+    let heard = |r: &mut Reader<pac::UART0, UpPins>, buf: &mut [u8]| r.read_raw(buf).unwrap_or(0);
+    if usb::is_open() {
+        UP_RX.on_interrupt(|r, buf| {
+            while heard(r, buf) > 0 {}
+            0
+        });
+    } else {
+        UP_RX.on_interrupt(heard);
+    }
+    pump_up();
+}
+
+#[interrupt]
+fn USBCTRL_IRQ() {
+    usb::on_interrupt(&UP_QUEUE);
     pump_up();
 }
 
@@ -169,4 +198,10 @@ fn UART1_IRQ() {
 }
 
 #[exception]
-fn SysTick() {}
+fn SysTick() {
+    // USB bytes left with the host while the queue was full come in now.
+    if usb::is_held() {
+        usb::on_interrupt(&UP_QUEUE);
+        pump_up();
+    }
+}

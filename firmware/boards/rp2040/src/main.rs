@@ -24,5 +24,18 @@ macro_rules! board_timer {
     };
 }
 
+/// The USB controller as a device, for the host link on Pico 0.
+macro_rules! usb_bus {
+    ($pac:ident, $clocks:expr) => {
+        hal::usb::UsbBus::new(
+            $pac.USBCTRL_REGS,
+            $pac.USBCTRL_DPRAM,
+            $clocks.usb_clock,
+            true,
+            &mut $pac.RESETS,
+        )
+    };
+}
+
 #[path = "../../common/rp/pico.rs"]
 mod pico;

@@ -25,5 +25,12 @@ macro_rules! board_timer {
     };
 }
 
+/// The USB controller as a device, for the host link on Pico 0.
+macro_rules! usb_bus {
+    ($pac:ident, $clocks:expr) => {
+        hal::usb::UsbBus::new($pac.USB, $pac.USB_DPRAM, $clocks.usb_clock, true, &mut $pac.RESETS)
+    };
+}
+
 #[path = "../../common/rp/pico.rs"]
 mod pico;
