@@ -27,6 +27,9 @@ pub enum BenchCommand {
     /// The virtual chain against the lockstep emulated Pico chain: the same
     /// scene, settings and baud on both; render times and their ratio.
     Chain(ChainCheckArgs),
+    /// The host link's throughput on one emulated Pico running the real
+    /// image, over its UART0 and over its own USB port.
+    HostLink(HostLinkArgs),
 }
 
 pub fn run(command: BenchCommand) -> Result<()> {
@@ -35,7 +38,29 @@ pub fn run(command: BenchCommand) -> Result<()> {
         BenchCommand::Calibrate(args) => calibrate(args),
         BenchCommand::Ratio(args) => ratio(args),
         BenchCommand::Chain(args) => chain(args),
+        BenchCommand::HostLink(args) => host_link(args),
     }
+}
+
+#[derive(Args)]
+pub struct HostLinkArgs {
+    /// The scene loaded again and again, down the link.
+    #[arg(default_value = "scenes/whitted.toml")]
+    scene: PathBuf,
+    /// Scene loads on each link.
+    #[arg(long, default_value_t = 100)]
+    loads: usize,
+    /// Reports to ask for on each link.
+    #[arg(long, default_value_t = 2000)]
+    replies: usize,
+    /// The UART link rate the Pico firmware was built for.
+    #[arg(long, default_value_t = 1_000_000)]
+    baud: u32,
+    /// The RP2040 boot ROM (or RAYCHAIN_RP2040_BOOTROM).
+    #[arg(long, value_name = "FILE")]
+    rp2040_bootrom: Option<PathBuf>,
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -376,6 +401,38 @@ fn ratio(args: RatioArgs) -> Result<()> {
     println!("worst deviation from (N+1)/2: {:.1}%", worst * 100.0);
     if let Some(path) = &args.json {
         write_json(path, serde_json::to_string_pretty(&points)?)?;
+    }
+    Ok(())
+}
+
+fn host_link(args: HostLinkArgs) -> Result<()> {
+    use host_tool::rp2040::HostLink;
+    let pico = Rp2040Config {
+        bootrom: args.rp2040_bootrom.clone(),
+        baud: args.baud,
+        ..Rp2040Config::new(1)
+    };
+    let scene = Scene::load(&args.scene)?;
+    println!(
+        "{:>5} {:>6} {:>9} {:>10} {:>8} {:>9} {:>10} {:>10}",
+        "link", "loads", "down s", "down B/s", "replies", "up s", "up B/s", "replies/s"
+    );
+    let mut runs = Vec::new();
+    for link in [HostLink::Uart, HostLink::Usb] {
+        let r = host_tool::tools::host_link::measure(&pico, link, &scene, args.loads, args.replies)?;
+        println!(
+            "{:>5} {:>6} {:>9.4} {:>10.0} {:>8} {:>9.4} {:>10.0} {:>10.0}",
+            r.link, r.loads, r.load_s, r.down_bytes_per_s, r.replies, r.reply_s, r.up_bytes_per_s, r.replies_per_s
+        );
+        runs.push(r);
+    }
+    println!(
+        "usb / uart: {:.2}x the bytes down a second, {:.2}x the bytes up",
+        runs[1].down_bytes_per_s / runs[0].down_bytes_per_s,
+        runs[1].up_bytes_per_s / runs[0].up_bytes_per_s
+    );
+    if let Some(path) = &args.json {
+        write_json(path, serde_json::to_string_pretty(&runs)?)?;
     }
     Ok(())
 }

@@ -6,6 +6,7 @@
 pub mod bench;
 pub mod calibrate;
 pub mod chart;
+pub mod host_link;
 pub mod lockstep;
 pub mod ratio;
 pub mod sizes;
