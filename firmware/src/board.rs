@@ -3,7 +3,7 @@
 //! there is nothing to do), the LED's meaning, and the baud rate it is
 //! built for.
 
-use crate::node::{Clock, Link, Node, Status};
+use crate::node::{Clock, Link, NoLink, Node, Status};
 use crate::Activity;
 
 /// A decimal baud rate from a build-time variable (`RAYCHAIN_BAUD`), at
@@ -30,29 +30,64 @@ pub const fn parse_baud(s: &str) -> u32 {
 }
 
 /// Whether the status LED is lit `ms` milliseconds into the run: a slow
-/// blink when idle, steady while rendering, a fast flicker after a fault.
+/// blink when idle, steady while rendering, a fast flicker after a fault,
+/// two short flashes a second while a spare link carries the chain.
 pub fn led_lit(status: Status, ms: u64) -> bool {
     match status {
         Status::Rendering => true,
         Status::Idle => (ms / 500).is_multiple_of(2),
         Status::Fault => (ms / 100).is_multiple_of(2),
+        Status::Bypass => matches!(ms % 1000, 0..100 | 200..300),
     }
 }
 
-/// Runs `node` for ever. `show` sets the LED; `sleep` waits for an
-/// interrupt (WFI, with the board's own check that no byte has arrived
-/// since the poll); `ticks_per_ms` is the clock's rate.
+/// Runs `node` for ever on a board without spare links: [`run_spares`].
 pub fn run<U: Link, D: Link, C: Clock>(
     node: &mut Node,
     up: &mut U,
     down: &mut D,
     clock: &C,
     ticks_per_ms: u64,
+    show: impl FnMut(bool),
+    sleep: impl FnMut(),
+) -> ! {
+    let links = Links {
+        up,
+        down,
+        up_spare: &mut NoLink,
+        down_spare: &mut NoLink,
+    };
+    run_spares(node, links, clock, ticks_per_ms, show, sleep)
+}
+
+/// A node's four links: to the previous and the next node, and the spares
+/// that bypass them, to the node before the previous and after the next.
+pub struct Links<'a, U, D, U2, D2> {
+    pub up: &'a mut U,
+    pub down: &'a mut D,
+    pub up_spare: &'a mut U2,
+    pub down_spare: &'a mut D2,
+}
+
+/// Runs `node` for ever. `show` sets the LED; `sleep` waits for an
+/// interrupt (WFI, with the board's own check that no byte has arrived
+/// since the poll); `ticks_per_ms` is the clock's rate.
+pub fn run_spares<U: Link, D: Link, U2: Link, D2: Link, C: Clock>(
+    node: &mut Node,
+    links: Links<'_, U, D, U2, D2>,
+    clock: &C,
+    ticks_per_ms: u64,
     mut show: impl FnMut(bool),
     mut sleep: impl FnMut(),
 ) -> ! {
+    let Links {
+        up,
+        down,
+        up_spare,
+        down_spare,
+    } = links;
     loop {
-        let activity = node.poll(up, down, clock);
+        let activity = node.poll_spares(up, down, up_spare, down_spare, clock);
         show(led_lit(node.status(), clock.now() / ticks_per_ms.max(1)));
         if activity == Activity::Idle {
             sleep();
@@ -89,5 +124,7 @@ mod tests {
         assert!(led_lit(Status::Rendering, 250) && led_lit(Status::Rendering, 750));
         assert!(led_lit(Status::Idle, 250) && !led_lit(Status::Idle, 750));
         assert!(led_lit(Status::Fault, 50) && !led_lit(Status::Fault, 150));
+        let lit: usize = (0..1000).step_by(50).filter(|&ms| led_lit(Status::Bypass, ms)).count();
+        assert!(led_lit(Status::Bypass, 1250) && !led_lit(Status::Bypass, 1150) && lit == 4);
     }
 }

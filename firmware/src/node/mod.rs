@@ -78,6 +78,8 @@ pub enum Status {
     Rendering,
     /// A neighbour was lost during this job.
     Fault,
+    /// A neighbour was lost and this node reaches past it over a spare link.
+    Bypass,
 }
 
 /// What the node has left to do after a poll; a board may sleep when idle.
@@ -172,7 +174,10 @@ impl Node {
     }
 
     pub fn status(&self) -> Status {
-        if self.ports.iter().any(|p| p.lost) {
+        let spare = |s: Side| matches!(s, Side::UpSpare | Side::DownSpare);
+        if spare(self.active_up) || spare(self.active_down) {
+            Status::Bypass
+        } else if self.ports.iter().any(|p| p.lost) {
             Status::Fault
         } else if self.rendering.is_some() {
             Status::Rendering

@@ -6,7 +6,7 @@
 
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m::peripheral::SYST;
-use firmware::irq_link::QueuedLink;
+use firmware::irq_link::{QueuedLink, RxQueue};
 use firmware::node::{Clock, Config, Link, Node};
 
 /// The node, in a static so that its buffers show in the RAM figures of
@@ -43,12 +43,45 @@ where
 {
     let (up_rx, down_rx) = (up.rx, down.rx);
     firmware::board::run(node, &mut up, &mut down, clock, ticks_per_ms, show, || {
-        // Sleep unless a byte came in since the poll; a pending interrupt
-        // wakes WFI even with interrupts masked.
-        cortex_m::interrupt::free(|_| {
-            if up_rx.is_empty() && down_rx.is_empty() {
-                cortex_m::asm::wfi();
-            }
-        })
+        sleep_unless_heard(&[up_rx, down_rx])
+    })
+}
+
+/// [`run`] with the two spare links of the paper's bypass as well.
+pub fn run_spares<W1, W2, W3, W4, C: Clock, const N: usize>(
+    node: &mut Node,
+    links: QueuedLinks<W1, W2, W3, W4, N>,
+    clock: &C,
+    ticks_per_ms: u64,
+    show: impl FnMut(bool),
+) -> !
+where
+    QueuedLink<W1, N>: Link,
+    QueuedLink<W2, N>: Link,
+    QueuedLink<W3, N>: Link,
+    QueuedLink<W4, N>: Link,
+{
+    let (mut up, mut down, mut up_spare, mut down_spare) = links;
+    let queues = [up.rx, down.rx, up_spare.rx, down_spare.rx];
+    let links = firmware::board::Links {
+        up: &mut up,
+        down: &mut down,
+        up_spare: &mut up_spare,
+        down_spare: &mut down_spare,
+    };
+    firmware::board::run_spares(node, links, clock, ticks_per_ms, show, || sleep_unless_heard(&queues))
+}
+
+/// The four links a board with spares hands over: up, down, up spare, down spare.
+pub type QueuedLinks<W1, W2, W3, W4, const N: usize> =
+    (QueuedLink<W1, N>, QueuedLink<W2, N>, QueuedLink<W3, N>, QueuedLink<W4, N>);
+
+/// Sleeps unless a byte came in since the poll; a pending interrupt wakes
+/// WFI even with interrupts masked.
+fn sleep_unless_heard<const N: usize>(queues: &[&RxQueue<N>]) {
+    cortex_m::interrupt::free(|_| {
+        if queues.iter().all(|q| q.is_empty()) {
+            cortex_m::asm::wfi();
+        }
     })
 }
