@@ -157,6 +157,36 @@ fn a_pico_that_loses_power_mid_render_loses_no_pixel() {
 }
 
 #[test]
+fn a_dead_pico_is_bypassed_over_the_pio_spare_links() {
+    let _serial = one_chain_at_a_time();
+    let Some(rom) = available() else { return };
+    // The command: --rp2040 4 --bypass --fault kill:1@40% --size 32x32.
+    let scene = load_scene("whitted.toml", Some((32, 32)));
+    let settings = RenderSettings::default();
+    let whole = render_sim_with(&scene, sim(4), &settings);
+    let cfg = Rp2040Config {
+        bypass: true,
+        faults: vec!["kill:1@40%".parse().unwrap()],
+        ..config(4, rom)
+    };
+    let r = render_pico(&scene, cfg, &settings);
+    assert!(png_bytes(&r) == png_bytes(&whole), "the picture differs after a death");
+    let f = &r.stats.faults;
+    // Only the dead Pico is lost: node 0 reaches 2 and 3 over its PIO link to node 2.
+    assert_eq!(f.lost, [1], "{f:?}");
+    assert_eq!(f.rendered_by_host, 0, "the chain finished the render: {f:?}");
+    let found = f.detections[0].1;
+    for n in [2u16, 3] {
+        let after = r
+            .records
+            .iter()
+            .filter(|p| p.node == Some(n) && p.received > found)
+            .count();
+        assert!(after >= 1, "node {n} returned {after} patches after node 1 was lost");
+    }
+}
+
+#[test]
 fn the_host_on_pico_zeros_own_usb_gets_the_same_picture() {
     let _serial = one_chain_at_a_time();
     let Some(rom) = available() else { return };

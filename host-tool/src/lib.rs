@@ -58,13 +58,17 @@ impl Target {
             Target::Sim(c) => format!("{} simulated boards at host speed, {} baud", c.nodes, c.baud),
             Target::Serial { path, baud } => format!("the boards on {path} at {baud} baud"),
             Target::Qemu(c) => format!("{} × {:?} in QEMU ({})", c.nodes, c.machine, c.target),
-            Target::Rp2040(c) => match c.host_link {
-                rp2040::HostLink::Uart => format!("{} × rp2040 at {} baud (emulated, rp2040js)", c.nodes, c.baud),
-                rp2040::HostLink::Usb => format!(
-                    "{} × rp2040 at {} baud, the host on board 0's USB (emulated, rp2040js)",
-                    c.nodes, c.baud
-                ),
-            },
+            Target::Rp2040(c) => format!(
+                "{} × rp2040 at {} baud{}{} (emulated, rp2040js)",
+                c.nodes,
+                c.baud,
+                if c.host_link == rp2040::HostLink::Usb {
+                    ", the host on board 0's USB"
+                } else {
+                    ""
+                },
+                if c.bypass { ", PIO spare links" } else { "" }
+            ),
         }
     }
 }

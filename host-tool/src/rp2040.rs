@@ -48,6 +48,8 @@ pub struct Rp2040Config {
     pub baud: u32,
     /// What the host is plugged into on board 0.
     pub host_link: HostLink,
+    /// Wire each board's PIO spare links to the board after next.
+    pub bypass: bool,
 }
 
 /// Board 0's link to the host: its UART0 (through a USB-serial adapter),
@@ -77,6 +79,7 @@ impl Rp2040Config {
             faults: Vec::new(),
             baud: 1_000_000,
             host_link: HostLink::Uart,
+            bypass: false,
         }
     }
 }
@@ -198,6 +201,7 @@ impl Rp2040Chain {
                 cfg.host_link.name(),
                 "--stdio",
             ])
+            .args(cfg.bypass.then_some("--bypass"))
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(std::fs::File::create(&log)?);

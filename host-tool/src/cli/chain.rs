@@ -46,9 +46,10 @@ pub struct ChainArgs {
     /// power cut, T in emulated seconds).
     #[arg(long, value_name = "SPEC")]
     pub fault: Vec<board_sim::Fault>,
-    /// Wire the spare links of the simulated chain (each node, and the
-    /// host, also to the node after next) so a failed node is bypassed.
-    #[arg(long, requires = "sim")]
+    /// Wire the spare links (each node also to the node after next, and
+    /// on --sim the host to node 1) so a failed node is bypassed. On
+    /// --rp2040, the Picos' PIO spare links.
+    #[arg(long)]
     pub bypass: bool,
     /// Heartbeat period on quiet links, in milliseconds.
     #[arg(long, value_name = "MS")]
@@ -129,11 +130,11 @@ impl ChainArgs {
                 );
             }
         }
-        let only_sim = |what: &str| format!("{what} needs --sim (or kill faults on --rp2040)");
+        let only_sim = |what: &str| format!("{what} needs --sim (or --rp2040 for kill faults and --bypass)");
         let kills_only = self.fault.iter().all(|f| matches!(f, board_sim::Fault::Kill { .. }));
         if let Some(nodes) = self.rp2040 {
-            if !kills_only || self.bypass {
-                bail!("{}", only_sim("--bypass and faults other than kill"));
+            if !kills_only {
+                bail!("{}", only_sim("faults other than kill"));
             }
             return Ok(Target::Rp2040(Rp2040Config {
                 bootrom: self.rp2040_bootrom.clone(),
@@ -141,6 +142,7 @@ impl ChainArgs {
                 faults: self.fault.clone(),
                 baud: self.baud,
                 host_link: self.host_link,
+                bypass: self.bypass,
                 ..Rp2040Config::new(nodes)
             }));
         }

@@ -3,6 +3,7 @@
 import { RP2040, Simulator } from 'rp2040js';
 import { loadSegments, FLASH_BASE } from './image.js';
 import { SINK } from './wire.js';
+import { PioClock } from './pio.js';
 import { writeFileSync } from 'node:fs';
 
 const NS_PER_CYCLE = 8; // rp2040js counts cycles at a fixed 125 MHz
@@ -115,8 +116,10 @@ class Profile {
 
   /** The hot loop of Board.step, sampling. */
   run(core, clock, next, board) {
+    const { pio } = board;
     do {
       const t = clock.nanosCounter + core.executeInstruction() * NS_PER_CYCLE;
+      if (pio.nextNs <= t) pio.runTo(t);
       if (core.cycles >= this.nextSample) {
         this.nextSample = core.cycles + PROFILE_EVERY;
         const pc = core.PC >>> 0;
@@ -164,6 +167,7 @@ export class Board {
     this.txLevel = [null, null]; // per UART: re-evaluates its TX interrupt (see connect)
     this.baudWarned = false;
     this.profile = PROFILE ? new Profile(`${PROFILE}.board${index}`) : null;
+    this.pio = new PioClock(this.rp); // after loadBootrom, which resets the PIO blocks
   }
 
   /** Total cycles executed (sleep in WFI is not counted). */
@@ -287,11 +291,12 @@ export class Board {
   }
 
   step(target) {
-    const { core, clock } = this;
+    const { core, clock, pio } = this;
     const in0 = this.in[0];
     const in1 = this.in[1];
     for (;;) {
       const now = clock.nanosCounter;
+      pio.runTo(now);
       let next = target;
       if (in0) {
         in0.deliver(now);
@@ -313,6 +318,7 @@ export class Board {
         }
         const alarm = clock.nextAlarm;
         if (alarm && alarm.nanos < next) next = alarm.nanos;
+        if (pio.nextNs < next) next = pio.nextNs;
         clock.tick(next - now); // fires the alarms due by then
         continue;
       }
@@ -328,6 +334,7 @@ export class Board {
         const alarm = clock.nextAlarm;
         if (alarm !== null && alarm.nanos <= t) clock.tick(t - clock.nanosCounter);
         else clock.nanosCounter = t;
+        if (pio.nextNs <= t) pio.runTo(t); // PIO cycles, each at its time, as the core passes them
       } while (clock.nanosCounter < next && !core.waiting && !this.dead);
     }
   }

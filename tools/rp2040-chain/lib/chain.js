@@ -5,16 +5,24 @@
 //    (or USB)
 //
 // With hostLink 'usb' the host is on board 0's own USB port (lib/usb.js)
-// and board 0's UART0 is loose, as on a Pico plugged into the PC.
+// and board 0's UART0 is loose, as on a Pico plugged into the PC. With
+// bypass, each board's PIO spare links (firmware/boards/common/rp/spare.rs)
+// are wired to the board after next:
+//
+//   board i GP6 (down spare TX) ──> board i+2 GP9 (up spare RX)
+//   board i GP7 (down spare RX) <── board i+2 GP8 (up spare TX)
 import { Board } from './board.js';
 import { UsbHost } from './usb.js';
+import { wirePin } from './pio.js';
 import { SINK, Wire } from './wire.js';
 
 const FIFO = 32;
+// The spare links' pins (firmware/boards/common/rp/spare.rs).
+const SPARE = { downTx: 6, downRx: 7, upTx: 8, upRx: 9 };
 
 export class Chain {
   /**
-   * @param {{bootrom:Uint32Array, segments:object[], boards:number, baud:number, hostLink?:'uart'|'usb', verbose?:boolean}} o
+   * @param {{bootrom:Uint32Array, segments:object[], boards:number, baud:number, hostLink?:'uart'|'usb', bypass?:boolean, verbose?:boolean}} o
    */
   constructor(o) {
     // 8N1: a start bit, 8 data bits and a stop bit on the wire per byte.
@@ -61,6 +69,13 @@ export class Chain {
       };
     }
     this.wires = [this.hostTx, ...up, ...down];
+    if (o.bypass) {
+      for (let i = 0; i + 2 < o.boards; i++) {
+        const [near, far] = [this.boards[i], this.boards[i + 2]];
+        wirePin(near, SPARE.downTx, far, SPARE.upRx, this.quantum);
+        wirePin(far, SPARE.upTx, near, SPARE.downRx, this.quantum);
+      }
+    }
   }
 
   /** Bytes from the host into board 0, from now on, after any still queued. */

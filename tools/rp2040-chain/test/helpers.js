@@ -15,11 +15,17 @@ export const ELF =
 // Never part of the project: the shared copy next to it (see /work/shared/rp2040/README.md).
 export const BOOTROM = process.env.RAYCHAIN_RP2040_BOOTROM ?? resolve(ROOT, '..', 'shared/rp2040/bootrom-b1.bin');
 
-/** Why the firmware tests cannot run here, or null if they can. */
+/**
+ * Why the firmware tests cannot run here, or null if they can. With
+ * RAYCHAIN_REQUIRE_RP2040 set (as .ci/run sets it) a missing image is an
+ * error, not a skip.
+ */
 export function missingImages() {
-  if (!existsSync(ELF)) return `no firmware ELF at ${ELF} (cd firmware/boards/rp2040 && cargo build --release)`;
-  if (!existsSync(BOOTROM)) return `no boot ROM at ${BOOTROM} (set RAYCHAIN_RP2040_BOOTROM)`;
-  return null;
+  let why = null;
+  if (!existsSync(ELF)) why = `no firmware ELF at ${ELF} (cd firmware/boards/rp2040 && cargo build --release)`;
+  else if (!existsSync(BOOTROM)) why = `no boot ROM at ${BOOTROM} (set RAYCHAIN_RP2040_BOOTROM)`;
+  if (why && process.env.RAYCHAIN_REQUIRE_RP2040) throw new Error(`RAYCHAIN_REQUIRE_RP2040 is set but ${why}`);
+  return why;
 }
 
 export const MSG = { ENUMERATE: 0, NODE_INFO: 1, ENUMERATE_END: 2, HEARTBEAT: 11 };

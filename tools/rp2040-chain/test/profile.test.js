@@ -20,18 +20,18 @@ test('legacy Rust names are demangled, hash dropped', () => {
 
 test('the firmware ELF names its functions, and profile.js sums samples by them', { skip: missingImages() ?? false }, () => {
   const symbols = readSymbols(ELF);
-  const run = symbols.find((s) => s.name === 'firmware::board::run');
-  assert.ok(run, 'firmware::board::run among the symbols');
+  const run = symbols.find((s) => s.name === 'firmware::board::run_spares');
+  assert.ok(run, 'firmware::board::run_spares (the main loop) among the symbols');
   assert.ok(symbols.every((s, i) => i === 0 || symbols[i - 1].addr <= s.addr), 'sorted by address');
   const dir = mkdtempSync(join(tmpdir(), 'profile-'));
   try {
     const samples = join(dir, 'p.board0');
-    // Three samples inside board::run (one with the Thumb bit), one in the ROM.
+    // Three samples inside board::run_spares (one with the Thumb bit), one in the ROM.
     writeFileSync(samples, `${run.addr.toString(16)} 2\n${(run.addr + 1).toString(16)} 1\n100 1\n`);
     const r = spawnSync(process.execPath, [join(TOOL, 'profile.js'), '--elf', ELF, samples], { encoding: 'utf8' });
     assert.equal(r.status, 0, r.stderr);
     assert.match(r.stdout, /^4 samples/);
-    assert.match(r.stdout, / 75\.0% {2}firmware::board::run\n/);
+    assert.match(r.stdout, / 75\.0% {2}firmware::board::run_spares\n/);
     assert.match(r.stdout, / 25\.0% {2}\(boot ROM\)\n/);
     assert.ok(readFileSync(samples, 'utf8').length > 0);
   } finally {

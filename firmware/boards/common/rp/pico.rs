@@ -20,7 +20,7 @@
 use crate::hal::{
     self,
     clocks::init_clocks_and_plls,
-    gpio::{bank0, FunctionUart, Pin, PullDown},
+    gpio::{bank0, FunctionPio0, FunctionUart, Pin, PullDown, PullUp},
     pac::{self, interrupt},
     uart::{DataBits, Enabled, Reader, StopBits, UartConfig, UartDevice, UartPeripheral, ValidUartPinout, Writer},
     Clock as _, Sio, Watchdog,
@@ -33,14 +33,16 @@ use firmware::irq_link::{IrqRx, IrqTx, RxQueue, TxQueue};
 use firmware::node::{Clock, Config};
 use fugit::{HertzU32, RateExtU32};
 
+#[path = "spare.rs"]
+mod spare;
 #[path = "usb.rs"]
 mod usb;
 
 const XTAL_HZ: u32 = 12_000_000;
 const BAUD: u32 = parse_baud(env!("RAYCHAIN_BAUD"));
-const RX_QUEUE: usize = 2048;
+pub(crate) const RX_QUEUE: usize = 2048;
 /// Enough to keep the 32-byte FIFO fed between two polls of the node.
-const TX_QUEUE: usize = 512;
+pub(crate) const TX_QUEUE: usize = 512;
 
 type UpPins = (
     Pin<bank0::Gpio0, FunctionUart, PullDown>,
@@ -149,6 +151,18 @@ fn main() -> ! {
     // A millisecond tick, only to wake WFI for the node's timers.
     raychain_board::start_systick(&mut core.SYST, clocks.system_clock.freq().to_Hz() / 1000 - 1);
 
+    // The spare links' pins are PIO0's; their receivers idle high.
+    let _spare_pins = (
+        pins.gpio6.into_function::<FunctionPio0>(),
+        pins.gpio7.into_function::<FunctionPio0>().into_pull_type::<PullUp>(),
+        pins.gpio8.into_function::<FunctionPio0>(),
+        pins.gpio9.into_function::<FunctionPio0>().into_pull_type::<PullUp>(),
+    );
+    let (up_spare, down_spare) =
+        spare::start(pac.PIO0, &mut pac.RESETS, clocks.system_clock.freq().to_Hz(), BAUD).unwrap();
+    // SAFETY: as for the UARTs: the handler touches the spares' halves and queues only.
+    unsafe { NVIC::unmask(pac::Interrupt::PIO0_IRQ_0) };
+
     let mut led = pins.gpio25.into_push_pull_output();
     let clock = TimerClock(board_timer!(pac, &clocks));
     usb::start(usb_bus!(pac, clocks));
@@ -167,7 +181,7 @@ fn main() -> ! {
     let show = |lit: bool| {
         let _ = if lit { led.set_high() } else { led.set_low() };
     };
-    raychain_board::run(node, up, down, &clock, 1000, show)
+    raychain_board::run_spares(node, (up, down, up_spare, down_spare), &clock, 1000, show)
 }
 
 #[interrupt]
