@@ -53,14 +53,31 @@ pub struct HostLinkArgs {
     /// Reports to ask for on each link.
     #[arg(long, default_value_t = 2000)]
     replies: usize,
-    /// The UART link rate the Pico firmware was built for.
+    #[command(flatten)]
+    pico: PicoArgs,
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+}
+
+/// The emulated Pico a benchmark runs on.
+#[derive(Args)]
+pub struct PicoArgs {
+    /// The link rate the Pico firmware was built for.
     #[arg(long, default_value_t = 1_000_000)]
     baud: u32,
     /// The RP2040 boot ROM (or RAYCHAIN_RP2040_BOOTROM).
     #[arg(long, value_name = "FILE")]
     rp2040_bootrom: Option<PathBuf>,
-    #[arg(long, value_name = "FILE")]
-    json: Option<PathBuf>,
+}
+
+impl PicoArgs {
+    fn config(&self) -> Rp2040Config {
+        Rp2040Config {
+            bootrom: self.rp2040_bootrom.clone(),
+            baud: self.baud,
+            ..Rp2040Config::new(1)
+        }
+    }
 }
 
 #[derive(Args)]
@@ -74,12 +91,8 @@ pub struct ChainCheckArgs {
     schedule: ScheduleArgs,
     #[arg(long, value_enum, default_value_t = Number::F32)]
     number: Number,
-    /// The link rate the Pico firmware was built for.
-    #[arg(long, default_value_t = 1_000_000)]
-    baud: u32,
-    /// The RP2040 boot ROM (or RAYCHAIN_RP2040_BOOTROM).
-    #[arg(long, value_name = "FILE")]
-    rp2040_bootrom: Option<PathBuf>,
+    #[command(flatten)]
+    pico: PicoArgs,
     #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
 }
@@ -407,11 +420,7 @@ fn ratio(args: RatioArgs) -> Result<()> {
 
 fn host_link(args: HostLinkArgs) -> Result<()> {
     use host_tool::rp2040::HostLink;
-    let pico = Rp2040Config {
-        bootrom: args.rp2040_bootrom.clone(),
-        baud: args.baud,
-        ..Rp2040Config::new(1)
-    };
+    let pico = args.pico.config();
     let scene = Scene::load(&args.scene)?;
     println!(
         "{:>5} {:>6} {:>9} {:>10} {:>8} {:>9} {:>10} {:>10}",
@@ -443,12 +452,8 @@ fn chain(args: ChainCheckArgs) -> Result<()> {
         bail!("--number auto is not a setting both chains can share; give f32 or fixed");
     };
     check_chain_sizes(&args.nodes)?;
-    let base = virtual_settings(&args.scene, &scene, &args.schedule, number, args.baud)?;
-    let pico = Rp2040Config {
-        bootrom: args.rp2040_bootrom.clone(),
-        baud: args.baud,
-        ..Rp2040Config::new(1)
-    };
+    let base = virtual_settings(&args.scene, &scene, &args.schedule, number, args.pico.baud)?;
+    let pico = args.pico.config();
     println!(
         "{:>5} {:>11} {:>10} {:>8} {:>14} {:>14} {:>8}",
         "nodes", "emulated s", "virtual s", "ratio", "emul cyc/px", "model cyc/px", "picture"
