@@ -73,8 +73,12 @@ where
 }
 
 /// The four links a board with spares hands over: up, down, up spare, down spare.
-pub type QueuedLinks<W1, W2, W3, W4, const N: usize> =
-    (QueuedLink<W1, N>, QueuedLink<W2, N>, QueuedLink<W3, N>, QueuedLink<W4, N>);
+pub type QueuedLinks<W1, W2, W3, W4, const N: usize> = (
+    QueuedLink<W1, N>,
+    QueuedLink<W2, N>,
+    QueuedLink<W3, N>,
+    QueuedLink<W4, N>,
+);
 
 /// Sleeps unless a byte came in since the poll; a pending interrupt wakes
 /// WFI even with interrupts masked.
