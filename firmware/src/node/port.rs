@@ -157,6 +157,18 @@ impl Port {
     }
 
     fn transmit<L: Link>(&mut self, link: &mut L) {
+        // Most polls have nothing to send: say so before the work of sending.
+        if !self.arq.has_output() {
+            return;
+        }
+        self.send_output(link);
+    }
+
+    /// What the link layer has ready, as far as `link` takes it. Apart from
+    /// [`Port::transmit`] so that a poll with nothing to send does not pay
+    /// for this one's setup (on the M0+, most of an idle poll's cycles).
+    #[inline(never)]
+    fn send_output<L: Link>(&mut self, link: &mut L) {
         while link.write_ready().unwrap_or(false) {
             let out = self.arq.outgoing();
             if out.is_empty() {
@@ -235,6 +247,23 @@ impl Node {
     /// frame that finds no room is refused by the link layer, which holds
     /// the sender back and asks for it again once there is room.
     pub(super) fn receive_from<L: Link>(&mut self, side: Side, link: &mut L, now: u64) {
+        let port = &self.ports[side as usize];
+        if port.chunk_pos == port.chunk_len && !link.read_ready().unwrap_or(false) {
+            // Nothing to take in: only say how much room there is, as
+            // every poll must (a node that has room again stops saying BUSY).
+            let (room, ample) = (self.room_for(side, 1), self.room_for(side, 2));
+            self.ports[side as usize].arq.set_room(room, ample);
+            return;
+        }
+        self.take_frames(side, link, now);
+    }
+
+    /// [`Node::receive_from`] with bytes to take, apart so that the many
+    /// polls with none do not pay for this one's setup: on the M0+, with
+    /// everything a message can do inlined here, its prologue alone was
+    /// most of an idle poll's cycles.
+    #[inline(never)]
+    fn take_frames<L: Link>(&mut self, side: Side, link: &mut L, now: u64) {
         loop {
             let (room, ample) = (self.room_for(side, 1), self.room_for(side, 2));
             self.ports[side as usize].arq.set_room(room, ample);
