@@ -12,6 +12,8 @@
 //! - UART1 (GP4 TX, GP5 RX) is the downstream link, to the next Pico;
 //! - both run at `RAYCHAIN_BAUD` (build time, 1 Mbaud by default), 8N1,
 //!   received and sent by interrupt through fixed queues;
+//! - PIO0 runs the two spare links of the paper's bypass, to the Picos two
+//!   away (GP6-GP9, `spare.rs`);
 //! - the clock is the 1 MHz timer; SysTick wakes WFI every millisecond;
 //! - the LED (GP25) blinks slowly when idle, is lit while rendering and
 //!   flickers fast when a neighbour was lost;
@@ -44,13 +46,15 @@ pub(crate) const RX_QUEUE: usize = 2048;
 /// Enough to keep the 32-byte FIFO fed between two polls of the node.
 pub(crate) const TX_QUEUE: usize = 512;
 
+// Receivers pulled up, so that a loose RX pin (UART0 of a Pico on USB,
+// UART1 of the last) idles high instead of reading a break.
 type UpPins = (
     Pin<bank0::Gpio0, FunctionUart, PullDown>,
-    Pin<bank0::Gpio1, FunctionUart, PullDown>,
+    Pin<bank0::Gpio1, FunctionUart, PullUp>,
 );
 type DownPins = (
     Pin<bank0::Gpio4, FunctionUart, PullDown>,
-    Pin<bank0::Gpio5, FunctionUart, PullDown>,
+    Pin<bank0::Gpio5, FunctionUart, PullUp>,
 );
 
 static UP_QUEUE: RxQueue<RX_QUEUE> = RxQueue::new();
@@ -134,11 +138,11 @@ fn main() -> ! {
     let pins = hal::gpio::Pins::new(pac.IO_BANK0, pac.PADS_BANK0, sio.gpio_bank0, &mut pac.RESETS);
     let uart_hz = clocks.peripheral_clock.freq();
 
-    let up_pins: UpPins = (pins.gpio0.into_function(), pins.gpio1.into_function());
+    let up_pins: UpPins = (pins.gpio0.into_function(), pins.gpio1.into_function().into_pull_type());
     let (up_reader, up_writer) = link(pac.UART0, up_pins, &mut pac.RESETS, uart_hz).split();
     UP_RX.install(up_reader);
     UP_TX.install(up_writer);
-    let down_pins: DownPins = (pins.gpio4.into_function(), pins.gpio5.into_function());
+    let down_pins: DownPins = (pins.gpio4.into_function(), pins.gpio5.into_function().into_pull_type());
     let (down_reader, down_writer) = link(pac.UART1, down_pins, &mut pac.RESETS, uart_hz).split();
     DOWN_RX.install(down_reader);
     DOWN_TX.install(down_writer);
