@@ -257,11 +257,62 @@ fn bench_scaling_writes_one_json_object_a_run_and_a_chart() {
 }
 
 #[test]
+fn bench_timeline_accounts_for_every_result_byte_and_every_node() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scenes().join("whitted.toml");
+    let args = [
+        "bench",
+        "timeline",
+        scene.to_str().unwrap(),
+        "--size",
+        "64x48",
+        "--nodes",
+        "6",
+        "--groups",
+        "3",
+        "--json",
+        "t.json",
+    ];
+    let out = raychain(&args, dir.path());
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let t: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("t.json")).unwrap()).unwrap();
+    let f = |key: &str| t[key].as_f64().unwrap();
+    // Nothing beats spreading the compute evenly, nor the link carrying these results.
+    assert!(f("span_s") >= f("compute_s") && f("span_s") >= f("link_s"), "{t}");
+    assert!(f("free_links_s") >= f("compute_s"), "{t}");
+    // Every result frame is in some bucket: their link time is what the buckets add up to.
+    let use_s: f64 = t["link_use"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|u| u.as_f64().unwrap())
+        .sum::<f64>()
+        * f("bucket_s");
+    assert!(use_s > 0.0 && use_s <= f("link_s"), "{t}");
+    let groups = t["groups"].as_array().unwrap();
+    assert_eq!(groups.len(), 3);
+    assert_eq!(
+        (groups[0]["from"].as_u64(), groups[2]["to"].as_u64()),
+        (Some(0), Some(5))
+    );
+    // 64x48 at 16x16 is 12 patches, some cut: every one is some group's.
+    let patches: u64 = groups.iter().map(|g| g["patches"].as_u64().unwrap()).sum();
+    assert!(patches >= 12, "{t}");
+    assert!(
+        groups
+            .iter()
+            .all(|g| (0.0..=1.0).contains(&g["busy"].as_f64().unwrap())),
+        "{t}"
+    );
+    assert!(text(&out.stdout).contains("host link carrying results"));
+}
+
+#[test]
 fn bad_values_are_refused_before_any_work() {
     let dir = tempfile::tempdir().unwrap();
     let scene = scenes().join("whitted.toml");
     let scene = scene.to_str().unwrap();
-    let cases: [(&[&str], &str); 5] = [
+    let cases: [(&[&str], &str); 6] = [
         (
             &["render", scene, "--sim", "2", "--baud", "0", "-o", "x.png"],
             "--baud must be 300 to 7812500",
@@ -273,6 +324,7 @@ fn bad_values_are_refused_before_any_work() {
         ),
         (&["render", scene, "--sim", "500", "-o", "x.png"], "holds 256 at most"),
         (&["bench", "scaling", scene, "--baud", "0"], "--baud must be"),
+        (&["bench", "timeline", scene, "--bucket-ms", "0"], "--bucket-ms"),
     ];
     for (args, says) in cases {
         let started = std::time::Instant::now();

@@ -1,6 +1,6 @@
 //! Developer tools, not part of a render: benchmarks in virtual time, the
 //! cost model's calibration, charts, firmware sizes, and the virtual chain
-//! checked against the emulated Pico chain. `raychain bench …`, `raychain
+//! checked against the emulated Pico chain, and a render's timeline. `raychain bench …`, `raychain
 //! chart` and `raychain sizes` run them.
 
 pub mod bench;
@@ -10,3 +10,4 @@ pub mod host_link;
 pub mod lockstep;
 pub mod ratio;
 pub mod sizes;
+pub mod timeline;
