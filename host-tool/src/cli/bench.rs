@@ -546,17 +546,18 @@ fn timeline(args: TimelineArgs) -> Result<()> {
         println!("  {:>7.3} s {}", row as f64 * 10.0 * t.bucket_s, cells.join(""));
     }
     println!(
-        "{:>9} {:>8} {:>6} {:>6} {:>8} {:>8}",
-        "nodes", "patches", "busy", "idle", "first s", "last s"
+        "{:>9} {:>8} {:>6} {:>6} {:>6} {:>8} {:>8}",
+        "nodes", "patches", "busy", "idle", "held", "first s", "last s"
     );
     let at = |s: Option<f64>| s.map_or("-".into(), |s| format!("{s:.3}"));
     for g in &t.groups {
         println!(
-            "{:>9} {:>8} {:>6.3} {:>6.3} {:>8} {:>8}",
+            "{:>9} {:>8} {:>6.3} {:>6.3} {:>6.3} {:>8} {:>8}",
             format!("{}-{}", g.from, g.to),
             g.patches,
             g.busy,
             g.idle,
+            g.held,
             at(g.first_s),
             at(g.last_s)
         );

@@ -37,6 +37,9 @@ pub struct NodeGroup {
     pub busy: f64,
     /// Mean share of the span its nodes waited for a patch to come.
     pub idle: f64,
+    /// Mean share of the span its nodes spent, patch under way, routing
+    /// others' frames or waiting for room to queue the result.
+    pub held: f64,
     /// When the host had the stretch's first and last result, if any.
     pub first_s: Option<f64>,
     pub last_s: Option<f64>,
@@ -81,6 +84,7 @@ pub fn timeline(run: &VirtualRun, cpu_hz: f64, baud: u32, bucket_s: f64, groups:
                 patches: mine.len(),
                 busy: share(|r| r.ticks),
                 idle: share(|r| r.idle),
+                held: share(|r| r.elapsed.saturating_sub(r.ticks)),
                 first_s: received.clone().reduce(f64::min),
                 last_s: received.reduce(f64::max),
             }
@@ -160,15 +164,20 @@ mod tests {
         assert_eq!((a.from, a.to, a.patches, b.from, b.to, b.patches), (0, 0, 1, 1, 1, 2));
         assert!((a.busy - 0.25).abs() < 1e-9 && (b.busy - 0.75).abs() < 1e-9);
         assert!((b.idle - 0.125).abs() < 1e-9 && a.idle == 0.0);
+        assert!(a.held == 0.0 && b.held == 0.0, "elapsed is ticks here");
         assert_eq!((b.first_s, b.last_s), (Some(0.15), Some(0.399)));
     }
 
     #[test]
     fn a_stretch_that_got_no_work_says_so() {
-        let r = run(4, 0.2, vec![record(0, 100, 0, 10, 100)]);
+        let mut slow = record(0, 100, 0, 10, 100);
+        slow.elapsed = 150;
+        let r = run(4, 0.2, vec![slow]);
         let t = timeline(&r, 1000.0, 1000, 0.05, 8);
         assert_eq!(t.groups.len(), 4, "no more stretches than nodes");
         assert_eq!((t.groups[3].patches, t.groups[3].first_s), (0, None));
         assert_eq!(t.groups[3].busy, 0.0);
+        // 50 ticks of 1000 a second between its first pixel and its result, not computing.
+        assert!((t.groups[0].held - 0.25).abs() < 1e-9, "{:?}", t.groups[0]);
     }
 }
