@@ -156,34 +156,53 @@ fn a_pico_that_loses_power_mid_render_loses_no_pixel() {
     assert!(r.stats.nodes.iter().find(|n| n.id == 2).is_some_and(|n| n.lost));
 }
 
-#[test]
-fn a_dead_pico_is_bypassed_over_the_pio_spare_links() {
+/// `nodes` Picos with their spare links wired, Pico `dead` losing power 40%
+/// into the render: only it is lost, the Picos beyond it go on rendering,
+/// and the picture is the sim's.
+fn a_dead_pico_is_bypassed(nodes: usize, dead: u16) {
     let _serial = one_chain_at_a_time();
     let Some(rom) = available() else { return };
-    // The command: --rp2040 4 --bypass --fault kill:1@40% --size 32x32.
     let scene = load_scene("whitted.toml", Some((32, 32)));
     let settings = RenderSettings::default();
-    let whole = render_sim_with(&scene, sim(4), &settings);
+    let whole = render_sim_with(&scene, sim(nodes), &settings);
     let cfg = Rp2040Config {
         bypass: true,
-        faults: vec!["kill:1@40%".parse().unwrap()],
-        ..config(4, rom)
+        faults: vec![format!("kill:{dead}@40%").parse().unwrap()],
+        ..config(nodes, rom)
     };
     let r = render_pico(&scene, cfg, &settings);
-    assert!(png_bytes(&r) == png_bytes(&whole), "the picture differs after a death");
+    assert!(
+        png_bytes(&r) == png_bytes(&whole),
+        "the picture differs after Pico {dead} died"
+    );
     let f = &r.stats.faults;
-    // Only the dead Pico is lost: node 0 reaches 2 and 3 over its PIO link to node 2.
-    assert_eq!(f.lost, [1], "{f:?}");
+    assert_eq!(f.lost, [dead], "{f:?}");
     assert_eq!(f.rendered_by_host, 0, "the chain finished the render: {f:?}");
     let found = f.detections[0].1;
-    for n in [2u16, 3] {
+    for n in dead + 1..nodes as u16 {
         let after = r
             .records
             .iter()
             .filter(|p| p.node == Some(n) && p.received > found)
             .count();
-        assert!(after >= 1, "node {n} returned {after} patches after node 1 was lost");
+        assert!(
+            after >= 1,
+            "node {n} returned {after} patches after node {dead} was lost"
+        );
     }
+}
+
+#[test]
+fn a_dead_pico_is_bypassed_over_the_pio_spare_links() {
+    // The command: --rp2040 4 --bypass --fault kill:1@40% --size 32x32.
+    // Node 0 reaches 2 and 3 over its PIO link to node 2.
+    a_dead_pico_is_bypassed(4, 1);
+}
+
+#[test]
+fn a_dead_pico_zero_is_bypassed_over_the_hosts_spare_port() {
+    // The host's spare port is wired to Pico 1's up spare link (GP8/GP9).
+    a_dead_pico_is_bypassed(3, 0);
 }
 
 #[test]

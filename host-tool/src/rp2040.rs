@@ -2,8 +2,9 @@
 //! image on rp2040js, stepped in lockstep by `tools/rp2040-chain` (Node).
 //!
 //! The host talks to it through a pipe in records (tools/rp2040-chain/README.md):
-//! `S` bytes for board 0's UART0, `R` run until a time (or until a frame
-//! reaches the host), `K` cut a board's power. Every byte on every link
+//! `S` bytes for board 0's UART0, `T` for the host's spare port (board 1's
+//! up spare link, with bypass wiring), `R` run until a time (or until a
+//! frame reaches the host), `K` cut a board's power. Every byte on every link
 //! takes its 10 bit times in emulated time, so the host's clock here is the
 //! chain's: enumeration, heartbeats, timeouts and the render all run in
 //! emulated time, and the same input gives the same cycles.
@@ -48,7 +49,8 @@ pub struct Rp2040Config {
     pub baud: u32,
     /// What the host is plugged into on board 0.
     pub host_link: HostLink,
-    /// Wire each board's PIO spare links to the board after next.
+    /// Wire each board's PIO spare links to the board after next, and the
+    /// host's spare port to board 1's.
     pub bypass: bool,
 }
 
@@ -140,17 +142,28 @@ pub fn missing_tools() -> Option<String> {
 
 /// A record from the chain driver.
 enum Reply {
-    Output { now_ns: u64, bytes: Vec<u8> },
+    /// What board 0 sent the host, and what board 1 sent its spare port.
+    Output {
+        now_ns: u64,
+        bytes: Vec<u8>,
+        spare: Vec<u8>,
+    },
     Cycles(u64),
     Closed(String),
 }
 
-/// The chain driver process and the host's end of board 0's UART0.
+/// The chain driver process and the host's ends of its links: board 0's
+/// UART0 and, with bypass wiring, the spare port to board 1.
 pub struct Rp2040Chain {
     child: Child,
     stdin: ChildStdin,
     replies: Receiver<Reply>,
-    host: HostEnd,
+    /// Port 0 to board 0, port 1 (if wired) to board 1's up spare link.
+    ports: Vec<HostEnd>,
+    /// The port the host's messages go to.
+    active: usize,
+    /// When each port last brought a valid frame.
+    heard_ns: Vec<Option<u64>>,
     now_ns: u64,
     incoming: VecDeque<Incoming>,
     closed: Option<String>,
@@ -215,11 +228,14 @@ impl Rp2040Chain {
             .name("rp2040-chain".into())
             .spawn(move || read_replies(BufReader::new(stdout), tx))
             .context("starting the chain reader")?;
+        let ports = if cfg.bypass && cfg.nodes >= 2 { 2 } else { 1 };
         Ok(Rp2040Chain {
             child,
             stdin,
             replies,
-            host: HostEnd::default(),
+            ports: (0..ports).map(|_| HostEnd::default()).collect(),
+            active: 0,
+            heard_ns: vec![None; ports],
             now_ns: 0,
             incoming: VecDeque::new(),
             closed: None,
@@ -248,13 +264,24 @@ impl Rp2040Chain {
         }
     }
 
-    fn take_bytes(&mut self, bytes: &[u8]) {
-        self.counts.bytes_rx += bytes.len() as u64;
+    fn take_bytes(&mut self, port: usize, bytes: &[u8]) {
+        if port == 0 {
+            self.counts.bytes_rx += bytes.len() as u64;
+        }
         for &b in bytes {
-            match self.host.push(b) {
-                Some(Heard::Message(m)) => self.incoming.push_back(Incoming::Message(m)),
-                // Heartbeats are passed up so the host hears them.
-                Some(Heard::Link) => self.incoming.push_back(Incoming::Message(Message::Heartbeat)),
+            match self.ports[port].push(b) {
+                Some(Heard::Message(m)) => {
+                    self.heard_ns[port] = Some(self.now_ns);
+                    self.incoming.push_back(Incoming::Message(m));
+                }
+                // Heartbeats are passed up so the host hears them, from
+                // the port in use: the other's only say it could take over.
+                Some(Heard::Link) => {
+                    self.heard_ns[port] = Some(self.now_ns);
+                    if port == self.active {
+                        self.incoming.push_back(Incoming::Message(Message::Heartbeat));
+                    }
+                }
                 Some(Heard::Dropped { reason, payload }) => {
                     self.counts.frames_dropped += 1;
                     if reason == DropReason::Undecodable {
@@ -268,17 +295,22 @@ impl Rp2040Chain {
         }
     }
 
-    /// Writes what the host's link layer has ready to board 0's UART.
+    /// Writes what each port's link layer has ready: board 0's UART ('S'),
+    /// the spare port ('T').
     fn transmit(&mut self) -> Result<()> {
-        let mut record = vec![b'S', 0, 0, 0, 0];
-        self.host.output(&mut record);
-        let n = record.len() - 5;
-        if n == 0 {
-            return Ok(());
+        for port in 0..self.ports.len() {
+            let mut record = vec![if port == 0 { b'S' } else { b'T' }, 0, 0, 0, 0];
+            self.ports[port].output(&mut record);
+            let n = record.len() - 5;
+            if n == 0 {
+                continue;
+            }
+            record[1..5].copy_from_slice(&(n as u32).to_le_bytes());
+            self.write(&record)?;
+            if port == 0 {
+                self.counts.bytes_tx += n as u64;
+            }
         }
-        record[1..5].copy_from_slice(&(n as u32).to_le_bytes());
-        self.write(&record)?;
-        self.counts.bytes_tx += n as u64;
         Ok(())
     }
 
@@ -296,7 +328,12 @@ impl Rp2040Chain {
 
 impl Steppable for Rp2040Chain {
     fn send(&mut self, msg: &Message) -> Result<()> {
-        self.host.send(msg);
+        if *msg == Message::Heartbeat {
+            // Every port beats, so board 1 knows its spare to the host is there.
+            self.ports.iter_mut().for_each(|p| p.send(msg));
+        } else {
+            self.ports[self.active].send(msg);
+        }
         self.transmit()
     }
 
@@ -318,9 +355,12 @@ impl Steppable for Rp2040Chain {
                 continue;
             }
             match self.replies.recv_timeout(STEP_WALL_LIMIT) {
-                Ok(Reply::Output { now_ns, bytes }) => {
+                Ok(Reply::Output { now_ns, bytes, spare }) => {
                     self.now_ns = self.now_ns.max(now_ns);
-                    self.take_bytes(&bytes);
+                    self.take_bytes(0, &bytes);
+                    if self.ports.len() > 1 {
+                        self.take_bytes(1, &spare);
+                    }
                     // Acknowledgements and repeats go at once.
                     if let Err(e) = self.transmit() {
                         self.closed = Some(format!("{e:#}"));
@@ -355,6 +395,20 @@ impl Steppable for Rp2040Chain {
     fn kill(&mut self, node: usize) -> bool {
         u8::try_from(node).is_ok_and(|n| self.write(&[b'K', n]).is_ok())
     }
+
+    fn switch_to_spare(&mut self, timeout_ns: u64) -> bool {
+        let spare = self.active + 1;
+        let heard = self.heard_ns.get(spare).copied().flatten();
+        if heard.is_some_and(|t| self.now_ns.saturating_sub(t) <= timeout_ns) {
+            self.active = spare;
+            return true;
+        }
+        false
+    }
+
+    fn on_spare(&self) -> bool {
+        self.active > 0
+    }
 }
 
 impl Drop for Rp2040Chain {
@@ -366,7 +420,8 @@ impl Drop for Rp2040Chain {
     }
 }
 
-/// Parses the driver's records: `O u64 now_ns u32 len bytes` and `c u64 cycles`.
+/// Parses the driver's records: `O u64 now_ns u32 len bytes u32 len bytes`
+/// and `c u64 cycles`.
 fn read_replies(mut out: impl Read, tx: mpsc::Sender<Reply>) {
     let u64_of = |out: &mut dyn Read| -> std::io::Result<u64> {
         let mut b = [0u8; 8];
@@ -380,11 +435,15 @@ fn read_replies(mut out: impl Read, tx: mpsc::Sender<Reply>) {
             match kind[0] {
                 b'O' => {
                     let now_ns = u64_of(&mut out)?;
-                    let mut len = [0u8; 4];
-                    out.read_exact(&mut len)?;
-                    let mut bytes = vec![0u8; u32::from_le_bytes(len) as usize];
-                    out.read_exact(&mut bytes)?;
-                    Ok(Reply::Output { now_ns, bytes })
+                    let mut bytes = || -> std::io::Result<Vec<u8>> {
+                        let mut len = [0u8; 4];
+                        out.read_exact(&mut len)?;
+                        let mut bytes = vec![0u8; u32::from_le_bytes(len) as usize];
+                        out.read_exact(&mut bytes)?;
+                        Ok(bytes)
+                    };
+                    let (bytes, spare) = (bytes()?, bytes()?);
+                    Ok(Reply::Output { now_ns, bytes, spare })
                 }
                 b'c' => Ok(Reply::Cycles(u64_of(&mut out)?)),
                 other => Ok(Reply::Closed(format!("unknown record {other:#04x} from the chain"))),

@@ -98,6 +98,15 @@ pub trait Steppable {
     fn garble(&mut self, _a: usize, _b: usize, _until_ns: u64) -> bool {
         false
     }
+    /// Moves the host to its spare port to node 1, if it has one that was
+    /// heard within `timeout_ns`; says whether it did.
+    fn switch_to_spare(&mut self, _timeout_ns: u64) -> bool {
+        false
+    }
+    /// Whether the spare port is in use (node 0 is bypassed).
+    fn on_spare(&self) -> bool {
+        false
+    }
 }
 
 /// A [`Steppable`] chain as a [`Transport`]: heartbeats on the host's side
@@ -215,6 +224,19 @@ impl<C: Steppable> Transport for Stepped<C> {
 
     fn silence(&self) -> Duration {
         Duration::from_nanos(self.chain.now_ns().saturating_sub(self.last_heard))
+    }
+
+    fn switch_to_spare(&mut self, timeout: Duration) -> bool {
+        let moved = self.chain.switch_to_spare(timeout.as_nanos() as u64);
+        if moved {
+            // Silence counts on the port now in use.
+            self.last_heard = self.chain.now_ns();
+        }
+        moved
+    }
+
+    fn on_spare(&self) -> bool {
+        self.chain.on_spare()
     }
 
     fn counts(&self) -> LinkCounts {

@@ -11,7 +11,12 @@
 //
 //   board i GP6 (down spare TX) ──> board i+2 GP9 (up spare RX)
 //   board i GP7 (down spare RX) <── board i+2 GP8 (up spare TX)
+//
+// and the host has a spare port of its own (lib/pinuart.js) on board 1's
+// up spare link, board 1 GP8/GP9, as board -1 would be: with board 0 dead
+// the host reaches the rest of the chain there.
 import { Board } from './board.js';
+import { PinUart } from './pinuart.js';
 import { UsbHost } from './usb.js';
 import { wirePin } from './pio.js';
 import { SINK, Wire } from './wire.js';
@@ -76,6 +81,17 @@ export class Chain {
         wirePin(far, SPARE.upTx, near, SPARE.downRx, this.quantum);
       }
     }
+    this.spare = o.bypass && o.boards >= 2 ? new PinUart(this.boards[1], SPARE.upTx, SPARE.upRx, o.baud, this.quantum) : null;
+  }
+
+  /** Bytes from the host's spare port into board 1's up spare link (none without one). */
+  sendSpare(bytes) {
+    this.spare?.send(bytes, this.now);
+  }
+
+  /** Everything board 1 has sent the host's spare port so far, and forgets it. */
+  collectSpare() {
+    return this.spare ? this.spare.collect() : Buffer.alloc(0);
   }
 
   /** Bytes from the host into board 0, from now on, after any still queued. */
@@ -98,13 +114,15 @@ export class Chain {
 
   /**
    * Runs every live board until `deadline` ns, or, with `untilFrameEnd`,
-   * until the moment a 0x00 has reached the host if that is sooner. Returns
-   * whether it stopped for a frame end.
+   * until the moment a 0x00 has reached the host if that is sooner (on the
+   * spare port, by the end of that quantum). Returns whether it stopped for
+   * a frame end.
    */
   run(deadline, untilFrameEnd = false) {
-    const { boards, wires, toHost } = this;
+    const { boards, wires, toHost, spare } = this;
+    const ended = () => this.frameEnds > 0 || (spare !== null && spare.frameEnds > 0);
     while (this.now < deadline) {
-      if (untilFrameEnd && this.frameEnds > 0) return true;
+      if (untilFrameEnd && ended()) return true;
       const t = this.now;
       // Put every byte whose start bit is due by t on its wire, so arrivals
       // in [t, t + quantum) are all known before any board runs.
@@ -121,7 +139,8 @@ export class Chain {
       // Wires into nothing (the last UART1, a dead board) have no board to
       // take their bytes: let them fall off the end.
       for (const w of wires) if (w.rx === SINK) w.deliver(end);
+      spare?.poll(end);
     }
-    return untilFrameEnd && this.frameEnds > 0;
+    return untilFrameEnd && ended();
   }
 }

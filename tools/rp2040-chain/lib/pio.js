@@ -76,9 +76,17 @@ export class PioClock {
     this.nextNs = cycle < input ? cycle : input;
   }
 
-  /** A wire brings `value` to `pin` at `ns` (never earlier than the last one it brought). */
+  /**
+   * A wire brings `value` to `pin` at `ns` (never earlier than the last one
+   * it brought, nor before the quantum under way ends). Wires each bring
+   * theirs in time order, but the host's spare port sends a byte's bits
+   * ahead: kept in time order across them.
+   */
   input(ns, pin, value) {
-    this.inputs.push([ns, pin, value]);
+    const { inputs } = this;
+    let at = inputs.length;
+    while (at > this.inHead && inputs[at - 1][0] > ns) at--;
+    inputs.splice(at, 0, [ns, pin, value]);
     if (ns < this.nextNs) this.nextNs = ns;
   }
 

@@ -2,12 +2,17 @@
 //
 //   host -> chain                      chain -> host
 //   'S' u32 len, len bytes             (nothing)
-//   'R' u64 deadline_ns                'O' u64 now_ns, u32 len, len bytes
+//   'T' u32 len, len bytes             (nothing)
+//   'R' u64 deadline_ns                'O' u64 now_ns, u32 len, len bytes,
+//                                          u32 len2, len2 bytes
 //   'K' u8 board                       (nothing)
 //   'C' u8 board                       'c' u64 cycles
 //   'Q' or end of input: exit 0
 //
-// Nothing else is written to stdout; diagnostics go to stderr.
+// 'S' is for board 0 (the host's port), 'T' for board 1's up spare link
+// (the host's spare port, with --bypass); 'O' brings what each sent the
+// host, board 0's first. Nothing else is written to stdout; diagnostics go
+// to stderr.
 
 class ProtocolError extends Error {}
 
@@ -56,15 +61,21 @@ export async function serveStdio(chain, input, output) {
     if (type === 'S') {
       const len = (await r.need(4)).readUInt32LE(0);
       chain.send(await r.need(len));
+    } else if (type === 'T') {
+      const len = (await r.need(4)).readUInt32LE(0);
+      chain.sendSpare(await r.need(len));
     } else if (type === 'R') {
       const deadline = Number((await r.need(8)).readBigUInt64LE(0));
       chain.run(deadline, true);
       const bytes = chain.collect();
+      const spare = chain.collectSpare();
       const head = Buffer.alloc(13);
       head[0] = 0x4f; // 'O'
       head.writeBigUInt64LE(BigInt(chain.now), 1);
       head.writeUInt32LE(bytes.length, 9);
-      send(Buffer.concat([head, bytes]));
+      const len2 = Buffer.alloc(4);
+      len2.writeUInt32LE(spare.length, 0);
+      send(Buffer.concat([head, bytes, len2, spare]));
     } else if (type === 'K') {
       const i = boardArg(await r.need(1), 'K');
       if (i !== null) chain.kill(i);

@@ -99,9 +99,11 @@ for (const [name, code, says] of [
     assert.match(err, says);
     assert.equal(err.match(/board 1:/g).length, 1, err);
     const out = r.stdout;
-    assert.equal(out.length, 13 + 9 + 13 + 9);
-    assert.equal(out[13], 0x63);
-    assert.equal(out.readBigUInt64LE(14), out.readBigUInt64LE(13 + 9 + 13 + 1));
-    assert.equal(Number(out.readBigUInt64LE(13 + 9 + 1)), 2_000_000); // 'O' now_ns
+    // 'O' with nothing from either port: 13 bytes and a zero length (4).
+    const o = 13 + 4;
+    assert.equal(out.length, o + 9 + o + 9);
+    assert.equal(out[o], 0x63);
+    assert.equal(out.readBigUInt64LE(o + 1), out.readBigUInt64LE(o + 9 + o + 1));
+    assert.equal(Number(out.readBigUInt64LE(o + 9 + 1)), 2_000_000); // 'O' now_ns
   });
 }

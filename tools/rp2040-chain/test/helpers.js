@@ -115,7 +115,14 @@ export class StdioChain {
     head.writeUInt32LE(bytes.length, 1);
     this.proc.stdin.write(Buffer.concat([head, bytes]));
   }
-  /** 'R': resolves to { now, bytes }. */
+  /** 'T': bytes into the host's spare port. */
+  sendSpare(bytes) {
+    const head = Buffer.alloc(5);
+    head[0] = 0x54; // 'T'
+    head.writeUInt32LE(bytes.length, 1);
+    this.proc.stdin.write(Buffer.concat([head, bytes]));
+  }
+  /** 'R': resolves to { now, bytes, spare }. */
   async run(deadlineNs) {
     const rec = Buffer.alloc(9);
     rec[0] = 0x52; // 'R'
@@ -124,7 +131,9 @@ export class StdioChain {
     const head = await this.bytes(13);
     if (head[0] !== 0x4f) throw new Error(`expected 'O', got 0x${head[0].toString(16)}`);
     const now = Number(head.readBigUInt64LE(1));
-    return { now, bytes: Buffer.from(await this.bytes(head.readUInt32LE(9))) };
+    const bytes = Buffer.from(await this.bytes(head.readUInt32LE(9)));
+    const spare = Buffer.from(await this.bytes((await this.bytes(4)).readUInt32LE(0)));
+    return { now, bytes, spare };
   }
   kill(board) {
     this.proc.stdin.write(Buffer.from([0x4b, board])); // 'K'
