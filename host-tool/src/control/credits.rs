@@ -94,8 +94,8 @@ impl NodeCredits {
         s / (frame_bytes * 10.0 / self.baud.max(1) as f64)
     }
 
-    /// Nodes that are given work under round-trip credits: no more than
-    /// the link can keep busy (and a quarter more), nearest the host first,
+    /// How many nodes are given work under round-trip credits: no more than
+    /// the link can keep busy (and a quarter more), the reachable ones nearest the host,
     /// since a node beyond that only adds to every result's way back.
     fn in_use(&self) -> usize {
         let bound = self.link_bound();
@@ -143,7 +143,8 @@ impl NodeCredits {
                     1
                 }
             }
-            (Credits::RoundTrip, _) if j >= self.in_use() => 0,
+            // The nearest reachable ones: a lost node's place goes to the next.
+            (Credits::RoundTrip, _) if self.reachable[..j].iter().filter(|&&r| r).count() >= self.in_use() => 0,
             (Credits::RoundTrip, None) => self.slots[j].min(2),
             (Credits::RoundTrip, Some((patch_s, frame_bytes))) => {
                 let hop_s = (frame_bytes + 24.0) * 10.0 / self.baud.max(1) as f64;
@@ -199,5 +200,50 @@ impl NodeCredits {
             *r = false;
         }
         true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::SceneCapacity;
+
+    fn chain(n: u16) -> Vec<NodeInfo> {
+        (0..n)
+            .map(|id| NodeInfo {
+                protocol: protocol::PROTOCOL_VERSION,
+                id,
+                firmware: [0; 3],
+                board: "x".try_into().unwrap(),
+                capacity: SceneCapacity {
+                    bytes: 1,
+                    materials: 1,
+                    spheres: 1,
+                    planes: 1,
+                    lights: 1,
+                },
+                formats: 1,
+                slots: 8,
+                hard_float: false,
+                tick_hz: 1,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_lost_node_in_use_gives_its_place_to_the_next_reachable_one() {
+        // A link bound of 1.5 puts two nodes to work: 0 and 1.
+        let mut c = NodeCredits::new(&chain(4), Credits::RoundTrip, 64.0, 1.5, 1_000_000);
+        assert_eq!(
+            (0..4).map(|j| c.of(j) > 0).collect::<Vec<_>>(),
+            [true, true, false, false]
+        );
+        // Node 0 dies and is bypassed: 1 and 2 now, not 1 alone.
+        assert!(c.cut_off(0, true));
+        assert_eq!(
+            (0..4).map(|j| c.of(j) > 0).collect::<Vec<_>>(),
+            [false, true, true, false]
+        );
+        assert_eq!(c.total(), c.of(1) + c.of(2));
     }
 }
