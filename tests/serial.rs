@@ -12,6 +12,7 @@ fn render_over_a_serial_port_matches_the_sim() {
     let mut c = connect(&Target::Serial {
         path: served.path().to_owned(),
         baud: 1_000_000,
+        spare: None,
     })
     .expect("the pty opens as a serial port");
     let scene = load_scene("whitted.toml", Some((48, 32)));
@@ -22,10 +23,39 @@ fn render_over_a_serial_port_matches_the_sim() {
 }
 
 #[test]
+fn the_first_board_dies_and_the_host_goes_on_over_its_spare_port() {
+    let _serial = one_chain_at_a_time();
+    // Both of the host's ports are ptys: node 0's and the spare to node 1.
+    let cfg = board_sim::ChainConfig {
+        bypass: true,
+        faults: vec!["kill:0@40%".parse().unwrap()],
+        ..sim(3)
+    };
+    let served = board_sim::pty::serve_pty(&cfg).expect("two pty pairs");
+    let mut c = connect(&Target::Serial {
+        path: served.path().to_owned(),
+        baud: 1_000_000,
+        spare: served.spare_path().map(str::to_owned),
+    })
+    .expect("both ptys open as serial ports");
+    let scene = load_scene("whitted.toml", Some((48, 32)));
+    // The chain behind the ports hears how far the render is, to time the death.
+    let r = run_render(&mut c, &scene, &RenderSettings::default(), |_, done, all| {
+        served.chain().progress(done as f64 / all as f64)
+    })
+    .expect("render over the ptys");
+    let f = &r.stats.faults;
+    assert_eq!(f.lost, [0], "{f:?}");
+    assert_eq!(f.rendered_by_host, 0, "nodes 1 and 2 finished the render: {f:?}");
+    assert!(png_bytes(&r) == png_bytes(&render_sim(&scene, sim(1), Order::Random)));
+}
+
+#[test]
 fn a_missing_port_is_a_clear_error() {
     let err = connect(&Target::Serial {
         path: "/dev/raychain-no-such-port".into(),
         baud: 115_200,
+        spare: None,
     })
     .err()
     .expect("no such port")
@@ -61,7 +91,12 @@ fn count_over_a_pty(feed: &'static [u8]) -> (String, f64, f64) {
             let _ = master.clear(serialport::ClearBuffer::All);
         })
     };
-    let mut c = connect(&Target::Serial { path, baud: 115_200 }).expect("the pty opens");
+    let mut c = connect(&Target::Serial {
+        path,
+        baud: 115_200,
+        spare: None,
+    })
+    .expect("the pty opens");
     let timing = host_tool::control::LinkTiming {
         heartbeat: Duration::from_millis(25),
         timeout: Duration::from_millis(250),

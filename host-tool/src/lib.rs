@@ -36,7 +36,12 @@ use std::time::Duration;
 #[derive(Debug, Clone)]
 pub enum Target {
     Sim(ChainConfig),
-    Serial { path: String, baud: u32 },
+    /// Board 0's port, and the host's spare port to board 1 if wired.
+    Serial {
+        path: String,
+        baud: u32,
+        spare: Option<String>,
+    },
     Qemu(qemu::QemuConfig),
     Rp2040(rp2040::Rp2040Config),
 }
@@ -56,7 +61,10 @@ impl Target {
                 c.nodes, c.slowdown, c.baud
             ),
             Target::Sim(c) => format!("{} simulated boards at host speed, {} baud", c.nodes, c.baud),
-            Target::Serial { path, baud } => format!("the boards on {path} at {baud} baud"),
+            Target::Serial { path, baud, spare } => match spare {
+                Some(spare) => format!("the boards on {path} (and {spare} to board 1) at {baud} baud"),
+                None => format!("the boards on {path} at {baud} baud"),
+            },
             Target::Qemu(c) => format!("{} × {:?} in QEMU ({})", c.nodes, c.machine, c.target),
             Target::Rp2040(c) => format!(
                 "{} × rp2040 at {} baud{}{} (emulated, rp2040js)",
@@ -149,15 +157,20 @@ pub fn connect(target: &Target) -> Result<Connected> {
                 ..Connected::wall(conn, sim_timing, cfg.baud)
             })
         }
-        Target::Serial { path, baud } => {
-            let port = serialport::new(path, *baud)
-                .timeout(READ_POLL)
-                .open()
-                .with_context(|| format!("opening serial port {path} at {baud} baud"))?;
-            let writer = port
-                .try_clone()
-                .with_context(|| format!("cloning serial port {path}"))?;
-            let conn = Connection::new((Box::new(port), Box::new(writer)), None, Box::new(()));
+        Target::Serial { path, baud, spare } => {
+            let open = |path: &str| -> Result<link::Halves> {
+                let port = serialport::new(path, *baud)
+                    .timeout(READ_POLL)
+                    .open()
+                    .with_context(|| format!("opening serial port {path} at {baud} baud"))?;
+                let writer = port
+                    .try_clone()
+                    .with_context(|| format!("cloning serial port {path}"))?;
+                Ok((Box::new(port), Box::new(writer)))
+            };
+            let primary = open(path)?;
+            let spare = spare.as_deref().map(open).transpose()?;
+            let conn = Connection::new(primary, spare, Box::new(()));
             // Real boards may spend long on one pixel of a heavy scene.
             let timing = LinkTiming {
                 heartbeat: Duration::from_millis(100),

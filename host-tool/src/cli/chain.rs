@@ -18,6 +18,10 @@ pub struct ChainArgs {
     /// Serial port of the first board, e.g. /dev/ttyACM0.
     #[arg(long, value_name = "DEV", conflicts_with = "qemu")]
     pub port: Option<String>,
+    /// The host's spare port, wired to the second board's up spare link
+    /// (a Pico's GP8/GP9), so the first board may die too.
+    #[arg(long, value_name = "DEV", requires = "port")]
+    pub spare_port: Option<String>,
     /// Run the real firmware on N emulated MPS2 boards in QEMU.
     #[arg(long, value_name = "N", conflicts_with_all = ["sim", "rp2040"])]
     pub qemu: Option<usize>,
@@ -161,6 +165,7 @@ impl ChainArgs {
             Some(path) => Target::Serial {
                 path: path.clone(),
                 baud: self.baud,
+                spare: self.spare_port.clone(),
             },
             None => {
                 let nodes = self.sim.unwrap_or_else(|| {

@@ -14,6 +14,10 @@ pub struct ServeArgs {
     /// Rate of every simulated link.
     #[arg(long, default_value_t = 1_000_000)]
     baud: u32,
+    /// Wire the spare links, and serve the host's spare to node 1 on a
+    /// second port (for `render --port A --spare-port B`).
+    #[arg(long)]
+    bypass: bool,
 }
 
 pub fn run(args: ServeArgs) -> Result<()> {
@@ -23,10 +27,15 @@ pub fn run(args: ServeArgs) -> Result<()> {
     let cfg = ChainConfig {
         nodes: args.sim,
         baud: args.baud,
+        bypass: args.bypass,
         ..ChainConfig::default()
     };
     let served = board_sim::pty::serve_pty(&cfg).context("opening a pseudo-terminal")?;
     println!("{}", served.path());
+    if let Some(spare) = served.spare_path() {
+        println!("{spare}");
+        eprintln!("the host's spare port to node 1: {spare}");
+    }
     eprintln!(
         "serving {} simulated board(s) on {}; Ctrl-C stops",
         args.sim,
