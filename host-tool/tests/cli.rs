@@ -272,9 +272,17 @@ fn bench_timeline_accounts_for_every_result_byte_and_every_node() {
         "3",
         "--json",
         "t.json",
+        "-o",
+        "t.svg",
     ];
     let out = raychain(&args, dir.path());
-    assert!(out.status.success(), "{}", text(&out.stderr));
+    if host_tool::chart::load_font().is_ok() {
+        assert!(out.status.success(), "{}", text(&out.stderr));
+        assert!(std::fs::metadata(dir.path().join("t.png")).unwrap().len() > 1000);
+    } else {
+        // Without the font the chart is refused, after the figures are written.
+        assert!(text(&out.stderr).contains("DejaVu"), "{}", text(&out.stderr));
+    }
     let t: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("t.json")).unwrap()).unwrap();
     let f = |key: &str| t[key].as_f64().unwrap();
     // Nothing beats spreading the compute evenly, nor the link carrying these results.

@@ -9,6 +9,7 @@ pub mod render;
 pub mod scan;
 pub mod schedule;
 pub mod serve;
+pub mod timeline;
 
 use anyhow::{Context, Result};
 use host_tool::scene::Scene;

@@ -1,13 +1,16 @@
-//! The charts the README shows: [accuracy against cost](draw) and
-//! [scaling](draw_scaling), each written as SVG and as PNG. Here what both
+//! The charts the README shows: [accuracy against cost](draw),
+//! [scaling](draw_scaling) and a render's [timeline](draw_timeline), each
+//! written as SVG and as PNG. Here what both
 //! need: the font, a legend drawn below the data, and labels placed where
 //! they collide with nothing.
 
 mod accuracy;
 mod scaling;
+mod timeline;
 
 pub use accuracy::{draw, Point};
 pub use scaling::draw_scaling;
+pub use timeline::draw_timeline;
 
 use anyhow::{anyhow, Context, Result};
 use plotters::coord::Shift;
@@ -117,6 +120,30 @@ where
             .map_err(drawing)?;
     }
     Ok(())
+}
+
+/// The page of a two-panel chart: `title` on white, two panels side by side
+/// `height` pixels high, and below them the legend of `entries` in
+/// `columns` columns. Returns the panels, left and right.
+fn two_panels<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+    height: u32,
+    entries: &[(String, Mark)],
+    columns: usize,
+) -> Result<(DrawingArea<DB, Shift>, DrawingArea<DB, Shift>)>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE).map_err(drawing)?;
+    let titled = root
+        .margin(10, 0, 0, 0)
+        .titled(title, ("sans-serif", 20))
+        .map_err(drawing)?;
+    let (plots, below) = titled.split_vertically(height);
+    legend(&below.margin(0, 0, 40, 0), entries, columns)?;
+    let (left, right) = plots.split_horizontally(plots.dim_in_pixel().0 / 2);
+    Ok((left, right))
 }
 
 /// Rows the legend of `entries` in `columns` columns takes, in pixels.

@@ -2,7 +2,7 @@
 //! by side, each against the ideal, the paper's unbuffered law and the
 //! return link's bound.
 
-use super::{drawing, legend, legend_height, svg_and_png, Figure, Mark, PALETTE};
+use super::{drawing, legend_height, svg_and_png, two_panels, Figure, Mark, PALETTE};
 use crate::tools::bench::ScalingPoint;
 use anyhow::Result;
 use plotters::coord::ranged1d::ValueFormatter;
@@ -205,16 +205,10 @@ impl Figure for Scaling<'_> {
     where
         DB::ErrorType: 'static,
     {
-        root.fill(&WHITE).map_err(drawing)?;
-        let titled = root
-            .margin(10, 0, 0, 0)
-            .titled(&format!("raychain scaling: {}", self.title), ("sans-serif", 20))
-            .map_err(drawing)?;
-        let (plots, below) = titled.split_vertically(520);
-        let panels = plots.split_evenly((1, 2));
-        self.plot(&panels[0], Panel::Speedup)?;
-        self.plot(&panels[1], Panel::Efficiency)?;
-        legend(&below.margin(0, 0, 40, 0), &self.legend(), LEGEND_COLUMNS)
+        let title = format!("raychain scaling: {}", self.title);
+        let (left, right) = two_panels(root, &title, 520, &self.legend(), LEGEND_COLUMNS)?;
+        self.plot(&left, Panel::Speedup)?;
+        self.plot(&right, Panel::Efficiency)
     }
 }
 
