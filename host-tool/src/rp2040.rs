@@ -159,16 +159,21 @@ pub struct Rp2040Chain {
     stdin: ChildStdin,
     replies: Receiver<Reply>,
     /// Port 0 to board 0, port 1 (if wired) to board 1's up spare link.
-    ports: Vec<HostEnd>,
+    ports: Vec<Port>,
     /// The port the host's messages go to.
     active: usize,
-    /// When each port last brought a valid frame.
-    heard_ns: Vec<Option<u64>>,
     now_ns: u64,
     incoming: VecDeque<Incoming>,
     closed: Option<String>,
     counts: LinkCounts,
     dir: tempfile::TempDir,
+}
+
+/// One of the host's ports: its link layer, and when it last brought a valid frame.
+#[derive(Default)]
+struct Port {
+    end: HostEnd,
+    heard_ns: Option<u64>,
 }
 
 /// Wall time the driver may take over one step before it is taken as hung.
@@ -233,9 +238,8 @@ impl Rp2040Chain {
             child,
             stdin,
             replies,
-            ports: (0..ports).map(|_| HostEnd::default()).collect(),
+            ports: (0..ports).map(|_| Port::default()).collect(),
             active: 0,
-            heard_ns: vec![None; ports],
             now_ns: 0,
             incoming: VecDeque::new(),
             closed: None,
@@ -269,15 +273,16 @@ impl Rp2040Chain {
             self.counts.bytes_rx += bytes.len() as u64;
         }
         for &b in bytes {
-            match self.ports[port].push(b) {
+            let p = &mut self.ports[port];
+            match p.end.push(b) {
                 Some(Heard::Message(m)) => {
-                    self.heard_ns[port] = Some(self.now_ns);
+                    p.heard_ns = Some(self.now_ns);
                     self.incoming.push_back(Incoming::Message(m));
                 }
                 // Heartbeats are passed up so the host hears them, from
                 // the port in use: the other's only say it could take over.
                 Some(Heard::Link) => {
-                    self.heard_ns[port] = Some(self.now_ns);
+                    p.heard_ns = Some(self.now_ns);
                     if port == self.active {
                         self.incoming.push_back(Incoming::Message(Message::Heartbeat));
                     }
@@ -300,7 +305,7 @@ impl Rp2040Chain {
     fn transmit(&mut self) -> Result<()> {
         for port in 0..self.ports.len() {
             let mut record = vec![if port == 0 { b'S' } else { b'T' }, 0, 0, 0, 0];
-            self.ports[port].output(&mut record);
+            self.ports[port].end.output(&mut record);
             let n = record.len() - 5;
             if n == 0 {
                 continue;
@@ -330,9 +335,9 @@ impl Steppable for Rp2040Chain {
     fn send(&mut self, msg: &Message) -> Result<()> {
         if *msg == Message::Heartbeat {
             // Every port beats, so board 1 knows its spare to the host is there.
-            self.ports.iter_mut().for_each(|p| p.send(msg));
+            self.ports.iter_mut().for_each(|p| p.end.send(msg));
         } else {
-            self.ports[self.active].send(msg);
+            self.ports[self.active].end.send(msg);
         }
         self.transmit()
     }
@@ -398,7 +403,7 @@ impl Steppable for Rp2040Chain {
 
     fn switch_to_spare(&mut self, timeout_ns: u64) -> bool {
         let spare = self.active + 1;
-        let heard = self.heard_ns.get(spare).copied().flatten();
+        let heard = self.ports.get(spare).and_then(|p| p.heard_ns);
         if heard.is_some_and(|t| self.now_ns.saturating_sub(t) <= timeout_ns) {
             self.active = spare;
             return true;

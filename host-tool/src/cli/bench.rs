@@ -185,7 +185,7 @@ pub struct ScalingArgs {
 }
 
 /// The scene file and the size it is rendered at, as the tables' headings name it.
-pub(super) fn scene_and_size(path: &Path, scene: &Scene) -> String {
+fn scene_and_size(path: &Path, scene: &Scene) -> String {
     format!("{} {}x{}", path.display(), scene.width(), scene.height())
 }
 
@@ -222,10 +222,7 @@ pub(super) fn check_chain_sizes(nodes: &[usize]) -> Result<()> {
 fn scaling(args: ScalingArgs) -> Result<()> {
     use host_tool::tools::bench::{Sweep, VirtualSettings};
     let scene = load_sized(&args.scene, args.size)?;
-    let number = match args.number.format() {
-        Some(number) => number,
-        None => scene.number_format(None, host_tool::fit::DEFAULT_TARGET, false)?,
-    };
+    let number = args.number.for_scene(&scene)?;
     check_chain_sizes(&args.nodes)?;
     super::chain::check_baud(args.baud)?;
     super::check_writable(&args.output)?;

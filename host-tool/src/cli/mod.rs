@@ -35,6 +35,15 @@ impl Number {
             Number::Auto => None,
         }
     }
+
+    /// The format asked for, or for `auto` the cheapest that meets the
+    /// default error target on `scene`.
+    pub fn for_scene(self, scene: &Scene) -> Result<NumberFormat> {
+        match self.format() {
+            Some(number) => Ok(number),
+            None => Ok(scene.number_format(None, host_tool::fit::DEFAULT_TARGET, false)?),
+        }
+    }
 }
 
 /// `WxH`, as `--size` takes it.

@@ -38,10 +38,7 @@ pub struct TimelineArgs {
 pub fn run(args: TimelineArgs) -> Result<()> {
     use host_tool::tools::bench::{run_virtual, scene_cost, VirtualSettings, RP2040_HZ};
     let scene = load_sized(&args.scene, args.size)?;
-    let number = match args.number.format() {
-        Some(number) => number,
-        None => scene.number_format(None, host_tool::fit::DEFAULT_TARGET, false)?,
-    };
+    let number = args.number.for_scene(&scene)?;
     super::bench::check_chain_sizes(&[args.nodes])?;
     super::chain::check_baud(args.baud)?;
     if args.bucket_ms == 0 || args.groups == 0 {
