@@ -24,6 +24,26 @@ impl Rect {
         self.w.max(self.h)
     }
 
+    /// The rectangle `self` and `next` make when `next` continues it to the
+    /// right or below along a whole side.
+    pub fn joined(self, next: Rect) -> Option<Rect> {
+        let right = self.y == next.y && self.h == next.h && self.x + self.w as u16 == next.x;
+        let below = self.x == next.x && self.w == next.w && self.y + self.h as u16 == next.y;
+        if right {
+            Some(Rect {
+                w: self.w.checked_add(next.w)?,
+                ..self
+            })
+        } else if below {
+            Some(Rect {
+                h: self.h.checked_add(next.h)?,
+                ..self
+            })
+        } else {
+            None
+        }
+    }
+
     /// The patch cut in four (in two, or left whole, where an edge is 1).
     pub fn quarters(self) -> impl Iterator<Item = Rect> {
         let Rect { x, y, w, h } = self;
@@ -227,6 +247,36 @@ mod tests {
             shrink_tail(patches(320, 240, 16, Order::Raster, 1), 16)[..200],
             patches(320, 240, 16, Order::Raster, 1)[..200]
         );
+    }
+
+    #[test]
+    fn two_rects_join_only_along_a_whole_side() {
+        let a = Rect { x: 4, y: 8, w: 2, h: 3 };
+        assert_eq!(
+            a.joined(Rect { x: 6, y: 8, w: 5, h: 3 }),
+            Some(Rect { x: 4, y: 8, w: 7, h: 3 })
+        );
+        assert_eq!(
+            a.joined(Rect {
+                x: 4,
+                y: 11,
+                w: 2,
+                h: 1
+            }),
+            Some(Rect { x: 4, y: 8, w: 2, h: 4 })
+        );
+        // Beside it but shorter, below it but off by one, or before it: no rectangle.
+        assert_eq!(a.joined(Rect { x: 6, y: 8, w: 2, h: 2 }), None);
+        assert_eq!(
+            a.joined(Rect {
+                x: 5,
+                y: 11,
+                w: 2,
+                h: 1
+            }),
+            None
+        );
+        assert_eq!(a.joined(Rect { x: 2, y: 8, w: 2, h: 3 }), None);
     }
 
     #[test]
