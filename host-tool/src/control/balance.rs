@@ -3,13 +3,14 @@
 //! failure cost. [`super::render`] drives it over a transport.
 
 use super::credits::NodeCredits;
+use super::pending::Pending;
 use super::rejoin::{Rejoin, RejoinStep};
-use super::{Credits, Rect};
+use super::{Credits, Priced, Rect};
 use crate::link::Incoming;
 use anyhow::{anyhow, bail, Context, Result};
 use firmware::trace::Tracer;
 use protocol::{ErrorCode, Message, NodeInfo, Patch, PixelEncoding, Pixels, World};
-use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::collections::{BTreeMap, BTreeSet};
 use std::time::Duration;
 
 /// What came back for one patch.
@@ -72,7 +73,7 @@ pub struct Balance<'a> {
     width: usize,
     pub rgb: Vec<u8>,
     done: Vec<bool>,
-    pending: VecDeque<usize>,
+    pending: Pending,
     /// Patches out, with when each was (last) sent or confirmed held, and
     /// the node it was addressed to ([`protocol::ANY_NODE`] when shared).
     outstanding: BTreeMap<usize, (Duration, u16)>,
@@ -111,7 +112,7 @@ impl Audit {
 
 impl<'a> Balance<'a> {
     pub fn new(
-        list: Vec<Rect>,
+        list: Vec<Priced>,
         width: u16,
         height: u16,
         chain: &[NodeInfo],
@@ -119,13 +120,13 @@ impl<'a> Balance<'a> {
         baud: u32,
         on_patch: impl FnMut(&[u8], usize, usize) + 'a,
     ) -> Self {
-        let mean_px = list.iter().map(|p| p.pixels() as f64).sum::<f64>() / list.len().max(1) as f64;
+        let mean_px = list.iter().map(|p| p.rect.pixels() as f64).sum::<f64>() / list.len().max(1) as f64;
         Balance {
             credits: NodeCredits::new(chain, credits, mean_px, link_bound, baud),
             width: width as usize,
             rgb: vec![0u8; width as usize * height as usize * 3],
             done: vec![false; list.len()],
-            pending: (0..list.len()).collect(),
+            pending: Pending::new(&list, crate::bench::RP2040_HZ as f64, baud),
             outstanding: BTreeMap::new(),
             records: Vec::with_capacity(list.len()),
             slowest: Duration::ZERO,
@@ -137,7 +138,7 @@ impl<'a> Balance<'a> {
             rejoin: Rejoin::default(),
             rejoin_due: None,
             on_patch: Box::new(on_patch),
-            list,
+            list: list.into_iter().map(|p| p.rect).collect(),
         }
     }
 
@@ -179,9 +180,10 @@ impl<'a> Balance<'a> {
         now: Duration,
         send: &mut dyn FnMut(&Message) -> Result<()>,
     ) -> Result<()> {
+        let working = self.credits.working();
         if self.credits.policy() == Credits::Shared {
             while self.outstanding.len() < self.capacity() {
-                if !self.send_next(job, protocol::ANY_NODE, now, send)? {
+                if !self.send_next(job, (protocol::ANY_NODE, working), now, send)? {
                     break;
                 }
             }
@@ -206,7 +208,7 @@ impl<'a> Balance<'a> {
             for j in (0..n).map(|i| if end { i } else { n - 1 - i }) {
                 let h = &mut held[j];
                 if *h < self.credits.of(j) {
-                    if !self.send_next(job, j as u16, now, send)? {
+                    if !self.send_next(job, (j as u16, working), now, send)? {
                         return self.send_backups(job, &mut held, now, send);
                     }
                     *h += 1;
@@ -269,18 +271,16 @@ impl<'a> Balance<'a> {
         Ok(())
     }
 
-    /// Sends the next pending patch to `to`; false when none is left.
+    /// Sends the next pending patch to `to`, one of `working` nodes given
+    /// work; false when none is left.
     fn send_next(
         &mut self,
         job: u16,
-        to: u16,
+        (to, working): (u16, usize),
         now: Duration,
         send: &mut dyn FnMut(&Message) -> Result<()>,
     ) -> Result<bool> {
-        while let Some(i) = self.pending.pop_front() {
-            if self.done[i] {
-                continue;
-            }
+        if let Some(i) = self.pending.next(&self.done, working) {
             let Rect { x, y, w, h } = self.list[i];
             send(&Message::Render(Patch {
                 job,
@@ -332,6 +332,11 @@ impl<'a> Balance<'a> {
     /// Patch `i` is in the picture.
     fn complete(&mut self, i: usize, record: PatchRecord) {
         self.done[i] = true;
+        let measured = record
+            .node
+            .and_then(|node| self.credits.seconds(node, record.ticks))
+            .map(|s| (s, record.frame_bytes as f64));
+        self.pending.complete(i, measured);
         self.records.push(record);
         (self.on_patch)(&self.rgb, self.records.len(), self.list.len());
     }

@@ -155,16 +155,26 @@ impl NodeCredits {
     }
 
     /// Credits of the whole chain: what may be out at once.
+    /// Nodes with credits: those given work.
+    pub fn working(&self) -> usize {
+        (0..self.nodes()).filter(|&j| self.of(j) > 0).count()
+    }
+
+    /// `ticks` of node `node`'s clock, in seconds.
+    pub fn seconds(&self, node: u16, ticks: u32) -> Option<f64> {
+        self.tick_hz.get(node as usize).map(|hz| ticks as f64 / hz)
+    }
+
     pub fn total(&self) -> usize {
         (0..self.nodes()).map(|j| self.of(j)).sum()
     }
 
     /// Folds a result into the measured patch time and frame size.
     pub fn observe(&mut self, px: &Pixels, pixels: u32) {
-        if let Some(&hz) = self.tick_hz.get(px.node as usize) {
+        if let Some(seconds) = self.seconds(px.node, px.ticks) {
             let pixels = pixels as f64;
             let (s, bytes, n_px, n) = &mut self.measured;
-            *s += px.ticks as f64 / hz;
+            *s += seconds;
             *bytes += px.data.len() as f64;
             *n_px += pixels;
             *n += 1;

@@ -12,6 +12,7 @@ mod balance;
 mod count;
 mod credits;
 mod patches;
+mod pending;
 mod rejoin;
 mod render;
 mod schedule;

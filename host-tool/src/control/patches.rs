@@ -137,10 +137,11 @@ pub fn shrink_tail(list: Vec<Rect>, credits: usize) -> Vec<Rect> {
     }
 }
 
-/// The patches of a job in the order they go out, for a chain of `nodes`
+/// The patches of a job in the order they go out, with the host's
+/// estimates where it has them, for a chain of `nodes`
 /// with `credits` out at first, and the speedup the return link allows by
 /// the host's estimates (unbounded when the patches are not priced).
-pub fn job_patches(job: &RenderJob, nodes: usize, credits: usize) -> (Vec<Rect>, f64) {
+pub fn job_patches(job: &RenderJob, nodes: usize, credits: usize) -> (Vec<Priced>, f64) {
     let s = job.schedule;
     let list = patches(job.world.width, job.world.height, s.patch, s.order, s.seed);
     let plan = SplitPlan {
@@ -167,28 +168,34 @@ pub fn job_patches(job: &RenderJob, nodes: usize, credits: usize) -> (Vec<Rect>,
     } else if s.order == Order::Costliest {
         (price(job.world, &list, &plan), f64::INFINITY)
     } else {
-        let unpriced = |rect| Priced {
-            rect,
-            cycles: 0.0,
-            bytes: 0.0,
-        };
         (list.into_iter().map(unpriced).collect(), f64::INFINITY)
     };
-    let mut list: Vec<Rect> = if s.order == Order::Costliest {
+    let mut list: Vec<Priced> = if s.order == Order::Costliest {
         costliest_first(priced)
     } else {
-        priced.into_iter().map(|p| p.rect).collect()
+        priced
     };
     if s.shrink_tail {
-        list = shrink_tail(list, credits);
+        // The quarters are not priced: they go out in the list's order.
+        let rects = shrink_tail(list.into_iter().map(|p| p.rect).collect(), credits);
+        list = rects.into_iter().map(unpriced).collect();
     }
     (list, link_bound)
 }
 
+/// A patch without estimates.
+fn unpriced(rect: Rect) -> Priced {
+    Priced {
+        rect,
+        cycles: 0.0,
+        bytes: 0.0,
+    }
+}
+
 /// Costliest first: the longest-processing-time rule, which keeps the end short.
-fn costliest_first(mut priced: Vec<Priced>) -> Vec<Rect> {
+fn costliest_first(mut priced: Vec<Priced>) -> Vec<Priced> {
     priced.sort_by(|a, b| b.cycles.total_cmp(&a.cycles));
-    priced.into_iter().map(|p| p.rect).collect()
+    priced
 }
 
 /// What a result frame adds to its pixel bytes (header, COBS, CRC, the
