@@ -262,8 +262,11 @@ fn noise_in_virtual_time_costs_time_not_pixels_and_repeats() {
         ..VirtualSettings::default()
     };
     let cost = scene_cost(&scene, &clean).unwrap();
+    // Enough noise that its repeats (1.1% here) outweigh the few tenths of
+    // a per cent by which any change of timing moves the schedule: at 1e-4
+    // they cost 0.1%, and a run could come out ahead.
     let noisy = VirtualSettings {
-        noise: 1e-4,
+        noise: 1e-3,
         ..clean.clone()
     };
     let a = run_virtual(&scene, &clean, &cost).unwrap();
@@ -282,7 +285,7 @@ fn noise_in_virtual_time_costs_time_not_pixels_and_repeats() {
         a.virtual_s
     );
     eprintln!(
-        "noise 1e-4 on 6 boards: {:.3} s against {:.3} s ({:.2}x), {} patches reissued",
+        "noise 1e-3 on 6 boards: {:.3} s against {:.3} s ({:.3}x), {} patches reissued",
         b.virtual_s,
         a.virtual_s,
         b.virtual_s / a.virtual_s,
