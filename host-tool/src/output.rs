@@ -7,6 +7,31 @@ use std::io::Write;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
+/// Prints a line of a report to standard output, as `println!` does, but
+/// when its reader has gone (`raychain … | head`) raychain stops there as
+/// a filter killed by SIGPIPE would (status 141, its emulated boards
+/// stopped) rather than panicking. Other write errors are reported the
+/// same way with status 1.
+#[macro_export]
+macro_rules! out {
+    ($($arg:tt)*) => {
+        $crate::output::print_line(format_args!($($arg)*))
+    };
+}
+
+/// What [`out!`] calls.
+pub fn print_line(args: std::fmt::Arguments) {
+    let mut stdout = std::io::stdout().lock();
+    if let Err(e) = stdout.write_fmt(args).and_then(|_| stdout.write_all(b"\n")) {
+        crate::processes::stop_all();
+        if e.kind() == std::io::ErrorKind::BrokenPipe {
+            std::process::exit(141);
+        }
+        eprintln!("raychain: writing to standard output: {e}");
+        std::process::exit(1);
+    }
+}
+
 /// Writes an RGB image as PNG via a temporary file and a rename, so a
 /// reader never sees half a file, even while `--progressive-png` rewrites it.
 pub fn write_png(path: &Path, width: u16, height: u16, rgb: &[u8]) -> Result<()> {

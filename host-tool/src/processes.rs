@@ -36,17 +36,23 @@ pub fn register(pid: u32, dir: PathBuf) {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         let _ = ctrlc::set_handler(|| {
-            for (pid, dir) in RUNNING.lock().map(|g| g.clone()).unwrap_or_default() {
-                // SAFETY: kill(2) on a child we started; a stale pid is harmless here.
-                unsafe { libc::kill(pid as i32, libc::SIGKILL) };
-                let _ = std::fs::remove_dir_all(dir);
-            }
+            stop_all();
             eprintln!("\nraychain: interrupted; stopped the emulated boards");
             std::process::exit(130);
         });
     });
     if let Ok(mut running) = RUNNING.lock() {
         running.push((pid, dir));
+    }
+}
+
+/// Kills every child registered and removes its folder: raychain is
+/// about to exit without unwinding.
+pub fn stop_all() {
+    for (pid, dir) in RUNNING.lock().map(|g| g.clone()).unwrap_or_default() {
+        // SAFETY: kill(2) on a child we started; a stale pid is harmless here.
+        unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+        let _ = std::fs::remove_dir_all(dir);
     }
 }
 

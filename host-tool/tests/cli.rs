@@ -84,6 +84,23 @@ fn scan_lists_the_chain() {
 }
 
 #[test]
+fn a_reader_that_goes_away_stops_raychain_quietly() {
+    // `raychain scan | head -0`: the pipe is closed before the first line.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_raychain"))
+        .args(["scan", "--sim", "4"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("raychain runs");
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = text(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    // As a filter killed by SIGPIPE: 128 + 13.
+    assert_eq!(out.status.code(), Some(141), "{stderr}");
+}
+
+#[test]
 fn bad_scene_file_names_file_line_and_field() {
     let dir = tempfile::tempdir().unwrap();
     let good = std::fs::read_to_string(scenes().join("whitted.toml")).unwrap();

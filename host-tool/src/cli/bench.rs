@@ -6,6 +6,7 @@ use super::{load_sized, parse_size, scenes_or_bundled, write_json, Number};
 use anyhow::{bail, Result};
 use clap::{Args, Subcommand};
 use host_tool::control::Schedule;
+use host_tool::out;
 use host_tool::qemu::{Machine, QemuConfig};
 use host_tool::rp2040::Rp2040Config;
 use host_tool::scene::Scene;
@@ -199,7 +200,7 @@ pub(super) fn virtual_settings(
 ) -> Result<host_tool::tools::bench::VirtualSettings> {
     let schedule = schedule.schedule();
     schedule.check()?;
-    println!(
+    out!(
         "{} {number:?}, {}, {baud} baud",
         scene_and_size(path, scene),
         schedule.summary()
@@ -257,7 +258,7 @@ fn scaling(args: ScalingArgs) -> Result<()> {
         base.schedule.summary(),
         args.baud
     );
-    println!(
+    out!(
         "{:>5} {:>8} {:>10} {:>10} {:>8} {:>6} {:>7} {:>9} {:>8} {:>9} {:>9} {:>10}",
         "nodes",
         "buffered",
@@ -273,7 +274,7 @@ fn scaling(args: ScalingArgs) -> Result<()> {
         "least busy"
     );
     let points = Sweep::new(&scene, &base, &args.nodes)?.scaling(args.unbuffered, |p| {
-        println!(
+        out!(
             "{:>5} {:>8} {:>10} {:>10.3} {:>8.2} {:>6.3} {:>7.1} {:>9.1} {:>8.3} {:>9.3} {:>8.1}% {:>10.3}",
             p.nodes,
             p.buffered,
@@ -290,16 +291,16 @@ fn scaling(args: ScalingArgs) -> Result<()> {
         );
         let f = &p.faults;
         if f.frames_dropped + (f.patches_reissued + f.audits + f.rendered_by_host + f.detected) as u64 > 0 {
-            println!(
+            out!(
                 "      faults: {} frames dropped, {} audits, {} patches reissued, {} nodes lost {:?}, {} patches rendered by the host",
                 f.frames_dropped, f.audits, f.patches_reissued, f.detected, f.lost, f.rendered_by_host
             );
             for (node, at) in &f.rejoined {
-                println!("      node {node} rejoined at {at:.3} s");
+                out!("      node {node} rejoined at {at:.3} s");
             }
         }
         if let Some(c) = &p.fault_free {
-            println!(
+            out!(
                 "      without the fault {:.3} s: it costs {:.3}x; picture {}",
                 c.virtual_s,
                 c.cost,
@@ -311,7 +312,7 @@ fn scaling(args: ScalingArgs) -> Result<()> {
         write_json(path, serde_json::to_string_pretty(&points)?)?;
     }
     let png = host_tool::tools::chart::draw_scaling(&points, &title, &args.output)?;
-    println!("wrote {} and {}", args.output.display(), png.display());
+    out!("wrote {} and {}", args.output.display(), png.display());
     Ok(())
 }
 
@@ -359,7 +360,7 @@ fn calibrate(args: CalibrateArgs) -> Result<()> {
         }
     };
     let mut model =
-        host_tool::tools::calibrate::calibrate(&target, &measured_on, &runs, args.patch, |line| println!("{line}"))?;
+        host_tool::tools::calibrate::calibrate(&target, &measured_on, &runs, args.patch, |line| out!("{line}"))?;
     // The ROM's path is this machine's, not part of how the model was made.
     let mut words = std::env::args().skip(1);
     let mut command = "raychain".to_string();
@@ -372,7 +373,7 @@ fn calibrate(args: CalibrateArgs) -> Result<()> {
     }
     model.command = command;
     write_json(&args.output, serde_json::to_string_pretty(&model)?)?;
-    println!("wrote {}", args.output.display());
+    out!("wrote {}", args.output.display());
     Ok(())
 }
 
@@ -386,7 +387,7 @@ fn ratio(args: RatioArgs) -> Result<()> {
         },
         ..Default::default()
     };
-    println!(
+    out!(
         "{}, patch {}: one slot a node, 2n requests (the paper's unbuffered chain)",
         scene_and_size(&args.scene, &scene),
         args.patch
@@ -394,13 +395,19 @@ fn ratio(args: RatioArgs) -> Result<()> {
     if !(args.ratio > 0.0 && args.ratio < 100.0) {
         bail!("--ratio must be above 0 and below 100, got {}", args.ratio);
     }
-    println!(
+    out!(
         "{:>5} {:>12} {:>14} {:>8} {:>7} {:>9} {:>17}",
-        "nodes", "host wait ms", "compute/trip", "speedup", "(N+1)/2", "deviation", "1+(N-1)r/(1+r)"
+        "nodes",
+        "host wait ms",
+        "compute/trip",
+        "speedup",
+        "(N+1)/2",
+        "deviation",
+        "1+(N-1)r/(1+r)"
     );
     let sweep = host_tool::tools::bench::Sweep::new(&scene, &base, &args.nodes)?;
     let points = sweep.unbuffered_ratio(args.ratio, |p| {
-        println!(
+        out!(
             "{:>5} {:>12.0} {:>14.3} {:>8.2} {:>7.1} {:>+8.1}% {:>17.2}",
             p.nodes,
             p.latency_ms,
@@ -412,7 +419,7 @@ fn ratio(args: RatioArgs) -> Result<()> {
         );
     })?;
     let worst = points.iter().map(|p| p.deviation.abs()).fold(0.0, f64::max);
-    println!("worst deviation from (N+1)/2: {:.1}%", worst * 100.0);
+    out!("worst deviation from (N+1)/2: {:.1}%", worst * 100.0);
     if let Some(path) = &args.json {
         write_json(path, serde_json::to_string_pretty(&points)?)?;
     }
@@ -423,20 +430,34 @@ fn host_link(args: HostLinkArgs) -> Result<()> {
     use host_tool::rp2040::HostLink;
     let pico = args.pico.config();
     let scene = Scene::load(&args.scene)?;
-    println!(
+    out!(
         "{:>5} {:>6} {:>9} {:>10} {:>8} {:>9} {:>10} {:>10}",
-        "link", "loads", "down s", "down B/s", "replies", "up s", "up B/s", "replies/s"
+        "link",
+        "loads",
+        "down s",
+        "down B/s",
+        "replies",
+        "up s",
+        "up B/s",
+        "replies/s"
     );
     let mut runs = Vec::new();
     for link in [HostLink::Uart, HostLink::Usb] {
         let r = host_tool::tools::host_link::measure(&pico, link, &scene, args.loads, args.replies)?;
-        println!(
+        out!(
             "{:>5} {:>6} {:>9.4} {:>10.0} {:>8} {:>9.4} {:>10.0} {:>10.0}",
-            r.link, r.loads, r.load_s, r.down_bytes_per_s, r.replies, r.reply_s, r.up_bytes_per_s, r.replies_per_s
+            r.link,
+            r.loads,
+            r.load_s,
+            r.down_bytes_per_s,
+            r.replies,
+            r.reply_s,
+            r.up_bytes_per_s,
+            r.replies_per_s
         );
         runs.push(r);
     }
-    println!(
+    out!(
         "usb / uart: {:.2}x the bytes down a second, {:.2}x the bytes up",
         runs[1].down_bytes_per_s / runs[0].down_bytes_per_s,
         runs[1].up_bytes_per_s / runs[0].up_bytes_per_s
@@ -455,12 +476,18 @@ fn chain(args: ChainCheckArgs) -> Result<()> {
     check_chain_sizes(&args.nodes)?;
     let base = virtual_settings(&args.scene, &scene, &args.schedule, number, args.pico.baud)?;
     let pico = args.pico.config();
-    println!(
+    out!(
         "{:>5} {:>11} {:>10} {:>8} {:>14} {:>14} {:>8}",
-        "nodes", "emulated s", "virtual s", "ratio", "emul cyc/px", "model cyc/px", "picture"
+        "nodes",
+        "emulated s",
+        "virtual s",
+        "ratio",
+        "emul cyc/px",
+        "model cyc/px",
+        "picture"
     );
     let checks = host_tool::tools::lockstep::check(&scene, &pico, &base, &args.nodes, |c| {
-        println!(
+        out!(
             "{:>5} {:>11.4} {:>10.4} {:>8.4} {:>14.0} {:>14.0} {:>8}",
             c.nodes,
             c.emulated_s,

@@ -4,6 +4,7 @@
 use super::{parse_size, scenes_or_bundled, write_json};
 use anyhow::{Context, Result};
 use clap::Args;
+use host_tool::out;
 use host_tool::qemu::{Machine, QemuConfig};
 use host_tool::rp2040::Rp2040Config;
 use host_tool::scene::Scene;
@@ -35,13 +36,18 @@ pub fn run(args: ChartArgs) -> Result<()> {
     // The real chip's cycles too, when its boot ROM is at hand.
     let rom = host_tool::rp2040::bootrom(args.rp2040_bootrom.as_deref());
     if let Err(e) = &rom {
-        println!("no RP2040 series: {e:#}");
+        out!("no RP2040 series: {e:#}");
     }
     let scenes = scenes_or_bundled(&args.scenes)?;
     let mut points = Vec::new();
-    println!(
+    out!(
         "{:<14} {:<8} {:<30} {:>14} {:>9} {:>10}",
-        "scene", "method", "target", "cost/pixel", "PSNR dB", "FLIP mean"
+        "scene",
+        "method",
+        "target",
+        "cost/pixel",
+        "PSNR dB",
+        "FLIP mean"
     );
     for path in &scenes {
         let mut scene = Scene::load(path)?;
@@ -52,7 +58,7 @@ pub fn run(args: ChartArgs) -> Result<()> {
         let truth = host_tool::quality::reference(&scene.world(NumberFormat::F32)?)?;
         for (number, method) in [(NumberFormat::F32, "f32"), (NumberFormat::Fixed16, "fixed")] {
             if let Err(e) = scene.number_format(Some(number), host_tool::fit::DEFAULT_TARGET, false) {
-                println!("{name:<14} {method:<8} refused: {e:#}");
+                out!("{name:<14} {method:<8} refused: {e:#}");
                 continue;
             }
             let mut targets: Vec<(Target, &str)> = [Machine::An385, Machine::An386]
@@ -86,7 +92,7 @@ pub fn run(args: ChartArgs) -> Result<()> {
                 let q = host_tool::quality::compare_with_flip(&truth, &r.rgb, w, h, None)?;
                 let psnr_db = q.psnr_db.is_finite().then_some(q.psnr_db);
                 let flip_mean = q.flip_mean.unwrap_or(0.0);
-                println!(
+                out!(
                     "{name:<14} {method:<8} {short:<30} {cost:>14.0} {:>9} {flip_mean:>10.6}",
                     psnr_db.map_or("identical".into(), |p| format!("{p:.2}"))
                 );
@@ -102,7 +108,7 @@ pub fn run(args: ChartArgs) -> Result<()> {
         }
     }
     let png = host_tool::tools::chart::draw(&points, &args.output)?;
-    println!("wrote {} and {}", args.output.display(), png.display());
+    out!("wrote {} and {}", args.output.display(), png.display());
     if let Some(path) = &args.json {
         write_json(path, serde_json::to_string_pretty(&points)?)?;
     }

@@ -3,6 +3,7 @@
 use super::write_json;
 use anyhow::{bail, Result};
 use clap::Args;
+use host_tool::out;
 use std::path::PathBuf;
 
 #[derive(Args)]
@@ -39,21 +40,21 @@ pub fn run(args: CompareArgs) -> Result<()> {
     };
     let c =
         host_tool::quality::compare_with_flip(&a, &b, w1, h1, ids.as_ref().map(|(x, y)| (x.as_slice(), y.as_slice())))?;
-    println!(
+    out!(
         "PSNR {:.2} dB, max abs {}, mean abs {:.4}, {:.3}% of pixels off by more than 2",
         c.psnr_db,
         c.max_abs,
         c.mean_abs,
         c.off_by_more_than_2 * 100.0
     );
-    println!(
+    out!(
         "FLIP mean {:.6}, 99th percentile {:.6}",
         c.flip_mean.unwrap_or(0.0),
         c.flip_p99.unwrap_or(0.0)
     );
     match c.wrong_object {
-        Some(w) => println!("{:.3}% of pixels see another object first", w * 100.0),
-        None => println!("wrong object: unknown (render both with --object-ids)"),
+        Some(w) => out!("{:.3}% of pixels see another object first", w * 100.0),
+        None => out!("wrong object: unknown (render both with --object-ids)"),
     }
     if let Some(path) = &args.json {
         write_json(path, serde_json::to_string_pretty(&c)?)?;

@@ -3,6 +3,7 @@
 use super::{load_sized, parse_size};
 use anyhow::Result;
 use clap::Args;
+use host_tool::out;
 use host_tool::output::write_png;
 use std::path::PathBuf;
 
@@ -34,6 +35,6 @@ pub fn run(args: ReferenceArgs) -> Result<()> {
             &ids,
         )?;
     }
-    println!("wrote the f64 reference {}", args.output.display());
+    out!("wrote the f64 reference {}", args.output.display());
     Ok(())
 }

@@ -5,6 +5,7 @@ use super::schedule::ScheduleArgs;
 use super::{load_sized, parse_size, write_json, Number};
 use anyhow::{bail, Result};
 use clap::Args;
+use host_tool::out;
 use host_tool::output::{write_png, Preview};
 use host_tool::{connect, run_render, RenderSettings};
 use std::io::IsTerminal;
@@ -105,8 +106,8 @@ pub fn run(args: RenderArgs) -> Result<()> {
         )?;
     }
     rendered.stats.print_table(&mut std::io::stdout().lock())?;
-    println!("on {}", target.stands_for());
-    println!("rendered in {:?}; wrote {}", rendered.world.number, output.display());
+    out!("on {}", target.stands_for());
+    out!("rendered in {:?}; wrote {}", rendered.world.number, output.display());
     if let Some(path) = &args.stats_json {
         let json = serde_json::to_string_pretty(&rendered.stats)?;
         write_json(path, json)?;

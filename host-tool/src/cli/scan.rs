@@ -3,6 +3,7 @@
 use super::chain::ChainArgs;
 use anyhow::{Context, Result};
 use host_tool::connect;
+use host_tool::out;
 
 pub fn run(args: ChainArgs) -> Result<()> {
     let mut connected = connect(&args.target()?)?;
@@ -16,14 +17,19 @@ pub fn run(args: ChainArgs) -> Result<()> {
         host_tool::Timeouts::default().enumerate,
     )
     .with_context(|| format!("counting the chain, links at {} baud", args.baud))?;
-    println!("{} node(s)", nodes.len());
-    println!(
+    out!("{} node(s)", nodes.len());
+    out!(
         "{:>4} {:>12} {:>8} {:>8} {:>5} {:>9}  capacity",
-        "id", "board", "firmware", "protocol", "slots", "tick Hz"
+        "id",
+        "board",
+        "firmware",
+        "protocol",
+        "slots",
+        "tick Hz"
     );
     for n in &nodes {
         let c = &n.capacity;
-        println!(
+        out!(
             "{:>4} {:>12} {:>8} {:>8} {:>5} {:>9}  {} bytes, {} materials, {} spheres, {} planes, {} lights",
             n.id,
             n.board,

@@ -4,6 +4,7 @@
 use anyhow::{bail, Context, Result};
 use board_sim::ChainConfig;
 use clap::Args;
+use host_tool::out;
 use std::time::Duration;
 
 #[derive(Args)]
@@ -31,9 +32,9 @@ pub fn run(args: ServeArgs) -> Result<()> {
         ..ChainConfig::default()
     };
     let served = board_sim::pty::serve_pty(&cfg).context("opening a pseudo-terminal")?;
-    println!("{}", served.path());
+    out!("{}", served.path());
     if let Some(spare) = served.spare_path() {
-        println!("{spare}");
+        out!("{spare}");
         eprintln!("the host's spare port to node 1: {spare}");
     }
     eprintln!(

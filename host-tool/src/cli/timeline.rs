@@ -5,6 +5,7 @@ use super::schedule::ScheduleArgs;
 use super::{load_sized, parse_size, write_json, Number};
 use anyhow::{bail, Result};
 use clap::Args;
+use host_tool::out;
 use std::path::PathBuf;
 
 #[derive(Args)]
@@ -60,26 +61,36 @@ pub fn run(args: TimelineArgs) -> Result<()> {
         args.bucket_ms as f64 / 1000.0,
         args.groups,
     );
-    println!(
+    out!(
         "{} nodes: {:.3} s. No schedule beats {:.3} s (the compute spread evenly) or {:.3} s \
          (these results on the link); costliest first on links that take no time: {:.3} s",
-        t.nodes, t.span_s, t.compute_s, t.link_s, t.free_links_s
+        t.nodes,
+        t.span_s,
+        t.compute_s,
+        t.link_s,
+        t.free_links_s
     );
-    println!(
+    out!(
         "host link carrying results, % of line rate, each {} ms:",
         args.bucket_ms
     );
     for (row, chunk) in t.link_use.chunks(10).enumerate() {
         let cells: Vec<String> = chunk.iter().map(|u| format!("{:>4.0}", u * 100.0)).collect();
-        println!("  {:>7.3} s {}", row as f64 * 10.0 * t.bucket_s, cells.join(""));
+        out!("  {:>7.3} s {}", row as f64 * 10.0 * t.bucket_s, cells.join(""));
     }
-    println!(
+    out!(
         "{:>9} {:>8} {:>6} {:>6} {:>6} {:>8} {:>8}",
-        "nodes", "patches", "busy", "idle", "held", "first s", "last s"
+        "nodes",
+        "patches",
+        "busy",
+        "idle",
+        "held",
+        "first s",
+        "last s"
     );
     let at = |s: Option<f64>| s.map_or("-".into(), |s| format!("{s:.3}"));
     for g in &t.groups {
-        println!(
+        out!(
             "{:>9} {:>8} {:>6.3} {:>6.3} {:>6.3} {:>8} {:>8}",
             format!("{}-{}", g.from, g.to),
             g.patches,
@@ -102,6 +113,6 @@ pub fn run(args: TimelineArgs) -> Result<()> {
         t.span_s
     );
     let png = host_tool::tools::chart::draw_timeline(&t, &title, &args.output)?;
-    println!("wrote {} and {}", args.output.display(), png.display());
+    out!("wrote {} and {}", args.output.display(), png.display());
     Ok(())
 }

@@ -2,6 +2,7 @@
 //! `raychain sizes`: every build against the RP2040's, the smallest chip
 //! targeted.
 
+use crate::out;
 use anyhow::{bail, Context, Result};
 use object::{Object, ObjectSection, SectionFlags};
 use std::path::Path;
@@ -51,7 +52,7 @@ pub const RP2040_RAM: u64 = 264 * 1024;
 /// Builds every board for its targets and prints flash and RAM use against
 /// the RP2040's; fails if a build does not fit.
 pub fn print_table() -> Result<()> {
-    println!(
+    out!(
         "{:<30} {:>12} {:>12}   (RP2040: {} KiB flash, {} KiB RAM)",
         "build",
         "flash",
@@ -62,7 +63,7 @@ pub fn print_table() -> Result<()> {
     for (board, target) in crate::boards::BUILDS {
         let elf = crate::boards::firmware(board, target)?;
         let fp = footprint(&elf)?;
-        println!(
+        out!(
             "{:<30} {:>8.1} KiB {:>8.1} KiB   {:.1}% / {:.1}%",
             format!("{board} {target}"),
             fp.flash as f64 / 1024.0,
@@ -78,7 +79,7 @@ pub fn print_table() -> Result<()> {
     // with narrower counters, so this is an upper bound.
     let links = firmware::node::LINKS;
     let arq = firmware::node::ARQ_BYTES;
-    println!(
+    out!(
         "of the static RAM, link ARQ (queue, window, outgoing frame, decoder): {links} links x {:.1} KiB = {:.1} KiB",
         arq as f64 / 1024.0,
         (links * arq) as f64 / 1024.0
