@@ -75,7 +75,7 @@ pub fn price(world: &World, list: &[Rect], plan: &SplitPlan) -> Vec<Priced> {
 /// would hold up its end are worth it.
 ///
 /// Then neighbouring pieces too cheap for their frames are joined again
-/// ([`join_link_heavy`]). Pieces stay where their patch stood in the order.
+/// (`join_link_heavy`). Pieces stay where their patch stood in the order.
 pub fn split_costly(world: &World, list: Vec<Rect>, plan: &SplitPlan) -> Split {
     let priced = price(world, &list, plan);
     let nodes = plan.nodes.max(1) as f64;
