@@ -258,8 +258,9 @@ impl Clock for VirtualClock {
         (rgb, cycles)
     }
 
+    /// One pixel a poll: its cost is charged when the poll is over.
     fn render_ready(&self) -> bool {
-        self.now.get() >= self.pixel_done.get()
+        self.started.get().is_none() && self.now.get() >= self.pixel_done.get()
     }
 }
 

@@ -213,7 +213,8 @@ impl Node {
     }
 
     /// Does everything that can be done now without waiting: routing first,
-    /// then at most one pixel of rendering. `up_spare` and `down_spare` are
+    /// then rendering, a pixel or as many as fit a millisecond in which no
+    /// link wants the node. `up_spare` and `down_spare` are
     /// the bypass links to the node before the previous and after the next.
     pub fn poll_spares<U: Link, D: Link, U2: Link, D2: Link, C: Clock>(
         &mut self,
@@ -235,8 +236,23 @@ impl Node {
         self.end_count_if_last(now);
         self.check_links(now);
         self.transmit_all(up, down, up_spare, down_spare);
-        // render, at low priority: one pixel.
-        self.render_pixel(clock);
+        // render, at low priority: a pixel, and more while no link has
+        // anything to take in or send, for up to a millisecond (SysTick's tick).
+        // A poll of four links costs an RP2040 about 4,400 cycles, a quarter
+        // of one of sparse's pixels.
+        let started = clock.now();
+        let budget = self.config.tick_hz as u64 / 1000;
+        loop {
+            self.render_pixel(clock);
+            let more = self.rendering.as_ref().is_some_and(|w| !w.done())
+                && clock.render_ready()
+                && clock.now().wrapping_sub(started) < budget
+                && !self.ports.iter().any(|p| p.arq.has_output())
+                && !(heard(up) || heard(down) || heard(up_spare) || heard(down_spare));
+            if !more {
+                break;
+            }
+        }
         let queued = self.ports.iter().any(|p| p.arq.has_output());
         if self.rendering.is_some() || queued {
             Activity::Busy
@@ -287,4 +303,9 @@ impl Node {
             _ => {}
         }
     }
+}
+
+/// Whether `link` has a byte waiting (or cannot say).
+fn heard(link: &mut impl Link) -> bool {
+    link.read_ready().unwrap_or(true)
 }

@@ -78,10 +78,17 @@ impl Pipe {
     }
 }
 
-struct TestClock(Cell<u64>);
+/// The rig's 1 MHz clock: it stands still but for pixels, each of which
+/// takes the second field's ticks (a millisecond, as a costly pixel on a
+/// board: then a poll renders one).
+struct TestClock(Cell<u64>, u64);
 impl Clock for TestClock {
     fn now(&self) -> u64 {
         self.0.get()
+    }
+    fn measure(&self, _at: (u16, u16), pixel: impl FnOnce() -> [u8; 3]) -> ([u8; 3], u64) {
+        self.0.set(self.0.get() + self.1);
+        (pixel(), self.1)
     }
 }
 
@@ -149,7 +156,7 @@ impl Rig {
             node: Node::new(config),
             up: Pipe::default(),
             down: Pipe::default(),
-            clock: TestClock(Cell::new(0)),
+            clock: TestClock(Cell::new(0), 1000),
         }
     }
     /// Counted as node 0 with `slots` slots; the count goes on below.
@@ -345,6 +352,24 @@ fn throughput_keeps_its_slots_and_forwards_the_rest() {
         }
         assert_eq!(patches(&r.up.take(), true), (0..kept).collect::<StdVec<_>>());
     }
+}
+
+#[test]
+fn a_poll_renders_on_for_a_millisecond_while_no_link_wants_the_node() {
+    let mut r = Rig::with_slots(2).loaded(1);
+    r.clock.1 = 100;
+    r.up.push(&render(1, 0));
+    r.up.push(&render(1, 1));
+    r.node.poll(&mut r.up, &mut r.down, &r.clock);
+    let rendered = |r: &Rig| r.node.rendering.as_ref().map_or(0, |w| w.pixels.len() / 3);
+    assert_eq!(rendered(&r), 10, "a millisecond of 100 µs pixels");
+    r.node.poll(&mut r.up, &mut r.down, &r.clock);
+    assert_eq!(rendered(&r), 16, "the rest of the 4x4 patch, and no further");
+    assert!(r.up.take().is_empty(), "the result waits for the next poll");
+    r.node.poll(&mut r.up, &mut r.down, &r.clock);
+    assert_eq!(patches(&r.up.take(), true), [0]);
+    // The result went up before the next patch's pixels.
+    assert_eq!(rendered(&r), 10);
 }
 
 #[test]
