@@ -40,15 +40,19 @@ struct SysTickClock;
 impl Clock for SysTickClock {
     fn now(&self) -> u64 {
         // The counter may wrap before its exception is taken (QEMU takes
-        // interrupts between translation blocks), so a pending SysTick with
-        // a freshly reloaded counter means one more millisecond. Retry if the
-        // handler ran in between.
+        // interrupts between translation blocks, and not while they are
+        // masked), so a SysTick pending means one more millisecond. Pending
+        // before the counter is read, it wrapped before, however late the
+        // handler runs; pending only after, it wrapped in between, and a
+        // freshly reloaded counter says which side the read fell on. Retry
+        // if the handler ran meanwhile.
         loop {
             let ms = MILLIS.load(Ordering::Acquire);
+            let before = cortex_m::peripheral::SCB::is_pendst_pending();
             let val = cortex_m::peripheral::SYST::get_current();
-            let pending = cortex_m::peripheral::SCB::is_pendst_pending();
+            let after = cortex_m::peripheral::SCB::is_pendst_pending();
             if MILLIS.load(Ordering::Acquire) == ms {
-                let wrapped = pending && val > SYSTICK_RELOAD / 2;
+                let wrapped = before || (after && val > SYSTICK_RELOAD / 2);
                 let ms = ms as u64 + wrapped as u64;
                 return ms * (SYSTICK_RELOAD as u64 + 1) + (SYSTICK_RELOAD - val) as u64;
             }
