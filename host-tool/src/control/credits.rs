@@ -154,7 +154,6 @@ impl NodeCredits {
         }
     }
 
-    /// Credits of the whole chain: what may be out at once.
     /// Nodes with credits: those given work.
     pub fn working(&self) -> usize {
         (0..self.nodes()).filter(|&j| self.of(j) > 0).count()
@@ -165,6 +164,7 @@ impl NodeCredits {
         self.tick_hz.get(node as usize).map(|hz| ticks as f64 / hz)
     }
 
+    /// Credits of the whole chain: what may be out at once.
     pub fn total(&self) -> usize {
         (0..self.nodes()).map(|j| self.of(j)).sum()
     }

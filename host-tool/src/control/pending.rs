@@ -16,12 +16,10 @@ const MEASURED_ENOUGH: usize = 8;
 /// of all that is not in yet.
 pub(super) struct Pending {
     queue: VecDeque<usize>,
-    /// Each patch's estimated compute seconds on the modelled board, and
-    /// its result's bytes on the link, framing included.
-    estimates: Vec<(f64, f64)>,
-    pixels: Vec<f64>,
-    /// The same summed over the patches not in yet, with their pixels.
-    left: Left,
+    /// Each patch's estimates, by patch index.
+    estimates: Vec<Estimate>,
+    /// The same summed over the patches not in yet.
+    left: Estimate,
     /// Over the results in: (estimated, measured) compute seconds and bytes.
     seen_s: (f64, f64),
     seen_bytes: (f64, f64),
@@ -29,8 +27,10 @@ pub(super) struct Pending {
     byte_s: f64,
 }
 
-#[derive(Default)]
-struct Left {
+/// A patch's compute seconds on the modelled board, its result's bytes on
+/// the link (framing included) and its pixels.
+#[derive(Clone, Copy, Default)]
+struct Estimate {
     s: f64,
     bytes: f64,
     pixels: f64,
@@ -40,17 +40,23 @@ impl Pending {
     /// Every patch of `list` in its order; `cpu_hz` is the clock the
     /// estimates count in, `baud` the links' rate.
     pub fn new(list: &[Priced], cpu_hz: f64, baud: u32) -> Self {
-        let estimates: Vec<(f64, f64)> = list.iter().map(|p| (p.cycles / cpu_hz, p.bytes)).collect();
-        let pixels: Vec<f64> = list.iter().map(|p| p.rect.pixels() as f64).collect();
+        let estimates: Vec<Estimate> = list
+            .iter()
+            .map(|p| Estimate {
+                s: p.cycles / cpu_hz,
+                bytes: p.bytes,
+                pixels: p.rect.pixels() as f64,
+            })
+            .collect();
+        let left = estimates.iter().fold(Estimate::default(), |sum, e| Estimate {
+            s: sum.s + e.s,
+            bytes: sum.bytes + e.bytes,
+            pixels: sum.pixels + e.pixels,
+        });
         Pending {
             queue: (0..list.len()).collect(),
-            left: Left {
-                s: estimates.iter().map(|e| e.0).sum(),
-                bytes: estimates.iter().map(|e| e.1).sum(),
-                pixels: pixels.iter().sum(),
-            },
             estimates,
-            pixels,
+            left,
             seen_s: (0.0, 0.0),
             seen_bytes: (0.0, 0.0),
             seen: 0,
@@ -70,15 +76,15 @@ impl Pending {
     /// Patch `i` is in: `measured` its compute seconds and `bytes` its
     /// frame, or `None` when the host rendered it.
     pub fn complete(&mut self, i: usize, measured: Option<(f64, f64)>) {
-        let (Some(&(s, bytes)), Some(&px)) = (self.estimates.get(i), self.pixels.get(i)) else {
+        let Some(&e) = self.estimates.get(i) else {
             return;
         };
-        self.left.s -= s;
-        self.left.bytes -= bytes;
-        self.left.pixels -= px;
+        self.left.s -= e.s;
+        self.left.bytes -= e.bytes;
+        self.left.pixels -= e.pixels;
         if let Some((ms, mb)) = measured {
-            self.seen_s = (self.seen_s.0 + s, self.seen_s.1 + ms);
-            self.seen_bytes = (self.seen_bytes.0 + bytes, self.seen_bytes.1 + mb);
+            self.seen_s = (self.seen_s.0 + e.s, self.seen_s.1 + ms);
+            self.seen_bytes = (self.seen_bytes.0 + e.bytes, self.seen_bytes.1 + mb);
             self.seen += 1;
         }
     }
@@ -103,20 +109,20 @@ impl Pending {
     /// The next patch to send to one of `nodes` in use, skipping those
     /// `done` meanwhile; `None` when none is left.
     pub fn next(&mut self, done: &[bool], nodes: usize) -> Option<usize> {
-        self.queue.retain(|&i| !done[i]);
         if self.link_bound(nodes) {
             let mean = self.left.bytes / self.left.pixels.max(1.0);
-            let dense = |&i: &usize| {
-                self.estimates
-                    .get(i)
-                    .zip(self.pixels.get(i))
-                    .is_some_and(|(e, px)| e.1 / px > mean)
-            };
+            let dense = |&i: &usize| !done[i] && self.estimates.get(i).is_some_and(|e| e.bytes / e.pixels > mean);
             if let Some(at) = self.queue.iter().position(dense) {
                 return self.queue.remove(at);
             }
         }
-        self.queue.pop_front()
+        // Done meanwhile: a copy came back first, or it was sent again.
+        while let Some(i) = self.queue.pop_front() {
+            if !done[i] {
+                return Some(i);
+            }
+        }
+        None
     }
 }
 
