@@ -203,16 +203,20 @@ impl<'a> Balance<'a> {
         // on its way back (whitted at 128 nodes: 43.6 -> 52.6 times one).
         let end = self.credits.policy() == Credits::RoundTrip && self.pending.len() < self.credits.total();
         let n = held.len();
+        // Nodes for which nothing left suits (too far for what is left).
+        let mut unsuited = vec![false; n];
         loop {
             let mut sent = false;
             for j in (0..n).map(|i| if end { i } else { n - 1 - i }) {
-                let h = &mut held[j];
-                if *h < self.credits.of(j) {
-                    if !self.send_next(job, (j as u16, working), now, send)? {
+                if !unsuited[j] && held[j] < self.credits.of(j) {
+                    if self.send_next(job, (j as u16, working), now, send)? {
+                        held[j] += 1;
+                        sent = true;
+                    } else if self.pending.is_empty() {
                         return self.send_backups(job, &mut held, now, send);
+                    } else {
+                        unsuited[j] = true;
                     }
-                    *h += 1;
-                    sent = true;
                 }
             }
             if !sent {
@@ -280,7 +284,8 @@ impl<'a> Balance<'a> {
         now: Duration,
         send: &mut dyn FnMut(&Message) -> Result<()>,
     ) -> Result<bool> {
-        if let Some(i) = self.pending.next(&self.done, working) {
+        let hops = (to != protocol::ANY_NODE).then(|| (to as usize).saturating_sub(self.credits.nearest_reachable()));
+        if let Some(i) = self.pending.next(&self.done, working, hops) {
             let Rect { x, y, w, h } = self.list[i];
             send(&Message::Render(Patch {
                 job,

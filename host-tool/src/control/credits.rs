@@ -94,18 +94,6 @@ impl NodeCredits {
         s / (frame_bytes * 10.0 / self.baud.max(1) as f64)
     }
 
-    /// How many nodes are given work under round-trip credits: no more than
-    /// the link can keep busy (and a quarter more), the reachable ones nearest the host,
-    /// since a node beyond that only adds to every result's way back.
-    fn in_use(&self) -> usize {
-        let bound = self.link_bound();
-        if bound.is_finite() {
-            ((bound * 1.25).ceil() as usize).clamp(1, self.nodes())
-        } else {
-            self.nodes()
-        }
-    }
-
     /// A mean patch's compute time and result frame, once enough results
     /// are in to say: per pixel over all of them, so that a run of small
     /// pieces first does not make every patch look short.
@@ -143,8 +131,6 @@ impl NodeCredits {
                     1
                 }
             }
-            // The nearest reachable ones: a lost node's place goes to the next.
-            (Credits::RoundTrip, _) if self.reachable[..j].iter().filter(|&&r| r).count() >= self.in_use() => 0,
             (Credits::RoundTrip, None) => self.slots[j].min(2),
             (Credits::RoundTrip, Some((patch_s, frame_bytes))) => {
                 let hop_s = (frame_bytes + 24.0) * 10.0 / self.baud.max(1) as f64;
@@ -157,6 +143,11 @@ impl NodeCredits {
     /// Nodes with credits: those given work.
     pub fn working(&self) -> usize {
         (0..self.nodes()).filter(|&j| self.of(j) > 0).count()
+    }
+
+    /// The reachable node nearest the host (0 if none is).
+    pub fn nearest_reachable(&self) -> usize {
+        self.reachable.iter().position(|&r| r).unwrap_or(0)
     }
 
     /// `ticks` of node `node`'s clock, in seconds.
@@ -241,19 +232,17 @@ mod tests {
     }
 
     #[test]
-    fn a_lost_node_in_use_gives_its_place_to_the_next_reachable_one() {
-        // A link bound of 1.5 puts two nodes to work: 0 and 1.
+    fn every_reachable_node_has_credits_and_a_lost_one_none() {
+        // However low the link bound, every node works: what each is given
+        // is chosen by how far its result has to travel (`Pending::next`).
         let mut c = NodeCredits::new(&chain(4), Credits::RoundTrip, 64.0, 1.5, 1_000_000);
-        assert_eq!(
-            (0..4).map(|j| c.of(j) > 0).collect::<Vec<_>>(),
-            [true, true, false, false]
-        );
-        // Node 0 dies and is bypassed: 1 and 2 now, not 1 alone.
-        assert!(c.cut_off(0, true));
-        assert_eq!(
-            (0..4).map(|j| c.of(j) > 0).collect::<Vec<_>>(),
-            [false, true, true, false]
-        );
-        assert_eq!(c.total(), c.of(1) + c.of(2));
+        assert!((0..4).all(|j| c.of(j) == 2), "two each before any result");
+        // Node 1 dies and is bypassed: the others keep theirs.
+        assert!(c.cut_off(1, true));
+        assert_eq!((0..4).map(|j| c.of(j)).collect::<Vec<_>>(), [2, 0, 2, 2]);
+        assert_eq!(c.working(), 3);
+        // Without a bypass, everything beyond is cut off too.
+        assert!(c.cut_off(2, false));
+        assert_eq!(c.total(), 2);
     }
 }

@@ -9,6 +9,14 @@
 use super::Priced;
 use std::collections::VecDeque;
 
+/// A node is given a patch only if its result's extra time on the way
+/// back, one frame time for each link further than the nearest node in
+/// use, is at most this share of what is left of the render: the links
+/// store and forward, so a far node's big result comes late however early
+/// it starts (sparse at 64 / 128 boards: 0.325 / 0.325 s -> 0.274 / 0.284 s;
+/// whitted at 128: 0.925 -> 0.831 s).
+const REACH: f64 = 0.2;
+
 /// Results measured before the estimates are scaled by what came back.
 const MEASURED_ENOUGH: usize = 8;
 
@@ -98,31 +106,43 @@ impl Pending {
         }
     }
 
-    /// Whether the results not in yet would take the link longer than the
-    /// compute left takes `nodes` nodes.
-    fn link_bound(&self, nodes: usize) -> bool {
+    /// The compute left spread over `nodes` and the link time of the
+    /// results not in yet, scaled by what came back so far.
+    fn left_s(&self, nodes: usize) -> (f64, f64) {
         let compute = self.left.s.max(0.0) * self.scale(self.seen_s) / nodes.max(1) as f64;
         let link = self.left.bytes.max(0.0) * self.scale(self.seen_bytes) * self.byte_s;
-        compute > 0.0 && link > compute
+        (compute, link)
     }
 
-    /// The next patch to send to one of `nodes` in use, skipping those
-    /// `done` meanwhile; `None` when none is left.
-    pub fn next(&mut self, done: &[bool], nodes: usize) -> Option<usize> {
-        if self.link_bound(nodes) {
+    /// The next patch to send to one of `nodes` in use, `hops` links beyond
+    /// the nearest of them (`None` for whichever node has room), skipping
+    /// those `done` meanwhile; `None` when none is left that suits it. The
+    /// nearest node in use is suited by every patch.
+    pub fn next(&mut self, done: &[bool], nodes: usize, hops: Option<usize>) -> Option<usize> {
+        // Done meanwhile: a copy came back first, or it was sent again.
+        while self.queue.front().is_some_and(|&i| done[i]) {
+            self.queue.pop_front();
+        }
+        let (compute, link) = self.left_s(nodes);
+        let byte_s = self.byte_s * self.scale(self.seen_bytes);
+        // A result crosses each link whole before the next (store and
+        // forward): from a far node a big one is late however early it starts.
+        let reach = REACH * compute.max(link);
+        let near_enough = |e: &Estimate| hops.is_none_or(|h| e.bytes * byte_s * h as f64 <= reach);
+        let fits = |&i: &usize| !done[i] && self.estimates.get(i).is_some_and(near_enough);
+        if compute > 0.0 && link > compute {
             let mean = self.left.bytes / self.left.pixels.max(1.0);
-            let dense = |&i: &usize| !done[i] && self.estimates.get(i).is_some_and(|e| e.bytes / e.pixels > mean);
+            let dense = |i: &usize| fits(i) && self.estimates.get(*i).is_some_and(|e| e.bytes / e.pixels > mean);
             if let Some(at) = self.queue.iter().position(dense) {
                 return self.queue.remove(at);
             }
         }
-        // Done meanwhile: a copy came back first, or it was sent again.
-        while let Some(i) = self.queue.pop_front() {
-            if !done[i] {
-                return Some(i);
-            }
-        }
-        None
+        let at = self.queue.iter().position(fits)?;
+        self.queue.remove(at)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.queue.is_empty()
     }
 }
 
@@ -152,7 +172,7 @@ mod tests {
 
     fn order(mut p: Pending, nodes: usize) -> Vec<usize> {
         let done = vec![false; 4];
-        std::iter::from_fn(|| p.next(&done, nodes)).collect()
+        std::iter::from_fn(|| p.next(&done, nodes, Some(0))).collect()
     }
 
     #[test]
@@ -169,15 +189,31 @@ mod tests {
     }
 
     #[test]
+    fn a_far_node_is_given_only_what_comes_back_in_time() {
+        // 0.8 s of compute on 2 nodes, 6.8 ms of link: 0.4 s left, so a
+        // result may take 0.08 s more on its way. 300 bytes are 3 ms a
+        // link, 40 bytes 0.4 ms.
+        let mut p = Pending::new(&list(), 1e6, 1_000_000);
+        let done = vec![false; 4];
+        assert_eq!(p.next(&done, 2, Some(100)), Some(0), "40 bytes over 100 more links: 0.04 s");
+        assert_eq!(p.next(&done, 2, Some(30)), Some(3), "300 bytes over 30 more (0.09 s) wait");
+        assert_eq!(p.next(&done, 2, Some(30)), None);
+        assert_eq!(p.next(&done, 2, Some(26)), Some(1), "over 26: 0.078 s");
+        // The nearest node in use takes anything, and so does a shared credit.
+        assert_eq!(p.next(&done, 2, Some(0)), Some(2));
+        assert_eq!(p.next(&done, 2, None), None);
+    }
+
+    #[test]
     fn done_and_refused_patches_are_handled() {
         let mut p = Pending::new(&list(), 1e6, 1_000_000);
         let mut done = vec![false; 4];
-        assert_eq!(p.next(&done, 1), Some(0));
+        assert_eq!(p.next(&done, 1, Some(0)), Some(0));
         done[1] = true;
         p.complete(1, Some((0.2, 300.0)));
         p.push_front(0);
-        assert_eq!(p.next(&done, 1), Some(0));
-        assert_eq!(p.next(&done, 1), Some(2));
+        assert_eq!(p.next(&done, 1, Some(0)), Some(0));
+        assert_eq!(p.next(&done, 1, Some(0)), Some(2));
         assert_eq!(p.len(), 1);
     }
 }
