@@ -120,13 +120,16 @@ impl<'a> Balance<'a> {
         baud: u32,
         on_patch: impl FnMut(&[u8], usize, usize) + 'a,
     ) -> Self {
-        let mean_px = list.iter().map(|p| p.rect.pixels() as f64).sum::<f64>() / list.len().max(1) as f64;
+        let n = list.len().max(1) as f64;
+        let mean = |f: fn(&Priced) -> f64| list.iter().map(f).sum::<f64>() / n;
+        let cpu_hz = crate::bench::RP2040_HZ as f64;
         Balance {
-            credits: NodeCredits::new(chain, credits, mean_px, link_bound, baud),
+            credits: NodeCredits::new(chain, credits, mean(|p| p.rect.pixels() as f64), link_bound, baud)
+                .with_planned_patch(mean(|p| p.cycles) / cpu_hz, mean(|p| p.bytes)),
             width: width as usize,
             rgb: vec![0u8; width as usize * height as usize * 3],
             done: vec![false; list.len()],
-            pending: Pending::new(&list, crate::bench::RP2040_HZ as f64, baud),
+            pending: Pending::new(&list, cpu_hz, baud),
             outstanding: BTreeMap::new(),
             records: Vec::with_capacity(list.len()),
             slowest: Duration::ZERO,

@@ -59,6 +59,9 @@ pub(super) struct NodeCredits {
     planned_link_bound: f64,
     /// What the results so far took: compute seconds, pixel bytes, pixels, count.
     measured: (f64, f64, f64, usize),
+    /// A mean patch's compute seconds and result frame by the host's
+    /// estimates, until results say better.
+    planned_patch: Option<(f64, f64)>,
     baud: u32,
 }
 
@@ -73,8 +76,16 @@ impl NodeCredits {
             mean_patch_px,
             planned_link_bound,
             measured: (0.0, 0.0, 0.0, 0),
+            planned_patch: None,
             baud,
         }
+    }
+
+    /// Sizes the first credits by the host's estimates of a mean patch:
+    /// its compute seconds and its result frame's bytes.
+    pub fn with_planned_patch(self, seconds: f64, frame_bytes: f64) -> Self {
+        let planned_patch = (seconds > 0.0 && frame_bytes > 0.0).then_some((seconds, frame_bytes));
+        NodeCredits { planned_patch, ..self }
     }
 
     /// Whether enough results are in to go by.
@@ -96,10 +107,11 @@ impl NodeCredits {
 
     /// A mean patch's compute time and result frame, once enough results
     /// are in to say: per pixel over all of them, so that a run of small
-    /// pieces first does not make every patch look short.
+    /// pieces first does not make every patch look short. Until then the
+    /// host's estimates, if it has them.
     fn mean_patch(&self) -> Option<(f64, f64)> {
         if !self.measured_enough() {
-            return None;
+            return self.planned_patch;
         }
         let (s, bytes, px, _) = self.measured;
         let patch_s = s / px * self.mean_patch_px;
@@ -244,5 +256,17 @@ mod tests {
         // Without a bypass, everything beyond is cut off too.
         assert!(c.cut_off(2, false));
         assert_eq!(c.total(), 2);
+    }
+
+    #[test]
+    fn the_first_credits_cover_the_round_trip_by_the_estimates() {
+        // Patches of 10 ms whose results take 276 bytes: result and request
+        // cross a link in 3 ms, so node 3's round trip (4 links) is 12 ms.
+        let c =
+            NodeCredits::new(&chain(4), Credits::RoundTrip, 64.0, 100.0, 1_000_000).with_planned_patch(0.010, 276.0);
+        assert_eq!((0..4).map(|j| c.of(j)).collect::<Vec<_>>(), [3, 3, 3, 4]);
+        // Without estimates, the paper's two each.
+        let c = NodeCredits::new(&chain(4), Credits::RoundTrip, 64.0, 100.0, 1_000_000).with_planned_patch(0.0, 0.0);
+        assert!((0..4).all(|j| c.of(j) == 2));
     }
 }

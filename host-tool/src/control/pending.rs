@@ -195,8 +195,16 @@ mod tests {
         // link, 40 bytes 0.4 ms.
         let mut p = Pending::new(&list(), 1e6, 1_000_000);
         let done = vec![false; 4];
-        assert_eq!(p.next(&done, 2, Some(100)), Some(0), "40 bytes over 100 more links: 0.04 s");
-        assert_eq!(p.next(&done, 2, Some(30)), Some(3), "300 bytes over 30 more (0.09 s) wait");
+        assert_eq!(
+            p.next(&done, 2, Some(100)),
+            Some(0),
+            "40 bytes over 100 more links: 0.04 s"
+        );
+        assert_eq!(
+            p.next(&done, 2, Some(30)),
+            Some(3),
+            "300 bytes over 30 more (0.09 s) wait"
+        );
         assert_eq!(p.next(&done, 2, Some(30)), None);
         assert_eq!(p.next(&done, 2, Some(26)), Some(1), "over 26: 0.078 s");
         // The nearest node in use takes anything, and so does a shared credit.
