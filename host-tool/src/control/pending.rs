@@ -5,6 +5,8 @@
 //! render is link-bound: then the detailed patches go first, so that their
 //! bytes are on the link early, and the flat ones, a few bytes each, fill
 //! the end (sparse at 128 boards: 0.392 s -> 0.325 s, docs/scaling.md).
+//! Which patch suits which board depends on its distance: see `REACH`
+//! and `START_FEED`.
 
 use super::Priced;
 use std::collections::VecDeque;
@@ -16,6 +18,14 @@ use std::collections::VecDeque;
 /// it starts (sparse at 64 / 128 boards: 0.325 / 0.325 s -> 0.274 / 0.284 s;
 /// whitted at 128: 0.925 -> 0.831 s).
 const REACH: f64 = 0.2;
+
+/// Where the render is link-bound, the share of the boards in use, nearest
+/// the host, whose first patches are the cheapest detailed ones rather than
+/// the costliest: otherwise every board's first patch is one of the
+/// costliest and the link carries nothing until they end (whitted at 128
+/// boards: no result for 0.17 s; 0.842 -> 0.806 s, sparse at 64 0.275 ->
+/// 0.259 s).
+const START_FEED: f64 = 0.3;
 
 /// Results measured before the estimates are scaled by what came back.
 const MEASURED_ENOUGH: usize = 8;
@@ -133,7 +143,16 @@ impl Pending {
         if compute > 0.0 && link > compute {
             let mean = self.left.bytes / self.left.pixels.max(1.0);
             let dense = |i: &usize| fits(i) && self.estimates.get(*i).is_some_and(|e| e.bytes / e.pixels > mean);
-            if let Some(at) = self.queue.iter().position(dense) {
+            // The first round, before any result: the nearest boards start
+            // the link on the cheapest detail while the rest compute the
+            // costly patches.
+            let feeds_the_start = self.seen == 0 && hops.is_some_and(|h| (h as f64) < START_FEED * nodes as f64);
+            let at = if feeds_the_start {
+                self.queue.iter().rposition(dense)
+            } else {
+                self.queue.iter().position(dense)
+            };
+            if let Some(at) = at {
                 return self.queue.remove(at);
             }
         }
@@ -172,7 +191,7 @@ mod tests {
 
     fn order(mut p: Pending, nodes: usize) -> Vec<usize> {
         let done = vec![false; 4];
-        std::iter::from_fn(|| p.next(&done, nodes, Some(0))).collect()
+        std::iter::from_fn(|| p.next(&done, nodes, None)).collect()
     }
 
     #[test]
@@ -186,6 +205,32 @@ mod tests {
         // At 9600 baud the same bytes take 0.71 s: more than 0.8 s of compute on 2 nodes.
         let p = Pending::new(&list(), 1e6, 9_600);
         assert_eq!(order(p, 2), [1, 2, 0, 3]);
+    }
+
+    #[test]
+    fn link_bound_the_nearest_boards_start_on_the_cheapest_detail() {
+        // 0.65 s of compute on 100 boards against 9.4 ms of link.
+        let list = vec![
+            patch(0, 0.3, 300.0),
+            patch(16, 0.2, 300.0),
+            patch(32, 0.1, 300.0),
+            patch(48, 0.05, 40.0),
+        ];
+        let mut p = Pending::new(&list, 1e6, 1_000_000);
+        let done = vec![false; 4];
+        assert_eq!(
+            p.next(&done, 100, Some(0)),
+            Some(2),
+            "the nearest: the cheapest detailed patch"
+        );
+        assert_eq!(
+            p.next(&done, 100, None),
+            Some(0),
+            "a shared credit: the costliest detailed one"
+        );
+        // Once a result is in, the nearest take the costliest detail too.
+        p.complete(2, Some((0.1, 300.0)));
+        assert_eq!(p.next(&done, 100, Some(0)), Some(1));
     }
 
     #[test]
