@@ -93,10 +93,12 @@ fn instruction_counts_do_not_depend_on_the_chain() {
     let one = per_pixel(QemuConfig::new(1, Machine::An385));
     let three = per_pixel(QemuConfig::new(3, Machine::An385));
     // The same pixels cost the same instructions whichever board computed
-    // them; interrupts landing mid-pixel and SysTick's 40-instruction
-    // granularity are all that may differ.
+    // them; the receive interrupts of bytes routed mid-pixel and SysTick's
+    // 40-instruction granularity are all that may differ. Those interrupts
+    // come when QEMU delivers the bytes, which a loaded host delays and
+    // bunches: 0.03-0.2% here with the CPUs busy, 1.2% in one CI run.
     assert!(
-        (one - three).abs() / one < 0.005,
+        (one - three).abs() / one < 0.02,
         "1 board: {one:.0}, 3 boards: {three:.0} instructions per pixel"
     );
     let hard = per_pixel(QemuConfig::new(1, Machine::An386));
