@@ -167,6 +167,39 @@ fn the_default_schedule_keeps_a_long_chain_busy_where_the_papers_does_not() {
     assert!(paper < tuned - 0.05, "the paper's {paper:.3} against {tuned:.3}");
 }
 
+#[test]
+fn the_link_bound_counts_the_pictures_frames_alone() {
+    // One board at whole 16×16 patches in QOI, as the bound is measured:
+    // the link also carries that board's acknowledgements of every request,
+    // which are the link's cost, not the picture's.
+    let scene = load_scene("whitted.toml", Some((96, 64)));
+    let base = VirtualSettings::default();
+    let sweep = host_tool::bench::Sweep::new(&scene, &base, &[1]).unwrap();
+    let bound = sweep.scaling(false, |_| {}).unwrap()[0].link_bound;
+    let least = run_virtual(
+        &scene,
+        &VirtualSettings {
+            schedule: Schedule {
+                patch: protocol::MAX_PATCH_EDGE,
+                encoding: protocol::PixelEncoding::Qoi,
+                split_costly: false,
+                shrink_tail: false,
+                ..Schedule::paper()
+            },
+            ..base.clone()
+        },
+        &sweep.cost,
+    )
+    .unwrap();
+    assert!(least.return_bytes > least.pixel_frame_bytes, "no other frame came up");
+    let link_s = |bytes: u64| bytes as f64 * 10.0 / base.baud as f64;
+    let expected = sweep.one.virtual_s / link_s(least.pixel_frame_bytes);
+    assert!(
+        (bound - expected).abs() < 1e-9 * expected,
+        "bound {bound}, the picture's frames give {expected}"
+    );
+}
+
 /// Whitted's scene at 160×120 on six boards at the defaults, priced, and
 /// its fault-free run.
 fn whitted_on_six() -> (

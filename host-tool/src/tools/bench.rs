@@ -345,7 +345,10 @@ impl<'a> Sweep<'a> {
     }
 
     /// Bytes the picture takes coming back at whole 16×16 patches in QOI,
-    /// framing included: the least the link must carry.
+    /// each result's frame included: the least the link must carry. Not
+    /// the run's other frames: a lone board's acknowledgements and
+    /// heartbeats are the link's, not the picture's, and counting them
+    /// would lower the bound a schedule is measured against.
     fn least_link_bytes(&self) -> Result<f64> {
         let schedule = Schedule {
             patch: protocol::MAX_PATCH_EDGE,
@@ -359,7 +362,7 @@ impl<'a> Sweep<'a> {
             schedule,
             ..self.base.clone()
         };
-        Ok(self.run(&s)?.return_bytes as f64)
+        Ok(self.run(&s)?.pixel_frame_bytes as f64)
     }
 
     /// Speedups over one node, for each chain size, with the base schedule
