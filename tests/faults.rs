@@ -124,11 +124,7 @@ fn with_bypass_every_survivor_keeps_working() {
         assert_eq!(f.rendered_by_host, 0, "the chain finished the render");
         let found = f.detections[0].1;
         for n in (0..6u16).filter(|&n| n != dead as u16) {
-            let after = r
-                .records
-                .iter()
-                .filter(|p| p.node == Some(n) && p.received > found)
-                .count();
+            let after = results_after(&r, n, found);
             assert!(
                 after >= 2,
                 "node {n} returned {after} patches after node {dead} was lost"
@@ -152,10 +148,7 @@ fn without_bypass_the_rest_of_the_chain_finishes() {
     assert_eq!(lost, [2, 3, 4, 5], "nodes beyond the failure are dropped");
     let found = r.stats.faults.detections[0].1;
     for n in [0u16, 1] {
-        assert!(
-            r.records.iter().any(|p| p.node == Some(n) && p.received > found),
-            "node {n} kept rendering"
-        );
+        assert!(results_after(&r, n, found) > 0, "node {n} kept rendering");
     }
 }
 
@@ -274,7 +267,7 @@ fn a_rebooted_node_rejoins_and_the_nodes_beyond_keep_working() {
     let found = f.detections[0].1;
     for n in [0u16, 2, 3] {
         assert!(
-            r.records.iter().any(|p| p.node == Some(n) && p.received > found),
+            results_after(&r, n, found) > 0,
             "node {n} kept rendering after the reboot"
         );
     }
@@ -282,11 +275,7 @@ fn a_rebooted_node_rejoins_and_the_nodes_beyond_keep_working() {
     let &[(1, back)] = &f.rejoined[..] else {
         panic!("node 1 did not rejoin: {f:?}")
     };
-    let after = r
-        .records
-        .iter()
-        .filter(|p| p.node == Some(1) && p.received.as_secs_f64() > back)
-        .count();
+    let after = results_after(&r, 1, Duration::from_secs_f64(back));
     assert!(
         after > 0,
         "node 1 rendered nothing after it rejoined at {back:.3} s: {f:?}"

@@ -180,11 +180,7 @@ fn a_dead_pico_is_bypassed(nodes: usize, dead: u16) {
     assert_eq!(f.rendered_by_host, 0, "the chain finished the render: {f:?}");
     let found = f.detections[0].1;
     for n in dead + 1..nodes as u16 {
-        let after = r
-            .records
-            .iter()
-            .filter(|p| p.node == Some(n) && p.received > found)
-            .count();
+        let after = results_after(&r, n, found);
         assert!(
             after >= 1,
             "node {n} returned {after} patches after node {dead} was lost"

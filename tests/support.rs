@@ -69,6 +69,15 @@ pub fn png_bytes(r: &Rendered) -> Vec<u8> {
     std::fs::read(path).unwrap()
 }
 
+/// Results node `node` returned after `t` (since the render started): how
+/// the fault tests show a node kept working once another was found dead.
+pub fn results_after(r: &Rendered, node: u16, t: std::time::Duration) -> usize {
+    r.records
+        .iter()
+        .filter(|p| p.node == Some(node) && p.received > t)
+        .count()
+}
+
 /// Share of node `node`'s own span (first patch start to last result) in
 /// which it had no patch to work on, from the patch records alone: the
 /// figure the render table prints as `idle`. It is computed as
