@@ -179,13 +179,7 @@ fn the_link_bound_counts_the_pictures_frames_alone() {
     let least = run_virtual(
         &scene,
         &VirtualSettings {
-            schedule: Schedule {
-                patch: protocol::MAX_PATCH_EDGE,
-                encoding: protocol::PixelEncoding::Qoi,
-                split_costly: false,
-                shrink_tail: false,
-                ..Schedule::paper()
-            },
+            schedule: host_tool::bench::least_link_schedule(),
             ..base.clone()
         },
         &sweep.cost,

@@ -143,9 +143,9 @@ impl Pending {
         if compute > 0.0 && link > compute {
             let mean = self.left.bytes / self.left.pixels.max(1.0);
             let dense = |i: &usize| fits(i) && self.estimates.get(*i).is_some_and(|e| e.bytes / e.pixels > mean);
-            // The first round, before any result: the nearest boards start
-            // the link on the cheapest detail while the rest compute the
-            // costly patches.
+            // Before any result (the whole first burst of credits): the
+            // nearest boards start the link on the cheapest detail while
+            // the rest compute the costly patches.
             let feeds_the_start = self.seen == 0 && hops.is_some_and(|h| (h as f64) < START_FEED * nodes as f64);
             let at = if feeds_the_start {
                 self.queue.iter().rposition(dense)

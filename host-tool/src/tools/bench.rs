@@ -308,6 +308,18 @@ pub struct FaultFree {
     pub same_picture: bool,
 }
 
+/// The schedule the link bound is measured at: whole 16×16 patches in the
+/// lossless default code, none cut, the paper's credits.
+pub fn least_link_schedule() -> Schedule {
+    Schedule {
+        patch: protocol::MAX_PATCH_EDGE,
+        encoding: protocol::PixelEncoding::Qoi,
+        split_costly: false,
+        shrink_tail: false,
+        ..Schedule::paper()
+    }
+}
+
 /// One scene swept over chain sizes: priced once, and rendered once on one
 /// node with the base settings, the run every speedup is taken over.
 pub struct Sweep<'a> {
@@ -350,16 +362,9 @@ impl<'a> Sweep<'a> {
     /// heartbeats are the link's, not the picture's, and counting them
     /// would lower the bound a schedule is measured against.
     fn least_link_bytes(&self) -> Result<f64> {
-        let schedule = Schedule {
-            patch: protocol::MAX_PATCH_EDGE,
-            encoding: protocol::PixelEncoding::Qoi,
-            split_costly: false,
-            shrink_tail: false,
-            ..Schedule::paper()
-        };
         let s = VirtualSettings {
             nodes: 1,
-            schedule,
+            schedule: least_link_schedule(),
             ..self.base.clone()
         };
         Ok(self.run(&s)?.pixel_frame_bytes as f64)
