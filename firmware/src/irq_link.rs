@@ -14,7 +14,91 @@
 use core::cell::RefCell;
 use critical_section::Mutex;
 use embedded_io::{ErrorType, Read, ReadReady, Write, WriteReady};
-use heapless::Deque;
+
+/// A ring of bytes that moves them in slices: heapless's `Deque` moves one
+/// element a call, and a UART's bytes come and go in bursts, each burst
+/// inside one critical section shared with an interrupt.
+struct ByteRing<const N: usize> {
+    buf: [u8; N],
+    /// Index of the oldest byte.
+    head: usize,
+    len: usize,
+}
+
+impl<const N: usize> ByteRing<N> {
+    const fn new() -> Self {
+        ByteRing {
+            buf: [0; N],
+            head: 0,
+            len: 0,
+        }
+    }
+
+    fn is_full(&self) -> bool {
+        self.len == N
+    }
+
+    /// The free space after the newest byte, as one slice (empty when full).
+    fn free(&mut self) -> &mut [u8] {
+        let tail = (self.head + self.len) % N.max(1);
+        let end = if tail >= self.head && self.len < N {
+            N
+        } else {
+            self.head
+        };
+        &mut self.buf[tail..end.max(tail)]
+    }
+
+    /// The `n` bytes just put in [`ByteRing::free`] are queued.
+    fn filled(&mut self, n: usize) {
+        self.len = (self.len + n).min(N);
+    }
+
+    /// Queues what fits of `bytes`; returns how many.
+    fn extend(&mut self, bytes: &[u8]) -> usize {
+        let mut done = 0;
+        while done < bytes.len() {
+            let free = self.free();
+            let n = free.len().min(bytes.len() - done);
+            if n == 0 {
+                break;
+            }
+            free[..n].copy_from_slice(&bytes[done..done + n]);
+            self.filled(n);
+            done += n;
+        }
+        done
+    }
+
+    /// The oldest bytes, as one slice.
+    fn front(&self) -> &[u8] {
+        let end = (self.head + self.len).min(N);
+        &self.buf[self.head..end]
+    }
+
+    /// Drops the `n` oldest bytes.
+    fn consume(&mut self, n: usize) {
+        let n = n.min(self.len);
+        self.head = (self.head + n) % N.max(1);
+        self.len -= n;
+    }
+
+    /// Moves the oldest bytes into `out`; returns how many.
+    fn take(&mut self, out: &mut [u8]) -> usize {
+        let mut done = 0;
+        while done < out.len() {
+            let front = self.front();
+            let n = front.len().min(out.len() - done);
+            if n == 0 {
+                break;
+            }
+            out[done..done + n].copy_from_slice(&front[..n]);
+            self.consume(n);
+            done += n;
+        }
+        done
+    }
+}
 
 /// One link's receive side on a board: the UART's receive half, which main
 /// hands over before it unmasks the interrupt and only the interrupt then
@@ -63,7 +147,7 @@ impl<R, const N: usize> IrqRx<R, N> {
 
 /// Received bytes, shared between an interrupt handler and the main loop.
 pub struct RxQueue<const N: usize> {
-    bytes: Mutex<RefCell<Deque<u8, N>>>,
+    bytes: Mutex<RefCell<ByteRing<N>>>,
     overruns: Mutex<RefCell<u32>>,
 }
 
@@ -76,7 +160,7 @@ impl<const N: usize> Default for RxQueue<N> {
 impl<const N: usize> RxQueue<N> {
     pub const fn new() -> Self {
         RxQueue {
-            bytes: Mutex::new(RefCell::new(Deque::new())),
+            bytes: Mutex::new(RefCell::new(ByteRing::new())),
             overruns: Mutex::new(RefCell::new(0)),
         }
     }
@@ -86,34 +170,53 @@ impl<const N: usize> RxQueue<N> {
     /// Bytes that find the queue full are counted and dropped; the frame
     /// they belonged to then fails its CRC and is recovered like any other.
     pub fn fill(&self, mut read: impl FnMut(&mut [u8]) -> usize) {
-        let mut buf = [0u8; 32];
-        loop {
-            let n = read(&mut buf);
-            if n == 0 {
-                return;
-            }
-            critical_section::with(|cs| {
-                let mut q = self.bytes.borrow_ref_mut(cs);
-                for &b in &buf[..n.min(buf.len())] {
-                    if q.push_back(b).is_err() {
-                        *self.overruns.borrow_ref_mut(cs) += 1;
-                    }
+        critical_section::with(|cs| {
+            let mut q = self.bytes.borrow_ref_mut(cs);
+            loop {
+                let free = q.free();
+                let n = if free.is_empty() {
+                    // Full: the UART is drained all the same.
+                    let mut lost = [0u8; 32];
+                    let n = read(&mut lost).min(lost.len());
+                    *self.overruns.borrow_ref_mut(cs) += n as u32;
+                    n
+                } else {
+                    let room = free.len();
+                    let n = read(free).min(room);
+                    q.filled(n);
+                    n
+                };
+                if n == 0 {
+                    return;
                 }
-            });
-        }
+            }
+        });
+    }
+
+    /// From the interrupt of a source that can hold back what does not fit
+    /// (USB makes its host wait): moves bytes from `read` while the queue
+    /// has room. Returns whether it stopped at a full queue, with perhaps
+    /// more to come.
+    pub fn fill_while_room(&self, mut read: impl FnMut(&mut [u8]) -> usize) -> bool {
+        critical_section::with(|cs| {
+            let mut q = self.bytes.borrow_ref_mut(cs);
+            loop {
+                let free = q.free();
+                if free.is_empty() {
+                    return true;
+                }
+                let room = free.len();
+                let n = read(free).min(room);
+                if n == 0 {
+                    return false;
+                }
+                q.filled(n);
+            }
+        })
     }
 
     pub fn is_empty(&self) -> bool {
-        critical_section::with(|cs| self.bytes.borrow_ref(cs).is_empty())
-    }
-
-    /// Bytes the queue can still take: for a source that can hold back
-    /// what does not fit (USB makes its host wait), unlike a UART.
-    pub fn room(&self) -> usize {
-        critical_section::with(|cs| {
-            let q = self.bytes.borrow_ref(cs);
-            q.capacity() - q.len()
-        })
+        critical_section::with(|cs| self.bytes.borrow_ref(cs).len == 0)
     }
 
     /// Bytes lost to a full queue since start.
@@ -122,22 +225,13 @@ impl<const N: usize> RxQueue<N> {
     }
 
     fn take(&self, out: &mut [u8]) -> usize {
-        critical_section::with(|cs| {
-            let mut q = self.bytes.borrow_ref_mut(cs);
-            let mut n = 0;
-            while n < out.len() {
-                let Some(b) = q.pop_front() else { break };
-                out[n] = b;
-                n += 1;
-            }
-            n
-        })
+        critical_section::with(|cs| self.bytes.borrow_ref_mut(cs).take(out))
     }
 }
 
 /// Bytes the node has queued for a UART, waiting for its TX interrupt.
 pub struct TxQueue<const N: usize> {
-    bytes: Mutex<RefCell<Deque<u8, N>>>,
+    bytes: Mutex<RefCell<ByteRing<N>>>,
 }
 
 impl<const N: usize> Default for TxQueue<N> {
@@ -149,7 +243,7 @@ impl<const N: usize> Default for TxQueue<N> {
 impl<const N: usize> TxQueue<N> {
     pub const fn new() -> Self {
         TxQueue {
-            bytes: Mutex::new(RefCell::new(Deque::new())),
+            bytes: Mutex::new(RefCell::new(ByteRing::new())),
         }
     }
 }
@@ -189,7 +283,7 @@ impl<W, const N: usize> IrqTx<W, N> {
             let Some(w) = writer.as_mut() else { return };
             let mut q = self.queue.bytes.borrow_ref_mut(cs);
             loop {
-                let (front, _) = q.as_slices();
+                let front = q.front();
                 if front.is_empty() {
                     break;
                 }
@@ -197,11 +291,9 @@ impl<W, const N: usize> IrqTx<W, N> {
                 if n == 0 {
                     break;
                 }
-                for _ in 0..n {
-                    q.pop_front();
-                }
+                q.consume(n);
             }
-            arm(w, !q.is_empty());
+            arm(w, q.len > 0);
         });
     }
 
@@ -234,10 +326,7 @@ impl<const N: usize> WriteReady for TxLink<N> {
 impl<const N: usize> Write for TxLink<N> {
     /// Never waits: queues what fits and starts the interrupt on it.
     fn write(&mut self, buf: &[u8]) -> Result<usize, Self::Error> {
-        let n = critical_section::with(|cs| {
-            let mut q = self.queue.bytes.borrow_ref_mut(cs);
-            buf.iter().take_while(|&&b| q.push_back(b).is_ok()).count()
-        });
+        let n = critical_section::with(|cs| self.queue.bytes.borrow_ref_mut(cs).extend(buf));
         (self.pump)();
         Ok(n)
     }
@@ -289,6 +378,48 @@ impl<W: Write, const N: usize> Write for QueuedLink<W, N> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_ring_keeps_bytes_in_order_across_its_end() {
+        let mut r = ByteRing::<8>::new();
+        let mut out = [0u8; 8];
+        for round in 0u8..5 {
+            // 5 in, 5 out: the bytes wrap round the end of the buffer.
+            let bytes: [u8; 5] = core::array::from_fn(|i| round * 10 + i as u8);
+            assert_eq!(r.extend(&bytes), 5);
+            assert_eq!(r.extend(&[99; 4]), 3, "only 3 more fit");
+            assert!(r.is_full());
+            assert_eq!(r.take(&mut out[..5]), 5);
+            assert_eq!(out[..5], bytes);
+            assert_eq!(r.take(&mut out), 3);
+            assert_eq!(out[..3], [99; 3]);
+            assert_eq!(r.take(&mut out), 0);
+        }
+    }
+
+    #[test]
+    fn a_source_that_can_wait_keeps_what_does_not_fit() {
+        static Q: RxQueue<8> = RxQueue::new();
+        let mut src = 0u8..12;
+        let mut read = |buf: &mut [u8]| {
+            let mut n = 0;
+            for slot in buf.iter_mut().take(5) {
+                let Some(b) = src.next() else { break };
+                *slot = b;
+                n += 1;
+            }
+            n
+        };
+        assert!(Q.fill_while_room(&mut read), "full after 8");
+        let mut out = [0u8; 16];
+        assert_eq!(Q.take(&mut out[..4]), 4);
+        // The last 4 fit, across the ring's end, and fill it: more may wait.
+        assert!(Q.fill_while_room(&mut read));
+        assert_eq!(Q.take(&mut out[4..]), 8);
+        assert!(out[..12].iter().copied().eq(0..12));
+        assert!(!Q.fill_while_room(&mut read), "the source is empty");
+        assert_eq!(Q.overruns(), 0);
+    }
 
     #[test]
     fn fills_in_order_and_counts_overruns() {

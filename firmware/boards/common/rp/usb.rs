@@ -75,14 +75,8 @@ pub fn on_interrupt<const N: usize>(queue: &RxQueue<N>) {
             device.state() == UsbDeviceState::Configured && serial.dtr(),
             Ordering::Relaxed,
         );
-        HELD.store(false, Ordering::Relaxed);
-        queue.fill(|buf| match queue.room().min(buf.len()) {
-            0 => {
-                HELD.store(true, Ordering::Relaxed);
-                0
-            }
-            room => serial.read(&mut buf[..room]).unwrap_or(0),
-        });
+        let held = queue.fill_while_room(|buf| serial.read(buf).unwrap_or(0));
+        HELD.store(held, Ordering::Relaxed);
     });
 }
 
