@@ -52,6 +52,7 @@ fn the_thread_mode_charges_every_patch_what_virtual_time_does() {
     let scene = load_scene("whitted.toml", Some((64, 48)));
     // No modelled routing time, as in the thread mode; small patches.
     let base = VirtualSettings {
+        poll_cycles: 0,
         frame_cycles: 0,
         byte_cycles: 0,
         // Whole 4x4 patches, so both modes cut the image alike.
@@ -127,7 +128,9 @@ fn the_thread_mode_charges_every_patch_what_virtual_time_does() {
             r.stats.wall_s
         );
         // In virtual time, speed is exact: N nodes with free routing come
-        // within a tail (the last, uneven whitted patches) of N times faster.
+        // within a tail (the last, uneven whitted patches) and the requests'
+        // way down (each hop waits for the pixel under way, as on a Pico)
+        // of N times faster.
         let speedup = one.virtual_s / v.virtual_s;
         eprintln!(
             "{nodes} node(s): virtual {:.4} s, compute {compute_s:.4} s, speedup {speedup:.4}, threads {:.4} s",
@@ -138,7 +141,7 @@ fn the_thread_mode_charges_every_patch_what_virtual_time_does() {
             "{nodes} node(s): faster than the compute allows"
         );
         assert!(
-            speedup > 0.9 * nodes as f64 && speedup <= nodes as f64 * 1.0001,
+            speedup > 0.8 * nodes as f64 && speedup <= nodes as f64 * 1.0001,
             "{nodes} node(s): speedup {speedup:.3}"
         );
     }
@@ -163,7 +166,9 @@ fn the_default_schedule_keeps_a_long_chain_busy_where_the_papers_does_not() {
     let tuned = efficiency(Schedule::default(), 16);
     let paper = efficiency(Schedule::paper(), 16);
     eprintln!("16 nodes: efficiency {tuned:.3} tuned, {paper:.3} the paper's");
-    assert!(tuned > 0.95, "tuned: {tuned:.3}");
+    // Each hop waits for the pixel under way (up to 16 rays here), so a
+    // small image's few patches keep the far nodes waiting at the start.
+    assert!(tuned > 0.85, "tuned: {tuned:.3}");
     assert!(paper < tuned - 0.05, "the paper's {paper:.3} against {tuned:.3}");
 }
 

@@ -414,18 +414,22 @@ fn run_node(
         if activity == Activity::Idle || pacing {
             // Like WFI: sleep until a byte lands or the paced pixel is done,
             // with a tick for timers.
+            // A board takes in frames between pixels only, as the firmware
+            // does: during a paced pixel bytes wait in the receive ring.
             let now = Instant::now();
-            let paced = pacing.then(|| clock.pixel_done_at.get());
-            let next = [
-                up.next_arrival(),
-                down.next_arrival(),
-                up2.next_arrival(),
-                down2.next_arrival(),
-                paced,
-            ]
-            .into_iter()
-            .flatten()
-            .min();
+            let next = if pacing {
+                Some(clock.pixel_done_at.get())
+            } else {
+                [
+                    up.next_arrival(),
+                    down.next_arrival(),
+                    up2.next_arrival(),
+                    down2.next_arrival(),
+                ]
+                .into_iter()
+                .flatten()
+                .min()
+            };
             let wait = next.map_or(Duration::from_millis(1), |t| {
                 t.saturating_duration_since(now).min(Duration::from_millis(1))
             });

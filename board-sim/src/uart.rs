@@ -2,8 +2,8 @@
 //!
 //! A [`Wire`] is one direction. A byte written at `t` is on the line for ten
 //! bit times (8N1) after the line is free, and only then can the far end
-//! read it. The sender's FIFO is small, as on real UARTs, so a writer cannot
-//! run ahead of the line. The receive side holds a bounded ring; when it is
+//! read it. The sender's queue is bounded, as a board's is, so a writer
+//! cannot run far ahead of the line. The receive side holds a bounded ring; when it is
 //! full the sender is held off (hardware flow control), so no byte is lost.
 
 use std::collections::VecDeque;
@@ -12,8 +12,10 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
-/// Bytes a sender may have queued ahead of the line (RP2040: 32).
-pub(crate) const TX_FIFO: usize = 32;
+/// Bytes a sender may have queued ahead of the line: the Pico firmware's
+/// transmit queue (`TX_QUEUE` in firmware/boards/common/rp/pico.rs), which
+/// its interrupt empties into the UART's 32-byte FIFO while it renders.
+pub(crate) const TX_QUEUE: usize = 512 + 32;
 /// Bytes the receiver buffers before the sender is held off.
 pub(crate) const RX_RING: usize = 4096;
 
@@ -93,7 +95,7 @@ impl Wire {
         for &b in buf {
             let start = s.line_free_at.max(now);
             let ahead = start.saturating_duration_since(now).as_nanos() / self.byte_time.as_nanos().max(1);
-            if ahead as usize >= TX_FIFO || s.bytes.len() >= RX_RING {
+            if ahead as usize >= TX_QUEUE || s.bytes.len() >= RX_RING {
                 break;
             }
             let done = start + self.byte_time;
@@ -115,14 +117,14 @@ impl Wire {
         let now = Instant::now();
         let s = self.state.lock().unwrap();
         let ahead = s.line_free_at.saturating_duration_since(now).as_nanos() / self.byte_time.as_nanos().max(1);
-        (ahead as usize) < TX_FIFO && s.bytes.len() < RX_RING
+        (ahead as usize) < TX_QUEUE && s.bytes.len() < RX_RING
     }
 
     /// When the sender may write again.
     fn writable_at(&self) -> Instant {
         let s = self.state.lock().unwrap();
         s.line_free_at
-            .checked_sub(self.byte_time * (TX_FIFO as u32 - 1))
+            .checked_sub(self.byte_time * (TX_QUEUE as u32 - 1))
             .unwrap_or(s.line_free_at)
     }
 

@@ -6,14 +6,19 @@
 //! - a pixel costs what [`VirtualConfig::pixel`] says (a calibrated model
 //!   of the real firmware);
 //! - a byte on a link costs ten bit times at the baud rate, behind a
-//!   32-byte transmit FIFO, and a receiver that cannot keep up holds the
-//!   sender off, as the thread mode's [`crate::uart`] does;
-//! - routing costs [`VirtualConfig::frame_cycles`] a frame and
-//!   [`VirtualConfig::byte_cycles`] a byte moved. It runs ahead of rendering
-//!   (the paper's high priority): the pixel under way is pushed back by it,
-//!   and what a poll sends leaves only when its routing is done.
+//!   transmit queue of 544 bytes that the UART's interrupt empties (the
+//!   Pico firmware's), and a receiver that cannot keep up holds the sender off, as
+//!   the thread mode's [`crate::uart`] does;
+//! - a node takes in frames between pixels, as the firmware does (it has
+//!   no preemptive routing): bytes that arrive during a pixel wait in its
+//!   receive queue, and bytes it queued leave meanwhile;
+//! - a poll costs [`VirtualConfig::poll_cycles`] where the firmware makes
+//!   one: after every pixel while bytes come and go, else once a
+//!   millisecond. Routing costs [`VirtualConfig::frame_cycles`] a frame and
+//!   [`VirtualConfig::byte_cycles`] a byte moved, before the next pixel, and
+//!   what a poll sends leaves only when its routing is done.
 
-use crate::uart::{RX_RING, TX_FIFO};
+use crate::uart::{RX_RING, TX_QUEUE};
 use firmware::node::{Activity, Clock, Config, Node};
 use protocol::{Heard, HostEnd, Message};
 use std::cell::{Cell, RefCell};
@@ -49,6 +54,7 @@ pub struct VirtualConfig {
     pub baud: u32,
     /// Node ticks are the model's cycles.
     pub pixel: PixelModel,
+    pub poll_cycles: u64,
     pub frame_cycles: u64,
     pub byte_cycles: u64,
     /// How long the last node waits for a neighbour at enumeration, in ms.
@@ -57,6 +63,14 @@ pub struct VirtualConfig {
     /// this probability, as `noise:P` does in the thread mode.
     pub noise: f64,
 }
+
+/// The UART's own transmit FIFO (RP2040: 32 bytes), which wakes the node
+/// half empty.
+const TX_FIFO: usize = 32;
+
+/// A quiet node polls this often (ns): the firmware renders on for up to
+/// a millisecond while no link wants it.
+const QUIET_POLL_NS: u64 = 1_000_000;
 
 /// Who is at the end of a wire.
 const HOST: usize = usize::MAX;
@@ -120,7 +134,7 @@ impl Wire {
 
     fn room(&mut self, now: u64) -> usize {
         self.arrive(now);
-        let fifo = TX_FIFO.saturating_sub(self.queued(now));
+        let fifo = TX_QUEUE.saturating_sub(self.queued(now));
         let ring = RX_RING.saturating_sub(self.rx.len() + self.flight.len() + self.staged.len());
         if ring == 0 {
             self.sender_held = true;
@@ -273,6 +287,8 @@ struct VirtualNode {
     /// The one timer wake this node has pending.
     timer: u64,
     last_poll: Option<u64>,
+    /// When the node last paid for a poll.
+    charged_poll: Option<u64>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -353,6 +369,7 @@ impl VirtualChain {
                     moved,
                     timer: 0,
                     last_poll: None,
+                    charged_poll: None,
                 }
             })
             .collect();
@@ -517,21 +534,28 @@ impl VirtualChain {
     fn poll(&mut self, i: usize) {
         let t = self.now.get();
         let n = &mut self.nodes[i];
+        // Frames wait for the pixel under way.
+        if n.clock.pixel_done.get() > t {
+            let at = n.clock.pixel_done.get();
+            self.wake(i, at);
+            return;
+        }
         n.last_poll = Some(t);
         n.moved.set(Moved::default());
         n.clock.started.set(None);
         let activity = n.node.poll(&mut n.up, &mut n.down, &n.clock);
         let moved = n.moved.get();
-        let routing = n
-            .clock
-            .pixel
-            .ns(moved.frames * self.config.frame_cycles + moved.bytes * self.config.byte_cycles);
+        let polled = moved.bytes > 0 || n.charged_poll.is_none_or(|c| t >= c + QUIET_POLL_NS);
+        if polled {
+            n.charged_poll = Some(t);
+        }
+        let c = &self.config;
+        let cycles = polled as u64 * c.poll_cycles + moved.frames * c.frame_cycles + moved.bytes * c.byte_cycles;
+        let routing = n.clock.pixel.ns(cycles);
         let done = t + routing;
-        // Rendering yields to routing.
-        match n.clock.started.take() {
-            Some(cost) => n.clock.pixel_done.set(done + cost),
-            None if n.clock.pixel_done.get() > t => n.clock.pixel_done.set(n.clock.pixel_done.get() + routing),
-            None => {}
+        // The pixel this poll started comes after its routing.
+        if let Some(cost) = n.clock.started.take() {
+            n.clock.pixel_done.set(done + cost);
         }
         let mut wakes: Vec<(usize, u64)> = Vec::new();
         let mut frames = Vec::new();

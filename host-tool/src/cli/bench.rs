@@ -172,6 +172,9 @@ pub struct ScalingArgs {
     /// Image size, overriding the scene's.
     #[arg(long, value_name = "WxH", value_parser = parse_size)]
     size: Option<(u16, u16)>,
+    /// A node's cost of a poll of its links, in cycles.
+    #[arg(long, default_value_t = host_tool::tools::bench::VirtualSettings::default().poll_cycles)]
+    poll_cycles: u64,
     /// Routing cost per frame and per byte, in cycles.
     #[arg(long, default_value_t = host_tool::tools::bench::VirtualSettings::default().frame_cycles)]
     frame_cycles: u64,
@@ -244,6 +247,7 @@ fn scaling(args: ScalingArgs) -> Result<()> {
         }
     }
     let base = VirtualSettings {
+        poll_cycles: args.poll_cycles,
         frame_cycles: args.frame_cycles,
         byte_cycles: args.byte_cycles,
         noise,

@@ -13,7 +13,8 @@ pub enum Credits {
     /// Credits per node, sized to its round trip, and requests addressed to
     /// it: a node finishing a patch gets the next one back however far away
     /// it is. Node j (its result up j+1 store-and-forward hops at `baud`,
-    /// the reply down) gets 2 + ⌈round trip / patch time⌉, the patch time
+    /// the reply down, each hop also waiting for the pixel under way on the
+    /// next node) gets 2 + ⌈round trip / patch time⌉, the patch time
     /// measured as results come back.
     RoundTrip,
     /// The paper's loadBalance: 2n requests out whatever the slots. Here
@@ -145,7 +146,10 @@ impl NodeCredits {
             }
             (Credits::RoundTrip, None) => self.slots[j].min(2),
             (Credits::RoundTrip, Some((patch_s, frame_bytes))) => {
-                let hop_s = (frame_bytes + 24.0) * 10.0 / self.baud.max(1) as f64;
+                // Each way, a frame crosses each link whole and then waits,
+                // on average, for half the pixel under way on the next node.
+                let pixel_s = patch_s / self.mean_patch_px.max(1.0);
+                let hop_s = (frame_bytes + 24.0) * 10.0 / self.baud.max(1) as f64 + pixel_s;
                 let round_trip = (j + 1) as f64 * hop_s;
                 (2 + (round_trip / patch_s.max(1e-9)).ceil() as usize).min(self.slots[j])
             }
@@ -265,6 +269,11 @@ mod tests {
         let c =
             NodeCredits::new(&chain(4), Credits::RoundTrip, 64.0, 100.0, 1_000_000).with_planned_patch(0.010, 276.0);
         assert_eq!((0..4).map(|j| c.of(j)).collect::<Vec<_>>(), [3, 3, 3, 4]);
+        // The same patches of 16 pixels: each hop also waits for half a
+        // 0.625 ms pixel each way, so node 2's round trip (3 links) passes 10 ms.
+        let c =
+            NodeCredits::new(&chain(4), Credits::RoundTrip, 16.0, 100.0, 1_000_000).with_planned_patch(0.010, 276.0);
+        assert_eq!((0..4).map(|j| c.of(j)).collect::<Vec<_>>(), [3, 3, 4, 4]);
         // Without estimates, the paper's two each.
         let c = NodeCredits::new(&chain(4), Credits::RoundTrip, 64.0, 100.0, 1_000_000).with_planned_patch(0.0, 0.0);
         assert!((0..4).all(|j| c.of(j) == 2));

@@ -29,6 +29,7 @@ pub struct VirtualSettings {
     pub schedule: Schedule,
     pub number: NumberFormat,
     pub cpu_hz: u32,
+    pub poll_cycles: u64,
     pub frame_cycles: u64,
     pub byte_cycles: u64,
     /// How long the host takes to answer a result (0: at once).
@@ -47,10 +48,14 @@ impl Default for VirtualSettings {
             schedule: Schedule::default(),
             number: NumberFormat::F32,
             cpu_hz: RP2040_HZ,
-            // Decoding, routing and re-encoding a frame, and each byte's
-            // interrupt, COBS and CRC (estimates for a Cortex-M0+).
-            frame_cycles: 2_000,
-            byte_cycles: 60,
+            // What the Pico image spends besides pixels: a poll of its four
+            // links (an idle one costs 4 400), routing a frame, and each
+            // byte moved with its interrupt, COBS and CRC. Fitted to the
+            // emulated Pico chain (`raychain bench chain`, docs/emulation.md):
+            // nine renders of four scenes on 1 to 8 boards, each within 5%.
+            poll_cycles: 10_000,
+            frame_cycles: 8_000,
+            byte_cycles: 500,
             host_latency: Duration::ZERO,
             noise: 0.0,
             bursts: Vec::new(),
@@ -121,6 +126,7 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         nodes: s.nodes,
         baud: s.baud,
         pixel: cost.model.clone(),
+        poll_cycles: s.poll_cycles,
         frame_cycles: s.frame_cycles,
         byte_cycles: s.byte_cycles,
         neighbour_timeout_ms: 50,
