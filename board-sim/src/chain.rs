@@ -412,10 +412,10 @@ fn run_node(
         }
         let pacing = !clock.render_ready();
         if activity == Activity::Idle || pacing {
-            // Like WFI: sleep until a byte lands or the paced pixel is done,
-            // with a tick for timers.
-            // A board takes in frames between pixels only, as the firmware
-            // does: during a paced pixel bytes wait in the receive ring.
+            // Like WFI, with a tick for timers: until the paced pixel is
+            // done (a board takes in frames between pixels only, as the
+            // firmware does; meanwhile bytes wait in the receive ring), or
+            // else until a byte lands.
             let now = Instant::now();
             let next = if pacing {
                 Some(clock.pixel_done_at.get())

@@ -3,8 +3,9 @@
 //! A [`Wire`] is one direction. A byte written at `t` is on the line for ten
 //! bit times (8N1) after the line is free, and only then can the far end
 //! read it. The sender's queue is bounded, as a board's is, so a writer
-//! cannot run far ahead of the line. The receive side holds a bounded ring; when it is
-//! full the sender is held off (hardware flow control), so no byte is lost.
+//! cannot run far ahead of the line. The receive side holds a bounded ring;
+//! when it is full the sender is held off (hardware flow control), so no
+//! byte is lost.
 
 use std::collections::VecDeque;
 use std::io;

@@ -7,8 +7,8 @@
 //!   of the real firmware);
 //! - a byte on a link costs ten bit times at the baud rate, behind a
 //!   transmit queue of 544 bytes that the UART's interrupt empties (the
-//!   Pico firmware's), and a receiver that cannot keep up holds the sender off, as
-//!   the thread mode's [`crate::uart`] does;
+//!   Pico firmware's), and a receiver that cannot keep up holds the sender
+//!   off, as the thread mode's [`crate::uart`] does;
 //! - a node takes in frames between pixels, as the firmware does (it has
 //!   no preemptive routing): bytes that arrive during a pixel wait in its
 //!   receive queue, and bytes it queued leave meanwhile;

@@ -46,7 +46,25 @@ impl<const N: usize> ByteRing<N> {
         } else {
             self.head
         };
-        &mut self.buf[tail..end.max(tail)]
+        &mut self.buf[tail..end]
+    }
+
+    /// Queues bytes from `read` (which fills the slice it is given and says
+    /// how many) until it has none or the ring is full; returns whether
+    /// the ring is full.
+    fn fill_from(&mut self, read: &mut impl FnMut(&mut [u8]) -> usize) -> bool {
+        loop {
+            let free = self.free();
+            if free.is_empty() {
+                return true;
+            }
+            let room = free.len();
+            let n = read(free).min(room);
+            if n == 0 {
+                return false;
+            }
+            self.filled(n);
+        }
     }
 
     /// The `n` bytes just put in [`ByteRing::free`] are queued.
@@ -171,24 +189,17 @@ impl<const N: usize> RxQueue<N> {
     /// they belonged to then fails its CRC and is recovered like any other.
     pub fn fill(&self, mut read: impl FnMut(&mut [u8]) -> usize) {
         critical_section::with(|cs| {
-            let mut q = self.bytes.borrow_ref_mut(cs);
+            if !self.bytes.borrow_ref_mut(cs).fill_from(&mut read) {
+                return;
+            }
+            // Full: the UART is drained all the same.
+            let mut lost = [0u8; 32];
             loop {
-                let free = q.free();
-                let n = if free.is_empty() {
-                    // Full: the UART is drained all the same.
-                    let mut lost = [0u8; 32];
-                    let n = read(&mut lost).min(lost.len());
-                    *self.overruns.borrow_ref_mut(cs) += n as u32;
-                    n
-                } else {
-                    let room = free.len();
-                    let n = read(free).min(room);
-                    q.filled(n);
-                    n
-                };
+                let n = read(&mut lost).min(lost.len());
                 if n == 0 {
                     return;
                 }
+                *self.overruns.borrow_ref_mut(cs) += n as u32;
             }
         });
     }
@@ -198,21 +209,7 @@ impl<const N: usize> RxQueue<N> {
     /// has room. Returns whether it stopped at a full queue, with perhaps
     /// more to come.
     pub fn fill_while_room(&self, mut read: impl FnMut(&mut [u8]) -> usize) -> bool {
-        critical_section::with(|cs| {
-            let mut q = self.bytes.borrow_ref_mut(cs);
-            loop {
-                let free = q.free();
-                if free.is_empty() {
-                    return true;
-                }
-                let room = free.len();
-                let n = read(free).min(room);
-                if n == 0 {
-                    return false;
-                }
-                q.filled(n);
-            }
-        })
+        critical_section::with(|cs| self.bytes.borrow_ref_mut(cs).fill_from(&mut read))
     }
 
     pub fn is_empty(&self) -> bool {
