@@ -82,10 +82,16 @@ pub struct Balance<'a> {
     slowest: Duration,
     pub max_outstanding: usize,
     pub refused: u32,
+    /// Nodes that refused a request addressed to them: full, whatever the
+    /// host counted, until they return a result. (Else the host would
+    /// send at once again to where it was just refused, and a chain's
+    /// last node would spend its links on refusals.)
+    full: Vec<bool>,
     pub faults: FaultFigures,
     audit_seq: u16,
-    /// Patches copied to a second node at the end ([`Balance::send_backups`]).
-    backed_up: BTreeSet<usize>,
+    /// Patches copied to a second node at the end ([`Balance::send_backups`]),
+    /// and that node.
+    backed_up: BTreeMap<usize, u16>,
     /// Boards that rebooted, on their way back.
     pub rejoin: Rejoin,
     /// What bringing a board back needs sent now.
@@ -135,9 +141,10 @@ impl<'a> Balance<'a> {
             slowest: Duration::ZERO,
             max_outstanding: 0,
             refused: 0,
+            full: vec![false; chain.len()],
             faults: FaultFigures::default(),
             audit_seq: 0,
-            backed_up: BTreeSet::new(),
+            backed_up: BTreeMap::new(),
             rejoin: Rejoin::default(),
             rejoin_due: None,
             on_patch: Box::new(on_patch),
@@ -195,7 +202,13 @@ impl<'a> Balance<'a> {
         // Round and round the nodes, so that the costliest patches, first
         // in the list, spread over the chain.
         let mut held = vec![0usize; self.credits.nodes()];
-        for &(_, to) in self.outstanding.values() {
+        let copies = self.backed_up.iter().filter(|(i, _)| self.outstanding.contains_key(i));
+        for to in self
+            .outstanding
+            .values()
+            .map(|&(_, to)| to)
+            .chain(copies.map(|(_, &to)| to))
+        {
             if let Some(h) = held.get_mut(to as usize) {
                 *h += 1;
             }
@@ -211,12 +224,12 @@ impl<'a> Balance<'a> {
         loop {
             let mut sent = false;
             for j in (0..n).map(|i| if end { i } else { n - 1 - i }) {
-                if !unsuited[j] && held[j] < self.credits.of(j) {
+                if !unsuited[j] && !self.full[j] && held[j] < self.credits.of(j) {
                     if self.send_next(job, (j as u16, working), now, send)? {
                         held[j] += 1;
                         sent = true;
                     } else if self.pending.is_empty() {
-                        return self.send_backups(job, &mut held, now, send);
+                        return self.send_backups(job, &mut held, send);
                     } else {
                         unsuited[j] = true;
                     }
@@ -237,7 +250,6 @@ impl<'a> Balance<'a> {
         &mut self,
         job: u16,
         held: &mut [usize],
-        now: Duration,
         send: &mut dyn FnMut(&Message) -> Result<()>,
     ) -> Result<()> {
         // Where the link is the bottleneck a copy's bytes cost more than it saves.
@@ -245,7 +257,7 @@ impl<'a> Balance<'a> {
             return Ok(());
         }
         for j in (0..held.len()).rev() {
-            if held[j] >= self.credits.of(j) {
+            if held[j] >= self.credits.of(j) || self.full[j] {
                 continue;
             }
             let busiest = (0..held.len()).filter(|&k| k != j).max_by_key(|&k| held[k]);
@@ -255,7 +267,7 @@ impl<'a> Balance<'a> {
             let copy = self
                 .outstanding
                 .iter()
-                .filter(|&(i, &(_, to))| to as usize == k && !self.backed_up.contains(i))
+                .filter(|&(i, &(_, to))| to as usize == k && !self.backed_up.contains_key(i))
                 .max_by_key(|&(i, &(sent, _))| (sent, *i))
                 .map(|(&i, _)| i);
             let Some(i) = copy else { continue };
@@ -269,10 +281,9 @@ impl<'a> Balance<'a> {
                 w,
                 h,
             }))?;
-            self.backed_up.insert(i);
-            self.outstanding.insert(i, (now, j as u16));
+            // The original stays where it is, and counts there.
+            self.backed_up.insert(i, j as u16);
             self.faults.backups_sent += 1;
-            held[k] -= 1;
             held[j] += 1;
         }
         Ok(())
@@ -313,6 +324,9 @@ impl<'a> Balance<'a> {
         };
         if let Some((sent, _)) = self.outstanding.remove(&i) {
             self.slowest = self.slowest.max(now.saturating_sub(sent));
+        }
+        if let Some(full) = self.full.get_mut(px.node as usize) {
+            *full = false;
         }
         self.credits.observe(px, rect.pixels());
         if self.done[i] {
@@ -396,8 +410,13 @@ impl<'a> Balance<'a> {
             }) => {
                 self.refused += 1;
                 let i = patch as usize;
-                if self.outstanding.remove(&i).is_some() && !self.done[i] {
-                    self.pending.push_front(i);
+                if let Some((_, to)) = self.outstanding.remove(&i) {
+                    if let Some(full) = self.full.get_mut(to as usize) {
+                        *full = true;
+                    }
+                    if !self.done[i] {
+                        self.pending.push_front(i);
+                    }
                 }
             }
             Incoming::Message(Message::NodeLost { node, bypassed, .. }) => {
