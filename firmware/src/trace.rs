@@ -233,14 +233,24 @@ impl<S: Scalar> Tracer<S> {
 
     /// The colour of image pixel (`px`, `py`), averaged over its samples.
     pub fn pixel(&self, px: u16, py: u16) -> [u8; 3] {
-        let [r, g, b] = self.radiance(px, py);
+        self.pixel_with(px, py, &mut || {})
+    }
+
+    /// [`Tracer::pixel`], calling `between` before every ray it follows:
+    /// a node routes there, so a frame waits for a ray, not a pixel.
+    pub fn pixel_with<F: FnMut()>(&self, px: u16, py: u16, between: &mut F) -> [u8; 3] {
+        let [r, g, b] = self.radiance_with(px, py, between);
         [r.to_u8(), g.to_u8(), b.to_u8()]
     }
 
     /// The pixel's colour before it is clamped and quantised.
     pub fn radiance(&self, px: u16, py: u16) -> [S; 3] {
+        self.radiance_with(px, py, &mut || {})
+    }
+
+    fn radiance_with<F: FnMut()>(&self, px: u16, py: u16, between: &mut F) -> [S; 3] {
         let n = self.samples as i32;
-        let sample = |sx, sy| self.trace(self.eye, self.primary(px, py, sx, sy), 0);
+        let mut sample = |sx, sy| self.trace(self.eye, self.primary(px, py, sx, sy), 0, between);
         let corner = |sx, sy| sx % (n - 1).max(1) == 0 && sy % (n - 1).max(1) == 0;
         let mut sum = V3::splat(S::ZERO);
         if n > 2 && self.adaptive > S::ZERO {
@@ -378,7 +388,8 @@ impl<S: Scalar> Tracer<S> {
         }
     }
 
-    fn trace(&self, o: V3<S>, d: V3<S>, depth: u8) -> V3<S> {
+    fn trace<F: FnMut()>(&self, o: V3<S>, d: V3<S>, depth: u8, between: &mut F) -> V3<S> {
+        between();
         let Some(hit) = self.nearest(o, d) else {
             return self.background;
         };
@@ -447,7 +458,7 @@ impl<S: Scalar> Tracer<S> {
         // A unit vector mirrored about a unit normal stays unit.
         let reflected = d.reflect(n);
         if m.reflect > S::ZERO {
-            color = color.add(self.trace(lifted, reflected, depth + 1).scale(m.reflect));
+            color = color.add(self.trace(lifted, reflected, depth + 1, between).scale(m.reflect));
         }
         if m.transmit > S::ZERO {
             // Snell's law; `eta` is n1/n2 for the side the ray comes from.
@@ -456,10 +467,10 @@ impl<S: Scalar> Tracer<S> {
             let k = S::ONE - eta * eta * (S::ONE - cos_i * cos_i);
             let bent = if k < S::ZERO {
                 // Total internal reflection: the energy goes back in.
-                self.trace(lifted, reflected, depth + 1)
+                self.trace(lifted, reflected, depth + 1, between)
             } else {
                 let t = d.scale(eta).add(n.scale(eta * cos_i - k.sqrt())).normalize();
-                self.trace(p.sub(n.scale(offset)), t, depth + 1)
+                self.trace(p.sub(n.scale(offset)), t, depth + 1, between)
             };
             color = color.add(bent.scale(m.transmit));
         }
