@@ -126,6 +126,11 @@ impl Clock for SimClock {
     fn render_ready(&self) -> bool {
         Instant::now() >= self.pixel_done_at.get()
     }
+
+    /// The pixel is computed at once; routing runs while its pace passes.
+    fn routes_mid_pixel(&self) -> bool {
+        false
+    }
 }
 
 fn thread_cpu_time() -> Duration {
@@ -412,24 +417,21 @@ fn run_node(
         }
         let pacing = !clock.render_ready();
         if activity == Activity::Idle || pacing {
-            // Like WFI, with a tick for timers: until the paced pixel is
-            // done (a board takes in frames between pixels only, as the
-            // firmware does; meanwhile bytes wait in the receive ring), or
-            // else until a byte lands.
+            // Like WFI, with a tick for timers: until a byte lands or the
+            // paced pixel is done. It routes during a paced pixel, as the
+            // firmware routes between a pixel's rays.
             let now = Instant::now();
-            let next = if pacing {
-                Some(clock.pixel_done_at.get())
-            } else {
-                [
-                    up.next_arrival(),
-                    down.next_arrival(),
-                    up2.next_arrival(),
-                    down2.next_arrival(),
-                ]
-                .into_iter()
-                .flatten()
-                .min()
-            };
+            let paced = pacing.then(|| clock.pixel_done_at.get());
+            let next = [
+                up.next_arrival(),
+                down.next_arrival(),
+                up2.next_arrival(),
+                down2.next_arrival(),
+                paced,
+            ]
+            .into_iter()
+            .flatten()
+            .min();
             let wait = next.map_or(Duration::from_millis(1), |t| {
                 t.saturating_duration_since(now).min(Duration::from_millis(1))
             });

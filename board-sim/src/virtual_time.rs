@@ -9,14 +9,13 @@
 //!   transmit queue of 544 bytes that the UART's interrupt empties (the
 //!   Pico firmware's), and a receiver that cannot keep up holds the sender
 //!   off, as the thread mode's [`crate::uart`] does;
-//! - a node takes in frames between pixels, as the firmware does (it has
-//!   no preemptive routing): bytes that arrive during a pixel wait in its
-//!   receive queue, and bytes it queued leave meanwhile;
-//! - a poll costs [`VirtualConfig::poll_cycles`] where the firmware makes
-//!   one: after every pixel while bytes come and go, else once a
-//!   millisecond. Routing costs [`VirtualConfig::frame_cycles`] a frame and
-//!   [`VirtualConfig::byte_cycles`] a byte moved, before the next pixel, and
-//!   what a poll sends leaves only when its routing is done.
+//! - a node routes whenever bytes come or go, mid-pixel too, as the
+//!   firmware routes between a pixel's rays (the paper's high priority):
+//!   the pixel under way is pushed back by the routing;
+//! - a poll costs [`VirtualConfig::poll_cycles`] where it moves bytes, and
+//!   a quiet node's once a millisecond. Routing costs
+//!   [`VirtualConfig::frame_cycles`] a frame and [`VirtualConfig::byte_cycles`]
+//!   a byte moved, and what a poll sends leaves only when its routing is done.
 
 use crate::uart::{RX_RING, TX_QUEUE};
 use firmware::node::{Activity, Clock, Config, Node};
@@ -71,6 +70,9 @@ const TX_FIFO: usize = 32;
 /// A quiet node polls this often (ns): the firmware renders on for up to
 /// a millisecond while no link wants it.
 const QUIET_POLL_NS: u64 = 1_000_000;
+
+/// How often the firmware looks at its links between a pixel's rays (ns).
+const MID_PIXEL_CHECK_NS: u64 = firmware::node::MID_PIXEL_CHECK_US * 1000;
 
 /// Who is at the end of a wire.
 const HOST: usize = usize::MAX;
@@ -276,6 +278,11 @@ impl Clock for VirtualClock {
     fn render_ready(&self) -> bool {
         self.started.get().is_none() && self.now.get() >= self.pixel_done.get()
     }
+
+    /// Routing runs while the pixel's cost passes, in [`VirtualChain`]'s polls.
+    fn routes_mid_pixel(&self) -> bool {
+        false
+    }
 }
 
 struct VirtualNode {
@@ -289,6 +296,10 @@ struct VirtualNode {
     last_poll: Option<u64>,
     /// When the node last paid for a poll.
     charged_poll: Option<u64>,
+    /// The one wake a busy node has pending, at its pixel's end (or when
+    /// its routing is done), and the one for room in its transmit queues.
+    busy: u64,
+    drain: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -297,6 +308,12 @@ enum Wake {
     Event,
     /// Heartbeats and timeouts: only the newest one counts.
     Timer,
+    /// A busy node's next poll, and its transmit queues' room: only the
+    /// newest of each counts. A node polls on every arrival, mid-pixel
+    /// too; if each poll left a wake of its own behind, each polling again
+    /// and leaving another, the wakes would grow without end.
+    Busy,
+    Drain,
 }
 
 /// Figures of one virtual run.
@@ -370,6 +387,8 @@ impl VirtualChain {
                     timer: 0,
                     last_poll: None,
                     charged_poll: None,
+                    busy: 0,
+                    drain: 0,
                 }
             })
             .collect();
@@ -489,7 +508,10 @@ impl VirtualChain {
                     let Reverse((t, i, kind)) = self.queue.pop()?;
                     self.now.set(self.now.get().max(t));
                     let node = &self.nodes[i];
-                    let stale = (kind == Wake::Timer && node.timer != t) || node.last_poll == Some(self.now.get());
+                    let stale = (kind == Wake::Timer && node.timer != t)
+                        || (kind == Wake::Busy && node.busy != t)
+                        || (kind == Wake::Drain && node.drain != t)
+                        || node.last_poll == Some(self.now.get());
                     if !stale {
                         self.poll(i);
                     }
@@ -534,10 +556,18 @@ impl VirtualChain {
     fn poll(&mut self, i: usize) {
         let t = self.now.get();
         let n = &mut self.nodes[i];
-        // Frames wait for the pixel under way.
-        if n.clock.pixel_done.get() > t {
-            let at = n.clock.pixel_done.get();
-            self.wake(i, at);
+        // Mid-pixel the firmware looks at its links every MID_PIXEL_CHECK_NS
+        // at most, else when the pixel ends, and takes what came meanwhile.
+        let pixel_done = n.clock.pixel_done.get();
+        let check = n.last_poll.map(|p| p + MID_PIXEL_CHECK_NS);
+        if let Some(due) = check
+            .filter(|&due| pixel_done > t && due > t)
+            .map(|due| due.min(pixel_done))
+        {
+            if n.busy != due {
+                n.busy = due;
+                self.queue.push(Reverse((due, i, Wake::Busy)));
+            }
             return;
         }
         n.last_poll = Some(t);
@@ -553,12 +583,16 @@ impl VirtualChain {
         let cycles = polled as u64 * c.poll_cycles + moved.frames * c.frame_cycles + moved.bytes * c.byte_cycles;
         let routing = n.clock.pixel.ns(cycles);
         let done = t + routing;
-        // The pixel this poll started comes after its routing.
-        if let Some(cost) = n.clock.started.take() {
-            n.clock.pixel_done.set(done + cost);
+        // The pixel this poll started comes after its routing; one under
+        // way yields to it, as the firmware routes between a pixel's rays.
+        match n.clock.started.take() {
+            Some(cost) => n.clock.pixel_done.set(done + cost),
+            None if n.clock.pixel_done.get() > t => n.clock.pixel_done.set(n.clock.pixel_done.get() + routing),
+            None => {}
         }
         let mut wakes: Vec<(usize, u64)> = Vec::new();
         let mut frames = Vec::new();
+        let mut drain = u64::MAX;
         for w in [&n.up.tx, &n.down.tx].into_iter().flatten() {
             let mut w = w.borrow_mut();
             frames.clear();
@@ -568,9 +602,7 @@ impl VirtualChain {
             } else {
                 wakes.extend(frames.iter().map(|&f| (w.to, f)));
             }
-            if let Some(d) = w.drains_at(done) {
-                wakes.push((i, d));
-            }
+            drain = drain.min(w.drains_at(done).unwrap_or(u64::MAX));
         }
         // A reader that made room wakes a sender it held off.
         for w in [&n.up.rx, &n.down.rx].into_iter().flatten() {
@@ -580,8 +612,14 @@ impl VirtualChain {
                 wakes.push((w.from, done));
             }
         }
-        if activity == Activity::Busy {
-            wakes.push((i, n.clock.pixel_done.get().max(done)));
+        let busy = (activity == Activity::Busy).then(|| n.clock.pixel_done.get().max(done));
+        if let Some(at) = busy.filter(|&at| at != n.busy) {
+            n.busy = at;
+            self.queue.push(Reverse((at, i, Wake::Busy)));
+        }
+        if drain != u64::MAX && drain != n.drain {
+            n.drain = drain;
+            self.queue.push(Reverse((drain, i, Wake::Drain)));
         }
         for (to, at) in wakes {
             self.wake(to, at);

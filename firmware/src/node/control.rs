@@ -1,7 +1,7 @@
 //! The host's requests other than patches: the count (enumeration), the
 //! scene, and the Report and Audit every node answers before passing them on.
 
-use super::{Downstream, Node, Scene, Side, FORMATS};
+use super::{Downstream, Loaded, Node, Router, Scene, Side, FORMATS};
 use heapless::{String, Vec};
 use protocol::{
     checksum, ErrorCode, Message, NodeId, NodeInfo, NodeStats, PixelEncoding, World, MAX_SLOTS, MAX_WORLD_BYTES,
@@ -15,6 +15,9 @@ pub(super) struct SceneStore {
     checksum: u32,
     received: usize,
     failed: bool,
+    /// Whole and checked, to be decoded between pixels (the tracer may be
+    /// in use while the last segment arrives).
+    ready: bool,
     bytes: [u8; MAX_WORLD_BYTES],
 }
 
@@ -27,12 +30,13 @@ impl SceneStore {
             checksum: 0,
             received: 0,
             failed: true,
+            ready: false,
             bytes: [0; MAX_WORLD_BYTES],
         }
     }
 }
 
-impl Node {
+impl Router {
     fn info(&self) -> NodeInfo {
         let mut board = String::new();
         for c in self.config.board.chars() {
@@ -45,7 +49,7 @@ impl Node {
             id: self.id,
             firmware: crate::FIRMWARE_VERSION,
             board,
-            capacity: Self::capacity(),
+            capacity: Node::capacity(),
             formats: FORMATS,
             slots: self.slots,
             hard_float: self.config.hard_float,
@@ -122,7 +126,7 @@ impl Node {
 
     /// Whether this node holds job `job`'s scene, whole.
     fn holds_scene(&self, job: u16) -> bool {
-        self.scene.as_ref().is_some_and(|(j, _)| *j == job)
+        self.loaded.is_some_and(|l| l.job == job)
     }
 
     /// A new world model follows: forget the last job and its work. The
@@ -141,8 +145,8 @@ impl Node {
         }
         let fits = (len as usize) <= MAX_WORLD_BYTES;
         let s = &mut self.store;
-        (s.job, s.len, s.checksum, s.received, s.failed) = (job, len as usize, checksum, 0, !fits);
-        self.scene = None;
+        (s.job, s.len, s.checksum, s.received, s.failed, s.ready) = (job, len as usize, checksum, 0, !fits, false);
+        self.loaded = None;
         self.encoding = encoding;
         self.rendering = None;
         self.waiting.clear();
@@ -152,13 +156,13 @@ impl Node {
         }
     }
 
-    /// Stores one segment; the last one checked, decoded and acknowledged.
+    /// Stores one segment; the last one checked, for [`Node::load_scene`].
     pub(super) fn store_segment(&mut self, job: u16, offset: usize, data: &[u8], now: u64) {
         if self.holds_scene(job) {
             return;
         }
         let s = &mut self.store;
-        if s.failed || job != s.job {
+        if s.failed || s.ready || job != s.job {
             return;
         }
         // Links are FIFO, so a gap means a segment was lost: wait for a resend.
@@ -177,27 +181,8 @@ impl Node {
             s.failed = true;
             return self.error(ErrorCode::SceneChecksum, now);
         }
-        let world = match World::from_bytes(&s.bytes[..s.len]) {
-            Ok(w) => w,
-            Err(_) => return self.error(ErrorCode::SceneInvalid, now),
-        };
-        match Scene::new(&world) {
-            Ok(t) => {
-                self.scene = Some((job, t));
-                let node = self.id;
-                self.up().send(
-                    &Message::SceneAck {
-                        node,
-                        job,
-                        checksum: got,
-                    },
-                    now,
-                );
-            }
-            Err(_) => self.error(ErrorCode::SceneInvalid, now),
-        }
+        s.ready = true;
     }
-
     /// This node's figures up, the request on down.
     pub(super) fn report(&mut self, now: u64) {
         let stats = NodeStats {
@@ -228,5 +213,34 @@ impl Node {
         let node = self.id;
         self.up().send(&Message::Holding { node, seq, patches }, now);
         self.send_down(&Message::Audit { seq }, now);
+    }
+}
+
+impl Node {
+    /// Decodes and acknowledges a scene whose segments have all come and
+    /// passed their checksum. Between pixels only: until then the tracer
+    /// may still be tracing the last scene. Says whether it had one.
+    pub(super) fn load_scene(&mut self, now: u64) -> bool {
+        let r = &mut self.router;
+        if !r.store.ready {
+            return false;
+        }
+        let s = &mut r.store;
+        s.ready = false;
+        let (job, checksum) = (s.job, s.checksum);
+        let scene = World::from_bytes(&s.bytes[..s.len])
+            .ok()
+            .and_then(|w| Scene::new(&w).ok());
+        let Some(scene) = scene else {
+            r.store.failed = true;
+            r.error(ErrorCode::SceneInvalid, now);
+            return true;
+        };
+        let (width, height) = scene.size();
+        r.loaded = Some(Loaded { job, width, height });
+        self.scene = Some(scene);
+        let node = r.id;
+        r.up().send(&Message::SceneAck { node, job, checksum }, now);
+        true
     }
 }

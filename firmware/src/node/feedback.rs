@@ -1,10 +1,10 @@
 //! The paper's `feedback`: everything bound for the host goes up, whether it
 //! comes from the nodes below or from this node's own `render`.
 
-use super::{Clock, Downstream, Node, Side, Work};
+use super::{Clock, Downstream, Router, Side, Work};
 use protocol::{Message, Pixels};
 
-impl Node {
+impl Router {
     /// Results and answers from further down: pass them up.
     pub(super) fn feedback_from_below(&mut self, side: Side, mut msg: Message, now: u64) {
         if side == Side::Down && self.downstream != Downstream::Absent {

@@ -2,8 +2,13 @@
 //!
 //! The paper runs `throughput` and `feedback` at high priority and `render`
 //! at low priority (`PRI PAR`). Here [`Node::poll`] does all routing a link
-//! has ready before it renders a single pixel, so a request passing a busy
-//! node waits at most one pixel, never a patch.
+//! has ready before it renders a pixel, and the tracer calls back before
+//! every ray it follows, where the node routes again if a link wants it
+//! and [`MID_PIXEL_CHECK_US`] have passed since it last looked. So a
+//! request passing a busy node waits a millisecond at most, not a costly
+//! pixel or a patch.
+//! The node is a `Router` (everything but the scene) beside the loaded
+//! [`Scene`], so that routing can run while the scene is being traced.
 //!
 //! The node is sans-IO apart from the embedded-io traits: it never blocks.
 //! It reads only when it is sure it can queue what the frame will produce,
@@ -58,6 +63,11 @@ pub trait Clock {
     fn render_ready(&self) -> bool {
         true
     }
+    /// Whether the node routes between the rays of a pixel. A simulated
+    /// board computes a pixel in no time and routes while its cost passes.
+    fn routes_mid_pixel(&self) -> bool {
+        true
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -108,10 +118,36 @@ pub const FORMATS: u8 = NumberFormat::F32.bit() | NumberFormat::Fixed16.bit();
 const DEFAULT_HEARTBEAT_MS: u16 = 25;
 const DEFAULT_TIMEOUT_MS: u16 = 250;
 
+/// How often a node looks at its links between a pixel's rays, in µs: as
+/// often as a quiet node polls between pixels, so that a request waits at
+/// most a millisecond at each busy node, not a costly pixel (glass's take
+/// 18 ms on an RP2040). Looking every 100 µs cost link-bound scenes more
+/// routing than it saved them waiting (sparse at 64 boards: 24.5 -> 21.3 times one).
+pub const MID_PIXEL_CHECK_US: u64 = 1000;
+
+/// Rays between two looks at the clock mid-pixel.
+const RAYS_PER_CLOCK_READ: u8 = 8;
+
 /// Links a node has: up, down and a spare each way.
 pub const LINKS: usize = 4;
 
+/// The job whose scene is loaded, and its image size.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Loaded {
+    job: u16,
+    width: u16,
+    height: u16,
+}
+
 pub struct Node {
+    router: Router,
+    /// The tracer of [`Router::loaded`]'s job; stale while that is `None`.
+    scene: Option<Scene>,
+}
+
+/// Everything a node does but trace: the links, the paper's `throughput`
+/// and `feedback`, the host's requests, and the patches held.
+struct Router {
     config: Config,
     id: NodeId,
     host_protocol: u16,
@@ -124,7 +160,18 @@ pub struct Node {
     heartbeat: u64,
     timeout: u64,
     store: SceneStore,
-    scene: Option<(u16, Scene)>,
+    loaded: Option<Loaded>,
+    /// When the node last routed.
+    last_route: u64,
+    /// Ticks spent routing between rays, kept out of pixel costs.
+    mid_pixel_ticks: u64,
+    /// Clock ticks in a millisecond.
+    tick_ms: u64,
+    /// When the links were last checked mid-pixel, and how often they are.
+    mid_pixel_check: u64,
+    /// Rays traced, counted to read the clock only every few.
+    rays: u8,
+    check_ticks: u64,
     /// How the loaded job's pixels go back.
     encoding: PixelEncoding,
     rendering: Option<Work>,
@@ -144,42 +191,24 @@ pub struct Node {
 
 impl Node {
     pub fn new(config: Config) -> Self {
-        let hz = config.tick_hz as u64;
         Node {
-            config,
-            id: protocol::UNCOUNTED,
-            host_protocol: PROTOCOL_VERSION,
-            ports: [Port::new(), Port::new(), Port::new(), Port::new()],
-            active_up: Side::Up,
-            active_down: Side::Down,
-            downstream: Downstream::Unknown,
-            heartbeat: hz * DEFAULT_HEARTBEAT_MS as u64 / 1000,
-            timeout: hz * DEFAULT_TIMEOUT_MS as u64 / 1000,
-            store: SceneStore::new(),
+            router: Router::new(config),
             scene: None,
-            encoding: PixelEncoding::Rgb888,
-            rendering: None,
-            waiting: Deque::new(),
-            slots: 2,
-            patches: 0,
-            busy_ticks: 0,
-            render_since: None,
-            last_result: None,
-            reported_no_scene: None,
         }
     }
 
     pub fn id(&self) -> NodeId {
-        self.id
+        self.router.id
     }
 
     pub fn status(&self) -> Status {
+        let r = &self.router;
         let spare = |s: Side| matches!(s, Side::UpSpare | Side::DownSpare);
-        if spare(self.active_up) || spare(self.active_down) {
+        if spare(r.active_up) || spare(r.active_down) {
             Status::Bypass
-        } else if self.ports.iter().any(|p| p.lost) {
+        } else if r.ports.iter().any(|p| p.lost) {
             Status::Fault
-        } else if self.rendering.is_some() {
+        } else if r.rendering.is_some() {
             Status::Rendering
         } else {
             Status::Idle
@@ -188,12 +217,12 @@ impl Node {
 
     /// What each link's ARQ did: up, down, up spare, down spare.
     pub fn link_stats(&self) -> [protocol::ArqStats; LINKS] {
-        self.ports.each_ref().map(|p| p.arq.stats)
+        self.router.ports.each_ref().map(|p| p.arq.stats)
     }
 
     /// A patch is being rendered (or its result waits to go up).
     pub fn rendering(&self) -> bool {
-        self.rendering.is_some()
+        self.router.rendering.is_some()
     }
 
     /// The capacities reported at enumeration.
@@ -224,10 +253,85 @@ impl Node {
         down_spare: &mut D2,
         clock: &C,
     ) -> Activity {
+        self.router.route(up, down, up_spare, down_spare, clock);
+        if self.load_scene(clock.now()) {
+            self.router.transmit_all(up, down, up_spare, down_spare);
+        }
+        // render, at low priority: a pixel, and more while no link has
+        // anything to take in or send, for up to a millisecond (SysTick's tick).
+        // A poll of four links costs an RP2040 about 4,400 cycles, a quarter
+        // of one of sparse's pixels.
+        let started = clock.now();
+        let budget = self.router.tick_ms;
+        loop {
+            self.render_pixel(up, down, up_spare, down_spare, clock);
+            let r = &self.router;
+            let more = r.rendering.as_ref().is_some_and(|w| !w.done())
+                && clock.render_ready()
+                && clock.now().wrapping_sub(started) < budget
+                && !r.ports.iter().any(|p| p.arq.has_output())
+                && !(heard(up) || heard(down) || heard(up_spare) || heard(down_spare));
+            if !more {
+                break;
+            }
+        }
+        let r = &self.router;
+        let queued = r.ports.iter().any(|p| p.arq.has_output());
+        if r.rendering.is_some() || queued {
+            Activity::Busy
+        } else {
+            Activity::Idle
+        }
+    }
+}
+
+impl Router {
+    fn new(config: Config) -> Self {
+        let hz = config.tick_hz as u64;
+        Router {
+            config,
+            id: protocol::UNCOUNTED,
+            host_protocol: PROTOCOL_VERSION,
+            ports: [Port::new(), Port::new(), Port::new(), Port::new()],
+            active_up: Side::Up,
+            active_down: Side::Down,
+            downstream: Downstream::Unknown,
+            heartbeat: hz * DEFAULT_HEARTBEAT_MS as u64 / 1000,
+            timeout: hz * DEFAULT_TIMEOUT_MS as u64 / 1000,
+            store: SceneStore::new(),
+            loaded: None,
+            last_route: 0,
+            mid_pixel_ticks: 0,
+            tick_ms: hz / 1000,
+            mid_pixel_check: 0,
+            rays: 0,
+            check_ticks: hz * MID_PIXEL_CHECK_US / 1_000_000,
+            encoding: PixelEncoding::Rgb888,
+            rendering: None,
+            waiting: Deque::new(),
+            slots: 2,
+            patches: 0,
+            busy_ticks: 0,
+            render_since: None,
+            last_result: None,
+            reported_no_scene: None,
+        }
+    }
+
+    /// The paper's high-priority processes, `throughput` and `feedback`:
+    /// everything the links have ready, and this node's finished patch.
+    fn route<U: Link, D: Link, U2: Link, D2: Link, C: Clock>(
+        &mut self,
+        up: &mut U,
+        down: &mut D,
+        up_spare: &mut U2,
+        down_spare: &mut D2,
+        clock: &C,
+    ) {
         self.transmit_all(up, down, up_spare, down_spare);
         self.feedback_local(clock);
-        // throughput and feedback: everything the links have ready.
         let now = clock.now();
+        self.last_route = now;
         self.receive_from(Side::Up, up, now);
         self.receive_from(Side::UpSpare, up_spare, now);
         self.receive_from(Side::Down, down, now);
@@ -236,28 +340,55 @@ impl Node {
         self.end_count_if_last(now);
         self.check_links(now);
         self.transmit_all(up, down, up_spare, down_spare);
-        // render, at low priority: a pixel, and more while no link has
-        // anything to take in or send, for up to a millisecond (SysTick's tick).
-        // A poll of four links costs an RP2040 about 4,400 cycles, a quarter
-        // of one of sparse's pixels.
-        let started = clock.now();
-        let budget = self.config.tick_hz as u64 / 1000;
-        loop {
-            self.render_pixel(clock);
-            let more = self.rendering.as_ref().is_some_and(|w| !w.done())
-                && clock.render_ready()
-                && clock.now().wrapping_sub(started) < budget
-                && !self.ports.iter().any(|p| p.arq.has_output())
-                && !(heard(up) || heard(down) || heard(up_spare) || heard(down_spare));
-            if !more {
-                break;
-            }
+    }
+
+    /// Before a ray: every [`RAYS_PER_CLOCK_READ`] rays a clock read, and
+    /// every [`MID_PIXEL_CHECK_US`] a look at the links
+    /// ([`Router::mid_pixel`]). A clock read before every ray cost whitted
+    /// 2.7% of its pixel time on an RP2040 (some 26 rays a pixel).
+    #[inline(always)]
+    fn between_rays<U: Link, D: Link, U2: Link, D2: Link, C: Clock>(
+        &mut self,
+        up: &mut U,
+        down: &mut D,
+        up_spare: &mut U2,
+        down_spare: &mut D2,
+        clock: &C,
+    ) {
+        self.rays = self.rays.wrapping_add(1);
+        if self.rays.is_multiple_of(RAYS_PER_CLOCK_READ)
+            && clock.now().wrapping_sub(self.mid_pixel_check) >= self.check_ticks
+        {
+            self.mid_pixel(up, down, up_spare, down_spare, clock);
         }
-        let queued = self.ports.iter().any(|p| p.arq.has_output());
-        if self.rendering.is_some() || queued {
-            Activity::Busy
+    }
+
+    /// Routes mid-pixel if a link has bytes for the node, or every half
+    /// heartbeat for heartbeats and timeouts, and else only feeds links
+    /// that can take what it holds. (Routing every millisecond cost a lone
+    /// RP2040 2% of its render time.)
+    #[inline(never)]
+    fn mid_pixel<U: Link, D: Link, U2: Link, D2: Link, C: Clock>(
+        &mut self,
+        up: &mut U,
+        down: &mut D,
+        up_spare: &mut U2,
+        down_spare: &mut D2,
+        clock: &C,
+    ) {
+        let now = clock.now();
+        self.mid_pixel_check = now;
+        let wanted = heard(up)
+            || heard(down)
+            || heard(up_spare)
+            || heard(down_spare)
+            || now.wrapping_sub(self.last_route) >= self.heartbeat / 2;
+        if wanted {
+            self.route(up, down, up_spare, down_spare, clock);
+            let spent = clock.now().wrapping_sub(now);
+            self.mid_pixel_ticks = self.mid_pixel_ticks.wrapping_add(spent);
         } else {
-            Activity::Idle
+            self.transmit_all(up, down, up_spare, down_spare);
         }
     }
 

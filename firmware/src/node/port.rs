@@ -4,7 +4,7 @@
 //! heartbeats; the node loses a neighbour gone silent and switches to its
 //! spare link.
 
-use super::{Downstream, Node};
+use super::{Downstream, Router};
 use embedded_io::{ErrorType, Read, ReadReady, Write, WriteReady};
 use protocol::{Arq, Heard, LinkCounters, Message, MAX_PAYLOAD};
 
@@ -185,7 +185,7 @@ impl Port {
     }
 }
 
-impl Node {
+impl Router {
     pub(super) fn transmit_all<U: Link, D: Link, U2: Link, D2: Link>(
         &mut self,
         up: &mut U,
@@ -258,7 +258,7 @@ impl Node {
         self.take_frames(side, link, now);
     }
 
-    /// [`Node::receive_from`] with bytes to take, apart so that the many
+    /// [`Router::receive_from`] with bytes to take, apart so that the many
     /// polls with none do not pay for this one's setup: on the M0+, with
     /// everything a message can do inlined here, its prologue alone was
     /// most of an idle poll's cycles.

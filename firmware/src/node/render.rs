@@ -1,7 +1,7 @@
 //! The paper's `render`, at low priority: the loaded scene, and the patch
-//! being traced one pixel a poll so that routing never waits for a patch.
+//! being traced one pixel a poll, routing between its rays.
 
-use super::{Clock, Node};
+use super::{Clock, Link, Node};
 use crate::scalar::Q16;
 use crate::trace::Tracer;
 use heapless::Vec;
@@ -25,6 +25,14 @@ impl Scene {
         match self {
             Scene::F32(t) => t.pixel(px, py),
             Scene::Fixed16(t) => t.pixel(px, py),
+        }
+    }
+
+    /// [`Scene::pixel`], calling `between` before every ray.
+    pub fn pixel_with<F: FnMut()>(&self, px: u16, py: u16, between: &mut F) -> [u8; 3] {
+        match self {
+            Scene::F32(t) => t.pixel_with(px, py, between),
+            Scene::Fixed16(t) => t.pixel_with(px, py, between),
         }
     }
 
@@ -72,9 +80,18 @@ impl Work {
 }
 
 impl Node {
-    /// Traces the next pixel of the patch in hand, if there is one.
-    pub(super) fn render_pixel<C: Clock>(&mut self, clock: &C) {
-        let (Some(work), Some((_, scene))) = (&mut self.rendering, &self.scene) else {
+    /// Traces the next pixel of the patch in hand, if there is one, routing
+    /// before each of its rays as the links need.
+    pub(super) fn render_pixel<U: Link, D: Link, U2: Link, D2: Link, C: Clock>(
+        &mut self,
+        up: &mut U,
+        down: &mut D,
+        up_spare: &mut U2,
+        down_spare: &mut D2,
+        clock: &C,
+    ) {
+        let Node { router, scene } = self;
+        let (Some(work), Some(scene), Some(_)) = (&mut router.rendering, scene.as_ref(), router.loaded) else {
             return;
         };
         if work.done() || !clock.render_ready() {
@@ -85,12 +102,24 @@ impl Node {
         let (px, py) = (p.x + (i % p.w as usize) as u16, p.y + (i / p.w as usize) as u16);
         if i == 0 {
             work.start = clock.now();
-            let since = self.last_result.or(self.render_since).unwrap_or(work.start);
+            let since = router.last_result.or(router.render_since).unwrap_or(work.start);
             work.idle = work.start.saturating_sub(since);
         }
+        let mid_pixel = clock.routes_mid_pixel();
+        let routed = router.mid_pixel_ticks;
+        let mut between = || {
+            if mid_pixel {
+                router.between_rays(up, down, up_spare, down_spare, clock)
+            }
+        };
         // Only the pixel is counted, so the cost does not depend on traffic.
-        let (rgb, ticks) = clock.measure((px, py), || scene.pixel(px, py));
-        work.ticks = work.ticks.wrapping_add(ticks);
-        let _ = work.pixels.extend_from_slice(&rgb);
+        let (rgb, ticks) = clock.measure((px, py), || scene.pixel_with(px, py, &mut between));
+        let ticks = ticks.saturating_sub(router.mid_pixel_ticks.wrapping_sub(routed));
+        // Routing may have dropped the patch meanwhile (a new scene).
+        let same = |w: &&mut Work| w.patch == p && w.pixels.len() == i * 3;
+        if let Some(work) = router.rendering.as_mut().filter(same) {
+            work.ticks = work.ticks.wrapping_add(ticks);
+            let _ = work.pixels.extend_from_slice(&rgb);
+        }
     }
 }

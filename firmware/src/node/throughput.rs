@@ -1,17 +1,17 @@
 //! The paper's `throughput`: each render request from above is kept, if
 //! this node has a free slot and the request is for it, or passed on down.
 
-use super::{Downstream, Node, Work};
+use super::{Downstream, Loaded, Router, Work};
 use protocol::{ErrorCode, Message, Patch, MAX_PATCH_EDGE, MAX_SLOTS, PROTOCOL_VERSION};
 
-impl Node {
+impl Router {
     /// Keep one patch rendering and `slots - 1` waiting, pass the rest on.
     /// A patch addressed to another node always passes on.
     pub(super) fn throughput(&mut self, patch: Patch, now: u64) {
         // A board that rebooted mid-job has lost its id as well as its
         // scene, so it would not know the requests addressed to it: it says
         // so at the first request of the job, whoever it is for.
-        if self.id == protocol::UNCOUNTED && self.scene.as_ref().is_none_or(|(job, _)| *job != patch.job) {
+        if self.id == protocol::UNCOUNTED && self.loaded.is_none_or(|l| l.job != patch.job) {
             return self.pass_on_without_scene(patch, now);
         }
         let held = self.rendering.is_some() as usize + self.waiting.len();
@@ -28,10 +28,9 @@ impl Node {
             if self.host_protocol != PROTOCOL_VERSION {
                 return self.error(ErrorCode::ProtocolMismatch, now);
             }
-            let Some((_, scene)) = self.scene.as_ref().filter(|(job, _)| *job == patch.job) else {
+            let Some(Loaded { width, height, .. }) = self.loaded.filter(|l| l.job == patch.job) else {
                 return self.pass_on_without_scene(patch, now);
             };
-            let (width, height) = scene.size();
             let fits = patch.w > 0
                 && patch.h > 0
                 && patch.w <= MAX_PATCH_EDGE

@@ -3,6 +3,11 @@
 use super::patches::RESULT_FRAME_BYTES;
 use protocol::{NodeInfo, Pixels};
 
+/// The longest a frame waits at a busy node before it is routed, unless a
+/// pixel ends first: as often as the firmware looks at its links between a
+/// pixel's rays.
+const MID_PIXEL_CHECK_S: f64 = firmware::node::MID_PIXEL_CHECK_US as f64 * 1e-6;
+
 /// How the host gives out credits.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Credits {
@@ -13,8 +18,8 @@ pub enum Credits {
     /// Credits per node, sized to its round trip, and requests addressed to
     /// it: a node finishing a patch gets the next one back however far away
     /// it is. Node j (its result up j+1 store-and-forward hops at `baud`,
-    /// the reply down, each hop also waiting for the pixel under way on the
-    /// next node) gets 2 + ⌈round trip / patch time⌉, the patch time
+    /// the reply down, each hop also waiting for the next node's pixel or
+    /// its look at its links between two rays) gets 2 + ⌈round trip / patch time⌉, the patch time
     /// measured as results come back.
     RoundTrip,
     /// The paper's loadBalance: 2n requests out whatever the slots. Here
@@ -146,10 +151,10 @@ impl NodeCredits {
             }
             (Credits::RoundTrip, None) => self.slots[j].min(2),
             (Credits::RoundTrip, Some((patch_s, frame_bytes))) => {
-                // Each way, a frame crosses each link whole and then waits,
-                // on average, for half the pixel under way on the next node.
+                // Each way, a frame crosses each link whole and then waits
+                // for the next node to end its pixel or look at its links.
                 let pixel_s = patch_s / self.mean_patch_px.max(1.0);
-                let hop_s = (frame_bytes + 24.0) * 10.0 / self.baud.max(1) as f64 + pixel_s;
+                let hop_s = (frame_bytes + 24.0) * 10.0 / self.baud.max(1) as f64 + pixel_s.min(MID_PIXEL_CHECK_S);
                 let round_trip = (j + 1) as f64 * hop_s;
                 (2 + (round_trip / patch_s.max(1e-9)).ceil() as usize).min(self.slots[j])
             }
@@ -269,10 +274,14 @@ mod tests {
         let c =
             NodeCredits::new(&chain(4), Credits::RoundTrip, 64.0, 100.0, 1_000_000).with_planned_patch(0.010, 276.0);
         assert_eq!((0..4).map(|j| c.of(j)).collect::<Vec<_>>(), [3, 3, 3, 4]);
-        // The same patches of 16 pixels: each hop also waits for half a
-        // 0.625 ms pixel each way, so node 2's round trip (3 links) passes 10 ms.
+        // The same patches of 16 pixels: each hop also waits for a 0.625 ms
+        // pixel, so node 2's round trip (3 links) passes 10 ms.
         let c =
             NodeCredits::new(&chain(4), Credits::RoundTrip, 16.0, 100.0, 1_000_000).with_planned_patch(0.010, 276.0);
+        assert_eq!((0..4).map(|j| c.of(j)).collect::<Vec<_>>(), [3, 3, 4, 4]);
+        // Patches of one 10 ms pixel: a hop waits a millisecond, not the
+        // pixel (which would make them 4, 4, 5, 6).
+        let c = NodeCredits::new(&chain(4), Credits::RoundTrip, 1.0, 100.0, 1_000_000).with_planned_patch(0.010, 276.0);
         assert_eq!((0..4).map(|j| c.of(j)).collect::<Vec<_>>(), [3, 3, 4, 4]);
         // Without estimates, the paper's two each.
         let c = NodeCredits::new(&chain(4), Credits::RoundTrip, 64.0, 100.0, 1_000_000).with_planned_patch(0.0, 0.0);

@@ -52,10 +52,10 @@ impl Default for VirtualSettings {
             // links (an idle one costs 4 400), routing a frame, and each
             // byte moved with its interrupt, COBS and CRC. Fitted to the
             // emulated Pico chain (`raychain bench chain`, docs/emulation.md):
-            // nine renders of four scenes on 1 to 8 boards, each within 5%.
-            poll_cycles: 10_000,
-            frame_cycles: 8_000,
-            byte_cycles: 500,
+            // nine renders of four scenes on 1 to 8 boards, each within 2.3%.
+            poll_cycles: 5_000,
+            frame_cycles: 16_000,
+            byte_cycles: 600,
             host_latency: Duration::ZERO,
             noise: 0.0,
             bursts: Vec::new(),

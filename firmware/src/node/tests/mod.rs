@@ -10,6 +10,8 @@ use protocol::{checksum, Camera, ErrorCode, Heard, HostEnd, Material, Pixels, Sp
 use std::collections::VecDeque;
 use std::vec::Vec as StdVec;
 
+mod mid_pixel;
+
 /// An in-memory UART with the other end's link layer: bytes in `rx` are
 /// read by the node, bytes the node writes land in `tx`, and the other end
 /// acknowledges them as a neighbour would.
@@ -203,8 +205,13 @@ fn enumerate(next_id: u16, slots: u8) -> Message {
 
 /// The scene of [`world`] for `job`, as the host sends it; `corrupt` spoils its checksum.
 fn scene(job: u16, corrupt: bool) -> StdVec<Message> {
+    scene_of(&world(), job, corrupt)
+}
+
+/// [`scene`] of world `w`.
+fn scene_of(w: &World, job: u16, corrupt: bool) -> StdVec<Message> {
     let mut buf = [0u8; MAX_WORLD_BYTES];
-    let bytes = world().to_bytes(&mut buf).unwrap().to_vec();
+    let bytes = w.to_bytes(&mut buf).unwrap().to_vec();
     let mut out = std::vec![Message::SceneBegin {
         job,
         len: bytes.len() as u32,
@@ -361,7 +368,7 @@ fn a_poll_renders_on_for_a_millisecond_while_no_link_wants_the_node() {
     r.up.push(&render(1, 0));
     r.up.push(&render(1, 1));
     r.node.poll(&mut r.up, &mut r.down, &r.clock);
-    let rendered = |r: &Rig| r.node.rendering.as_ref().map_or(0, |w| w.pixels.len() / 3);
+    let rendered = |r: &Rig| r.node.router.rendering.as_ref().map_or(0, |w| w.pixels.len() / 3);
     assert_eq!(rendered(&r), 10, "a millisecond of 100 µs pixels");
     r.node.poll(&mut r.up, &mut r.down, &r.clock);
     assert_eq!(rendered(&r), 16, "the rest of the 4x4 patch, and no further");
