@@ -121,8 +121,9 @@ const DEFAULT_TIMEOUT_MS: u16 = 250;
 /// How often a node looks at its links between a pixel's rays, in µs: as
 /// often as a quiet node polls between pixels, so that a request waits at
 /// most a millisecond at each busy node, not a costly pixel (glass's take
-/// 18 ms on an RP2040). Looking every 100 µs cost link-bound scenes more
-/// routing than it saved them waiting (sparse at 64 boards: 24.5 -> 21.3 times one).
+/// 18 ms on an RP2040). Looking every 100 µs did no better on eight
+/// emulated Picos (whitted 0.3447 s against 0.3499, sparse 0.3016 against
+/// 0.2967) for ten times the looks.
 pub const MID_PIXEL_CHECK_US: u64 = 1000;
 
 /// Rays between two looks at the clock mid-pixel.
