@@ -3,6 +3,7 @@
 //! there is nothing to do), the LED's meaning, and the baud rate it is
 //! built for.
 
+pub use crate::node::Links;
 use crate::node::{Clock, Link, NoLink, Node, Status};
 use crate::Activity;
 
@@ -60,34 +61,19 @@ pub fn run<U: Link, D: Link, C: Clock>(
     run_spares(node, links, clock, ticks_per_ms, show, sleep)
 }
 
-/// A node's four links: to the previous and the next node, and the spares
-/// that bypass them, to the node before the previous and after the next.
-pub struct Links<'a, U, D, U2, D2> {
-    pub up: &'a mut U,
-    pub down: &'a mut D,
-    pub up_spare: &'a mut U2,
-    pub down_spare: &'a mut D2,
-}
-
 /// Runs `node` for ever. `show` sets the LED; `sleep` waits for an
 /// interrupt (WFI, with the board's own check that no byte has arrived
 /// since the poll); `ticks_per_ms` is the clock's rate.
 pub fn run_spares<U: Link, D: Link, U2: Link, D2: Link, C: Clock>(
     node: &mut Node,
-    links: Links<'_, U, D, U2, D2>,
+    mut links: Links<'_, U, D, U2, D2>,
     clock: &C,
     ticks_per_ms: u64,
     mut show: impl FnMut(bool),
     mut sleep: impl FnMut(),
 ) -> ! {
-    let Links {
-        up,
-        down,
-        up_spare,
-        down_spare,
-    } = links;
     loop {
-        let activity = node.poll_spares(up, down, up_spare, down_spare, clock);
+        let activity = node.poll_links(&mut links, clock);
         show(led_lit(node.status(), clock.now() / ticks_per_ms.max(1)));
         if activity == Activity::Idle {
             sleep();

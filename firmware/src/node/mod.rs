@@ -38,7 +38,7 @@ mod throughput;
 
 use control::SceneStore;
 use heapless::Deque;
-pub use port::{Link, NoLink, ARQ_BYTES};
+pub use port::{Link, Links, NoLink, ARQ_BYTES};
 use port::{Port, Side};
 use protocol::{
     Message, NodeId, NumberFormat, Patch, PixelEncoding, SceneCapacity, MAX_LIGHTS, MAX_MATERIALS, MAX_PLANES,
@@ -254,9 +254,24 @@ impl Node {
         down_spare: &mut D2,
         clock: &C,
     ) -> Activity {
-        self.router.route(up, down, up_spare, down_spare, clock);
+        let mut links = Links {
+            up,
+            down,
+            up_spare,
+            down_spare,
+        };
+        self.poll_links(&mut links, clock)
+    }
+
+    /// [`Node::poll_spares`] over the four links together.
+    pub fn poll_links<U: Link, D: Link, U2: Link, D2: Link, C: Clock>(
+        &mut self,
+        links: &mut Links<'_, U, D, U2, D2>,
+        clock: &C,
+    ) -> Activity {
+        self.router.route(links, clock);
         if self.load_scene(clock.now()) {
-            self.router.transmit_all(up, down, up_spare, down_spare);
+            self.router.transmit_all(links);
         }
         // render, at low priority: a pixel, and more while no link has
         // anything to take in or send, for up to a millisecond (SysTick's tick).
@@ -265,13 +280,13 @@ impl Node {
         let started = clock.now();
         let budget = self.router.tick_ms;
         loop {
-            self.render_pixel(up, down, up_spare, down_spare, clock);
+            self.render_pixel(links, clock);
             let r = &self.router;
             let more = r.rendering.as_ref().is_some_and(|w| !w.done())
                 && clock.render_ready()
                 && clock.now().wrapping_sub(started) < budget
                 && !r.ports.iter().any(|p| p.arq.has_output())
-                && !(heard(up) || heard(down) || heard(up_spare) || heard(down_spare));
+                && !links.heard();
             if !more {
                 break;
             }
@@ -323,24 +338,21 @@ impl Router {
     /// everything the links have ready, and this node's finished patch.
     fn route<U: Link, D: Link, U2: Link, D2: Link, C: Clock>(
         &mut self,
-        up: &mut U,
-        down: &mut D,
-        up_spare: &mut U2,
-        down_spare: &mut D2,
+        links: &mut Links<'_, U, D, U2, D2>,
         clock: &C,
     ) {
-        self.transmit_all(up, down, up_spare, down_spare);
+        self.transmit_all(links);
         self.feedback_local(clock);
         let now = clock.now();
         self.last_route = now;
-        self.receive_from(Side::Up, up, now);
-        self.receive_from(Side::UpSpare, up_spare, now);
-        self.receive_from(Side::Down, down, now);
-        self.receive_from(Side::DownSpare, down_spare, now);
+        self.receive_from(Side::Up, links.up, now);
+        self.receive_from(Side::UpSpare, links.up_spare, now);
+        self.receive_from(Side::Down, links.down, now);
+        self.receive_from(Side::DownSpare, links.down_spare, now);
         let now = clock.now();
         self.end_count_if_last(now);
         self.check_links(now);
-        self.transmit_all(up, down, up_spare, down_spare);
+        self.transmit_all(links);
     }
 
     /// Before a ray: every [`RAYS_PER_CLOCK_READ`] rays a clock read, and
@@ -350,17 +362,14 @@ impl Router {
     #[inline(always)]
     fn between_rays<U: Link, D: Link, U2: Link, D2: Link, C: Clock>(
         &mut self,
-        up: &mut U,
-        down: &mut D,
-        up_spare: &mut U2,
-        down_spare: &mut D2,
+        links: &mut Links<'_, U, D, U2, D2>,
         clock: &C,
     ) {
         self.rays = self.rays.wrapping_add(1);
         if self.rays.is_multiple_of(RAYS_PER_CLOCK_READ)
             && clock.now().wrapping_sub(self.mid_pixel_check) >= self.check_ticks
         {
-            self.mid_pixel(up, down, up_spare, down_spare, clock);
+            self.mid_pixel(links, clock);
         }
     }
 
@@ -371,25 +380,17 @@ impl Router {
     #[inline(never)]
     fn mid_pixel<U: Link, D: Link, U2: Link, D2: Link, C: Clock>(
         &mut self,
-        up: &mut U,
-        down: &mut D,
-        up_spare: &mut U2,
-        down_spare: &mut D2,
+        links: &mut Links<'_, U, D, U2, D2>,
         clock: &C,
     ) {
         let now = clock.now();
         self.mid_pixel_check = now;
-        let wanted = heard(up)
-            || heard(down)
-            || heard(up_spare)
-            || heard(down_spare)
-            || now.wrapping_sub(self.last_route) >= self.heartbeat / 2;
-        if wanted {
-            self.route(up, down, up_spare, down_spare, clock);
+        if links.heard() || now.wrapping_sub(self.last_route) >= self.heartbeat / 2 {
+            self.route(links, clock);
             let spent = clock.now().wrapping_sub(now);
             self.mid_pixel_ticks = self.mid_pixel_ticks.wrapping_add(spent);
         } else {
-            self.transmit_all(up, down, up_spare, down_spare);
+            self.transmit_all(links);
         }
     }
 
@@ -434,6 +435,13 @@ impl Router {
             // Upstream-bound kinds arriving from upstream are nonsense; drop them.
             _ => {}
         }
+    }
+}
+
+impl<U: Link, D: Link, U2: Link, D2: Link> Links<'_, U, D, U2, D2> {
+    /// Whether any link has a byte waiting (or cannot say).
+    fn heard(&mut self) -> bool {
+        heard(self.up) || heard(self.down) || heard(self.up_spare) || heard(self.down_spare)
     }
 }
 

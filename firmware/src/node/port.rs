@@ -51,6 +51,15 @@ impl Write for NoLink {
     }
 }
 
+/// A node's four links: to the previous and the next node, and the spares
+/// that bypass them, to the node before the previous and after the next.
+pub struct Links<'a, U, D, U2, D2> {
+    pub up: &'a mut U,
+    pub down: &'a mut D,
+    pub up_spare: &'a mut U2,
+    pub down_spare: &'a mut D2,
+}
+
 /// The node's links: to the previous and next node, and the spares to the
 /// node before the previous and after the next.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -186,17 +195,11 @@ impl Port {
 }
 
 impl Router {
-    pub(super) fn transmit_all<U: Link, D: Link, U2: Link, D2: Link>(
-        &mut self,
-        up: &mut U,
-        down: &mut D,
-        up2: &mut U2,
-        down2: &mut D2,
-    ) {
-        self.ports[Side::Up as usize].transmit(up);
-        self.ports[Side::Down as usize].transmit(down);
-        self.ports[Side::UpSpare as usize].transmit(up2);
-        self.ports[Side::DownSpare as usize].transmit(down2);
+    pub(super) fn transmit_all<U: Link, D: Link, U2: Link, D2: Link>(&mut self, links: &mut Links<'_, U, D, U2, D2>) {
+        self.ports[Side::Up as usize].transmit(links.up);
+        self.ports[Side::Down as usize].transmit(links.down);
+        self.ports[Side::UpSpare as usize].transmit(links.up_spare);
+        self.ports[Side::DownSpare as usize].transmit(links.down_spare);
     }
 
     fn port(&mut self, side: Side) -> &mut Port {

@@ -1,7 +1,7 @@
 //! The paper's `render`, at low priority: the loaded scene, and the patch
 //! being traced one pixel a poll, routing between its rays.
 
-use super::{Clock, Link, Node};
+use super::{Clock, Link, Links, Node};
 use crate::scalar::Q16;
 use crate::trace::Tracer;
 use heapless::Vec;
@@ -84,10 +84,7 @@ impl Node {
     /// before each of its rays as the links need.
     pub(super) fn render_pixel<U: Link, D: Link, U2: Link, D2: Link, C: Clock>(
         &mut self,
-        up: &mut U,
-        down: &mut D,
-        up_spare: &mut U2,
-        down_spare: &mut D2,
+        links: &mut Links<'_, U, D, U2, D2>,
         clock: &C,
     ) {
         let Node { router, scene } = self;
@@ -109,7 +106,7 @@ impl Node {
         let routed = router.mid_pixel_ticks;
         let mut between = || {
             if mid_pixel {
-                router.between_rays(up, down, up_spare, down_spare, clock)
+                router.between_rays(links, clock)
             }
         };
         // Only the pixel is counted, so the cost does not depend on traffic.
