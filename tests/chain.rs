@@ -146,8 +146,11 @@ fn smaller_encodings_and_a_shrunk_tail_keep_the_picture() {
     assert_eq!(qoi.rgb, exact.rgb, "QOI loses nothing of RGB888");
     assert_eq!(Schedule::default().encoding, Qoi);
     let up_bytes = |r: &host_tool::Rendered| r.stats.links[0].bytes_up;
+    // Both counts hold heartbeats and acknowledgements, as many as the
+    // threads' wall time makes: QOI's is about half, and a CI run once
+    // measured it one byte over half (5 413 of 10 825).
     assert!(
-        up_bytes(&qoi) * 2 < up_bytes(&exact),
+        up_bytes(&qoi) * 5 < up_bytes(&exact) * 3,
         "{} {}",
         up_bytes(&qoi),
         up_bytes(&exact)
