@@ -98,12 +98,30 @@ function thumbVectors(core) {
 /*
  * With RAYCHAIN_RP2040_PROFILE=PREFIX set, each board samples its PC every
  * PROFILE_EVERY cycles and keeps the counts in PREFIX.boardN ("pc count" a
- * line, rewritten as samples come in, so a killed chain leaves them too);
+ * line, and the caller's address after a sample in the boot ROM; rewritten
+ * as samples come in, so a killed chain leaves them too);
  * profile.js names the functions. Off, the hot loop is untouched.
  */
 const PROFILE = process.env.RAYCHAIN_RP2040_PROFILE;
 const PROFILE_EVERY = 97; // prime, so no loop's period aliases with it
 const PROFILE_FLUSH = 1 << 16; // samples between rewrites of the file
+
+/**
+ * Who called into the boot ROM (float routines, memcpy): its link register,
+ * then the code addresses on the stack above it, since the ROM is reached
+ * through the hal's thunks (`__aeabi_memcpy`), which keep the real caller's
+ * return address there. profile.js names the first that is not a thunk.
+ */
+function romCallers(rp, core) {
+  const found = [(core.LR >>> 0).toString(16)];
+  const sp = core.SP >>> 0;
+  for (let i = 0; i < STACK_SCAN_WORDS && found.length < 4; i++) {
+    const word = rp.readUint32(sp + 4 * i) >>> 0;
+    if (word & 1 && word >= FLASH && word < FLASH_END) found.push(word.toString(16));
+  }
+  return found.join(',');
+}
+const STACK_SCAN_WORDS = 24;
 
 class Profile {
   constructor(path) {
@@ -123,7 +141,8 @@ class Profile {
       if (core.cycles >= this.nextSample) {
         this.nextSample = core.cycles + PROFILE_EVERY;
         const pc = core.PC >>> 0;
-        this.counts.set(pc, (this.counts.get(pc) ?? 0) + 1);
+        const key = pc < BOOTROM_END ? `${pc.toString(16)} ${romCallers(board.rp, core)}` : pc.toString(16);
+        this.counts.set(key, (this.counts.get(key) ?? 0) + 1);
         if (++this.unsaved >= PROFILE_FLUSH) this.save();
       }
       const alarm = clock.nextAlarm;
@@ -134,7 +153,10 @@ class Profile {
 
   save() {
     this.unsaved = 0;
-    const lines = [...this.counts].map(([pc, n]) => `${pc.toString(16)} ${n}`);
+    const lines = [...this.counts].map(([key, n]) => {
+      const [pc, lr] = key.split(' ');
+      return lr ? `${pc} ${n} ${lr}` : `${pc} ${n}`;
+    });
     writeFileSync(this.path, lines.join('\n') + '\n');
   }
 }
