@@ -17,7 +17,7 @@ pub mod message;
 pub mod pixels;
 pub mod world;
 
-pub use arq::{Arq, ArqStats, Heard};
+pub use arq::{Arq, ArqStats, Heard, Passing};
 #[cfg(feature = "std")]
 pub use arq::{HostEnd, HOST_QUEUE};
 pub use frame::{

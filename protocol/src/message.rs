@@ -105,6 +105,18 @@ pub enum Message {
     },
 }
 
+/// The first postcard byte of every [`Message::Pixels`]: its variant's
+/// number (a varint, one byte below 128).
+pub const PIXELS_TAG: u8 = 7;
+
+impl Message {
+    /// Whether `payload`, a message's postcard bytes, is a
+    /// [`Message::Pixels`]: a node passes results up by this alone, unread.
+    pub fn is_pixels(payload: &[u8]) -> bool {
+        payload.first() == Some(&PIXELS_TAG)
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct NodeInfo {
     pub protocol: u16,

@@ -1,7 +1,7 @@
 //! Two ends of a link over a wire that flips and loses bytes: every message
 //! arrives once and in order, and an end that is reset is heard again.
 
-use protocol::{Arq, Heard, Message, Patch};
+use protocol::{Arq, Heard, Message, Passing, Patch};
 
 type End = Arq<3072>;
 
@@ -52,6 +52,8 @@ struct Use {
     big: bool,
     /// b has no room for a message now and then.
     b_busy: bool,
+    /// Both ends take results undecoded ([`Arq::push_passing`]).
+    passing: bool,
 }
 
 /// A wire: a byte per step moves, and each is hit with probability `p`
@@ -60,6 +62,9 @@ struct Wire {
     rng: u64,
     p: f64,
     bytes: u64,
+    /// The receiver passes results on undecoded, as a node does: how many.
+    passing: bool,
+    passed: u32,
 }
 
 impl Wire {
@@ -79,8 +84,22 @@ impl Wire {
             } else {
                 b
             };
-            if let Some(Heard::Message(m)) = to.push(b) {
-                got.extend(number(&m));
+            if !self.passing {
+                if let Some(Heard::Message(m)) = to.push(b) {
+                    got.extend(number(&m));
+                }
+                continue;
+            }
+            // As a node passes results up: unread, then read here to check.
+            match to.push_passing(b, Message::is_pixels) {
+                Some(Passing::Payload(bytes)) => {
+                    let m: Message = postcard::from_bytes(bytes).expect("passed whole");
+                    assert!(matches!(m, Message::Pixels(_)));
+                    got.extend(number(&m));
+                    self.passed += 1;
+                }
+                Some(Passing::Heard(Heard::Message(m))) => got.extend(number(&m)),
+                _ => {}
             }
         }
     }
@@ -89,11 +108,18 @@ impl Wire {
 /// Sends `n` messages each way; returns what each end got and the wire's
 /// bytes.
 fn exchange(n: u32, u: Use) -> (Vec<u32>, Vec<u32>, u64) {
+    let (to_a, to_b, bytes, _) = exchange_counting(n, u);
+    (to_a, to_b, bytes)
+}
+
+/// [`exchange`], and how many messages were passed undecoded.
+fn exchange_counting(n: u32, u: Use) -> (Vec<u32>, Vec<u32>, u64, u32) {
     let Use {
         p,
         reset_b_at,
         big,
         b_busy,
+        passing,
     } = u;
     let (mut a, mut b) = (Box::new(End::new()), Box::new(End::new()));
     let (mut to_a, mut to_b) = (Vec::new(), Vec::new());
@@ -102,11 +128,15 @@ fn exchange(n: u32, u: Use) -> (Vec<u32>, Vec<u32>, u64) {
         rng: 0x9E37_79B9_7F4A_7C15,
         p,
         bytes: 0,
+        passing,
+        passed: 0,
     };
     let mut ba = Wire {
         rng: 0x2545_F491_4F6C_DD1D,
         p,
         bytes: 0,
+        passing,
+        passed: 0,
     };
     for step in 0..20_000_000u32 {
         while next_a < n && a.send(&message(next_a, big)) {
@@ -148,7 +178,7 @@ fn exchange(n: u32, u: Use) -> (Vec<u32>, Vec<u32>, u64) {
         ba.carry(&mut b, &mut a, &mut to_a, 4);
         let b_done = to_a.last() == Some(&(n - 1)) && (reset_b_at.is_none() || step > reset_b_at.unwrap());
         if b_done && to_b.last() == Some(&(n - 1)) && a.held() == 0 && b.held() == 0 {
-            return (to_a, to_b, ab.bytes + ba.bytes);
+            return (to_a, to_b, ab.bytes + ba.bytes, ab.passed + ba.passed);
         }
     }
     panic!("stuck: a got {}, b got {}", to_a.len(), to_b.len());
@@ -255,4 +285,24 @@ fn an_end_that_was_reset_is_heard_again() {
     // a's messages after the reset reach the new b, in order, without repeats.
     assert!(to_b.windows(2).all(|w| w[1] == w[0] + 1), "{to_b:?}");
     assert_eq!(to_b.last(), Some(&499));
+}
+
+#[test]
+fn results_passed_undecoded_arrive_whole_once_in_order() {
+    // Clean, the results go in one frame each; lossy, in pieces put back
+    // together before they are passed on.
+    for p in [0.0, 1e-3, 1e-2] {
+        let (to_a, to_b, _, passed) = exchange_counting(
+            150,
+            Use {
+                p,
+                big: true,
+                passing: true,
+                ..Use::default()
+            },
+        );
+        assert_eq!(to_a, (0..150).collect::<Vec<_>>(), "p = {p}");
+        assert_eq!(to_b, (0..150).collect::<Vec<_>>(), "p = {p}");
+        assert!(passed >= 300, "p = {p}: {passed} passed undecoded");
+    }
 }

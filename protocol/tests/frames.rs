@@ -308,3 +308,14 @@ fn decoder_reads_the_recorded_frames_back() {
     assert_eq!(got, msgs);
     assert_eq!(d.stats.dropped, 0);
 }
+
+#[test]
+fn only_results_are_known_as_results_unread() {
+    // A node passes results up by their first byte alone.
+    let mut buf = [0u8; MAX_PAYLOAD];
+    for m in messages() {
+        let bytes = postcard::to_slice(&m, &mut buf).unwrap();
+        assert_eq!(Message::is_pixels(bytes), matches!(m, Message::Pixels(_)), "{m:?}");
+    }
+    assert!(!Message::is_pixels(&[]));
+}

@@ -7,9 +7,7 @@ use protocol::{Message, Pixels};
 impl Router {
     /// Results and answers from further down: pass them up.
     pub(super) fn feedback_from_below(&mut self, side: Side, mut msg: Message, now: u64) {
-        if side == Side::Down && self.downstream != Downstream::Absent {
-            self.downstream = Downstream::Present;
-        }
+        self.heard_from_below(side);
         // A neighbour that has forgotten its id is still the one below.
         if let Message::Error { node, .. } = &mut msg {
             if *node == protocol::UNCOUNTED {
@@ -29,6 +27,14 @@ impl Router {
             }
             // Heartbeats end here; requests never travel up.
             _ => {}
+        }
+    }
+
+    /// A message from below, read or passed up unread, says the link down
+    /// is there.
+    pub(super) fn heard_from_below(&mut self, side: Side) {
+        if side == Side::Down && self.downstream != Downstream::Absent {
+            self.downstream = Downstream::Present;
         }
     }
 

@@ -6,7 +6,7 @@
 
 use super::{Downstream, Router};
 use embedded_io::{ErrorType, Read, ReadReady, Write, WriteReady};
-use protocol::{Arq, Heard, LinkCounters, Message, MAX_PAYLOAD};
+use protocol::{Arq, Heard, LinkCounters, Message, Passing, MAX_PAYLOAD};
 
 /// Messages held per link until acknowledged: the largest three.
 const TX_QUEUE: usize = 3 * MAX_PAYLOAD;
@@ -70,6 +70,15 @@ pub(super) enum Side {
     DownSpare = 3,
 }
 
+/// What a frame brought.
+// The message is handed over by value, as in protocol's `Heard`.
+#[allow(clippy::large_enum_variant)]
+enum Received {
+    Message(Message),
+    /// A result from below, passed up as it came.
+    PassedUp,
+}
+
 pub(super) struct Port {
     pub(super) arq: Arq<TX_QUEUE>,
     chunk: [u8; RX_CHUNK],
@@ -114,9 +123,15 @@ impl Port {
     /// Queues `msg` as one frame. Callers check [`Port::has_room`] first, so
     /// a `false` here only means a message that could never be encoded.
     pub(super) fn send(&mut self, msg: &Message, now: u64) -> bool {
-        if self.lost || !self.arq.send(msg) {
-            return false;
-        }
+        !self.lost && self.arq.send(msg) && self.queued(now)
+    }
+
+    /// Queues a message passed on as its postcard bytes.
+    fn send_payload(&mut self, payload: &[u8], now: u64) -> bool {
+        !self.lost && self.arq.send_payload(payload) && self.queued(now)
+    }
+
+    fn queued(&mut self, now: u64) -> bool {
         self.sent = now;
         true
     }
@@ -128,7 +143,9 @@ impl Port {
     }
 
     /// Next received frame, if one completes from bytes the link has ready.
-    fn receive<L: Link>(&mut self, link: &mut L, now: u64) -> Option<Message> {
+    /// With `up`, a result is not read but passed to `up` as it came.
+    fn receive<L: Link>(&mut self, link: &mut L, now: u64, mut up: Option<&mut Port>) -> Option<Received> {
+        let passing = up.is_some();
         loop {
             if self.chunk_pos == self.chunk_len {
                 if !link.read_ready().unwrap_or(false) {
@@ -151,13 +168,20 @@ impl Port {
             }
             let byte = self.chunk[self.chunk_pos];
             self.chunk_pos += 1;
-            match self.arq.push(byte) {
-                Some(Heard::Message(m)) => {
+            match self.arq.push_passing(byte, |p| passing && Message::is_pixels(p)) {
+                Some(Passing::Heard(Heard::Message(m))) => {
                     self.heard = Some(now);
-                    return Some(m);
+                    return Some(Received::Message(m));
                 }
-                Some(Heard::Link) => self.heard = Some(now),
-                Some(Heard::Dropped { .. }) => {
+                Some(Passing::Payload(payload)) => {
+                    self.heard = Some(now);
+                    if let Some(up) = up.as_deref_mut() {
+                        up.send_payload(payload, now);
+                    }
+                    return Some(Received::PassedUp);
+                }
+                Some(Passing::Heard(Heard::Link)) => self.heard = Some(now),
+                Some(Passing::Heard(Heard::Dropped { .. })) => {
                     self.counters.frames_dropped = self.counters.frames_dropped.wrapping_add(1);
                 }
                 None => {}
@@ -270,12 +294,22 @@ impl Router {
         loop {
             let (room, ample) = (self.room_for(side, 1), self.room_for(side, 2));
             self.ports[side as usize].arq.set_room(room, ample);
-            let Some(msg) = self.ports[side as usize].receive(link, now) else {
-                break;
+            let received = match side {
+                Side::Up | Side::UpSpare => self.ports[side as usize].receive(link, now, None),
+                // Results from below go up unread: the room for them was
+                // made sure of above.
+                Side::Down | Side::DownSpare => {
+                    let Ok([from, up]) = self.ports.get_disjoint_mut([side as usize, self.active_up as usize]) else {
+                        break;
+                    };
+                    from.receive(link, now, Some(up))
+                }
             };
-            match side {
-                Side::Up | Side::UpSpare => self.on_upstream(side, msg, now),
-                Side::Down | Side::DownSpare => self.feedback_from_below(side, msg, now),
+            match (side, received) {
+                (_, None) => break,
+                (Side::Up | Side::UpSpare, Some(Received::Message(msg))) => self.on_upstream(side, msg, now),
+                (_, Some(Received::Message(msg))) => self.feedback_from_below(side, msg, now),
+                (_, Some(Received::PassedUp)) => self.heard_from_below(side),
             }
         }
     }

@@ -87,6 +87,17 @@ pub enum Heard<'a> {
     Dropped { reason: DropReason, payload: &'a [u8] },
 }
 
+/// What one received byte completed, where some messages are passed on
+/// undecoded (see [`Arq::push_passing`]).
+#[derive(Debug)]
+// As in [`Heard`]: the message is handed over by value.
+#[allow(clippy::large_enum_variant)]
+pub enum Passing<'a> {
+    /// A message chosen to pass, whole and in order: its postcard bytes.
+    Payload(&'a [u8]),
+    Heard(Heard<'a>),
+}
+
 /// What the link layer did, for `raychain`'s figures.
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
 pub struct ArqStats {

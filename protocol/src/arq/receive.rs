@@ -2,7 +2,7 @@
 //! together, repeats asked for, and the sender held back while there is
 //! no room.
 
-use super::{flag, Arq, Heard, LOSS_SPAN, WINDOW};
+use super::{flag, Arq, Heard, Passing, LOSS_SPAN, WINDOW};
 use crate::frame::{DropReason, Trailer, MAX_PAYLOAD};
 use crate::Message;
 
@@ -41,6 +41,21 @@ impl<const BYTES: usize> Arq<BYTES> {
 
     /// Takes one received byte.
     pub fn push(&mut self, byte: u8) -> Option<Heard<'_>> {
+        Some(match self.push_passing(byte, |_| false)? {
+            Passing::Heard(heard) => heard,
+            // Nothing is passed undecoded here; were it, it is decoded now.
+            Passing::Payload(payload) => decoded(payload),
+        })
+    }
+
+    /// Takes one received byte, as [`Arq::push`], but hands over a whole
+    /// message whose postcard bytes `pass` chooses undecoded: a node passes
+    /// results up as they came, without decoding and encoding them again
+    /// (on the M0+, copying the decoded message about cost more than the
+    /// rest of routing it). Such a message is not read before its trailer
+    /// is trusted, so `pass` should choose only kinds of message that come
+    /// after the count, when the peer is known to speak this protocol.
+    pub fn push_passing(&mut self, byte: u8, pass: impl Fn(&[u8]) -> bool) -> Option<Passing<'_>> {
         self.rx_bytes = self.rx_bytes.saturating_add(1);
         if self.rx_bytes > LOSS_SPAN {
             (self.rx_bytes, self.rx_losses) = (self.rx_bytes / 2, self.rx_losses / 2);
@@ -50,21 +65,23 @@ impl<const BYTES: usize> Arq<BYTES> {
             Err(reason) => {
                 self.rx_losses += 1;
                 self.want_repeat();
-                return Some(Heard::Dropped { reason, payload: &[] });
+                return Some(Passing::Heard(Heard::Dropped { reason, payload: &[] }));
             }
         };
         let more = t.flags & flag::MORE != 0;
         // A whole message in one frame is read before its trailer is
         // trusted: a node of another protocol version has no trailer, and
         // its version must still be read.
-        let single = if !more && self.reasm_len == 0 {
+        let single = !more && self.reasm_len == 0;
+        let single_passes = single && pass(self.decoder.payload());
+        let single = if single && !single_passes {
             match postcard::from_bytes::<Message>(self.decoder.payload()) {
                 Ok(m) => Some(m),
                 Err(_) => {
-                    return Some(Heard::Dropped {
+                    return Some(Passing::Heard(Heard::Dropped {
                         reason: DropReason::Undecodable,
                         payload: self.decoder.payload(),
-                    })
+                    }))
                 }
             }
         } else {
@@ -75,12 +92,12 @@ impl<const BYTES: usize> Arq<BYTES> {
         }
         self.peer_busy = t.flags & flag::BUSY != 0;
         if !self.in_order(t) {
-            return Some(Heard::Link);
+            return Some(Passing::Heard(Heard::Link));
         }
         if !self.ready {
             self.refused = true;
             self.stats.refused = self.stats.refused.wrapping_add(1);
-            return Some(Heard::Link);
+            return Some(Passing::Heard(Heard::Link));
         }
         self.expected = Some(t.seq.wrapping_add(1));
         // Acknowledged at once when it matters to the sender: its window
@@ -93,29 +110,30 @@ impl<const BYTES: usize> Arq<BYTES> {
             self.ack_due = true;
         }
         if let Some(m) = single {
-            return Some(Heard::Message(m));
+            return Some(Passing::Heard(Heard::Message(m)));
+        }
+        if single_passes {
+            return Some(Passing::Payload(self.decoder.payload()));
         }
         let piece = self.decoder.payload();
         let end = self.reasm_len + piece.len();
         if end > MAX_PAYLOAD {
             self.reasm_len = 0;
-            return Some(Heard::Dropped {
+            return Some(Passing::Heard(Heard::Dropped {
                 reason: DropReason::Oversize,
                 payload: &[],
-            });
+            }));
         }
         self.reasm[self.reasm_len..end].copy_from_slice(piece);
         self.reasm_len = end;
         if more {
-            return Some(Heard::Link);
+            return Some(Passing::Heard(Heard::Link));
         }
         let whole = &self.reasm[..core::mem::take(&mut self.reasm_len)];
-        Some(match postcard::from_bytes::<Message>(whole) {
-            Ok(m) => Heard::Message(m),
-            Err(_) => Heard::Dropped {
-                reason: DropReason::Undecodable,
-                payload: whole,
-            },
+        Some(if pass(whole) {
+            Passing::Payload(whole)
+        } else {
+            Passing::Heard(decoded(whole))
         })
     }
 
@@ -172,5 +190,16 @@ impl<const BYTES: usize> Arq<BYTES> {
             self.nak_due = true;
             self.stats.naks = self.stats.naks.wrapping_add(1);
         }
+    }
+}
+
+/// A whole message's postcard bytes, read.
+fn decoded(payload: &[u8]) -> Heard<'_> {
+    match postcard::from_bytes::<Message>(payload) {
+        Ok(m) => Heard::Message(m),
+        Err(_) => Heard::Dropped {
+            reason: DropReason::Undecodable,
+            payload,
+        },
     }
 }

@@ -34,10 +34,16 @@ impl<const BYTES: usize> Arq<BYTES> {
         let Ok(n) = serialize(msg, &mut payload) else {
             return false;
         };
-        if !self.has_room_for(n) {
+        self.send_payload(&payload[..n])
+    }
+
+    /// Queues a message already in postcard bytes (one passed on as it
+    /// came, see [`Arq::push_passing`]). False if there is no room.
+    pub fn send_payload(&mut self, payload: &[u8]) -> bool {
+        if payload.len() > MAX_PAYLOAD || !self.has_room_for(payload.len()) {
             return false;
         }
-        for &b in &payload[..n] {
+        for &b in payload {
             let _ = self.ring.push_back(b);
         }
         let end = self.ring_start.wrapping_add(self.ring.len() as u32);
