@@ -105,8 +105,9 @@ pub enum Message {
     },
 }
 
-/// The first postcard byte of every [`Message::Pixels`]: its variant's
-/// number (a varint, one byte below 128).
+/// The first postcard byte of every [`Message::Render`] and
+/// [`Message::Pixels`]: the variant's number (a varint, one byte below 128).
+pub const RENDER_TAG: u8 = 6;
 pub const PIXELS_TAG: u8 = 7;
 
 impl Message {
@@ -114,6 +115,21 @@ impl Message {
     /// [`Message::Pixels`]: a node passes results up by this alone, unread.
     pub fn is_pixels(payload: &[u8]) -> bool {
         payload.first() == Some(&PIXELS_TAG)
+    }
+
+    /// Whether `payload` is a [`Message::Render`].
+    pub fn is_render(payload: &[u8]) -> bool {
+        payload.first() == Some(&RENDER_TAG)
+    }
+
+    /// The patch of a [`Message::Render`]'s postcard bytes, read alone: a
+    /// node routes requests without building a whole `Message`, whose
+    /// result-sized buffer an M0+ would copy about at every move.
+    pub fn render_patch(payload: &[u8]) -> Option<Patch> {
+        match payload.split_first() {
+            Some((&RENDER_TAG, patch)) => postcard::from_bytes(patch).ok(),
+            _ => None,
+        }
     }
 }
 

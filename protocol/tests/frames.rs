@@ -310,12 +310,19 @@ fn decoder_reads_the_recorded_frames_back() {
 }
 
 #[test]
-fn only_results_are_known_as_results_unread() {
-    // A node passes results up by their first byte alone.
+fn results_and_requests_are_known_by_their_first_byte() {
+    // A node passes results up by their first byte alone, and reads only
+    // the patch of a request.
     let mut buf = [0u8; MAX_PAYLOAD];
     for m in messages() {
         let bytes = postcard::to_slice(&m, &mut buf).unwrap();
         assert_eq!(Message::is_pixels(bytes), matches!(m, Message::Pixels(_)), "{m:?}");
+        assert_eq!(Message::is_render(bytes), matches!(m, Message::Render(_)), "{m:?}");
+        let patch = match &m {
+            Message::Render(p) => Some(*p),
+            _ => None,
+        };
+        assert_eq!(Message::render_patch(bytes), patch, "{m:?}");
     }
-    assert!(!Message::is_pixels(&[]));
+    assert!(!Message::is_pixels(&[]) && !Message::is_render(&[]));
 }

@@ -396,6 +396,14 @@ impl Router {
 
     /// Everything from above, by kind, as in the paper: a request is taken
     /// here, passed on, or both.
+    /// A request from above, whether read as a whole message or, as
+    /// `Port::receive` reads requests, its patch alone.
+    fn on_render(&mut self, side: Side, patch: Patch, now: u64) {
+        self.active_up = side;
+        self.render_since.get_or_insert(now);
+        self.throughput(patch, now)
+    }
+
     fn on_upstream(&mut self, side: Side, msg: Message, now: u64) {
         if msg == Message::Heartbeat {
             return;
@@ -426,10 +434,7 @@ impl Router {
                 self.send_down(&msg, now);
                 self.store_segment(job, offset as usize, data, now);
             }
-            Message::Render(patch) => {
-                self.render_since.get_or_insert(now);
-                self.throughput(patch, now)
-            }
+            Message::Render(patch) => self.on_render(side, patch, now),
             Message::Report => self.report(now),
             Message::Audit { seq } => self.audit(seq, now),
             // Upstream-bound kinds arriving from upstream are nonsense; drop them.

@@ -6,7 +6,7 @@
 
 use super::{Downstream, Router};
 use embedded_io::{ErrorType, Read, ReadReady, Write, WriteReady};
-use protocol::{Arq, Heard, LinkCounters, Message, Passing, MAX_PAYLOAD};
+use protocol::{Arq, Heard, LinkCounters, Message, Passing, Patch, MAX_PAYLOAD};
 
 /// Messages held per link until acknowledged: the largest three.
 const TX_QUEUE: usize = 3 * MAX_PAYLOAD;
@@ -75,8 +75,17 @@ pub(super) enum Side {
 #[allow(clippy::large_enum_variant)]
 enum Received {
     Message(Message),
+    /// A request from above: its patch.
+    Render(Patch),
     /// A result from below, passed up as it came.
     PassedUp,
+}
+
+/// Where a link's frames come from, and for results from below, the port
+/// they pass up to.
+enum From<'a> {
+    Above,
+    Below { up: &'a mut Port },
 }
 
 pub(super) struct Port {
@@ -143,9 +152,10 @@ impl Port {
     }
 
     /// Next received frame, if one completes from bytes the link has ready.
-    /// With `up`, a result is not read but passed to `up` as it came.
-    fn receive<L: Link>(&mut self, link: &mut L, now: u64, mut up: Option<&mut Port>) -> Option<Received> {
-        let passing = up.is_some();
+    /// Of a request from above only the patch is read; a result from below
+    /// is not read but passed up as it came.
+    fn receive<L: Link>(&mut self, link: &mut L, now: u64, mut from: From<'_>) -> Option<Received> {
+        let above = matches!(from, From::Above);
         loop {
             if self.chunk_pos == self.chunk_len {
                 if !link.read_ready().unwrap_or(false) {
@@ -168,17 +178,28 @@ impl Port {
             }
             let byte = self.chunk[self.chunk_pos];
             self.chunk_pos += 1;
-            match self.arq.push_passing(byte, |p| passing && Message::is_pixels(p)) {
+            let pass = |p: &[u8]| {
+                if above {
+                    Message::is_render(p)
+                } else {
+                    Message::is_pixels(p)
+                }
+            };
+            match self.arq.push_passing(byte, pass) {
                 Some(Passing::Heard(Heard::Message(m))) => {
                     self.heard = Some(now);
                     return Some(Received::Message(m));
                 }
                 Some(Passing::Payload(payload)) => {
                     self.heard = Some(now);
-                    if let Some(up) = up.as_deref_mut() {
+                    if let From::Below { up } = &mut from {
                         up.send_payload(payload, now);
+                        return Some(Received::PassedUp);
                     }
-                    return Some(Received::PassedUp);
+                    match Message::render_patch(payload) {
+                        Some(patch) => return Some(Received::Render(patch)),
+                        None => self.counters.frames_dropped = self.counters.frames_dropped.wrapping_add(1),
+                    }
                 }
                 Some(Passing::Heard(Heard::Link)) => self.heard = Some(now),
                 Some(Passing::Heard(Heard::Dropped { .. })) => {
@@ -295,20 +316,21 @@ impl Router {
             let (room, ample) = (self.room_for(side, 1), self.room_for(side, 2));
             self.ports[side as usize].arq.set_room(room, ample);
             let received = match side {
-                Side::Up | Side::UpSpare => self.ports[side as usize].receive(link, now, None),
+                Side::Up | Side::UpSpare => self.ports[side as usize].receive(link, now, From::Above),
                 // Results from below go up unread: the room for them was
                 // made sure of above.
                 Side::Down | Side::DownSpare => {
                     let Ok([from, up]) = self.ports.get_disjoint_mut([side as usize, self.active_up as usize]) else {
                         break;
                     };
-                    from.receive(link, now, Some(up))
+                    from.receive(link, now, From::Below { up })
                 }
             };
             match (side, received) {
                 (_, None) => break,
                 (Side::Up | Side::UpSpare, Some(Received::Message(msg))) => self.on_upstream(side, msg, now),
                 (_, Some(Received::Message(msg))) => self.feedback_from_below(side, msg, now),
+                (_, Some(Received::Render(patch))) => self.on_render(side, patch, now),
                 (_, Some(Received::PassedUp)) => self.heard_from_below(side),
             }
         }
