@@ -52,10 +52,12 @@ impl Default for VirtualSettings {
             // links (an idle one costs 4 400), routing a frame, and each
             // byte moved with its interrupt, COBS and CRC. Fitted to the
             // emulated Pico chain (`raychain bench chain`, docs/emulation.md):
-            // nine renders of four scenes on 1 to 8 boards, each within 2.3%.
-            poll_cycles: 5_000,
-            frame_cycles: 16_000,
-            byte_cycles: 600,
+            // twelve renders of four scenes on 1 to 8 boards, each within
+            // 2.0%. They tell a frame's cost from its bytes' only roughly
+            // (6 000 and 200 fit nearly as well as 4 000 and 250).
+            poll_cycles: 6_000,
+            frame_cycles: 4_000,
+            byte_cycles: 250,
             host_latency: Duration::ZERO,
             noise: 0.0,
             bursts: Vec::new(),
