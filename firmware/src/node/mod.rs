@@ -394,8 +394,6 @@ impl Router {
         }
     }
 
-    /// Everything from above, by kind, as in the paper: a request is taken
-    /// here, passed on, or both.
     /// A request from above, whether read as a whole message or, as
     /// `Port::receive` reads requests, its patch alone.
     fn on_render(&mut self, side: Side, patch: Patch, now: u64) {
@@ -404,6 +402,8 @@ impl Router {
         self.throughput(patch, now)
     }
 
+    /// Everything from above, by kind, as in the paper: a request is taken
+    /// here, passed on, or both.
     fn on_upstream(&mut self, side: Side, msg: Message, now: u64) {
         if msg == Message::Heartbeat {
             return;
