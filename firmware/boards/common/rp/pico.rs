@@ -188,6 +188,16 @@ fn main() -> ! {
     raychain_board::run_spares(node, (up, down, up_spare, down_spare), &clock, 1000, show)
 }
 
+/// Whether a UART's TX interrupt is raised (its FIFO down to the level):
+/// only then does its interrupt refill the FIFO. The TX interrupt stays
+/// armed while bytes are queued, so a receive alone need not pump; on
+/// rp2040js, which interrupts for every byte received, a pump each time
+/// moved one byte for what the TX interrupt pays for sixteen.
+fn tx_due(uart: *const pac::uart0::RegisterBlock) -> bool {
+    // SAFETY: a read of the masked interrupt status, which has no side effects.
+    unsafe { (*uart).uartmis().read().txmis().bit_is_set() }
+}
+
 #[interrupt]
 fn UART0_IRQ() {
     // Once USB is the host link, UART0's pin is loose: drain what it hears.
@@ -200,7 +210,9 @@ fn UART0_IRQ() {
     } else {
         UP_RX.on_interrupt(heard);
     }
-    pump_up();
+    if tx_due(pac::UART0::ptr()) {
+        pump_up();
+    }
 }
 
 #[interrupt]
@@ -212,7 +224,9 @@ fn USBCTRL_IRQ() {
 #[interrupt]
 fn UART1_IRQ() {
     DOWN_RX.on_interrupt(|r, buf| r.read_raw(buf).unwrap_or(0));
-    pump_down();
+    if tx_due(pac::UART1::ptr()) {
+        pump_down();
+    }
 }
 
 #[exception]
