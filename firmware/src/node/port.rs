@@ -372,7 +372,7 @@ impl Router {
         }
         // Keep quiet links alive.
         for p in &mut self.ports {
-            if !p.arq.has_output() && now.saturating_sub(p.sent) >= self.heartbeat {
+            if now.saturating_sub(p.sent) >= self.heartbeat && !p.arq.has_output() {
                 p.send(&Message::Heartbeat, now);
             }
         }

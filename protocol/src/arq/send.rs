@@ -95,13 +95,15 @@ impl<const BYTES: usize> Arq<BYTES> {
 
     /// Whether anything waits to go on the wire.
     pub fn has_output(&self) -> bool {
+        // The flags before the queue's arithmetic: a node asks this of
+        // every link several times a poll.
         self.out_pos < self.out_len
             || self.go_back
-            || self.data_ready()
             || self.ack_due
             || self.nak_due
             || self.heartbeat_due
             || self.probe_due
+            || self.data_ready()
     }
 
     /// Forgets everything queued (the link is given up); what is sent next
