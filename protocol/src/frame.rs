@@ -101,34 +101,48 @@ pub fn serialize(msg: &Message, out: &mut [u8]) -> Result<usize, EncodeError> {
 }
 
 /// Frames a message already in postcard bytes, given in two parts (as a
-/// ring buffer holds it).
+/// ring buffer holds it). The parts, trailer and CRC are COBS-encoded
+/// straight into `out`, without first being copied together: on an M0+
+/// clearing and filling that kilobyte cost a tenth of routing a frame.
 pub fn encode_payload(parts: [&[u8]; 2], trailer: Trailer, out: &mut [u8]) -> Result<usize, EncodeError> {
-    let mut raw = [0u8; MAX_PAYLOAD + TRAILER_LEN + CRC_LEN];
-    let used = parts[0].len() + parts[1].len();
-    if used > MAX_PAYLOAD {
+    if parts[0].len() + parts[1].len() > MAX_PAYLOAD {
         return Err(EncodeError::TooLarge);
     }
-    raw[..parts[0].len()].copy_from_slice(parts[0]);
-    raw[parts[0].len()..used].copy_from_slice(parts[1]);
-    raw[used..used + TRAILER_LEN].copy_from_slice(&trailer.to_bytes());
-    let used = used + TRAILER_LEN;
-    let crc = checksum(&raw[..used]).to_le_bytes();
-    raw[used..used + CRC_LEN].copy_from_slice(&crc);
-    let n = cobs_encode(&raw[..used + CRC_LEN], out).ok_or(EncodeError::TooLarge)?;
+    let trailer = trailer.to_bytes();
+    let mut digest = CRC32C.digest();
+    digest.update(parts[0]);
+    digest.update(parts[1]);
+    digest.update(&trailer);
+    let crc = digest.finalize().to_le_bytes();
+    let n = cobs_encode(&[parts[0], parts[1], &trailer, &crc], out).ok_or(EncodeError::TooLarge)?;
     *out.get_mut(n).ok_or(EncodeError::TooLarge)? = 0;
     Ok(n + 1)
 }
 
-/// COBS-encodes `src` into `dst` without the trailing delimiter.
+/// COBS-encodes the concatenation of `src` into `dst` without the trailing
+/// delimiter.
 ///
-/// Where `src` ends in a full block (a multiple of 254 non-zero bytes after
+/// Where it ends in a full block (a multiple of 254 non-zero bytes after
 /// its last zero), the crate stops after that block; the encoder of the COBS
 /// paper, and this one before the crate, closes it with an empty block (one
 /// `0x01`). That byte is kept so the wire stays what it was (see
 /// tests/frames.rs); decoders read either form alike.
-fn cobs_encode(src: &[u8], dst: &mut [u8]) -> Option<usize> {
-    let mut n = cobs::try_encode(src, dst).ok()?;
-    let tail = src.iter().rev().take_while(|&&b| b != 0).count();
+fn cobs_encode(src: &[&[u8]], dst: &mut [u8]) -> Option<usize> {
+    let mut encoder = cobs::CobsEncoder::new(dst);
+    // Not an empty part: after a full block the crate moves on at the next
+    // push, data or not, and would leave a byte out.
+    for part in src.iter().filter(|p| !p.is_empty()) {
+        encoder.push(part).ok()?;
+    }
+    let mut n = encoder.finalize();
+    let mut tail = 0;
+    for part in src.iter().rev() {
+        let run = part.iter().rev().take_while(|&&b| b != 0).count();
+        tail += run;
+        if run < part.len() {
+            break;
+        }
+    }
     if tail > 0 && tail % 254 == 0 {
         *dst.get_mut(n)? = 1;
         n += 1;
@@ -491,7 +505,7 @@ mod tests {
         raw.extend_from_slice(&[0; TRAILER_LEN]);
         raw.extend_from_slice(&checksum(&raw).to_le_bytes());
         let mut out = [0u8; 64];
-        let n = cobs_encode(&raw, &mut out).unwrap();
+        let n = cobs_encode(&[&raw], &mut out).unwrap();
         let mut d = Decoder::new();
         let mut seen = None;
         for &b in out[..n].iter().chain([0u8].iter()) {
@@ -516,12 +530,12 @@ mod tests {
         }
 
         /// Runs of non-zero bytes between zeros, many of them a block long
-        /// or one off, where COBS encoders can differ.
+        /// or one off, where COBS encoders can differ, given in parts.
         #[test]
         fn cobs_roundtrips(runs in proptest::collection::vec(proptest::prop_oneof![
             0usize..600,
             (1isize..=3, -1isize..=1).prop_map(|(k, d)| (k * 254 + d) as usize),
-        ], 1..4), zero_last in proptest::bool::ANY) {
+        ], 1..4), zero_last in proptest::bool::ANY, cuts in proptest::collection::vec(0usize..1200, 0..3)) {
             let mut data = std::vec::Vec::new();
             for (i, &run) in runs.iter().enumerate() {
                 if i > 0 {
@@ -533,7 +547,17 @@ mod tests {
                 data.push(0);
             }
             let mut enc = std::vec![0u8; data.len() + data.len() / 254 + 2];
-            let n = cobs_encode(&data, &mut enc).unwrap();
+            // The data in parts, cut anywhere, as a frame's payload,
+            // trailer and CRC come.
+            let mut cuts: std::vec::Vec<usize> = cuts.iter().map(|&c| c.min(data.len())).collect();
+            cuts.sort();
+            let mut parts = std::vec::Vec::new();
+            let mut from = 0;
+            for &c in cuts.iter().chain([data.len()].iter()) {
+                parts.push(&data[from..c]);
+                from = c;
+            }
+            let n = cobs_encode(&parts, &mut enc).unwrap();
             proptest::prop_assert!(!enc[..n].contains(&0));
             proptest::prop_assert_eq!(&enc[..n], &paper_encode(&data)[..]);
             let n = cobs_decode_in_place(&mut enc[..n]).unwrap();

@@ -306,3 +306,25 @@ fn results_passed_undecoded_arrive_whole_once_in_order() {
         assert!(passed >= 300, "p = {p}: {passed} passed undecoded");
     }
 }
+
+#[test]
+fn a_message_without_room_is_refused_and_leaves_the_queue_as_it_was() {
+    // Encoded straight into the queue: one that does not fit is taken out
+    // again, and what was queued before goes out alone.
+    let mut a: Arq<200> = Arq::new();
+    assert!(a.send(&message(1, false)));
+    let held = a.held();
+    assert!(!a.send(&message(2, true)), "600 bytes in a 200-byte queue");
+    assert_eq!(a.held(), held);
+    let mut b: Arq<200> = Arq::new();
+    let mut got = Vec::new();
+    for _ in 0..10 {
+        while let Some(&byte) = a.outgoing().first() {
+            a.wrote(1);
+            if let Some(Heard::Message(m)) = b.push(byte) {
+                got.extend(number(&m));
+            }
+        }
+    }
+    assert_eq!(got, [1]);
+}

@@ -17,6 +17,29 @@ const CLEAN_BYTES: u32 = 512;
 /// Pieces ahead of the last acknowledged one on a lossy link.
 const LOSSY_IN_FLIGHT: usize = 4;
 
+/// postcard's output straight into the queue, at most `left` bytes: a
+/// message is not first encoded into a kilobyte on the stack, cleared and
+/// copied, for each one sent (postcard's flavors write to a slice or a Vec).
+struct IntoRing<'a, const N: usize> {
+    ring: &'a mut heapless::Deque<u8, N>,
+    left: usize,
+}
+
+impl<const N: usize> postcard::ser_flavors::Flavor for IntoRing<'_, N> {
+    type Output = ();
+
+    fn try_push(&mut self, byte: u8) -> postcard::Result<()> {
+        self.left = self.left.checked_sub(1).ok_or(postcard::Error::SerializeBufferFull)?;
+        self.ring
+            .push_back(byte)
+            .map_err(|_| postcard::Error::SerializeBufferFull)
+    }
+
+    fn finalize(self) -> postcard::Result<()> {
+        Ok(())
+    }
+}
+
 impl<const BYTES: usize> Arq<BYTES> {
     /// Whether a message of up to `bytes` postcard bytes can be queued now.
     pub fn has_room_for(&self, bytes: usize) -> bool {
@@ -30,11 +53,23 @@ impl<const BYTES: usize> Arq<BYTES> {
             self.heartbeat_due = true;
             return true;
         }
-        let mut payload = [0u8; MAX_PAYLOAD];
-        let Ok(n) = serialize(msg, &mut payload) else {
+        if self.ends.is_full() {
             return false;
+        }
+        let start = self.ring.len();
+        let into_ring = IntoRing {
+            ring: &mut self.ring,
+            left: MAX_PAYLOAD,
         };
-        self.send_payload(&payload[..n])
+        if postcard::serialize_with_flavor::<_, _, ()>(msg, into_ring).is_err() {
+            // No room, or too long: what was written goes again.
+            while self.ring.len() > start {
+                self.ring.pop_back();
+            }
+            return false;
+        }
+        self.message_ends();
+        true
     }
 
     /// Queues a message already in postcard bytes (one passed on as it
@@ -46,9 +81,14 @@ impl<const BYTES: usize> Arq<BYTES> {
         for &b in payload {
             let _ = self.ring.push_back(b);
         }
+        self.message_ends();
+        true
+    }
+
+    /// The message just queued ends where the ring does.
+    fn message_ends(&mut self) {
         let end = self.ring_start.wrapping_add(self.ring.len() as u32);
         let _ = self.ends.push_back(end);
-        true
     }
 
     /// The piece size that loses least link time at the loss rate seen:
