@@ -54,10 +54,10 @@ impl Default for VirtualSettings {
             // emulated Pico chain (`raychain bench chain`, docs/emulation.md):
             // twelve renders of four scenes on 1 to 8 boards, each within
             // 2.0%. They tell a frame's cost from its bytes' only roughly
-            // (6 000 and 200 fit nearly as well as 4 000 and 250).
+            // (6 000 and 150 fit nearly as well as 3 000 and 200).
             poll_cycles: 6_000,
-            frame_cycles: 4_000,
-            byte_cycles: 250,
+            frame_cycles: 3_000,
+            byte_cycles: 200,
             host_latency: Duration::ZERO,
             noise: 0.0,
             bursts: Vec::new(),
