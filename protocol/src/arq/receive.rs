@@ -73,7 +73,10 @@ impl<const BYTES: usize> Arq<BYTES> {
         // trusted: a node of another protocol version has no trailer, and
         // its version must still be read.
         let single = !more && self.reasm_len == 0;
-        let single_passes = single && pass(self.decoder.payload());
+        // No message is longer than MAX_PAYLOAD (a frame may be, by a few
+        // bytes): one that is goes the way of any that does not decode,
+        // dropped before it is acknowledged, as it could not be sent on.
+        let single_passes = single && self.decoder.payload().len() <= MAX_PAYLOAD && pass(self.decoder.payload());
         let single = if single && !single_passes {
             match postcard::from_bytes::<Message>(self.decoder.payload()) {
                 Ok(m) => Some(m),
@@ -201,5 +204,46 @@ fn decoded(payload: &[u8]) -> Heard<'_> {
             reason: DropReason::Undecodable,
             payload,
         },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+    use crate::frame::{checksum, TRAILER_LEN};
+
+    /// A sound frame around `payload`, whatever it holds: a data frame,
+    /// number 0, SYN.
+    fn frame(payload: &[u8]) -> std::vec::Vec<u8> {
+        let mut raw = payload.to_vec();
+        raw.extend_from_slice(&[flag::DATA | flag::SYN, 0, 0][..TRAILER_LEN]);
+        raw.extend_from_slice(&checksum(&raw).to_le_bytes());
+        let mut out = std::vec![0u8; raw.len() + raw.len() / 254 + 2];
+        let n = cobs::encode(&raw, &mut out);
+        out.truncate(n);
+        out.push(0);
+        out
+    }
+
+    #[test]
+    fn a_message_longer_than_any_is_dropped_not_passed() {
+        for len in [MAX_PAYLOAD, MAX_PAYLOAD + 2] {
+            let mut payload = std::vec![0x55u8; len];
+            payload[0] = crate::PIXELS_TAG;
+            let mut end: Arq<4096> = Arq::new();
+            let mut passed = None;
+            for b in frame(&payload) {
+                match end.push_passing(b, Message::is_pixels) {
+                    Some(Passing::Payload(p)) => passed = Some(p.len()),
+                    Some(Passing::Heard(Heard::Dropped { reason, .. })) => {
+                        assert_eq!(reason, DropReason::Undecodable)
+                    }
+                    _ => {}
+                }
+            }
+            // Up to the longest message it passes, unread; past it, it is dropped.
+            assert_eq!(passed, (len <= MAX_PAYLOAD).then_some(len), "{len} bytes");
+        }
     }
 }
