@@ -8,7 +8,8 @@
 // lib/board.js); this names the function holding each sample, from the
 // ELF's own symbol table (after inlining: a Q16 multiply inlined into
 // V3::dot counts as V3::dot), and prints each function's share. A sample
-// in the boot ROM is named with its caller, from the link register.
+// in the boot ROM is named with its caller: the link register's function,
+// or past the hal's thunks the first code address on the stack.
 import { readFileSync } from 'node:fs';
 import { readSymbols } from './lib/image.js';
 
@@ -40,8 +41,7 @@ const nameOf = (pc) => {
   return pc < 0x4000 ? '(boot ROM)' : '(no symbol)';
 };
 
-// A boot-ROM sample's callers (see lib/board.js): the link register's
-// function and, past the hal's thunks, the first code address on the stack.
+// A boot-ROM sample's callers (see lib/board.js), as named above.
 const romCaller = (list) => {
   const names = list.split(',').map((a) => nameOf(parseInt(a, 16) & ~1));
   const isThunk = (n) => n.startsWith('__aeabi_') || n.startsWith('(');
@@ -54,9 +54,9 @@ const shares = new Map();
 let total = 0;
 for (const path of argv) {
   for (const line of readFileSync(path, 'utf8').split('\n')) {
-    const [pc, n, lr] = line.split(' ');
+    const [pc, n, callers] = line.split(' ');
     if (!n) continue;
-    const name = lr ? `(boot ROM) <- ${romCaller(lr)}` : nameOf(parseInt(pc, 16) & ~1);
+    const name = callers ? `(boot ROM) <- ${romCaller(callers)}` : nameOf(parseInt(pc, 16) & ~1);
     shares.set(name, (shares.get(name) ?? 0) + Number(n));
     total += Number(n);
   }

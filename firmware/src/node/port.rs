@@ -170,7 +170,7 @@ impl Port {
                     // A UART error (overrun, framing) has lost bytes mid-frame.
                     Err(_) => {
                         self.arq.line_error();
-                        self.counters.frames_dropped = self.counters.frames_dropped.wrapping_add(1);
+                        self.dropped();
                         return None;
                     }
                     Ok(_) => return None,
@@ -198,16 +198,19 @@ impl Port {
                     }
                     match Message::render_patch(payload) {
                         Some(patch) => return Some(Received::Render(patch)),
-                        None => self.counters.frames_dropped = self.counters.frames_dropped.wrapping_add(1),
+                        None => self.dropped(),
                     }
                 }
                 Some(Passing::Heard(Heard::Link)) => self.heard = Some(now),
-                Some(Passing::Heard(Heard::Dropped { .. })) => {
-                    self.counters.frames_dropped = self.counters.frames_dropped.wrapping_add(1);
-                }
+                Some(Passing::Heard(Heard::Dropped { .. })) => self.dropped(),
                 None => {}
             }
         }
+    }
+
+    /// A frame lost: damaged, cut short by a UART error, or not a message.
+    fn dropped(&mut self) {
+        self.counters.frames_dropped = self.counters.frames_dropped.wrapping_add(1);
     }
 
     fn transmit<L: Link>(&mut self, link: &mut L) {

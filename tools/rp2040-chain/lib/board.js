@@ -154,8 +154,8 @@ class Profile {
   save() {
     this.unsaved = 0;
     const lines = [...this.counts].map(([key, n]) => {
-      const [pc, lr] = key.split(' ');
-      return lr ? `${pc} ${n} ${lr}` : `${pc} ${n}`;
+      const [pc, callers] = key.split(' ');
+      return callers ? `${pc} ${n} ${callers}` : `${pc} ${n}`;
     });
     writeFileSync(this.path, lines.join('\n') + '\n');
   }

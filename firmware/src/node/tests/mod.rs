@@ -170,6 +170,19 @@ impl Rig {
         r.down.take();
         r
     }
+    /// Counted as node 0 with `slots` slots and, nobody answering below,
+    /// the last.
+    fn last_node(slots: u8) -> Rig {
+        let mut r = Rig::new();
+        r.down.absent = true;
+        r.up.push(&enumerate(0, slots));
+        r.poll();
+        r.clock.0.set(1000);
+        r.poll();
+        r.up.take();
+        r.down.take();
+        r
+    }
     fn poll(&mut self) {
         for _ in 0..4 {
             self.node.poll(&mut self.up, &mut self.down, &self.clock);
@@ -292,14 +305,7 @@ fn last_node_turns_the_count_around() {
 
 #[test]
 fn the_last_node_answers_reports_for_ever_and_passes_none_down() {
-    let mut r = Rig::new();
-    r.down.absent = true;
-    r.up.push(&enumerate(0, 2));
-    r.poll();
-    r.clock.0.set(1000);
-    r.poll();
-    r.up.take();
-    r.down.take();
+    let mut r = Rig::last_node(2);
     // Far more than a link's queue holds: queued for nobody below, they
     // would fill it and the node would refuse the host's requests.
     for k in 0..500 {
@@ -417,12 +423,7 @@ fn routing_does_not_wait_for_a_patch_in_progress() {
 
 #[test]
 fn last_node_keeps_the_surplus_and_refuses_only_past_its_limit() {
-    let mut r = Rig::new();
-    r.down.absent = true;
-    r.up.push(&enumerate(0, 1));
-    r.poll();
-    r.clock.0.set(2000);
-    r.poll();
+    let mut r = Rig::last_node(1);
     r.load(1);
     r.up.take();
     for p in 0..=MAX_SLOTS as u32 {
