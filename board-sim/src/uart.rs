@@ -150,6 +150,15 @@ impl Wire {
     pub fn next_arrival(&self) -> Option<Instant> {
         self.state.lock().unwrap().bytes.front().map(|&(t, _)| t)
     }
+
+    /// Whether a frame's delimiter has arrived, or half the ring has, as
+    /// the firmware's interrupt-fed queue says ([`firmware::irq_link`]).
+    fn frame_arrived(&self) -> bool {
+        let now = Instant::now();
+        let s = self.state.lock().unwrap();
+        let arrived = s.bytes.partition_point(|&(t, _)| t <= now);
+        arrived >= RX_RING / 2 || s.bytes.range(..arrived).any(|&(_, b)| b == 0)
+    }
 }
 
 /// A byte through a line that hits each byte with probability `p`: half
@@ -235,6 +244,12 @@ impl embedded_io::ReadReady for Uart {
             .as_ref()
             .and_then(|w| w.next_arrival())
             .is_some_and(|t| t <= Instant::now()))
+    }
+}
+
+impl firmware::node::Link for Uart {
+    fn frame_ready(&mut self) -> bool {
+        self.rx.as_ref().is_some_and(|w| w.frame_arrived())
     }
 }
 

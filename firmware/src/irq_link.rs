@@ -165,8 +165,39 @@ impl<R, const N: usize> IrqRx<R, N> {
 
 /// Received bytes, shared between an interrupt handler and the main loop.
 pub struct RxQueue<const N: usize> {
-    bytes: Mutex<RefCell<ByteRing<N>>>,
+    bytes: Mutex<RefCell<Received<N>>>,
     overruns: Mutex<RefCell<u32>>,
+}
+
+/// The bytes, and how many of the oldest are known to hold no frame
+/// delimiter (COBS's zero byte): a busy node reads only whole frames, as
+/// part of one can do nothing yet (see [`crate::node::Link::frame_ready`]),
+/// and each byte is looked at once, by the main loop, not the interrupt.
+struct Received<const N: usize> {
+    ring: ByteRing<N>,
+    scanned: usize,
+}
+
+impl<const N: usize> Received<N> {
+    fn frame_ready(&mut self) -> bool {
+        let r = &self.ring;
+        if r.len >= N / 2 {
+            return true;
+        }
+        while self.scanned < r.len {
+            if r.buf[(r.head + self.scanned) % N.max(1)] == 0 {
+                return true;
+            }
+            self.scanned += 1;
+        }
+        false
+    }
+
+    fn take(&mut self, out: &mut [u8]) -> usize {
+        let n = self.ring.take(out);
+        self.scanned = self.scanned.saturating_sub(n);
+        n
+    }
 }
 
 impl<const N: usize> Default for RxQueue<N> {
@@ -178,7 +209,10 @@ impl<const N: usize> Default for RxQueue<N> {
 impl<const N: usize> RxQueue<N> {
     pub const fn new() -> Self {
         RxQueue {
-            bytes: Mutex::new(RefCell::new(ByteRing::new())),
+            bytes: Mutex::new(RefCell::new(Received {
+                ring: ByteRing::new(),
+                scanned: 0,
+            })),
             overruns: Mutex::new(RefCell::new(0)),
         }
     }
@@ -189,7 +223,7 @@ impl<const N: usize> RxQueue<N> {
     /// they belonged to then fails its CRC and is recovered like any other.
     pub fn fill(&self, mut read: impl FnMut(&mut [u8]) -> usize) {
         critical_section::with(|cs| {
-            if !self.bytes.borrow_ref_mut(cs).fill_from(&mut read) {
+            if !self.bytes.borrow_ref_mut(cs).ring.fill_from(&mut read) {
                 return;
             }
             // Full: the UART is drained all the same.
@@ -209,11 +243,18 @@ impl<const N: usize> RxQueue<N> {
     /// has room. Returns whether it stopped at a full queue, with perhaps
     /// more to come.
     pub fn fill_while_room(&self, mut read: impl FnMut(&mut [u8]) -> usize) -> bool {
-        critical_section::with(|cs| self.bytes.borrow_ref_mut(cs).fill_from(&mut read))
+        critical_section::with(|cs| self.bytes.borrow_ref_mut(cs).ring.fill_from(&mut read))
     }
 
     pub fn is_empty(&self) -> bool {
-        critical_section::with(|cs| self.bytes.borrow_ref(cs).len == 0)
+        critical_section::with(|cs| self.bytes.borrow_ref(cs).ring.len == 0)
+    }
+
+    /// Whether a whole frame is queued, or so many bytes that they should
+    /// be taken before more come: half the queue, which is longer than a
+    /// frame.
+    pub fn frame_ready(&self) -> bool {
+        critical_section::with(|cs| self.bytes.borrow_ref_mut(cs).frame_ready())
     }
 
     /// Bytes lost to a full queue since start.
@@ -350,6 +391,12 @@ impl<W: ErrorType, const N: usize> ReadReady for QueuedLink<W, N> {
     }
 }
 
+impl<W: Write + WriteReady, const N: usize> crate::node::Link for QueuedLink<W, N> {
+    fn frame_ready(&mut self) -> bool {
+        self.rx.frame_ready()
+    }
+}
+
 impl<W: ErrorType, const N: usize> Read for QueuedLink<W, N> {
     /// Never waits: the node reads only after `read_ready`.
     fn read(&mut self, buf: &mut [u8]) -> Result<usize, Self::Error> {
@@ -440,6 +487,38 @@ mod tests {
         assert_eq!(&out[..8], &[0, 1, 2, 3, 4, 5, 6, 7]);
         assert_eq!(Q.overruns(), 4);
         assert!(Q.is_empty());
+    }
+
+    #[test]
+    fn a_frame_is_ready_once_its_delimiter_is_queued() {
+        static Q: RxQueue<16> = RxQueue::new();
+        let put = |bytes: &[u8]| {
+            let mut bytes = bytes;
+            Q.fill(|buf| {
+                let n = bytes.len().min(buf.len());
+                buf[..n].copy_from_slice(&bytes[..n]);
+                bytes = &bytes[n..];
+                n
+            })
+        };
+        put(&[3, 1, 2]);
+        assert!(!Q.is_empty() && !Q.frame_ready(), "a part frame waits");
+        put(&[0, 5]);
+        assert!(Q.frame_ready());
+        let mut out = [0u8; 16];
+        assert_eq!(Q.take(&mut out[..4]), 4);
+        assert!(!Q.frame_ready(), "the delimiter was taken; a part of the next is left");
+        // Half the queue is ready whatever it holds: more may not fit.
+        put(&[7; 6]);
+        assert!(!Q.frame_ready());
+        put(&[7]);
+        assert!(Q.frame_ready(), "8 of 16 bytes");
+        assert_eq!(Q.take(&mut out[..7]), 7);
+        // Across the ring's end: the delimiter is found where it wrapped.
+        put(&[9, 9, 9, 9, 9, 9, 0]);
+        assert!(Q.frame_ready());
+        assert_eq!(Q.take(&mut out), 8);
+        assert!(Q.is_empty() && !Q.frame_ready());
     }
 
     /// A UART whose FIFO takes `room` bytes, and whether its interrupt is armed.

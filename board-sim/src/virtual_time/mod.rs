@@ -14,7 +14,7 @@
 //!   a pixel's rays (the paper's high priority): the pixel under way is
 //!   pushed back by the routing;
 //! - a poll costs [`VirtualConfig::poll_cycles`] where it moves bytes, and
-//!   a quiet node's once a millisecond. Routing costs
+//!   a quiet node's once a [`firmware::node::Node::route_period`]. Routing costs
 //!   [`VirtualConfig::frame_cycles`] a frame and [`VirtualConfig::byte_cycles`]
 //!   a byte moved, and what a poll sends leaves only when its routing is done.
 
@@ -66,10 +66,6 @@ pub struct VirtualConfig {
     /// this probability, as `noise:P` does in the thread mode.
     pub noise: f64,
 }
-
-/// A quiet node polls this often (ns): the firmware renders on for up to
-/// a millisecond while no link wants it.
-const QUIET_POLL_NS: u64 = 1_000_000;
 
 /// How often the firmware looks at its links between a pixel's rays (ns).
 const MID_PIXEL_CHECK_NS: u64 = firmware::node::MID_PIXEL_CHECK_US * 1000;
@@ -398,7 +394,10 @@ impl VirtualChain {
         n.clock.started.set(None);
         let activity = n.node.poll(&mut n.up, &mut n.down, &n.clock);
         let moved = n.moved.get();
-        let polled = moved.bytes > 0 || n.charged_poll.is_none_or(|c| t >= c + QUIET_POLL_NS);
+        // A quiet node routes once a route period: the firmware renders on
+        // for that long while no link wants it.
+        let quiet = n.clock.pixel.ns(n.node.route_period());
+        let polled = moved.bytes > 0 || n.charged_poll.is_none_or(|c| t >= c + quiet);
         if polled {
             n.charged_poll = Some(t);
         }

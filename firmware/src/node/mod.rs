@@ -166,8 +166,6 @@ struct Router {
     last_route: u64,
     /// Ticks spent routing between rays, kept out of pixel costs.
     mid_pixel_ticks: u64,
-    /// Clock ticks in a millisecond.
-    tick_ms: u64,
     /// When the links were last checked mid-pixel, and how often they are.
     mid_pixel_check: u64,
     /// Rays traced, counted to read the clock only every few.
@@ -226,6 +224,13 @@ impl Node {
         self.router.rendering.is_some()
     }
 
+    /// The longest a rendering node goes without routing while no frame
+    /// comes in and it has nothing to send, in clock ticks: half a
+    /// heartbeat.
+    pub fn route_period(&self) -> u64 {
+        self.router.route_period()
+    }
+
     /// The capacities reported at enumeration.
     pub fn capacity() -> SceneCapacity {
         SceneCapacity {
@@ -273,22 +278,33 @@ impl Node {
         if self.load_scene(clock.now()) {
             self.router.transmit_all(links);
         }
-        // render, at low priority: a pixel, and more while no link has
-        // anything to take in or send, for up to a millisecond (SysTick's tick).
-        // A poll of four links costs an RP2040 about 4,400 cycles, a quarter
-        // of one of sparse's pixels.
+        // render, at low priority: a pixel, and more while no link has a
+        // frame to take in or anything to send, for up to half a heartbeat,
+        // when heartbeats and timeouts want a look at the links. Routing
+        // four links costs an RP2040 about 4,400 cycles, a quarter of one of
+        // sparse's pixels; done every millisecond, it cost a lone emulated
+        // Pico 1-2% of its render time (whitted 64x48 1.9396 s against
+        // 1.9194 s, sparse 96x96 1.5268 s against 1.4997 s).
+        // The links are looked at between pixels as often as between rays,
+        // every MID_PIXEL_CHECK_US: looking after each of sparse's pixels
+        // cost a lone emulated Pico 3% (a critical section a link).
         let started = clock.now();
-        let budget = self.router.tick_ms;
+        let budget = self.router.route_period();
         loop {
             self.render_pixel(links, clock);
-            let r = &self.router;
-            let more = r.rendering.as_ref().is_some_and(|w| !w.done())
-                && clock.render_ready()
-                && clock.now().wrapping_sub(started) < budget
-                && !r.ports.iter().any(|p| p.arq.has_output())
-                && !links.heard();
-            if !more {
+            let r = &mut self.router;
+            if !(r.rendering.as_ref().is_some_and(|w| !w.done()) && clock.render_ready()) {
                 break;
+            }
+            let now = clock.now();
+            if now.wrapping_sub(started) >= budget {
+                break;
+            }
+            if now.wrapping_sub(r.mid_pixel_check) >= r.check_ticks {
+                r.mid_pixel_check = now;
+                if r.ports.iter().any(|p| p.arq.has_output()) || links.frame_ready() {
+                    break;
+                }
             }
         }
         let r = &self.router;
@@ -318,7 +334,6 @@ impl Router {
             loaded: None,
             last_route: 0,
             mid_pixel_ticks: 0,
-            tick_ms: hz / 1000,
             mid_pixel_check: 0,
             rays: 0,
             check_ticks: hz * MID_PIXEL_CHECK_US / 1_000_000,
@@ -332,6 +347,11 @@ impl Router {
             last_result: None,
             reported_no_scene: None,
         }
+    }
+
+    /// See [`Node::route_period`].
+    fn route_period(&self) -> u64 {
+        self.heartbeat / 2
     }
 
     /// The paper's high-priority processes, `throughput` and `feedback`:
@@ -373,7 +393,7 @@ impl Router {
         }
     }
 
-    /// Routes mid-pixel if a link has bytes for the node, or every half
+    /// Routes mid-pixel if a link has a frame for the node, or every half
     /// heartbeat for heartbeats and timeouts, and else only feeds links
     /// that can take what it holds. (Routing every millisecond cost a lone
     /// RP2040 2% of its render time.)
@@ -385,7 +405,7 @@ impl Router {
     ) {
         let now = clock.now();
         self.mid_pixel_check = now;
-        if links.heard() || now.wrapping_sub(self.last_route) >= self.heartbeat / 2 {
+        if links.frame_ready() || now.wrapping_sub(self.last_route) >= self.route_period() {
             self.route(links, clock);
             let spent = clock.now().wrapping_sub(now);
             self.mid_pixel_ticks = self.mid_pixel_ticks.wrapping_add(spent);
@@ -444,13 +464,8 @@ impl Router {
 }
 
 impl<U: Link, D: Link, U2: Link, D2: Link> Links<'_, U, D, U2, D2> {
-    /// Whether any link has a byte waiting (or cannot say).
-    fn heard(&mut self) -> bool {
-        heard(self.up) || heard(self.down) || heard(self.up_spare) || heard(self.down_spare)
+    /// Whether any link has a frame for the node (see [`Link::frame_ready`]).
+    fn frame_ready(&mut self) -> bool {
+        self.up.frame_ready() || self.down.frame_ready() || self.up_spare.frame_ready() || self.down_spare.frame_ready()
     }
-}
-
-/// Whether `link` has a byte waiting (or cannot say).
-fn heard(link: &mut impl Link) -> bool {
-    link.read_ready().unwrap_or(true)
 }

@@ -17,9 +17,21 @@ pub const ARQ_BYTES: usize = core::mem::size_of::<Arq<TX_QUEUE>>();
 /// Bytes taken from a UART per read call.
 const RX_CHUNK: usize = 32;
 
-/// A link as the node needs it. Every embedded-io UART is one.
-pub trait Link: Read + ReadReady + Write + WriteReady {}
-impl<T: Read + ReadReady + Write + WriteReady> Link for T {}
+/// A link as the node needs it: an embedded-io UART (`impl Link for U {}`
+/// makes one), and whether a whole frame has come in.
+pub trait Link: Read + ReadReady + Write + WriteReady {
+    /// Whether the node should route now for what came in: a frame is
+    /// whole (its delimiter came), or so many bytes wait that they must be
+    /// taken. A busy node renders on through part of a frame, which it could
+    /// only decode so far and do nothing with: a 300-byte result takes 3 ms
+    /// to come in at 1 Mbaud, and an RP2040's poll costs some 4 400 cycles.
+    /// A link that does not look for frames says whether a byte waits.
+    fn frame_ready(&mut self) -> bool {
+        self.read_ready().unwrap_or(true)
+    }
+}
+
+impl Link for NoLink {}
 
 /// A spare link that is not wired: reads nothing, swallows writes.
 pub struct NoLink;

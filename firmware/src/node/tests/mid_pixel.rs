@@ -9,6 +9,7 @@ struct Arriving<'c> {
     clock: &'c TestClock,
     from: u64,
 }
+impl Link for Arriving<'_> {}
 impl embedded_io::ErrorType for Arriving<'_> {
     type Error = core::convert::Infallible;
 }
@@ -97,4 +98,31 @@ fn a_new_scene_landing_mid_pixel_drops_the_patch_under_way() {
         r.poll();
     }
     assert_eq!(patches(&r.up.take(), true), [5]);
+}
+
+#[test]
+fn a_request_landing_while_a_poll_renders_on_passes_on_within_it() {
+    let mut r = Rig::with_slots(2).loaded(1);
+    let big = Patch {
+        w: 16,
+        h: 16,
+        ..corner(1, 0)
+    };
+    r.up.push(&Message::Render(big));
+    r.node.poll(&mut r.up, &mut r.down, &r.clock);
+    let rendered = |r: &Rig| r.node.router.rendering.as_ref().map_or(0, |w| w.pixels.len() / 3);
+    assert_eq!(rendered(&r), 13, "12.5 ms of 1 ms pixels (a heartbeat of 25 ms)");
+    r.up.push(&render_to(1, 1, 1));
+    let from = r.clock.now() + 2500;
+    let mut up = Arriving {
+        pipe: core::mem::take(&mut r.up),
+        clock: &r.clock,
+        from,
+    };
+    r.node.poll(&mut up, &mut r.down, &r.clock);
+    r.up = core::mem::take(&mut up.pipe);
+    // Taken at a look between rays, a millisecond at most after it landed;
+    // the poll then renders on for its route period.
+    assert_eq!(r.down.take(), [render_to(1, 1, 1)]);
+    assert_eq!(rendered(&r), 26);
 }

@@ -25,6 +25,7 @@ struct Pipe {
     absent: bool,
     inbox: StdVec<Message>,
 }
+impl Link for Pipe {}
 impl embedded_io::ErrorType for Pipe {
     type Error = core::convert::Infallible;
 }
@@ -368,21 +369,20 @@ fn throughput_keeps_its_slots_and_forwards_the_rest() {
 }
 
 #[test]
-fn a_poll_renders_on_for_a_millisecond_while_no_link_wants_the_node() {
+fn a_poll_renders_on_for_half_a_heartbeat_while_no_link_wants_the_node() {
     let mut r = Rig::with_slots(2).loaded(1);
-    r.clock.1 = 100;
     r.up.push(&render(1, 0));
     r.up.push(&render(1, 1));
     r.node.poll(&mut r.up, &mut r.down, &r.clock);
     let rendered = |r: &Rig| r.node.router.rendering.as_ref().map_or(0, |w| w.pixels.len() / 3);
-    assert_eq!(rendered(&r), 10, "a millisecond of 100 µs pixels");
+    assert_eq!(rendered(&r), 13, "12.5 ms of 1 ms pixels (a heartbeat of 25 ms)");
     r.node.poll(&mut r.up, &mut r.down, &r.clock);
     assert_eq!(rendered(&r), 16, "the rest of the 4x4 patch, and no further");
     assert!(r.up.take().is_empty(), "the result waits for the next poll");
     r.node.poll(&mut r.up, &mut r.down, &r.clock);
     assert_eq!(patches(&r.up.take(), true), [0]);
     // The result went up before the next patch's pixels.
-    assert_eq!(rendered(&r), 10);
+    assert_eq!(rendered(&r), 13);
 }
 
 #[test]
@@ -567,6 +567,8 @@ proptest::proptest! {
 #[test]
 fn the_jobs_scene_sent_again_keeps_the_work_under_way() {
     let mut r = Rig::with_slots(2).loaded(1);
+    // Pixels longer than a route period: one a poll.
+    r.clock.1 = 20_000;
     r.up.push(&render(1, 0));
     r.poll();
     assert!(r.node.rendering());
