@@ -241,16 +241,27 @@ impl Decoder {
     /// Pushes one byte. When it ends a frame, gives the frame's trailer if
     /// it is sound (its payload is then [`Decoder::payload`]), or why not.
     pub fn push_frame(&mut self, byte: u8) -> Option<Result<Trailer, DropReason>> {
-        self.stats.bytes = self.stats.bytes.wrapping_add(1);
-        if byte != 0 {
-            if self.len < self.buf.len() {
-                self.buf[self.len] = byte;
-                self.len += 1;
-            } else {
-                self.overflow = true;
-            }
-            return None;
-        }
+        self.push_run(&[byte]).1
+    }
+
+    /// Pushes `bytes` up to the first frame delimiter and it, at one copy:
+    /// says how many it took and, if they ended a frame, what
+    /// [`Decoder::push_frame`] says of it. On an RP2040 taking a frame a
+    /// byte a call cost more than checking and decoding it.
+    pub fn push_run(&mut self, bytes: &[u8]) -> (usize, Option<Result<Trailer, DropReason>>) {
+        let end = bytes.iter().position(|&b| b == 0);
+        let body = &bytes[..end.unwrap_or(bytes.len())];
+        let kept = body.len().min(self.buf.len() - self.len);
+        self.buf[self.len..self.len + kept].copy_from_slice(&body[..kept]);
+        self.len += kept;
+        self.overflow |= kept < body.len();
+        let taken = end.map_or(bytes.len(), |i| i + 1);
+        self.stats.bytes = self.stats.bytes.wrapping_add(taken as u32);
+        (taken, end.and_then(|_| self.end_frame()))
+    }
+
+    /// At a delimiter: the frame that ended, if one did.
+    fn end_frame(&mut self) -> Option<Result<Trailer, DropReason>> {
         let len = core::mem::replace(&mut self.len, 0);
         self.payload_len = 0;
         let broken = |d: &mut Self, reason| {

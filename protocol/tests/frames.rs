@@ -326,3 +326,50 @@ fn results_and_requests_are_known_by_their_first_byte() {
     }
     assert!(!Message::is_pixels(&[]) && !Message::is_render(&[]));
 }
+
+/// A frame as the decoder read it: its trailer and payload, or why it was dropped.
+type Read = Result<(Trailer, std::vec::Vec<u8>), DropReason>;
+
+/// What a decoder made of a stream, taken in runs of `run(at)` bytes:
+/// every frame, and its counters.
+fn decoded(stream: &[u8], mut run: impl FnMut(usize) -> usize) -> (std::vec::Vec<Read>, DecoderStats) {
+    let mut d = Decoder::new();
+    let mut out = std::vec::Vec::new();
+    let mut at = 0;
+    while at < stream.len() {
+        let end = (at + run(at)).min(stream.len());
+        let (taken, frame) = d.push_run(&stream[at..end]);
+        assert!(taken > 0 && taken <= end - at, "took {taken} of {}", end - at);
+        at += taken;
+        if let Some(frame) = frame {
+            out.push(frame.map(|t| (t, d.payload().to_vec())));
+        }
+    }
+    (out, d.stats)
+}
+
+proptest::proptest! {
+    /// A node takes its bytes in runs up to each delimiter; the host byte
+    /// by byte. Both read the same frames from any stream, damaged or not.
+    #[test]
+    fn runs_decode_as_bytes_do(
+        cuts in proptest::collection::vec(1usize..80, 1..64),
+        hits in proptest::collection::vec((0usize..1 << 16, 1u8..=255), 0..12),
+        long in proptest::bool::ANY,
+    ) {
+        let mut stream: std::vec::Vec<u8> = recorded().concat();
+        for (at, x) in hits {
+            let at = at % stream.len();
+            stream[at] ^= x;
+        }
+        if long {
+            // A frame too long for the decoder, then sound ones.
+            let at = stream.len() / 2;
+            stream.splice(at..at, std::iter::repeat_n(0x55, MAX_FRAME + 10));
+        }
+        let bytes = decoded(&stream, |_| 1);
+        let runs = decoded(&stream, |at| cuts[at % cuts.len()]);
+        proptest::prop_assert_eq!(&runs, &bytes);
+        proptest::prop_assert_eq!(bytes.1.bytes as usize, stream.len());
+    }
+}

@@ -188,8 +188,6 @@ impl Port {
                     Ok(_) => return None,
                 }
             }
-            let byte = self.chunk[self.chunk_pos];
-            self.chunk_pos += 1;
             let pass = |p: &[u8]| {
                 if above {
                     Message::is_render(p)
@@ -197,7 +195,11 @@ impl Port {
                     Message::is_pixels(p)
                 }
             };
-            match self.arq.push_passing(byte, pass) {
+            let (taken, heard) = self
+                .arq
+                .push_run_passing(&self.chunk[self.chunk_pos..self.chunk_len], pass);
+            self.chunk_pos += taken;
+            match heard {
                 Some(Passing::Heard(Heard::Message(m))) => {
                     self.heard = Some(now);
                     return Some(Received::Message(m));

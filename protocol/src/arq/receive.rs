@@ -56,11 +56,24 @@ impl<const BYTES: usize> Arq<BYTES> {
     /// is trusted, so `pass` should choose only kinds of message that come
     /// after the count, when the peer is known to speak this protocol.
     pub fn push_passing(&mut self, byte: u8, pass: impl Fn(&[u8]) -> bool) -> Option<Passing<'_>> {
-        self.rx_bytes = self.rx_bytes.saturating_add(1);
+        self.push_run_passing(&[byte], pass).1
+    }
+
+    /// As [`Arq::push_passing`], the received `bytes` up to the end of the
+    /// first frame among them: says how many it took (see
+    /// [`crate::Decoder::push_run`]), and what the frame they ended gave.
+    pub fn push_run_passing(&mut self, bytes: &[u8], pass: impl Fn(&[u8]) -> bool) -> (usize, Option<Passing<'_>>) {
+        let (taken, frame) = self.decoder.push_run(bytes);
+        self.rx_bytes = self.rx_bytes.saturating_add(taken as u32);
         if self.rx_bytes > LOSS_SPAN {
             (self.rx_bytes, self.rx_losses) = (self.rx_bytes / 2, self.rx_losses / 2);
         }
-        let t = match self.decoder.push_frame(byte)? {
+        (taken, frame.and_then(|frame| self.frame_ended(frame, pass)))
+    }
+
+    /// What a frame that ended, sound or not, gives.
+    fn frame_ended(&mut self, frame: Result<Trailer, DropReason>, pass: impl Fn(&[u8]) -> bool) -> Option<Passing<'_>> {
+        let t = match frame {
             Ok(t) => t,
             Err(reason) => {
                 self.rx_losses += 1;

@@ -63,9 +63,7 @@ impl<const BYTES: usize> Arq<BYTES> {
         };
         if postcard::serialize_with_flavor::<_, _, ()>(msg, into_ring).is_err() {
             // No room, or too long: what was written goes again.
-            while self.ring.len() > start {
-                self.ring.pop_back();
-            }
+            self.ring.truncate(start);
             return false;
         }
         self.message_ends();
@@ -193,9 +191,7 @@ impl<const BYTES: usize> Arq<BYTES> {
         for _ in 0..k {
             let len = self.pieces.pop_front().unwrap_or(0) & !MORE_BIT;
             self.cut -= len as usize;
-            for _ in 0..len {
-                self.ring.pop_front();
-            }
+            self.ring.retain_back(self.ring.len().saturating_sub(len as usize));
             self.ring_start = self.ring_start.wrapping_add(len as u32);
         }
         while self
