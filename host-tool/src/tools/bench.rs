@@ -49,15 +49,15 @@ impl Default for VirtualSettings {
             number: NumberFormat::F32,
             cpu_hz: RP2040_HZ,
             // What the Pico image spends besides pixels: a poll of its four
-            // links (an idle one costs 4 400), routing a frame, and each
-            // byte moved with its interrupt, COBS and CRC. Fitted to the
-            // emulated Pico chain (`raychain bench chain`, docs/emulation.md):
-            // twelve renders of four scenes on 1 to 8 boards, each within
-            // 2.0%. They tell a frame's cost from its bytes' only roughly
-            // (6 000 and 150 fit nearly as well as 3 000 and 200).
-            poll_cycles: 6_000,
-            frame_cycles: 3_000,
-            byte_cycles: 200,
+            // links, routing a frame, and each byte moved with its
+            // interrupt, COBS and CRC. Fitted to the emulated Pico chain
+            // (`raychain bench chain`, docs/emulation.md): sixteen renders
+            // of four scenes on 1 to 8 boards, each within 1.3%. A busy
+            // node polls for whole frames, so a poll's cost and a frame's
+            // are told apart only roughly (0, 5 500 and 237 fit as well).
+            poll_cycles: 500,
+            frame_cycles: 6_000,
+            byte_cycles: 212,
             host_latency: Duration::ZERO,
             noise: 0.0,
             bursts: Vec::new(),
