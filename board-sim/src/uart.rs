@@ -152,7 +152,7 @@ impl Wire {
     }
 
     /// Whether a frame's delimiter has arrived, or half the ring has, as
-    /// the firmware's interrupt-fed queue says ([`firmware::irq_link`]).
+    /// the firmware's interrupt-fed queue tells ([`firmware::irq_link`]).
     fn frame_arrived(&self) -> bool {
         let now = Instant::now();
         let s = self.state.lock().unwrap();

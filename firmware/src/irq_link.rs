@@ -251,8 +251,8 @@ impl<const N: usize> RxQueue<N> {
     }
 
     /// Whether a whole frame is queued, or so many bytes that they should
-    /// be taken before more come: half the queue, which is longer than a
-    /// frame.
+    /// be taken before more come: half the queue, so that what comes before
+    /// the next look (a millisecond: 100 bytes at 1 Mbaud) still fits.
     pub fn frame_ready(&self) -> bool {
         critical_section::with(|cs| self.bytes.borrow_ref_mut(cs).frame_ready())
     }
@@ -514,10 +514,14 @@ mod tests {
         put(&[7]);
         assert!(Q.frame_ready(), "8 of 16 bytes");
         assert_eq!(Q.take(&mut out[..7]), 7);
-        // Across the ring's end: the delimiter is found where it wrapped.
-        put(&[9, 9, 9, 9, 9, 9, 0]);
-        assert!(Q.frame_ready());
-        assert_eq!(Q.take(&mut out), 8);
+        // One byte left, at index 11 of 16: the next frame runs across the
+        // ring's end, and its delimiter is found where it wrapped.
+        put(&[9, 9, 9, 9]);
+        assert!(!Q.frame_ready(), "5 bytes up to the ring's end, none a delimiter");
+        put(&[0]);
+        assert!(Q.frame_ready(), "the delimiter at index 0");
+        assert_eq!(Q.take(&mut out), 6);
+        assert_eq!(out[..6], [7, 9, 9, 9, 9, 0]);
         assert!(Q.is_empty() && !Q.frame_ready());
     }
 

@@ -8,8 +8,9 @@
 //!   the LED's meaning, the baud rate, and links whose receive side an
 //!   interrupt fills.
 //!
-//! The node is generic over the embedded-io traits: a board supplies two
-//! UARTs and a clock and calls [`node::Node::poll`] from its main loop.
+//! The node is generic over its links ([`node::Link`]: embedded-io's byte
+//! traits, and whether a frame waits): a board supplies two and a clock and
+//! calls [`node::Node::poll`] from its main loop.
 #![no_std]
 #![forbid(unsafe_code)]
 

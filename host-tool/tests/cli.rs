@@ -337,7 +337,7 @@ fn bad_values_are_refused_before_any_work() {
     let dir = tempfile::tempdir().unwrap();
     let scene = scenes().join("whitted.toml");
     let scene = scene.to_str().unwrap();
-    let cases: [(&[&str], &str); 6] = [
+    let cases: [(&[&str], &str); 8] = [
         (
             &["render", scene, "--sim", "2", "--baud", "0", "-o", "x.png"],
             "--baud must be 300 to 7812500",
@@ -350,6 +350,14 @@ fn bad_values_are_refused_before_any_work() {
         (&["render", scene, "--sim", "500", "-o", "x.png"], "holds 256 at most"),
         (&["bench", "scaling", scene, "--baud", "0"], "--baud must be"),
         (&["bench", "timeline", scene, "--bucket-ms", "0"], "--bucket-ms"),
+        (
+            &["render", scene, "--sim", "2", "--heartbeat-ms", "200", "-o", "x.png"],
+            "--timeout-ms 250 is under two heartbeats (--heartbeat-ms 200)",
+        ),
+        (
+            &["scan", "--sim", "2", "--timeout-ms", "70000"],
+            "--timeout-ms at most 65535",
+        ),
     ];
     for (args, says) in cases {
         let started = std::time::Instant::now();

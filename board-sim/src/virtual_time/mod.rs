@@ -376,7 +376,9 @@ impl VirtualChain {
         let t = self.now.get();
         let n = &mut self.nodes[i];
         // Mid-pixel the firmware looks at its links every MID_PIXEL_CHECK_NS
-        // at most, else when the pixel ends, and takes what came meanwhile.
+        // at most and takes what came meanwhile; here a node looks when its
+        // pixel ends too (the firmware, between pixels, as often as
+        // mid-pixel: for sparse's 0.15 ms pixels, a little later than here).
         let pixel_done = n.clock.pixel_done.get();
         let check = n.last_poll.map(|p| p + MID_PIXEL_CHECK_NS);
         if let Some(due) = check

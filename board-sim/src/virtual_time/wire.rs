@@ -145,7 +145,7 @@ impl embedded_io::ReadReady for End {
     }
 }
 
-/// As the firmware's interrupt-fed queue says ([`firmware::irq_link`]):
+/// As the firmware's interrupt-fed queue tells ([`firmware::irq_link`]):
 /// a frame's delimiter has come, or half the ring has.
 impl firmware::node::Link for End {
     fn frame_ready(&mut self) -> bool {

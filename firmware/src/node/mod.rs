@@ -2,11 +2,11 @@
 //!
 //! The paper runs `throughput` and `feedback` at high priority and `render`
 //! at low priority (`PRI PAR`). Here [`Node::poll`] does all routing a link
-//! has ready before it renders a pixel, and the tracer calls back before
-//! every ray it follows, where the node routes again if a link wants it
-//! and [`MID_PIXEL_CHECK_US`] have passed since it last looked. So a
-//! request passing a busy node waits a millisecond at most, not a costly
-//! pixel or a patch.
+//! has ready before it renders, and while it renders it looks at its links
+//! every [`MID_PIXEL_CHECK_US`], between pixels and between the rays of a
+//! pixel (the tracer calls back before every ray), and routes if a whole
+//! frame has come in. So a request passing a busy node waits a millisecond
+//! at most, not a costly pixel or a patch.
 //! The node is a `Router` (everything but the scene) beside the loaded
 //! [`Scene`], so that routing can run while the scene is being traced.
 //!
@@ -118,9 +118,9 @@ pub const FORMATS: u8 = NumberFormat::F32.bit() | NumberFormat::Fixed16.bit();
 const DEFAULT_HEARTBEAT_MS: u16 = 25;
 const DEFAULT_TIMEOUT_MS: u16 = 250;
 
-/// How often a node looks at its links between a pixel's rays, in µs: as
-/// often as a quiet node polls between pixels, so that a request waits at
-/// most a millisecond at each busy node, not a costly pixel (glass's take
+/// How often a rendering node looks at its links, between pixels and
+/// between a pixel's rays, in µs: so that a request waits at most a
+/// millisecond at each busy node, not a costly pixel (glass's take
 /// 18 ms on an RP2040). Looking every 100 µs did no better on eight
 /// emulated Picos (whitted 0.3447 s against 0.3499, sparse 0.3016 against
 /// 0.2967) for ten times the looks.
@@ -166,7 +166,7 @@ struct Router {
     last_route: u64,
     /// Ticks spent routing between rays, kept out of pixel costs.
     mid_pixel_ticks: u64,
-    /// When the links were last checked mid-pixel, and how often they are.
+    /// When the links were last looked at while rendering, and how often they are.
     mid_pixel_check: u64,
     /// Rays traced, counted to read the clock only every few.
     rays: u8,
@@ -224,9 +224,9 @@ impl Node {
         self.router.rendering.is_some()
     }
 
-    /// The longest a rendering node goes without routing while no frame
-    /// comes in and it has nothing to send, in clock ticks: half a
-    /// heartbeat.
+    /// How long a rendering node goes without routing while no frame comes
+    /// in and it has nothing to send, in clock ticks (a pixel more at
+    /// most): half a heartbeat, so its heartbeats go out at most that late.
     pub fn route_period(&self) -> u64 {
         self.router.route_period()
     }
@@ -248,7 +248,7 @@ impl Node {
     }
 
     /// Does everything that can be done now without waiting: routing first,
-    /// then rendering, a pixel or as many as fit a millisecond in which no
+    /// then rendering, a pixel or as many as fit a route period in which no
     /// link wants the node. `up_spare` and `down_spare` are
     /// the bypass links to the node before the previous and after the next.
     pub fn poll_spares<U: Link, D: Link, U2: Link, D2: Link, C: Clock>(

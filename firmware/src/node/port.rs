@@ -17,8 +17,10 @@ pub const ARQ_BYTES: usize = core::mem::size_of::<Arq<TX_QUEUE>>();
 /// Bytes taken from a UART per read call.
 const RX_CHUNK: usize = 32;
 
-/// A link as the node needs it: an embedded-io UART (`impl Link for U {}`
-/// makes one), and whether a whole frame has come in.
+/// A link as the node needs it: embedded-io's byte traits, and whether a
+/// whole frame has come in. The boards' interrupt-fed [`crate::irq_link::QueuedLink`]
+/// looks for frames; a link that cannot say takes the default (an
+/// `impl Link for L {}` in the link's own crate).
 pub trait Link: Read + ReadReady + Write + WriteReady {
     /// Whether the node should route now for what came in: a frame is
     /// whole (its delimiter came), or so many bytes wait that they must be

@@ -87,6 +87,23 @@ pub fn check_baud(baud: u32) -> Result<()> {
     Ok(())
 }
 
+/// A neighbour timeout the heartbeats can keep: a busy board routes, and so
+/// sends its heartbeats, once half a heartbeat (`Node::route_period`), so
+/// one may come up to half a heartbeat late.
+pub fn check_timing(t: LinkTiming) -> Result<()> {
+    let (hb, to) = (t.heartbeat.as_millis(), t.timeout.as_millis());
+    if hb == 0 || to > u16::MAX as u128 {
+        bail!("--heartbeat-ms must be at least 1 and --timeout-ms at most 65535 (got {hb} and {to})");
+    }
+    if to < 2 * hb {
+        bail!(
+            "--timeout-ms {to} is under two heartbeats (--heartbeat-ms {hb}): a busy board's heartbeat may come \
+             half a heartbeat late, and its neighbours would take it for lost"
+        );
+    }
+    Ok(())
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum SimSpeed {
     Rp2040,
@@ -126,6 +143,9 @@ impl ChainArgs {
 
     pub fn target(&self) -> Result<Target> {
         check_baud(self.baud)?;
+        if let Some(t) = self.timing() {
+            check_timing(t)?;
+        }
         if let Some(n) = self.sim {
             if n > MAX_SIM_NODES {
                 bail!(
