@@ -401,6 +401,11 @@ fn run_node(
     while !stop.load(Ordering::Relaxed) && !ctl.killed.load(Ordering::Relaxed) {
         if ctl.reboot.swap(false, Ordering::Relaxed) {
             node = Node::new(config.clone());
+            for link in [&up, &down, &up2, &down2] {
+                if let (_, Some(tx)) = link.wires() {
+                    tx.sender_reset();
+                }
+            }
         }
         let stalled = *ctl.stalled_until.lock().unwrap();
         if let Some(until) = stalled.filter(|u| *u > Instant::now()) {

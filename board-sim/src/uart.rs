@@ -16,7 +16,9 @@ use std::time::{Duration, Instant};
 /// Bytes a sender may have queued ahead of the line: the Pico firmware's
 /// transmit queue (`TX_QUEUE` in firmware/boards/common/rp/pico.rs), which
 /// its interrupt empties into the UART's 32-byte FIFO while it renders.
-pub(crate) const TX_QUEUE: usize = 512 + 32;
+pub(crate) const TX_QUEUE: usize = 512 + UART_FIFO;
+/// The UART's own transmit FIFO, which goes on sending through a reset.
+const UART_FIFO: usize = 32;
 /// Bytes the receiver buffers before the sender is held off.
 pub(crate) const RX_RING: usize = 4096;
 
@@ -112,6 +114,21 @@ impl Wire {
             self.reader.ring();
         }
         written
+    }
+
+    /// The sending board was reset: what its transmit queue held is lost,
+    /// and only the byte on the line and the UART's FIFO still go out.
+    /// (Kept whole, a reset board's last frames arrived after its first new
+    /// ones were numbered, which no board does.)
+    pub fn sender_reset(&self) {
+        let now = Instant::now();
+        let sent_by = now + self.byte_time * (UART_FIFO as u32 + 1);
+        let mut s = self.state.lock().unwrap();
+        while s.bytes.back().is_some_and(|&(t, _)| t > sent_by) {
+            s.bytes.pop_back();
+        }
+        let last = s.bytes.back().map_or(now, |&(t, _)| t.max(now));
+        s.line_free_at = s.line_free_at.min(last);
     }
 
     fn write_ready(&self) -> bool {
