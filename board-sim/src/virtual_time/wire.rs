@@ -145,17 +145,10 @@ impl embedded_io::ReadReady for End {
     }
 }
 
-/// As the firmware's interrupt-fed queue tells ([`firmware::irq_link`]):
-/// a frame's delimiter has come, or half the ring has.
-impl firmware::node::Link for End {
-    fn frame_ready(&mut self) -> bool {
-        self.rx.as_ref().is_some_and(|w| {
-            let mut w = w.borrow_mut();
-            w.arrive(self.now.get());
-            w.rx.len() >= RX_RING / 2 || w.rx.contains(&0)
-        })
-    }
-}
+/// A virtual board renders one pixel a poll and routes only between polls,
+/// which come when a frame arrives ([`super::VirtualChain`]), so it never
+/// asks whether a frame waits: a byte waiting will do.
+impl firmware::node::Link for End {}
 
 impl embedded_io::Read for End {
     fn read(&mut self, buf: &mut [u8]) -> Result<usize, Self::Error> {

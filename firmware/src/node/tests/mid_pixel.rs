@@ -57,16 +57,19 @@ fn mid_pixel(msg: &Message) -> Rig {
     assert!(r.node.rendering());
     r.down.take();
     r.up.push(msg);
-    let from = r.clock.now() + 1;
+    poll_landing(&mut r, 1);
+    r
+}
+
+/// One poll, the bytes queued from above landing `after` ticks into it.
+fn poll_landing(r: &mut Rig, after: u64) {
     let mut up = Arriving {
         pipe: core::mem::take(&mut r.up),
         clock: &r.clock,
-        from,
+        from: r.clock.now() + after,
     };
     r.node.poll(&mut up, &mut r.down, &r.clock);
-    let pipe = core::mem::take(&mut up.pipe);
-    r.up = pipe;
-    r
+    r.up = core::mem::take(&mut up.pipe);
 }
 
 #[test]
@@ -113,14 +116,7 @@ fn a_request_landing_while_a_poll_renders_on_passes_on_within_it() {
     let rendered = |r: &Rig| r.node.router.rendering.as_ref().map_or(0, |w| w.pixels.len() / 3);
     assert_eq!(rendered(&r), 13, "12.5 ms of 1 ms pixels (a heartbeat of 25 ms)");
     r.up.push(&render_to(1, 1, 1));
-    let from = r.clock.now() + 2500;
-    let mut up = Arriving {
-        pipe: core::mem::take(&mut r.up),
-        clock: &r.clock,
-        from,
-    };
-    r.node.poll(&mut up, &mut r.down, &r.clock);
-    r.up = core::mem::take(&mut up.pipe);
+    poll_landing(&mut r, 2500);
     // Taken at a look between rays, a millisecond at most after it landed;
     // the poll then renders on for its route period.
     assert_eq!(r.down.take(), [render_to(1, 1, 1)]);
