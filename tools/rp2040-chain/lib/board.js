@@ -10,6 +10,7 @@ const NS_PER_CYCLE = 8; // rp2040js counts cycles at a fixed 125 MHz
 const UARTDR = 0x00;
 const UARTRSR = 0x04; // receive status; written, it is UARTECR (error clear)
 const UARTIFLS = 0x48; // FIFO interrupt levels
+const UARTICR = 0x44; // interrupt clear
 // UARTFR bits (PL011)
 const BUSY = 1 << 3;
 const RXFE = 1 << 4;
@@ -17,9 +18,15 @@ const TXFF = 1 << 5;
 const RXFF = 1 << 6;
 const TXFE = 1 << 7;
 const TX_FIFO = 32;
-const TXINTR = 1 << 5; // UARTRIS/UARTIMSC: transmit
-// UARTIFLS.TXIFLSEL: the TX interrupt asserts while the FIFO holds at most this many.
+const RXINTR = 1 << 4; // UARTRIS/UARTIMSC: receive
+const TXINTR = 1 << 5; // transmit
+const RTINTR = 1 << 6; // receive timeout
+// UARTIFLS.TXIFLSEL: the TX interrupt asserts while the FIFO holds at most
+// this many; RXIFLSEL: the RX interrupt while it holds at least this many.
 const TX_LEVELS = [4, 8, 16, 24, 28];
+const RX_LEVELS = [4, 8, 16, 24, 28];
+// The receive timeout: a FIFO holding bytes and no new one for 32 bit times.
+const RX_TIMEOUT_BITS = 32;
 const B_SELF = 0xe7fe; // `b .`: a core spinning on itself (cortex-m-rt's default handlers)
 const EXC_HARDFAULT = 3;
 
@@ -187,6 +194,7 @@ export class Board {
     this.in = [null, null]; // Wire into UART n's RX
     this.bauds = [0, 0]; // as the firmware programmed UARTIBRD/FBRD
     this.txLevel = [null, null]; // per UART: re-evaluates its TX interrupt (see connect)
+    this.rxTimeout = [null, null]; // per UART: (ns) -> when its receive timeout falls due, or Infinity
     this.baudWarned = false;
     this.profile = PROFILE ? new Profile(`${PROFILE}.board${index}`) : null;
     this.pio = new PioClock(this.rp); // after loadBootrom, which resets the PIO blocks
@@ -235,26 +243,52 @@ export class Board {
     uart.onBaudRateChange = (baud) => {
       this.bauds[n] = baud;
     };
+    // rp2040js raises the RX interrupt for every byte received; the PL011
+    // raises it once its FIFO holds the UARTIFLS level, and the receive
+    // timeout once bytes have waited there 32 bit times with none coming
+    // after them. So a driver takes a burst a FIFO-half at a time, and the
+    // cost of an interrupt a byte is rp2040js's, not the chip's.
+    let ifls = 0x12; // UARTIFLS at reset: both levels half the FIFO
+    const timeoutNs = (RX_TIMEOUT_BITS * 1e9) / this.baud;
+    let lastRx = 0; // when the newest byte went into the RX FIFO
+    const rxInterrupt = (ns) => {
+      const fifo = uart.rxFIFO;
+      const level = uart.fifosEnabled ? (RX_LEVELS[(ifls >> 3) & 7] ?? 16) : 1;
+      let status = uart.interruptStatus & ~RXINTR;
+      if (fifo.itemCount >= level) status |= RXINTR;
+      if (fifo.empty) status &= ~RTINTR;
+      else if (ns >= lastRx + timeoutNs) status |= RTINTR;
+      uart.interruptStatus = status;
+    };
+    this.rxTimeout[n] = (ns) => {
+      const before = uart.interruptStatus;
+      rxInterrupt(ns);
+      if (uart.interruptStatus !== before) uart.checkInterrupts();
+      const waiting = !uart.rxFIFO.empty && !(uart.interruptStatus & RTINTR);
+      return waiting ? lastRx + timeoutNs : Infinity;
+    };
     if (inWire) {
       inWire.rx = {
         // A disabled UART hears nothing; a full RX FIFO holds the wire.
-        accept(byte) {
+        accept(byte, ns) {
           if (!uart.enabled || !uart.rxEnabled) return true;
           if (uart.rxFIFO.full) return false;
-          uart.feedByte(byte);
+          uart.rxFIFO.push(byte);
+          lastRx = ns;
+          uart.checkInterrupts();
           return true;
         },
       };
     }
     // Two registers rp2040js leaves out. UARTRSR would read 0xffffffff, every
     // error flag set, so the HAL would take an IRQ with an empty FIFO for an
-    // overrun; here no byte is ever lost, so it reads 0. UARTIFLS only sets
-    // levels rp2040js does not model (it interrupts on every byte): keep the value.
-    let ifls = 0x12;
+    // overrun; here no byte is ever lost, so it reads 0. UARTIFLS sets the
+    // interrupt levels modelled here, which rp2040js does not model.
     // rp2040js raises the TX interrupt always; the PL011 raises it while its
     // TX FIFO holds no more than the UARTIFLS level, which is what lets a
     // driver refill the FIFO by interrupt instead of polling it.
     const txInterrupt = () => {
+      rxInterrupt(clock.nanosCounter);
       const level = TX_LEVELS[ifls & 7] ?? 16;
       if (out.queued(clock.nanosCounter) <= level) uart.interruptStatus |= TXINTR;
       else uart.interruptStatus &= ~TXINTR;
@@ -277,6 +311,8 @@ export class Board {
     const write = uart.writeUint32.bind(uart);
     uart.writeUint32 = (offset, value) => {
       if (offset === UARTRSR) return;
+      // A receive timeout cleared by hand counts 32 bit times afresh.
+      if (offset === UARTICR && value & RTINTR) lastRx = clock.nanosCounter;
       if (offset === UARTIFLS) ifls = value & 0x3f;
       else write(offset, value);
     };
@@ -332,6 +368,10 @@ export class Board {
       }
       this.txLevel[0]?.();
       this.txLevel[1]?.();
+      for (const due of this.rxTimeout) {
+        const at = due?.(now) ?? Infinity;
+        if (at < next) next = at;
+      }
       if (now >= target || this.dead) return;
       if (core.waiting) {
         if (core.interruptsUpdated && core.checkForInterrupts()) {

@@ -190,8 +190,8 @@ fn main() -> ! {
 
 /// Whether a UART's TX interrupt is raised (its FIFO down to the level):
 /// only then does its interrupt refill the FIFO. The TX interrupt stays
-/// armed while bytes are queued, so a receive alone need not pump; on
-/// rp2040js, which interrupts for every byte received, a pump each time
+/// armed while bytes are queued, so a receive alone need not pump: with
+/// an RX interrupt for every byte (rp2040js's own UART), a pump each time
 /// moved one byte for what the TX interrupt pays for sixteen.
 fn tx_due(uart: *const pac::uart0::RegisterBlock) -> bool {
     // SAFETY: a read of the masked interrupt status, which has no side effects.
