@@ -51,13 +51,15 @@ impl Default for VirtualSettings {
             // What the Pico image spends besides pixels: a poll of its four
             // links, routing a frame, and each byte moved with its
             // interrupt, COBS and CRC. Fitted to the emulated Pico chain
-            // (`raychain bench chain`, docs/emulation.md): sixteen renders
-            // of four scenes on 1 to 8 boards, each within 1.3%. A busy
-            // node polls for whole frames, so a poll's cost and a frame's
-            // are told apart only roughly (0, 5 500 and 237 fit as well).
+            // (`raychain bench chain`, docs/emulation.md): twenty-three
+            // renders of four scenes on 1 to 32 boards, rms 1.0%, each
+            // within 2.6%. A busy node polls for whole frames, so a poll's
+            // cost and a frame's are told apart only roughly (0, 6 000
+            // and 170 fit as well); rp2040js's profile of node 0 on eight
+            // boards gives 220 cycles a byte moved, frames included.
             poll_cycles: 500,
-            frame_cycles: 6_000,
-            byte_cycles: 212,
+            frame_cycles: 5_000,
+            byte_cycles: 170,
             host_latency: Duration::ZERO,
             noise: 0.0,
             bursts: Vec::new(),
