@@ -291,19 +291,25 @@ impl Router {
         }
     }
 
-    /// Room for whatever `frames` incoming frames can make the node send.
-    fn room_for(&self, from: Side, frames: usize) -> bool {
-        let up = &self.ports[self.active_up as usize];
-        let down = &self.ports[self.active_down as usize];
+    /// Room for whatever one incoming frame can make the node send, and
+    /// for what two can: the link layer takes a frame only with the first,
+    /// and tells the peer BUSY without the second.
+    fn room(&self, from: Side) -> (bool, bool) {
+        let up = self.ports[self.active_up as usize].arq.room();
         match from {
             // A message from above is passed down whole, and answered up
             // with a short reply at most: results queued up must not hold
             // back the requests that keep the chain busy.
             Side::Up | Side::UpSpare => {
-                let last = self.downstream == Downstream::Absent;
-                up.has_room_for(frames * protocol::REPLY_ROOM) && (last || down.has_room_for(frames * MAX_PAYLOAD))
+                let down = if self.downstream == Downstream::Absent {
+                    usize::MAX
+                } else {
+                    self.ports[self.active_down as usize].arq.room()
+                };
+                let fits = |k: usize| up >= k * protocol::REPLY_ROOM && down >= k * MAX_PAYLOAD;
+                (fits(1), fits(2))
             }
-            Side::Down | Side::DownSpare => up.has_room_for(frames * MAX_PAYLOAD),
+            Side::Down | Side::DownSpare => (up >= MAX_PAYLOAD, up >= 2 * MAX_PAYLOAD),
         }
     }
 
@@ -318,7 +324,7 @@ impl Router {
         if port.chunk_pos == port.chunk_len && !link.read_ready().unwrap_or(false) {
             // Nothing to take in: only say how much room there is, as
             // every poll must (a node that has room again stops saying BUSY).
-            let (room, ample) = (self.room_for(side, 1), self.room_for(side, 2));
+            let (room, ample) = self.room(side);
             self.ports[side as usize].arq.set_room(room, ample);
             return;
         }
@@ -332,7 +338,7 @@ impl Router {
     #[inline(never)]
     fn take_frames<L: Link>(&mut self, side: Side, link: &mut L, now: u64) {
         loop {
-            let (room, ample) = (self.room_for(side, 1), self.room_for(side, 2));
+            let (room, ample) = self.room(side);
             self.ports[side as usize].arq.set_room(room, ample);
             let received = match side {
                 Side::Up | Side::UpSpare => self.ports[side as usize].receive(link, now, From::Above),

@@ -43,7 +43,17 @@ impl<const N: usize> postcard::ser_flavors::Flavor for IntoRing<'_, N> {
 impl<const BYTES: usize> Arq<BYTES> {
     /// Whether a message of up to `bytes` postcard bytes can be queued now.
     pub fn has_room_for(&self, bytes: usize) -> bool {
-        BYTES - self.ring.len() >= bytes && !self.ends.is_full()
+        self.room() >= bytes
+    }
+
+    /// Postcard bytes of messages that can be queued now: none once the
+    /// queue holds as many messages as it can count.
+    pub fn room(&self) -> usize {
+        if self.ends.is_full() {
+            0
+        } else {
+            BYTES - self.ring.len()
+        }
     }
 
     /// Queues `msg`; a heartbeat is not queued but sent once nothing else
