@@ -43,7 +43,7 @@ impl<const N: usize> postcard::ser_flavors::Flavor for IntoRing<'_, N> {
 impl<const BYTES: usize> Arq<BYTES> {
     /// Whether a message of up to `bytes` postcard bytes can be queued now.
     pub fn has_room_for(&self, bytes: usize) -> bool {
-        self.room() >= bytes
+        !self.ends.is_full() && BYTES - self.ring.len() >= bytes
     }
 
     /// Postcard bytes of messages that can be queued now: none once the

@@ -11,6 +11,7 @@ const UARTDR = 0x00;
 const UARTRSR = 0x04; // receive status; written, it is UARTECR (error clear)
 const UARTIFLS = 0x48; // FIFO interrupt levels
 const UARTICR = 0x44; // interrupt clear
+const UARTLCR_H = 0x2c; // line control: FEN turns the FIFOs on
 // UARTFR bits (PL011)
 const BUSY = 1 << 3;
 const RXFE = 1 << 4;
@@ -250,7 +251,9 @@ export class Board {
     // cost of an interrupt a byte is rp2040js's, not the chip's.
     let ifls = 0x12; // UARTIFLS at reset: both levels half the FIFO
     const timeoutNs = (RX_TIMEOUT_BITS * 1e9) / this.baud;
-    let lastRx = 0; // when the newest byte went into the RX FIFO
+    // When the newest byte went into the RX FIFO: its delivery, within an
+    // instruction of its arrival (the step loop stops at each arrival).
+    let lastRx = 0;
     const rxInterrupt = (ns) => {
       const fifo = uart.rxFIFO;
       const level = uart.fifosEnabled ? (RX_LEVELS[(ifls >> 3) & 7] ?? 16) : 1;
@@ -312,9 +315,11 @@ export class Board {
     uart.writeUint32 = (offset, value) => {
       if (offset === UARTRSR) return;
       // A receive timeout cleared by hand counts 32 bit times afresh.
-      if (offset === UARTICR && value & RTINTR) lastRx = clock.nanosCounter;
+      if (offset === UARTICR && value & RTINTR & uart.interruptStatus) lastRx = clock.nanosCounter;
       if (offset === UARTIFLS) ifls = value & 0x3f;
       else write(offset, value);
+      // New levels, or FIFOs turned on or off, move the interrupts at once.
+      if (offset === UARTIFLS || offset === UARTLCR_H) uart.checkInterrupts();
     };
   }
 
@@ -333,8 +338,8 @@ export class Board {
   /**
    * Runs this board until its clock reaches `target` ns, handing it the
    * bytes that arrive on its RX wires at their times. While the core sleeps
-   * in WFI, time jumps to the next alarm (SysTick, TIMER) or arrival instead
-   * of executing. rp2040js's SysTick only flags `interruptsUpdated` without
+   * in WFI, time jumps to the next alarm (SysTick, TIMER), arrival or
+   * receive timeout instead of executing. rp2040js's SysTick only flags `interruptsUpdated` without
    * waking the core, so a sleeping core is woken here by checking interrupts
    * whenever that flag is set.
    */

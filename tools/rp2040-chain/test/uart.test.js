@@ -31,7 +31,7 @@ function uart1() {
   };
   const raised = () => uart.readUint32(UARTMIS) & (RXINTR | RTINTR);
   const pending = () => !!(board.core.pendingInterrupts & (1 << UART1_IRQ));
-  return { uart, into, at, raised, pending };
+  return { board, uart, into, at, raised, pending };
 }
 
 test('the RX interrupt waits for the FIFO level, not every byte, and clears below it', () => {
@@ -82,4 +82,20 @@ test('a byte arriving restarts the timeout, and a lower UARTIFLS level interrupt
   assert.equal(raised(), 0);
   at(t + 4 * BYTE);
   assert.equal(raised(), RXINTR);
+});
+
+test('a core asleep in WFI has its receive timeout raised when it falls due, not at the end of the run', () => {
+  const { board, into, raised } = uart1();
+  const rose = [];
+  const setInterrupt = board.rp.setInterrupt.bind(board.rp);
+  board.rp.setInterrupt = (irq, value) => {
+    if (irq === UART1_IRQ && value && !(board.core.pendingInterrupts & (1 << irq))) rose.push(board.clock.nanosCounter);
+    setInterrupt(irq, value);
+  };
+  into.write(7, 0);
+  into.advance(0); // on the wire: it arrives a byte time later
+  board.core.waiting = true; // asleep, with no interrupt enabled to wake it
+  board.runTo(BYTE + 100 * TIMEOUT);
+  assert.equal(raised(), RTINTR);
+  assert.deepEqual(rose, [BYTE + TIMEOUT], 'the step loop stopped at the due time');
 });
