@@ -43,9 +43,11 @@ impl Router {
     /// frame, not the largest: on a busy link a small result would
     /// otherwise wait for as long as results from below keep coming.
     pub(super) fn feedback_local<C: Clock>(&mut self, clock: &C) {
-        let Some(work) = &self.rendering else { return };
+        let Some(work) = self.rendering.as_ref().filter(|w| w.done()) else {
+            return;
+        };
         let room = protocol::pixels_frame_bound(work.patch.pixels());
-        if !work.done() || !self.ports[self.active_up as usize].has_room_for(room) || !clock.render_ready() {
+        if !self.ports[self.active_up as usize].has_room_for(room) || !clock.render_ready() {
             return;
         }
         let Some(work) = self.rendering.take() else { return };

@@ -307,9 +307,10 @@ impl Node {
                 }
             }
         }
+        // A rendering node is busy whatever its links hold: asking four of
+        // them first cost node 0 1% of its cycles (sparse, eight Picos).
         let r = &self.router;
-        let queued = r.ports.iter().any(|p| p.arq.has_output());
-        if r.rendering.is_some() || queued {
+        if r.rendering.is_some() || r.ports.iter().any(|p| p.arq.has_output()) {
             Activity::Busy
         } else {
             Activity::Idle
@@ -361,7 +362,6 @@ impl Router {
         links: &mut Links<'_, U, D, U2, D2>,
         clock: &C,
     ) {
-        self.transmit_all(links);
         self.feedback_local(clock);
         let now = clock.now();
         self.last_route = now;

@@ -149,6 +149,17 @@ impl Port {
         !self.lost && self.arq.send(msg) && self.queued(now)
     }
 
+    /// A heartbeat, unless something else is about to go. Out of line:
+    /// inlined in the loop over the ports, the link layer's state made the
+    /// M0+ carry a dozen field pointers through every turn of it, a tenth
+    /// of a route's cycles.
+    #[inline(never)]
+    fn keep_alive(&mut self, now: u64) {
+        if !self.arq.has_output() {
+            self.send(&Message::Heartbeat, now);
+        }
+    }
+
     /// Queues a message passed on as its postcard bytes.
     fn send_payload(&mut self, payload: &[u8], now: u64) -> bool {
         !self.lost && self.arq.send_payload(payload) && self.queued(now)
@@ -397,8 +408,8 @@ impl Router {
         }
         // Keep quiet links alive.
         for p in &mut self.ports {
-            if now.saturating_sub(p.sent) >= self.heartbeat && !p.arq.has_output() {
-                p.send(&Message::Heartbeat, now);
+            if now.saturating_sub(p.sent) >= self.heartbeat {
+                p.keep_alive(now);
             }
         }
     }
