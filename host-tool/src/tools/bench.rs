@@ -52,11 +52,11 @@ impl Default for VirtualSettings {
             // links, routing a frame, and each byte moved with its
             // interrupt, COBS and CRC. Fitted to the emulated Pico chain
             // (`raychain bench chain`, docs/emulation.md): twenty-three
-            // renders of four scenes on 1 to 32 boards, rms 1.1%, each
-            // within 2.8%. A busy node polls for whole frames, so a poll's
+            // renders of four scenes on 1 to 32 boards, rms 1.2%, each
+            // within 3.2%. A busy node polls for whole frames, so a poll's
             // cost and a frame's are told apart only roughly (0, 6 000
             // and 170 fit as well); by rp2040js's profile, the eight boards
-            // of one render spend 221 cycles besides pixels for each byte
+            // of one render spend 205 cycles besides pixels for each byte
             // they move, frames included.
             poll_cycles: 500,
             frame_cycles: 5_000,
