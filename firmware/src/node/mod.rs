@@ -308,7 +308,7 @@ impl Node {
             }
         }
         // A rendering node is busy whatever its links hold: asking four of
-        // them first cost node 0 1% of its cycles (sparse, eight Picos).
+        // them first cost node 0 0.3% of its cycles (sparse, eight Picos).
         let r = &self.router;
         if r.rendering.is_some() || r.ports.iter().any(|p| p.arq.has_output()) {
             Activity::Busy

@@ -151,8 +151,8 @@ impl Port {
 
     /// A heartbeat, unless something else is about to go. Out of line:
     /// inlined in the loop over the ports, the link layer's state made the
-    /// M0+ carry a dozen field pointers through every turn of it, a tenth
-    /// of a route's cycles.
+    /// M0+ carry a dozen field pointers through every turn of it (about a
+    /// quarter of `route`'s own samples in rp2040js's profile).
     #[inline(never)]
     fn keep_alive(&mut self, now: u64) {
         if !self.arq.has_output() {
