@@ -324,3 +324,27 @@ fn noise_in_virtual_time_costs_time_not_pixels_and_repeats() {
         b.faults.patches_reissued
     );
 }
+
+#[test]
+fn a_link_bound_chain_keeps_its_near_boards_working_to_the_end() {
+    // whitted on 128 boards is link-bound (its bound is about 100). Were
+    // every board given its round-trip credits at once, most of the
+    // picture would wait in the far boards' queues while the nearest
+    // stood idle for the last half of the render (0.525 s of 0.969).
+    let scene = load_scene("whitted.toml", None);
+    let s = settings(128);
+    let cost = scene_cost(&scene, &s).unwrap();
+    let run = run_virtual(&scene, &s, &cost).unwrap();
+    let near_last = run
+        .records
+        .iter()
+        .filter(|r| r.node.is_some_and(|n| n < 32))
+        .map(|r| r.received.as_secs_f64())
+        .fold(0.0, f64::max);
+    eprintln!("near boards' last result at {near_last:.3} s of {:.3} s", run.virtual_s);
+    assert!(
+        near_last > 0.9 * run.virtual_s,
+        "the nearest 32 boards' last result at {near_last:.3} s of {:.3} s",
+        run.virtual_s
+    );
+}

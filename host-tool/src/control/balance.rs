@@ -2,8 +2,9 @@
 //! which patches are pending, out and done, what came back, and what a
 //! failure cost. [`super::render`] drives it over a transport.
 
-use super::credits::NodeCredits;
+use super::credits::{NodeCredits, REQUEST_FRAME_BYTES};
 use super::pending::Pending;
+use super::queues::NodeQueues;
 use super::rejoin::{Rejoin, RejoinStep};
 use super::{Credits, Priced, Rect};
 use crate::link::Incoming;
@@ -78,6 +79,7 @@ pub struct Balance<'a> {
     /// the node it was addressed to ([`protocol::ANY_NODE`] when shared).
     outstanding: BTreeMap<usize, (Duration, u16)>,
     credits: NodeCredits,
+    queues: NodeQueues,
     pub records: Vec<PatchRecord>,
     slowest: Duration,
     pub max_outstanding: usize,
@@ -137,6 +139,7 @@ impl<'a> Balance<'a> {
             done: vec![false; list.len()],
             pending: Pending::new(&list, cpu_hz, baud),
             outstanding: BTreeMap::new(),
+            queues: NodeQueues::new(chain.len()),
             records: Vec::with_capacity(list.len()),
             slowest: Duration::ZERO,
             max_outstanding: 0,
@@ -224,7 +227,11 @@ impl<'a> Balance<'a> {
         loop {
             let mut sent = false;
             for j in (0..n).map(|i| if end { i } else { n - 1 - i }) {
-                if !unsuited[j] && !self.full[j] && held[j] < self.credits.of(j) {
+                if !unsuited[j]
+                    && !self.full[j]
+                    && held[j] < self.credits.of(j)
+                    && self.queues.wants_work(&self.credits, j, held[j], now.as_secs_f64())
+                {
                     if self.send_next(job, (j as u16, working), now, send)? {
                         held[j] += 1;
                         sent = true;
@@ -289,6 +296,18 @@ impl<'a> Balance<'a> {
         Ok(())
     }
 
+    /// When next a node given only what it needs runs short of work:
+    /// the host looks then, as no result may come in meanwhile.
+    pub fn next_due(&self, now: Duration) -> Option<Duration> {
+        if self.pending.is_empty() || self.credits.policy() != Credits::RoundTrip {
+            return None;
+        }
+        let due = self
+            .queues
+            .next_due(&self.credits, |j| !self.full[j], now.as_secs_f64())?;
+        Duration::try_from_secs_f64(due).ok()
+    }
+
     /// Sends the next pending patch to `to`, one of `working` nodes given
     /// work; false when none is left.
     fn send_next(
@@ -310,6 +329,11 @@ impl<'a> Balance<'a> {
                 w,
                 h,
             }))?;
+            if to != protocol::ANY_NODE {
+                let j = to as usize;
+                let way = self.credits.way_s(j, REQUEST_FRAME_BYTES);
+                self.queues.sent(j, i, now.as_secs_f64(), way, self.pending.seconds(i));
+            }
             self.outstanding.insert(i, (now, to));
             self.max_outstanding = self.max_outstanding.max(self.outstanding.len());
             return Ok(true);
@@ -322,6 +346,8 @@ impl<'a> Balance<'a> {
         let Some(&rect) = self.list.get(i) else {
             bail!("node {} returned unknown patch {i}", px.node)
         };
+        let way = self.credits.way_s(px.node as usize, frame_len(px) as f64);
+        self.queues.returned(px.node as usize, i, now.as_secs_f64(), way);
         if let Some((sent, _)) = self.outstanding.remove(&i) {
             self.slowest = self.slowest.max(now.saturating_sub(sent));
         }
@@ -399,6 +425,7 @@ impl<'a> Balance<'a> {
             }
             for n in back {
                 self.credits.restore(n as usize);
+                self.queues.clear(n as usize);
             }
             self.rejoin_due = self.rejoin_due.or(step);
         }

@@ -8,6 +8,9 @@ use protocol::{NodeInfo, Pixels};
 /// pixel's rays.
 const MID_PIXEL_CHECK_S: f64 = firmware::node::MID_PIXEL_CHECK_US as f64 * 1e-6;
 
+/// A request's frame on the wire, about: its header, COBS, CRC and end.
+pub(super) const REQUEST_FRAME_BYTES: f64 = 24.0;
+
 /// How the host gives out credits.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Credits {
@@ -20,7 +23,9 @@ pub enum Credits {
     /// it is. Node j (its result up j+1 store-and-forward hops at `baud`,
     /// the reply down, each hop also waiting for the next node's pixel or
     /// its look at its links between two rays) gets 2 + ⌈round trip / patch time⌉, the patch time
-    /// measured as results come back.
+    /// measured as results come back. Where the render is link-bound, a
+    /// node's credits beyond two are used only as its queue runs short
+    /// (`queues`).
     RoundTrip,
     /// The paper's loadBalance: 2n requests out whatever the slots. Here
     /// they are placed where the paper's end up without the buffer: one
@@ -124,6 +129,21 @@ impl NodeCredits {
         Some((patch_s, bytes / px * self.mean_patch_px + RESULT_FRAME_BYTES))
     }
 
+    /// How long `frame_bytes` take between the host and node `j`: each
+    /// link crossed whole and then a wait for the next node to end its
+    /// pixel or look at its links (the wait counted once a hop, as the
+    /// firmware routes both ways at one look).
+    pub fn way_s(&self, j: usize, frame_bytes: f64) -> f64 {
+        let pixel_s = self.mean_patch().map_or(0.0, |(s, _)| s / self.mean_patch_px.max(1.0));
+        let hop_s = frame_bytes * 10.0 / self.baud.max(1) as f64 + pixel_s.min(MID_PIXEL_CHECK_S);
+        (j + 1) as f64 * hop_s
+    }
+
+    /// A mean patch's compute seconds, by the estimates until results say.
+    pub fn mean_patch_s(&self) -> f64 {
+        self.mean_patch().map_or(0.0, |(s, _)| s)
+    }
+
     pub fn policy(&self) -> Credits {
         self.policy
     }
@@ -151,11 +171,7 @@ impl NodeCredits {
             }
             (Credits::RoundTrip, None) => self.slots[j].min(2),
             (Credits::RoundTrip, Some((patch_s, frame_bytes))) => {
-                // Each way, a frame crosses each link whole and then waits
-                // for the next node to end its pixel or look at its links.
-                let pixel_s = patch_s / self.mean_patch_px.max(1.0);
-                let hop_s = (frame_bytes + 24.0) * 10.0 / self.baud.max(1) as f64 + pixel_s.min(MID_PIXEL_CHECK_S);
-                let round_trip = (j + 1) as f64 * hop_s;
+                let round_trip = self.way_s(j, frame_bytes + REQUEST_FRAME_BYTES);
                 (2 + (round_trip / patch_s.max(1e-9)).ceil() as usize).min(self.slots[j])
             }
         }

@@ -13,6 +13,7 @@ mod count;
 mod credits;
 mod patches;
 mod pending;
+mod queues;
 mod rejoin;
 mod render;
 mod schedule;

@@ -82,6 +82,11 @@ impl Pending {
         }
     }
 
+    /// Patch `i`'s compute seconds by the estimates, scaled by what came back.
+    pub fn seconds(&self, i: usize) -> f64 {
+        self.estimates.get(i).map_or(0.0, |e| e.s) * self.scale(self.seen_s)
+    }
+
     pub fn len(&self) -> usize {
         self.queue.len()
     }

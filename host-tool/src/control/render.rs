@@ -73,7 +73,10 @@ pub fn render<'a>(
             break;
         }
         b.send_patches(job.job, since(conn), &mut |m| conn.send(m))?;
-        let tick = conn.now() + job.timing.heartbeat;
+        let mut tick = conn.now() + job.timing.heartbeat;
+        if let Some(due) = b.next_due(since(conn)) {
+            tick = tick.min(started + due);
+        }
         let mut suspect = false;
         if let Some(item) = conn.recv_until(tick) {
             last_heard = conn.now();
