@@ -210,11 +210,11 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
     let busy = infos
         .iter()
         .map(|n| {
-            let ticks: f64 = records
+            // A fold from 0.0: an empty f64 sum is -0.0, printed "-0.000".
+            let ticks = records
                 .iter()
                 .filter(|r| r.node == Some(n.id))
-                .map(|r| r.ticks as f64)
-                .sum();
+                .fold(0.0, |sum, r| sum + r.ticks as f64);
             ticks / hz / span
         })
         .collect();
