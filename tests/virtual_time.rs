@@ -217,12 +217,12 @@ fn whitted_on_six() -> (
     (scene, clean, cost, base)
 }
 
-/// `clean` with link 2-3 garbled for `secs` from `at` seconds in.
-fn burst(clean: &VirtualSettings, at: f64, secs: f64) -> VirtualSettings {
+/// `clean` with link `a`-`b` garbled for `secs` from `at` seconds in.
+fn burst(clean: &VirtualSettings, (a, b): (usize, usize), at: f64, secs: f64) -> VirtualSettings {
     VirtualSettings {
         bursts: vec![board_sim::Fault::Burst {
-            a: 2,
-            b: 3,
+            a,
+            b,
             at: board_sim::When::Seconds(at),
             secs,
         }],
@@ -252,7 +252,7 @@ fn retransmission_keeps_noise_cheap_and_pictures_identical() {
         assert!(ratio <= most, "noise {p:e} costs {ratio:.3}x");
         assert_eq!(r.faults.detected, 0, "noise {p:e} lost a node: {:?}", r.faults);
     }
-    let r = run_virtual(&scene, &burst(&clean, 0.5, 0.5), &cost).unwrap();
+    let r = run_virtual(&scene, &burst(&clean, (2, 3), 0.5, 0.5), &cost).unwrap();
     assert!(r.rgb == base.rgb, "burst: picture differs");
     assert_eq!(
         r.faults.detected, 0,
@@ -272,7 +272,7 @@ fn retransmission_keeps_noise_cheap_and_pictures_identical() {
 #[test]
 fn a_node_whose_link_comes_back_rejoins() {
     let (scene, clean, cost, base) = whitted_on_six();
-    let r = run_virtual(&scene, &burst(&clean, 0.2, 1.5), &cost).unwrap();
+    let r = run_virtual(&scene, &burst(&clean, (2, 3), 0.2, 1.5), &cost).unwrap();
     assert!(r.rgb == base.rgb, "picture differs");
     assert_eq!(r.faults.lost, [3], "{:?}", r.faults);
     assert!(
@@ -346,5 +346,15 @@ fn a_link_bound_chain_keeps_its_near_boards_working_to_the_end() {
         near_last > 0.9 * run.virtual_s,
         "the nearest 32 boards' last result at {near_last:.3} s of {:.3} s",
         run.virtual_s
+    );
+    // Fed as they run short, the boards beyond a lost link are cut off
+    // with little queued, and come back with nothing: the picture is the same.
+    let r = run_virtual(&scene, &burst(&s, (5, 6), 0.3, 1.5), &cost).unwrap();
+    assert!(r.rgb == run.rgb, "picture differs");
+    assert_eq!(r.faults.lost, [6], "{:?}", r.faults);
+    assert!(
+        r.faults.rejoined.iter().any(|&(n, _)| n == 6),
+        "node 6 did not rejoin: {:?}",
+        r.faults
     );
 }

@@ -260,7 +260,7 @@ impl<'a> Balance<'a> {
         send: &mut dyn FnMut(&Message) -> Result<()>,
     ) -> Result<()> {
         // Where the link is the bottleneck a copy's bytes cost more than it saves.
-        if self.credits.link_bound() < held.len() as f64 {
+        if self.credits.is_link_bound() {
             return Ok(());
         }
         for j in (0..held.len()).rev() {
@@ -299,7 +299,7 @@ impl<'a> Balance<'a> {
     /// When next a node given only what it needs runs short of work:
     /// the host looks then, as no result may come in meanwhile.
     pub fn next_due(&self, now: Duration) -> Option<Duration> {
-        if self.pending.is_empty() || self.credits.policy() != Credits::RoundTrip {
+        if self.pending.is_empty() {
             return None;
         }
         let due = self
@@ -438,6 +438,7 @@ impl<'a> Balance<'a> {
                 self.refused += 1;
                 let i = patch as usize;
                 if let Some((_, to)) = self.outstanding.remove(&i) {
+                    self.queues.withdrawn(i);
                     if let Some(full) = self.full.get_mut(to as usize) {
                         *full = true;
                     }
@@ -518,6 +519,7 @@ impl<'a> Balance<'a> {
                     *t = now;
                 }
             } else if self.outstanding.remove(&i).is_some() && !self.done[i] {
+                self.queues.withdrawn(i);
                 self.pending.push_front(i);
                 self.faults.patches_reissued += 1;
             }

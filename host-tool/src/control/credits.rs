@@ -116,6 +116,11 @@ impl NodeCredits {
         s / (frame_bytes * 10.0 / self.baud.max(1) as f64)
     }
 
+    /// Whether the return link, not the nodes given work, sets the pace.
+    pub fn is_link_bound(&self) -> bool {
+        self.link_bound() < self.working() as f64
+    }
+
     /// A mean patch's compute time and result frame, once enough results
     /// are in to say: per pixel over all of them, so that a run of small
     /// pieces first does not make every patch look short. Until then the

@@ -11,15 +11,15 @@
 //! and what is left stays with the host for whichever node runs short
 //! first.
 
-use super::credits::{NodeCredits, REQUEST_FRAME_BYTES};
+use super::credits::{Credits, NodeCredits, REQUEST_FRAME_BYTES};
 use std::collections::BTreeMap;
 
 /// Work left in a node's queue, as a share of a mean patch, when the
 /// request for its next patch should reach it: the estimates err, and
 /// a node that runs dry waits a request's way. Chosen by measurement
 /// (`bench scaling`): 0, 0.25, 0.5 and 1 give whitted at 128 boards
-/// 55.44, 56.46, 55.82 and 55.78, sparse at 64 35.00, 35.91, 35.86 and
-/// 35.71, and sparse at 128 36.14, 35.94, 34.90 and 33.20.
+/// 55.55, 56.52, 55.76 and 55.55, sparse at 64 35.89, 35.91, 35.81 and
+/// 35.68, and sparse at 128 36.14, 35.94, 34.90 and 33.20.
 const FEED_SHARE: f64 = 0.25;
 
 /// How much sooner than due the host may feed a node: what it would do at
@@ -27,18 +27,29 @@ const FEED_SHARE: f64 = 0.25;
 const LOOK_S: f64 = 1e-4;
 
 /// Per node, when (seconds since the render started) it ends the patches
-/// sent to it; per patch out, which node that was and when it was due to
-/// end it.
+/// sent to it, and how far its results have shown the estimates to miss
+/// since; per patch out, its node, when that node was due to end it, the
+/// node's miss then, and its seconds.
 #[derive(Default)]
 pub(super) struct NodeQueues {
     until: Vec<f64>,
-    due: BTreeMap<usize, (usize, f64)>,
+    missed: Vec<f64>,
+    due: BTreeMap<usize, Due>,
+}
+
+#[derive(Clone, Copy)]
+struct Due {
+    node: usize,
+    at: f64,
+    missed: f64,
+    seconds: f64,
 }
 
 impl NodeQueues {
     pub fn new(nodes: usize) -> Self {
         NodeQueues {
             until: vec![0.0; nodes],
+            missed: vec![0.0; nodes],
             due: BTreeMap::new(),
         }
     }
@@ -46,40 +57,66 @@ impl NodeQueues {
     /// Patch `i`, of `seconds`, sent to node `j` at `now`, reaching it
     /// `way` seconds later.
     pub fn sent(&mut self, j: usize, i: usize, now: f64, way: f64, seconds: f64) {
-        if let Some(until) = self.until.get_mut(j) {
+        if let (Some(until), Some(&missed)) = (self.until.get_mut(j), self.missed.get(j)) {
             *until = until.max(now + way) + seconds;
-            self.due.insert(i, (j, *until));
+            let at = *until;
+            self.due.insert(
+                i,
+                Due {
+                    node: j,
+                    at,
+                    missed,
+                    seconds,
+                },
+            );
         }
     }
 
     /// Patch `i`'s result in from node `j` at `now`, `way` seconds after
-    /// the node ended it: the node's queue ends as much later (or sooner)
-    /// as this patch did.
+    /// the node ended it: the node's queue, and every patch in it, ends as
+    /// much later (or sooner) as this patch did. A copy's result from
+    /// another node says nothing of the node it was sent to first.
     pub fn returned(&mut self, j: usize, i: usize, now: f64, way: f64) {
-        if let Some((to, due)) = self.due.remove(&i).filter(|&(to, _)| to == j) {
-            if let Some(until) = self.until.get_mut(to) {
-                *until += now - way - due;
+        let Some(d) = self.due.get(&i).copied().filter(|d| d.node == j) else {
+            return;
+        };
+        self.due.remove(&i);
+        let (Some(until), Some(missed)) = (self.until.get_mut(j), self.missed.get_mut(j)) else {
+            return;
+        };
+        let miss = now - way - (d.at + *missed - d.missed);
+        *until += miss;
+        *missed += miss;
+    }
+
+    /// Patch `i` will not be computed where it was sent (refused, or lost):
+    /// what was queued behind it moves up.
+    pub fn withdrawn(&mut self, i: usize) {
+        if let Some(d) = self.due.remove(&i) {
+            if let (Some(until), Some(missed)) = (self.until.get_mut(d.node), self.missed.get_mut(d.node)) {
+                *until -= d.seconds;
+                *missed -= d.seconds;
             }
         }
     }
 
     /// When node `j` has `lead` seconds of work left.
-    pub fn short_at(&self, j: usize, lead: f64) -> f64 {
+    fn short_at(&self, j: usize, lead: f64) -> f64 {
         self.until.get(j).map_or(0.0, |&u| u - lead)
     }
 
     /// Whether node `j`, holding `held` patches, is given another at `now`:
-    /// up to the paper's two always, and beyond them, where the render is
-    /// link-bound, only as its queue runs short.
+    /// up to the paper's two always, and beyond them, where round-trip
+    /// credits meet a link-bound render, only as its queue runs short.
     pub fn wants_work(&self, credits: &NodeCredits, j: usize, held: usize, now: f64) -> bool {
-        held < 2 || !link_bound(credits) || self.short_at(j, lead_s(credits, j)) <= now + LOOK_S
+        held < 2 || !fed_as_needed(credits) || self.short_at(j, lead_s(credits, j)) <= now + LOOK_S
     }
 
     /// When next a node, of those `open` to requests, runs short where
     /// it is given only what it needs: the host looks then, as no result
     /// may come in meanwhile.
     pub fn next_due(&self, credits: &NodeCredits, open: impl Fn(usize) -> bool, now: f64) -> Option<f64> {
-        if !link_bound(credits) {
+        if !fed_as_needed(credits) {
             return None;
         }
         (0..credits.nodes())
@@ -91,16 +128,16 @@ impl NodeQueues {
 
     /// Node `j` came back after a reboot with nothing queued.
     pub fn clear(&mut self, j: usize) {
-        if let Some(until) = self.until.get_mut(j) {
-            *until = 0.0;
+        if let (Some(until), Some(missed)) = (self.until.get_mut(j), self.missed.get_mut(j)) {
+            (*until, *missed) = (0.0, 0.0);
         }
-        self.due.retain(|_, &mut (to, _)| to != j);
+        self.due.retain(|_, d| d.node != j);
     }
 }
 
-/// The return link, not the nodes, sets the pace.
-fn link_bound(credits: &NodeCredits) -> bool {
-    credits.link_bound() < credits.working() as f64
+/// Round-trip credits, and the return link, not the nodes, sets the pace.
+fn fed_as_needed(credits: &NodeCredits) -> bool {
+    credits.policy() == Credits::RoundTrip && credits.is_link_bound()
 }
 
 /// Work node `j` should have left when its next request is sent: its way
@@ -117,21 +154,33 @@ mod tests {
     fn a_queue_grows_by_what_is_sent_and_moves_by_what_was_misjudged() {
         let mut q = NodeQueues::new(2);
         let ends = |q: &NodeQueues, j| q.short_at(j, 0.0);
-        // Two patches of 1 s, the first reaching node 1 after 0.1 s.
-        q.sent(1, 7, 0.0, 0.1, 1.0);
-        q.sent(1, 8, 0.0, 0.1, 1.0);
-        assert!((ends(&q, 1) - 2.1).abs() < 1e-9);
+        let near = |a: f64, b: f64| (a - b).abs() < 1e-9;
+        // Three patches of 1 s, the first reaching node 1 after 0.1 s.
+        for i in [7, 8, 9] {
+            q.sent(1, i, 0.0, 0.1, 1.0);
+        }
+        assert!(near(ends(&q, 1), 3.1));
         assert_eq!(ends(&q, 0), 0.0);
         // The first took 1.5 s: back at 1.7 s after 0.1 s on the way.
         q.returned(1, 7, 1.7, 0.1);
-        assert!((ends(&q, 1) - 2.6).abs() < 1e-9, "{}", ends(&q, 1));
-        assert!((q.short_at(1, 0.4) - 2.2).abs() < 1e-9);
-        // A copy's result from another node says nothing of node 1.
-        q.returned(0, 8, 2.0, 0.0);
-        assert!((ends(&q, 1) - 2.6).abs() < 1e-9);
-        // An idle node's next patch starts when it arrives.
-        q.sent(0, 9, 5.0, 0.2, 1.0);
-        assert!((ends(&q, 0) - 6.2).abs() < 1e-9);
+        assert!(near(ends(&q, 1), 3.6), "{}", ends(&q, 1));
+        assert!(near(q.short_at(1, 0.4), 3.2));
+        // The second took its 1 s: the first's miss is not counted again.
+        q.returned(1, 8, 2.7, 0.1);
+        assert!(near(ends(&q, 1), 3.6), "{}", ends(&q, 1));
+        // A copy's result from another node says nothing of node 1, and
+        // node 1's own result still does.
+        q.returned(0, 9, 3.0, 0.0);
+        q.returned(1, 9, 3.2, 0.1);
+        assert!(near(ends(&q, 1), 3.1), "{}", ends(&q, 1));
+        // A refused patch leaves the queue, and what was behind it moves up.
+        q.sent(0, 10, 5.0, 0.2, 1.0);
+        q.sent(0, 11, 5.0, 0.2, 2.0);
+        assert!(near(ends(&q, 0), 8.2));
+        q.withdrawn(10);
+        assert!(near(ends(&q, 0), 7.2));
+        q.returned(0, 11, 7.4, 0.2);
+        assert!(near(ends(&q, 0), 7.2), "{}", ends(&q, 0));
         q.clear(0);
         assert_eq!(ends(&q, 0), 0.0);
     }

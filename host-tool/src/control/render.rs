@@ -74,8 +74,8 @@ pub fn render<'a>(
         }
         b.send_patches(job.job, since(conn), &mut |m| conn.send(m))?;
         let mut tick = conn.now() + job.timing.heartbeat;
-        if let Some(due) = b.next_due(since(conn)) {
-            tick = tick.min(started + due);
+        if let Some(due) = b.next_due(since(conn)).and_then(|due| started.checked_add(due)) {
+            tick = tick.min(due);
         }
         let mut suspect = false;
         if let Some(item) = conn.recv_until(tick) {
