@@ -27,13 +27,11 @@ const FEED_SHARE: f64 = 0.25;
 const LOOK_S: f64 = 1e-4;
 
 /// Per node, when (seconds since the render started) it ends the patches
-/// sent to it, and how far its results have shown the estimates to miss
-/// since; per patch out, its node, when that node was due to end it, the
-/// node's miss then, and its seconds.
+/// sent to it; per patch out, its node, when that node is due to end it,
+/// and its seconds.
 #[derive(Default)]
 pub(super) struct NodeQueues {
     until: Vec<f64>,
-    missed: Vec<f64>,
     due: BTreeMap<usize, Due>,
 }
 
@@ -41,7 +39,6 @@ pub(super) struct NodeQueues {
 struct Due {
     node: usize,
     at: f64,
-    missed: f64,
     seconds: f64,
 }
 
@@ -49,7 +46,6 @@ impl NodeQueues {
     pub fn new(nodes: usize) -> Self {
         NodeQueues {
             until: vec![0.0; nodes],
-            missed: vec![0.0; nodes],
             due: BTreeMap::new(),
         }
     }
@@ -57,46 +53,40 @@ impl NodeQueues {
     /// Patch `i`, of `seconds`, sent to node `j` at `now`, reaching it
     /// `way` seconds later.
     pub fn sent(&mut self, j: usize, i: usize, now: f64, way: f64, seconds: f64) {
-        if let (Some(until), Some(&missed)) = (self.until.get_mut(j), self.missed.get(j)) {
+        if let Some(until) = self.until.get_mut(j) {
             *until = until.max(now + way) + seconds;
             let at = *until;
-            self.due.insert(
-                i,
-                Due {
-                    node: j,
-                    at,
-                    missed,
-                    seconds,
-                },
-            );
+            self.due.insert(i, Due { node: j, at, seconds });
         }
     }
 
     /// Patch `i`'s result in from node `j` at `now`, `way` seconds after
-    /// the node ended it: the node's queue, and every patch in it, ends as
-    /// much later (or sooner) as this patch did. A copy's result from
-    /// another node says nothing of the node it was sent to first.
+    /// the node ended it: what the node has queued behind it ends as much
+    /// later (or sooner) as this patch did. A copy's result from another
+    /// node says nothing of the node it was sent to first.
     pub fn returned(&mut self, j: usize, i: usize, now: f64, way: f64) {
         let Some(d) = self.due.get(&i).copied().filter(|d| d.node == j) else {
             return;
         };
         self.due.remove(&i);
-        let (Some(until), Some(missed)) = (self.until.get_mut(j), self.missed.get_mut(j)) else {
-            return;
-        };
-        let miss = now - way - (d.at + *missed - d.missed);
-        *until += miss;
-        *missed += miss;
+        self.shift_behind(d, now - way - d.at);
     }
 
     /// Patch `i` will not be computed where it was sent (refused, or lost):
     /// what was queued behind it moves up.
     pub fn withdrawn(&mut self, i: usize) {
         if let Some(d) = self.due.remove(&i) {
-            if let (Some(until), Some(missed)) = (self.until.get_mut(d.node), self.missed.get_mut(d.node)) {
-                *until -= d.seconds;
-                *missed -= d.seconds;
-            }
+            self.shift_behind(d, -d.seconds);
+        }
+    }
+
+    /// Moves by `by` the end of every patch queued behind `d` at its node.
+    fn shift_behind(&mut self, d: Due, by: f64) {
+        if let Some(until) = self.until.get_mut(d.node) {
+            *until += by;
+        }
+        for e in self.due.values_mut().filter(|e| e.node == d.node && e.at > d.at) {
+            e.at += by;
         }
     }
 
@@ -128,8 +118,8 @@ impl NodeQueues {
 
     /// Node `j` came back after a reboot with nothing queued.
     pub fn clear(&mut self, j: usize) {
-        if let (Some(until), Some(missed)) = (self.until.get_mut(j), self.missed.get_mut(j)) {
-            (*until, *missed) = (0.0, 0.0);
+        if let Some(until) = self.until.get_mut(j) {
+            *until = 0.0;
         }
         self.due.retain(|_, d| d.node != j);
     }
@@ -181,6 +171,13 @@ mod tests {
         assert!(near(ends(&q, 0), 7.2));
         q.returned(0, 11, 7.4, 0.2);
         assert!(near(ends(&q, 0), 7.2), "{}", ends(&q, 0));
+        // Withdrawn behind another: the one ahead still ends when due.
+        q.sent(0, 12, 7.2, 0.2, 1.0);
+        q.sent(0, 13, 7.2, 0.2, 1.0);
+        assert!(near(ends(&q, 0), 9.4));
+        q.withdrawn(13);
+        q.returned(0, 12, 8.6, 0.2);
+        assert!(near(ends(&q, 0), 8.4), "{}", ends(&q, 0));
         q.clear(0);
         assert_eq!(ends(&q, 0), 0.0);
     }
