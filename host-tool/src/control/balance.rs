@@ -3,7 +3,7 @@
 //! failure cost. [`super::render`] drives it over a transport.
 
 use super::credits::{NodeCredits, REQUEST_FRAME_BYTES};
-use super::pending::Pending;
+use super::pending::{link_short, Pending};
 use super::queues::NodeQueues;
 use super::rejoin::{Rejoin, RejoinStep};
 use super::{Credits, Priced, Rect};
@@ -318,7 +318,12 @@ impl<'a> Balance<'a> {
         send: &mut dyn FnMut(&Message) -> Result<()>,
     ) -> Result<bool> {
         let hops = (to != protocol::ANY_NODE).then(|| (to as usize).saturating_sub(self.credits.nearest_reachable()));
-        if let Some(i) = self.pending.next(&self.done, working, hops) {
+        if let Some(i) = self.pending.next(
+            &self.done,
+            working,
+            hops,
+            link_short(&self.records, now, self.credits.baud()),
+        ) {
             let Rect { x, y, w, h } = self.list[i];
             send(&Message::Render(Patch {
                 job,

@@ -149,6 +149,10 @@ impl NodeCredits {
         self.mean_patch().map_or(0.0, |(s, _)| s)
     }
 
+    pub fn baud(&self) -> u32 {
+        self.baud
+    }
+
     pub fn policy(&self) -> Credits {
         self.policy
     }

@@ -8,8 +8,9 @@
 //! Which patch suits which board depends on its distance: see `REACH`
 //! and `START_FEED`.
 
-use super::Priced;
+use super::{PatchRecord, Priced};
 use std::collections::VecDeque;
+use std::time::Duration;
 
 /// A node is given a patch only if its result's extra time on the way
 /// back, one frame time for each link further than the nearest node in
@@ -26,6 +27,32 @@ const REACH: f64 = 0.2;
 /// boards: no result for 0.17 s; 0.842 -> 0.806 s, sparse at 64 0.275 ->
 /// 0.259 s).
 const START_FEED: f64 = 0.3;
+
+/// Later in a link-bound render, the same boards take the cheapest detail
+/// again while the host link is short of work: it carried less than this
+/// share of its rate over the last [`LINK_USE_WINDOW_S`], the near boards
+/// being on costly patches (whitted at 96 / 128 boards: 50.35 / 56.52 ->
+/// 55.68 / 58.41 times one board; at 0.7, 55.26 / 58.41; always, 59.29 at
+/// 128 but sparse 35.94 -> 33.37).
+const LINK_SHORT_BELOW: f64 = 0.9;
+
+/// The span over which the host link's use is judged, in seconds.
+const LINK_USE_WINDOW_S: f64 = 0.05;
+
+/// Whether the host link at `baud` carried less than [`LINK_SHORT_BELOW`]
+/// of its rate in results over the [`LINK_USE_WINDOW_S`] before `now`, by
+/// the `records` of the results in so far, oldest first.
+pub(super) fn link_short(records: &[PatchRecord], now: Duration, baud: u32) -> bool {
+    let since = now.as_secs_f64() - LINK_USE_WINDOW_S;
+    if since < 0.0 {
+        return false;
+    }
+    let bytes: u64 = (records.iter().rev())
+        .take_while(|r| r.received.as_secs_f64() > since)
+        .map(|r| r.frame_bytes as u64)
+        .sum();
+    bytes as f64 * 10.0 / (baud.max(1) as f64) < LINK_SHORT_BELOW * LINK_USE_WINDOW_S
+}
 
 /// Results measured before the estimates are scaled by what came back.
 const MEASURED_ENOUGH: usize = 8;
@@ -132,8 +159,9 @@ impl Pending {
     /// The next patch to send to one of `nodes` in use, `hops` links beyond
     /// the nearest of them (`None` for whichever node has room), skipping
     /// those `done` meanwhile; `None` when none is left that suits it. The
-    /// nearest node in use is suited by every patch.
-    pub fn next(&mut self, done: &[bool], nodes: usize, hops: Option<usize>) -> Option<usize> {
+    /// nearest node in use is suited by every patch. `link_short`: the
+    /// host link lately carried less than [`LINK_SHORT_BELOW`] of its rate.
+    pub fn next(&mut self, done: &[bool], nodes: usize, hops: Option<usize>, link_short: bool) -> Option<usize> {
         // Done meanwhile: a copy came back first, or it was sent again.
         while self.queue.front().is_some_and(|&i| done[i]) {
             self.queue.pop_front();
@@ -148,11 +176,12 @@ impl Pending {
         if compute > 0.0 && link > compute {
             let mean = self.left.bytes / self.left.pixels.max(1.0);
             let dense = |i: &usize| fits(i) && self.estimates.get(*i).is_some_and(|e| e.bytes / e.pixels > mean);
-            // Before any result (the whole first burst of credits): the
-            // nearest boards start the link on the cheapest detail while
-            // the rest compute the costly patches.
-            let feeds_the_start = self.seen == 0 && hops.is_some_and(|h| (h as f64) < START_FEED * nodes as f64);
-            let at = if feeds_the_start {
+            // Before any result (the whole first burst of credits), and
+            // whenever the link runs short: the nearest boards feed the link
+            // the cheapest detail while the rest compute the costly patches.
+            let feeds_the_link =
+                (self.seen == 0 || link_short) && hops.is_some_and(|h| (h as f64) < START_FEED * nodes as f64);
+            let at = if feeds_the_link {
                 self.queue.iter().rposition(dense)
             } else {
                 self.queue.iter().position(dense)
@@ -196,7 +225,7 @@ mod tests {
 
     fn order(mut p: Pending, nodes: usize) -> Vec<usize> {
         let done = vec![false; 4];
-        std::iter::from_fn(|| p.next(&done, nodes, None)).collect()
+        std::iter::from_fn(|| p.next(&done, nodes, None, false)).collect()
     }
 
     #[test]
@@ -212,30 +241,50 @@ mod tests {
         assert_eq!(order(p, 2), [1, 2, 0, 3]);
     }
 
+    /// Three detailed patches of 0.3, 0.2 and 0.1 s, then flat ones of
+    /// 0.05 s and on (`flat` of them): on 100 boards, link-bound at 1 Mbaud.
+    fn detail_first(flat: usize) -> Vec<Priced> {
+        let mut list = vec![patch(0, 0.3, 300.0), patch(16, 0.2, 300.0), patch(32, 0.1, 300.0)];
+        list.extend((0..flat).map(|k| patch(48 + 16 * k as u16, 0.05 - 0.01 * k as f64, 40.0)));
+        list
+    }
+
     #[test]
     fn link_bound_the_nearest_boards_start_on_the_cheapest_detail() {
         // 0.65 s of compute on 100 boards against 9.4 ms of link.
-        let list = vec![
-            patch(0, 0.3, 300.0),
-            patch(16, 0.2, 300.0),
-            patch(32, 0.1, 300.0),
-            patch(48, 0.05, 40.0),
-        ];
-        let mut p = Pending::new(&list, 1e6, 1_000_000);
+        let mut p = Pending::new(&detail_first(1), 1e6, 1_000_000);
         let done = vec![false; 4];
         assert_eq!(
-            p.next(&done, 100, Some(0)),
+            p.next(&done, 100, Some(0), false),
             Some(2),
             "the nearest: the cheapest detailed patch"
         );
         assert_eq!(
-            p.next(&done, 100, None),
+            p.next(&done, 100, None, false),
             Some(0),
             "a shared credit: the costliest detailed one"
         );
         // Once a result is in, the nearest take the costliest detail too.
         p.complete(2, Some((0.1, 300.0)));
-        assert_eq!(p.next(&done, 100, Some(0)), Some(1));
+        assert_eq!(p.next(&done, 100, Some(0), false), Some(1));
+    }
+
+    #[test]
+    fn link_bound_the_nearest_boards_feed_a_link_short_of_work() {
+        let mut p = Pending::new(&detail_first(2), 1e6, 1_000_000);
+        let done = vec![false; 5];
+        p.complete(3, Some((0.05, 40.0)));
+        assert_eq!(
+            p.next(&done, 100, None, true),
+            Some(0),
+            "a shared credit: the costliest detail"
+        );
+        assert_eq!(
+            p.next(&done, 100, Some(0), true),
+            Some(2),
+            "the nearest: the cheapest detail"
+        );
+        assert_eq!(p.next(&done, 100, Some(0), false), Some(1));
     }
 
     #[test]
@@ -246,32 +295,57 @@ mod tests {
         let mut p = Pending::new(&list(), 1e6, 1_000_000);
         let done = vec![false; 4];
         assert_eq!(
-            p.next(&done, 2, Some(100)),
+            p.next(&done, 2, Some(100), false),
             Some(0),
             "40 bytes over 100 more links: 0.04 s"
         );
         assert_eq!(
-            p.next(&done, 2, Some(30)),
+            p.next(&done, 2, Some(30), false),
             Some(3),
             "300 bytes over 30 more (0.09 s) wait"
         );
-        assert_eq!(p.next(&done, 2, Some(30)), None);
-        assert_eq!(p.next(&done, 2, Some(26)), Some(1), "over 26: 0.078 s");
+        assert_eq!(p.next(&done, 2, Some(30), false), None);
+        assert_eq!(p.next(&done, 2, Some(26), false), Some(1), "over 26: 0.078 s");
         // The nearest node in use takes anything, and so does a shared credit.
-        assert_eq!(p.next(&done, 2, Some(0)), Some(2));
-        assert_eq!(p.next(&done, 2, None), None);
+        assert_eq!(p.next(&done, 2, Some(0), false), Some(2));
+        assert_eq!(p.next(&done, 2, None, false), None);
+    }
+
+    #[test]
+    fn the_link_runs_short_below_nine_tenths_of_its_rate() {
+        let record = |ms: u64, frame_bytes: u32| PatchRecord {
+            patch: 0,
+            node: Some(0),
+            pixels: 1,
+            idle: 0,
+            elapsed: 0,
+            ticks: 0,
+            data_bytes: frame_bytes,
+            frame_bytes,
+            received: Duration::from_millis(ms),
+        };
+        // 50 ms of the link at 1 Mbaud carry 5 000 bytes.
+        let at = Duration::from_millis(100);
+        assert!(
+            !link_short(&[], Duration::from_millis(10), 1_000_000),
+            "too early to say"
+        );
+        assert!(link_short(&[record(60, 4_400)], at, 1_000_000));
+        assert!(!link_short(&[record(60, 2_300), record(90, 2_300)], at, 1_000_000));
+        // Bytes before the window do not count.
+        assert!(link_short(&[record(40, 4_600), record(90, 100)], at, 1_000_000));
     }
 
     #[test]
     fn done_and_refused_patches_are_handled() {
         let mut p = Pending::new(&list(), 1e6, 1_000_000);
         let mut done = vec![false; 4];
-        assert_eq!(p.next(&done, 1, Some(0)), Some(0));
+        assert_eq!(p.next(&done, 1, Some(0), false), Some(0));
         done[1] = true;
         p.complete(1, Some((0.2, 300.0)));
         p.push_front(0);
-        assert_eq!(p.next(&done, 1, Some(0)), Some(0));
-        assert_eq!(p.next(&done, 1, Some(0)), Some(2));
+        assert_eq!(p.next(&done, 1, Some(0), false), Some(0));
+        assert_eq!(p.next(&done, 1, Some(0), false), Some(2));
         assert_eq!(p.len(), 1);
     }
 }

@@ -18,8 +18,10 @@ use std::collections::BTreeMap;
 /// request for its next patch should reach it: the estimates err, and
 /// a node that runs dry waits a request's way. Chosen by measurement
 /// (`bench scaling`): 0, 0.25, 0.5 and 1 give whitted at 128 boards
-/// 55.55, 56.52, 55.76 and 55.55, sparse at 64 35.89, 35.91, 35.81 and
-/// 35.68, and sparse at 128 36.14, 35.94, 34.90 and 33.20.
+/// 58.75, 58.41, 57.45 and 56.27, sparse at 64 35.89, 35.91, 35.81 and
+/// 35.68, and sparse at 128 36.14, 35.94, 34.90 and 33.20. 0 and 0.25 are
+/// within 0.6% of each other; the quarter leaves the estimates room to err
+/// on a real chain, where a patch's time varies more than in the model.
 const FEED_SHARE: f64 = 0.25;
 
 /// How much sooner than due the host may feed a node: what it would do at
