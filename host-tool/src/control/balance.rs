@@ -4,8 +4,9 @@
 
 use super::credits::{NodeCredits, REQUEST_FRAME_BYTES};
 use super::pending::{link_short, Pending};
-use super::queues::NodeQueues;
+use super::queues::{fed_as_needed, NodeQueues};
 use super::rejoin::{Rejoin, RejoinStep};
+use super::results::{frame_len, place, PatchRecord};
 use super::{Credits, Priced, Rect};
 use crate::link::Incoming;
 use anyhow::{anyhow, bail, Context, Result};
@@ -13,24 +14,6 @@ use firmware::trace::Tracer;
 use protocol::{ErrorCode, Message, NodeInfo, Patch, PixelEncoding, Pixels, World};
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::Duration;
-
-/// What came back for one patch.
-#[derive(Debug, Clone)]
-pub struct PatchRecord {
-    pub patch: u32,
-    /// `None` when the host rendered it itself, having no node left.
-    pub node: Option<u16>,
-    pub pixels: u32,
-    /// Node ticks it waited for this patch ([`Pixels::idle`]).
-    pub idle: u32,
-    pub elapsed: u32,
-    pub ticks: u32,
-    /// Pixel bytes as sent, and the whole frame that carried them.
-    pub data_bytes: u32,
-    pub frame_bytes: u32,
-    /// When the host had it, since the render started.
-    pub received: Duration,
-}
 
 /// What failures the render met and what they cost.
 #[derive(Debug, Clone, Default, serde::Serialize)]
@@ -194,9 +177,11 @@ impl<'a> Balance<'a> {
         send: &mut dyn FnMut(&Message) -> Result<()>,
     ) -> Result<()> {
         let working = self.credits.working();
+        // The same for every patch this call sends.
+        let link_short = link_short(&self.records, now, self.credits.baud());
         if self.credits.policy() == Credits::Shared {
             while self.outstanding.len() < self.capacity() {
-                if !self.send_next(job, (protocol::ANY_NODE, working), now, send)? {
+                if !self.send_next(job, (protocol::ANY_NODE, working, link_short), now, send)? {
                     break;
                 }
             }
@@ -224,15 +209,18 @@ impl<'a> Balance<'a> {
         let n = held.len();
         // Nodes for which nothing left suits (too far for what is left).
         let mut unsuited = vec![false; n];
+        let fed = fed_as_needed(&self.credits);
         loop {
             let mut sent = false;
             for j in (0..n).map(|i| if end { i } else { n - 1 - i }) {
                 if !unsuited[j]
                     && !self.full[j]
                     && held[j] < self.credits.of(j)
-                    && self.queues.wants_work(&self.credits, j, held[j], now.as_secs_f64())
+                    && self
+                        .queues
+                        .wants_work(fed, &self.credits, j, held[j], now.as_secs_f64())
                 {
-                    if self.send_next(job, (j as u16, working), now, send)? {
+                    if self.send_next(job, (j as u16, working, link_short), now, send)? {
                         held[j] += 1;
                         sent = true;
                     } else if self.pending.is_empty() {
@@ -309,21 +297,17 @@ impl<'a> Balance<'a> {
     }
 
     /// Sends the next pending patch to `to`, one of `working` nodes given
-    /// work; false when none is left.
+    /// work, the host link lately `link_short` of work; false when none is
+    /// left.
     fn send_next(
         &mut self,
         job: u16,
-        (to, working): (u16, usize),
+        (to, working, link_short): (u16, usize, bool),
         now: Duration,
         send: &mut dyn FnMut(&Message) -> Result<()>,
     ) -> Result<bool> {
         let hops = (to != protocol::ANY_NODE).then(|| (to as usize).saturating_sub(self.credits.nearest_reachable()));
-        if let Some(i) = self.pending.next(
-            &self.done,
-            working,
-            hops,
-            link_short(&self.records, now, self.credits.baud()),
-        ) {
+        if let Some(i) = self.pending.next(&self.done, working, hops, link_short) {
             let Rect { x, y, w, h } = self.list[i];
             send(&Message::Render(Patch {
                 job,
@@ -576,26 +560,4 @@ impl<'a> Balance<'a> {
         }
         Ok(())
     }
-}
-
-/// The bytes a result takes on the wire, framing included.
-fn frame_len(px: &Pixels) -> u32 {
-    let mut frame = [0u8; protocol::MAX_FRAME];
-    protocol::encode(&Message::Pixels(px.clone()), protocol::Trailer::default(), &mut frame).map_or(0, |n| n as u32)
-}
-
-/// Decodes a patch's pixels whole before touching the picture, so a bad
-/// result leaves no half-written patch behind.
-fn place(rgb: &mut [u8], width: usize, px: &Pixels, rect: Rect) -> Result<()> {
-    let (w, h) = (rect.w as usize, rect.h as usize);
-    let mut patch = vec![0u8; w * h * 3];
-    protocol::pixels::decode(&px.data, px.encoding, w * h, |i, p| {
-        patch[i * 3..i * 3 + 3].copy_from_slice(&p)
-    })
-    .map_err(|e| anyhow!("{e} ({w}x{h}, {:?})", px.encoding))?;
-    for (r, src) in patch.chunks_exact(w * 3).enumerate() {
-        let at = ((rect.y as usize + r) * width + rect.x as usize) * 3;
-        rgb[at..at + w * 3].copy_from_slice(src);
-    }
-    Ok(())
 }

@@ -31,7 +31,6 @@ const LOOK_S: f64 = 1e-4;
 /// Per node, when (seconds since the render started) it ends the patches
 /// sent to it; per patch out, its node, when that node is due to end it,
 /// and its seconds.
-#[derive(Default)]
 pub(super) struct NodeQueues {
     until: Vec<f64>,
     due: BTreeMap<usize, Due>,
@@ -98,10 +97,11 @@ impl NodeQueues {
     }
 
     /// Whether node `j`, holding `held` patches, is given another at `now`:
-    /// up to the paper's two always, and beyond them, where round-trip
-    /// credits meet a link-bound render, only as its queue runs short.
-    pub fn wants_work(&self, credits: &NodeCredits, j: usize, held: usize, now: f64) -> bool {
-        held < 2 || !fed_as_needed(credits) || self.short_at(j, lead_s(credits, j)) <= now + LOOK_S
+    /// up to the paper's two always, and beyond them, where nodes are `fed`
+    /// as needed ([`fed_as_needed`], worked out once for all of them), only
+    /// as its queue runs short.
+    pub fn wants_work(&self, fed: bool, credits: &NodeCredits, j: usize, held: usize, now: f64) -> bool {
+        held < 2 || !fed || self.short_at(j, lead_s(credits, j)) <= now + LOOK_S
     }
 
     /// When next a node, of those `open` to requests, runs short where
@@ -127,8 +127,9 @@ impl NodeQueues {
     }
 }
 
-/// Round-trip credits, and the return link, not the nodes, sets the pace.
-fn fed_as_needed(credits: &NodeCredits) -> bool {
+/// Whether nodes are fed as they run short: round-trip credits, and the
+/// return link, not the nodes, sets the pace.
+pub(super) fn fed_as_needed(credits: &NodeCredits) -> bool {
     credits.policy() == Credits::RoundTrip && credits.is_link_bound()
 }
 

@@ -2,7 +2,8 @@
 //! `loadBalance` driven by what comes back, audits when something is lost,
 //! and the nodes' counters at the end.
 
-use super::balance::{Balance, FaultFigures, PatchRecord};
+use super::balance::{Balance, FaultFigures};
+use super::results::PatchRecord;
 use super::{
     enumeration, first_credits, job_patches, scene_messages, world_bytes, LinkTiming, Rect, RejoinStep, Schedule,
 };
