@@ -14,109 +14,7 @@
 use core::cell::RefCell;
 use critical_section::Mutex;
 use embedded_io::{ErrorType, Read, ReadReady, Write, WriteReady};
-
-/// A ring of bytes that moves them in slices: heapless's `Deque` moves one
-/// element a call, and a UART's bytes come and go in bursts, each burst
-/// inside one critical section shared with an interrupt.
-struct ByteRing<const N: usize> {
-    buf: [u8; N],
-    /// Index of the oldest byte.
-    head: usize,
-    len: usize,
-}
-
-impl<const N: usize> ByteRing<N> {
-    const fn new() -> Self {
-        ByteRing {
-            buf: [0; N],
-            head: 0,
-            len: 0,
-        }
-    }
-
-    fn is_full(&self) -> bool {
-        self.len == N
-    }
-
-    /// The free space after the newest byte, as one slice (empty when full).
-    fn free(&mut self) -> &mut [u8] {
-        let tail = (self.head + self.len) % N.max(1);
-        let end = if tail >= self.head && self.len < N {
-            N
-        } else {
-            self.head
-        };
-        &mut self.buf[tail..end]
-    }
-
-    /// Queues bytes from `read` (which fills the slice it is given and says
-    /// how many) until it has none or the ring is full; returns whether
-    /// the ring is full.
-    fn fill_from(&mut self, read: &mut impl FnMut(&mut [u8]) -> usize) -> bool {
-        loop {
-            let free = self.free();
-            if free.is_empty() {
-                return true;
-            }
-            let room = free.len();
-            let n = read(free).min(room);
-            if n == 0 {
-                return false;
-            }
-            self.filled(n);
-        }
-    }
-
-    /// The `n` bytes just put in [`ByteRing::free`] are queued.
-    fn filled(&mut self, n: usize) {
-        self.len = (self.len + n).min(N);
-    }
-
-    /// Queues what fits of `bytes`; returns how many.
-    fn extend(&mut self, bytes: &[u8]) -> usize {
-        let mut done = 0;
-        while done < bytes.len() {
-            let free = self.free();
-            let n = free.len().min(bytes.len() - done);
-            if n == 0 {
-                break;
-            }
-            free[..n].copy_from_slice(&bytes[done..done + n]);
-            self.filled(n);
-            done += n;
-        }
-        done
-    }
-
-    /// The oldest bytes, as one slice.
-    fn front(&self) -> &[u8] {
-        let end = (self.head + self.len).min(N);
-        &self.buf[self.head..end]
-    }
-
-    /// Drops the `n` oldest bytes.
-    fn consume(&mut self, n: usize) {
-        let n = n.min(self.len);
-        self.head = (self.head + n) % N.max(1);
-        self.len -= n;
-    }
-
-    /// Moves the oldest bytes into `out`; returns how many.
-    fn take(&mut self, out: &mut [u8]) -> usize {
-        let mut done = 0;
-        while done < out.len() {
-            let front = self.front();
-            let n = front.len().min(out.len() - done);
-            if n == 0 {
-                break;
-            }
-            out[done..done + n].copy_from_slice(&front[..n]);
-            self.consume(n);
-            done += n;
-        }
-        done
-    }
-}
+use protocol::ring::ByteRing;
 
 /// One link's receive side on a board: the UART's receive half, which main
 /// hands over before it unmasks the interrupt and only the interrupt then
@@ -180,17 +78,20 @@ struct Received<const N: usize> {
 
 impl<const N: usize> Received<N> {
     fn frame_ready(&mut self) -> bool {
-        let r = &self.ring;
-        if r.len >= N / 2 {
+        if self.ring.len() >= N / 2 {
             return true;
         }
-        while self.scanned < r.len {
-            if r.buf[(r.head + self.scanned) % N.max(1)] == 0 {
-                return true;
-            }
-            self.scanned += 1;
-        }
-        false
+        // Up to the first delimiter, which is looked at again next time.
+        let start = self.scanned;
+        let (a, b) = self.ring.as_slices();
+        let (a, b) = match a.get(start..) {
+            Some(rest) => (rest, b),
+            None => (&[][..], b.get(start - a.len()..).unwrap_or(&[])),
+        };
+        let zero = |s: &[u8]| s.iter().position(|&x| x == 0);
+        let found = zero(a).or_else(|| zero(b).map(|i| a.len() + i));
+        self.scanned = start + found.unwrap_or(a.len() + b.len());
+        found.is_some()
     }
 
     fn take(&mut self, out: &mut [u8]) -> usize {
@@ -247,7 +148,7 @@ impl<const N: usize> RxQueue<N> {
     }
 
     pub fn is_empty(&self) -> bool {
-        critical_section::with(|cs| self.bytes.borrow_ref(cs).ring.len == 0)
+        critical_section::with(|cs| self.bytes.borrow_ref(cs).ring.len() == 0)
     }
 
     /// Whether a whole frame is queued, or so many bytes that they should
@@ -331,7 +232,7 @@ impl<W, const N: usize> IrqTx<W, N> {
                 }
                 q.consume(n);
             }
-            arm(w, q.len > 0);
+            arm(w, !q.is_empty());
         });
     }
 

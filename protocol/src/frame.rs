@@ -1,5 +1,5 @@
-//! Framing: COBS (the `cobs` crate) over the postcard bytes, a link
-//! trailer and a CRC, ended by `0x00`.
+//! Framing: COBS over the postcard bytes, a link trailer and a CRC, ended
+//! by `0x00`.
 //!
 //! The trailer (three bytes: flags, sequence number, acknowledgement) is the
 //! link layer's, read by [`crate::arq`]; it comes after the message so that
@@ -120,33 +120,39 @@ pub fn encode_payload(parts: [&[u8]; 2], trailer: Trailer, out: &mut [u8]) -> Re
 }
 
 /// COBS-encodes the concatenation of `src` into `dst` without the trailing
-/// delimiter.
+/// delimiter, byte for byte as the COBS paper's encoder does: a block of
+/// 254 non-zero bytes closes with code 0xFF and the next starts at once, so
+/// data ending in a full block ends with an empty one (`0x01`), as the wire
+/// always has (tests/frames.rs; the `cobs` crate stops after that block).
 ///
-/// Where it ends in a full block (a multiple of 254 non-zero bytes after
-/// its last zero), the crate stops after that block; the encoder of the COBS
-/// paper, and this one before the crate, closes it with an empty block (one
-/// `0x01`). That byte is kept so the wire stays what it was (see
-/// tests/frames.rs); decoders read either form alike.
+/// By runs: the crate's encoder moves a byte a call through a state
+/// machine, which cost an RP2040 more than the CRC; here each run up to a
+/// zero is copied whole.
 fn cobs_encode(src: &[&[u8]], dst: &mut [u8]) -> Option<usize> {
-    let mut encoder = cobs::CobsEncoder::new(dst);
-    // Not an empty part: after a full block the crate moves on at the next
-    // push, data or not, and would leave a byte out.
-    for part in src.iter().filter(|p| !p.is_empty()) {
-        encoder.push(part).ok()?;
+    let total: usize = src.iter().map(|p| p.len()).sum();
+    if dst.len() < total + total / 254 + 1 {
+        return None;
     }
-    let mut n = encoder.finalize();
-    let mut tail = 0;
-    for part in src.iter().rev() {
-        let run = part.iter().rev().take_while(|&&b| b != 0).count();
-        tail += run;
-        if run < part.len() {
-            break;
+    // Where the open block's code goes, the next byte out, the block's length.
+    let (mut code_at, mut n, mut block) = (0usize, 1usize, 0usize);
+    for part in src {
+        let mut rest: &[u8] = part;
+        while !rest.is_empty() {
+            let room = (254 - block).min(rest.len());
+            let (run, zero) = match rest[..room].iter().position(|&b| b == 0) {
+                Some(z) => (z, true),
+                None => (room, false),
+            };
+            dst.get_mut(n..n + run)?.copy_from_slice(&rest[..run]);
+            (n, block) = (n + run, block + run);
+            rest = &rest[run + zero as usize..];
+            if zero || block == 254 {
+                *dst.get_mut(code_at)? = (block + 1) as u8;
+                (code_at, n, block) = (n, n + 1, 0);
+            }
         }
     }
-    if tail > 0 && tail % 254 == 0 {
-        *dst.get_mut(n)? = 1;
-        n += 1;
-    }
+    *dst.get_mut(code_at)? = (block + 1) as u8;
     Some(n)
 }
 
@@ -306,8 +312,29 @@ impl Decoder {
 
 /// Decodes COBS in place; returns the decoded length, or `None` if broken.
 /// `buf` holds no zero: the decoder stops each frame at its delimiter.
+/// Block by block, for the reason [`cobs_encode`] gives.
 fn cobs_decode_in_place(buf: &mut [u8]) -> Option<usize> {
-    cobs::decode_in_place(buf).ok()
+    let len = buf.len();
+    if len == 0 {
+        return None;
+    }
+    let (mut read, mut written) = (0usize, 0usize);
+    while read < len {
+        let code = buf[read] as usize;
+        let end = read + code;
+        if code == 0 || end > len {
+            return None;
+        }
+        // The block's bytes move down over its code (and earlier codes).
+        buf.copy_within(read + 1..end, written);
+        written += code - 1;
+        read = end;
+        if code != 0xFF && read < len {
+            buf[written] = 0;
+            written += 1;
+        }
+    }
+    Some(written)
 }
 
 #[cfg(test)]
@@ -573,6 +600,22 @@ mod tests {
             proptest::prop_assert_eq!(&enc[..n], &paper_encode(&data)[..]);
             let n = cobs_decode_in_place(&mut enc[..n]).unwrap();
             proptest::prop_assert_eq!(&enc[..n], &data[..]);
+        }
+    }
+
+    proptest::proptest! {
+        /// Whatever comes between delimiters, sound or not, decodes as the
+        /// `cobs` crate decodes it.
+        #[test]
+        fn cobs_decodes_as_the_crate_does(bytes in proptest::collection::vec(1u8..=255, 0..800)) {
+            let mut ours = bytes.clone();
+            let mut crate_s = bytes.clone();
+            let n = cobs_decode_in_place(&mut ours);
+            let m = cobs::decode_in_place(&mut crate_s).ok();
+            proptest::prop_assert_eq!(n, m);
+            if let Some(n) = n {
+                proptest::prop_assert_eq!(&ours[..n], &crate_s[..n]);
+            }
         }
     }
 

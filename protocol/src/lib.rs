@@ -15,6 +15,7 @@ pub mod arq;
 pub mod frame;
 pub mod message;
 pub mod pixels;
+pub mod ring;
 pub mod world;
 
 pub use arq::{Arq, ArqStats, Heard, Passing};

@@ -15,7 +15,7 @@ const TX_QUEUE: usize = 3 * MAX_PAYLOAD;
 /// out, and the decoder of what comes in), as `raychain sizes` reports it.
 pub const ARQ_BYTES: usize = core::mem::size_of::<Arq<TX_QUEUE>>();
 /// Bytes taken from a UART per read call.
-const RX_CHUNK: usize = 32;
+const RX_CHUNK: usize = 128;
 
 /// A link as the node needs it: embedded-io's byte traits, and whether a
 /// whole frame has come in. The boards' interrupt-fed [`crate::irq_link::QueuedLink`]

@@ -45,6 +45,7 @@ mod receive;
 mod send;
 
 use crate::frame::{Decoder, DropReason, MAX_FRAME, MAX_PAYLOAD};
+use crate::ring::ByteRing;
 use crate::Message;
 use heapless::Deque;
 #[cfg(feature = "std")]
@@ -118,7 +119,7 @@ pub struct Arq<const BYTES: usize> {
     decoder: Decoder,
     // Sending.
     /// Postcard bytes of every message not yet acknowledged, oldest first.
-    ring: Deque<u8, BYTES>,
+    ring: ByteRing<BYTES>,
     /// Where in the byte stream the ring starts, and where each message in
     /// it ends (wrapping counts).
     ring_start: u32,
@@ -188,7 +189,7 @@ impl<const BYTES: usize> Arq<BYTES> {
     pub const fn new() -> Self {
         Arq {
             decoder: Decoder::new(),
-            ring: Deque::new(),
+            ring: ByteRing::new(),
             ring_start: 0,
             ends: Deque::new(),
             pieces: Deque::new(),

@@ -3,6 +3,7 @@
 
 use super::{flag, isqrt, Arq, LOSS_SPAN, MIN_FRAGMENT, MORE_BIT};
 use crate::frame::{encode_payload, serialize, Trailer, MAX_PAYLOAD, TRAILER_LEN};
+use crate::ring::ByteRing;
 use crate::Message;
 
 /// Bytes a frame adds to its piece of message: trailer, CRC, COBS, delimiter.
@@ -21,7 +22,7 @@ const LOSSY_IN_FLIGHT: usize = 4;
 /// message is not first encoded into a kilobyte on the stack, cleared and
 /// copied, for each one sent (postcard's flavors write to a slice or a Vec).
 struct IntoRing<'a, const N: usize> {
-    ring: &'a mut heapless::Deque<u8, N>,
+    ring: &'a mut ByteRing<N>,
     left: usize,
 }
 
@@ -30,9 +31,18 @@ impl<const N: usize> postcard::ser_flavors::Flavor for IntoRing<'_, N> {
 
     fn try_push(&mut self, byte: u8) -> postcard::Result<()> {
         self.left = self.left.checked_sub(1).ok_or(postcard::Error::SerializeBufferFull)?;
-        self.ring
-            .push_back(byte)
-            .map_err(|_| postcard::Error::SerializeBufferFull)
+        if !self.ring.push(byte) {
+            return Err(postcard::Error::SerializeBufferFull);
+        }
+        Ok(())
+    }
+
+    fn try_extend(&mut self, bytes: &[u8]) -> postcard::Result<()> {
+        self.left = (self.left.checked_sub(bytes.len())).ok_or(postcard::Error::SerializeBufferFull)?;
+        if self.ring.extend(bytes) < bytes.len() {
+            return Err(postcard::Error::SerializeBufferFull);
+        }
+        Ok(())
     }
 
     fn finalize(self) -> postcard::Result<()> {
@@ -86,9 +96,7 @@ impl<const BYTES: usize> Arq<BYTES> {
         if payload.len() > MAX_PAYLOAD || !self.has_room_for(payload.len()) {
             return false;
         }
-        for &b in payload {
-            let _ = self.ring.push_back(b);
-        }
+        self.ring.extend(payload);
         self.message_ends();
         true
     }
@@ -201,7 +209,7 @@ impl<const BYTES: usize> Arq<BYTES> {
         for _ in 0..k {
             let len = self.pieces.pop_front().unwrap_or(0) & !MORE_BIT;
             self.cut -= len as usize;
-            self.ring.retain_back(self.ring.len().saturating_sub(len as usize));
+            self.ring.consume(len as usize);
             self.ring_start = self.ring_start.wrapping_add(len as u32);
         }
         while self
