@@ -350,3 +350,35 @@ fn a_sun_fits_every_format_at_any_scale() {
         assert!(matches!(v, [Verdict::Within(_), Verdict::Within(_)]), "{k}: {v:?}");
     }
 }
+
+/// The screen bounds ([`firmware::screen`]) only skip sphere tests that
+/// miss: every bundled scene and the hard cases above come out the same,
+/// byte for byte, with every sphere tested for every ray, in each number
+/// format the fitting accepts for the scene (one it refuses may render
+/// garbage either way) and in the f64 reference.
+#[test]
+fn screen_bounds_change_no_pixel() {
+    let mut cases: Vec<(String, Scene)> = ["whitted", "whitted-aa", "glass", "uniform", "sparse"]
+        .iter()
+        .map(|n| (n.to_string(), load_scene(&format!("{n}.toml"), Some((96, 72)))))
+        .collect();
+    cases.extend([3.0, 100.0, 1e4].map(|d| (format!("far sphere {d}"), parse(&far_sphere(d)))));
+    cases.push(("inside glass".into(), parse(&glass_scene([0.0, 0.0, 0.0], 1.5, 6))));
+    cases.push(("TIR".into(), parse(&glass_scene([0.0, 0.5, -6.0], 2.42, 6))));
+    let mut culled = 0;
+    for (case, scene) in &cases {
+        for n in [NumberFormat::F32, NumberFormat::Fixed16] {
+            if scene.number_format(Some(n), DEFAULT_TARGET, false).is_err() {
+                continue;
+            }
+            let world = scene.world(n).unwrap();
+            let plain = host_tool::quality::unculled_render(&world, false).unwrap();
+            assert!(plain == host_render(&world).unwrap(), "{case} in {n:?}");
+            culled += 1;
+        }
+        let world = scene.world(NumberFormat::F32).unwrap();
+        let plain = host_tool::quality::unculled_render(&world, true).unwrap();
+        assert!(plain == reference(&world).unwrap(), "{case}: the f64 reference");
+    }
+    assert!(culled >= cases.len(), "too few formats tried: {culled}");
+}

@@ -3,7 +3,9 @@
 //! - [`node`]: the paper's `throughput`, `render` and `feedback`, a file
 //!   each, over one port per link; routing runs at high priority, `render`
 //!   a pixel at a time below it.
-//! - [`trace`]: the ray tracer (Whitted 1980), generic over [`scalar::Scalar`].
+//! - [`trace`]: the ray tracer (Whitted 1980), generic over [`scalar::Scalar`];
+//!   [`screen`] bounds where each sphere can show, so that most primary rays
+//!   test few.
 //! - [`board`] and [`irq_link`]: what every board does alike: the main loop,
 //!   the LED's meaning, the baud rate, and links whose receive side an
 //!   interrupt fills.
@@ -20,6 +22,7 @@ pub mod board;
 pub mod irq_link;
 pub mod node;
 pub mod scalar;
+pub mod screen;
 pub mod trace;
 
 pub use node::{Activity, Config, Node};

@@ -7,6 +7,7 @@
 //! the per-ray code does no conversions.
 
 use crate::scalar::Scalar;
+use crate::screen::{sphere_rect, PixelRect};
 use heapless::Vec;
 use protocol::world::{self, World, MAX_LIGHTS, MAX_MATERIALS, MAX_PLANES, MAX_SPHERES};
 
@@ -134,9 +135,14 @@ pub struct Tracer<S> {
     ambient: V3<S>,
     materials: Vec<Material<S>, MAX_MATERIALS>,
     spheres: Vec<Sphere<S>, MAX_SPHERES>,
+    /// Where on screen each sphere can show ([`crate::screen`]).
+    on_screen: Vec<PixelRect, MAX_SPHERES>,
     planes: Vec<Plane<S>, MAX_PLANES>,
     lights: Vec<Light<S>, MAX_LIGHTS>,
 }
+
+/// Every sphere, as a set of sphere indices (bit i for sphere i).
+const EVERY_SPHERE: u32 = u32::MAX;
 
 impl<S: Scalar> Tracer<S> {
     pub fn new(w: &World) -> Result<Self, WorldError> {
@@ -165,6 +171,7 @@ impl<S: Scalar> Tracer<S> {
             ambient: V3::from(w.ambient),
             materials: Vec::new(),
             spheres: Vec::new(),
+            on_screen: Vec::new(),
             planes: Vec::new(),
             lights: Vec::new(),
         };
@@ -189,6 +196,7 @@ impl<S: Scalar> Tracer<S> {
                 inv_radius: S::ONE / r,
                 material: s.material,
             });
+            let _ = t.on_screen.push(sphere_rect(w, s.center, s.radius));
         }
         for p in &w.planes {
             let n = V3::<S>::from(p.normal).normalize();
@@ -220,7 +228,22 @@ impl<S: Scalar> Tracer<S> {
     /// The textbook sphere test instead of the robust one (for comparison).
     pub fn naive(mut self) -> Self {
         self.robust = false;
+        // Its spurious hits, which the stability suite shows, are not culled away.
+        self.unculled()
+    }
+
+    /// Every sphere tested for every primary ray, as before the screen
+    /// bounds: to show that they change no pixel.
+    pub fn unculled(mut self) -> Self {
+        self.on_screen.iter_mut().for_each(|r| *r = PixelRect::ALL);
         self
+    }
+
+    /// The spheres a primary ray of pixel (`px`, `py`) may meet.
+    fn seen_from(&self, px: u16, py: u16) -> u32 {
+        (self.on_screen.iter().enumerate())
+            .filter(|(_, r)| r.contains(px, py))
+            .fold(0, |set, (i, _)| set | 1 << i)
     }
 
     pub fn width(&self) -> u16 {
@@ -250,7 +273,16 @@ impl<S: Scalar> Tracer<S> {
 
     fn radiance_with<F: FnMut()>(&self, px: u16, py: u16, between: &mut F) -> [S; 3] {
         let n = self.samples as i32;
-        let mut sample = |sx, sy| self.trace(self.eye, self.primary(px, py, sx, sy), 0, between);
+        let seen = self.seen_from(px, py);
+        // Nothing to meet: no ray need be traced, nor its direction worked out.
+        let empty = seen == 0 && self.planes.is_empty();
+        let mut sample = |sx, sy| {
+            if empty {
+                self.background
+            } else {
+                self.trace_among(self.eye, self.primary(px, py, sx, sy), 0, seen, between)
+            }
+        };
         let corner = |sx, sy| sx % (n - 1).max(1) == 0 && sy % (n - 1).max(1) == 0;
         let mut sum = V3::splat(S::ZERO);
         if n > 2 && self.adaptive > S::ZERO {
@@ -306,7 +338,11 @@ impl<S: Scalar> Tracer<S> {
     /// number of spheres plus a plane's index, or [`Tracer::BACKGROUND`].
     pub fn first_hit(&self, px: u16, py: u16) -> u8 {
         let c = self.samples as i32 / 2;
-        match self.nearest(self.eye, self.primary(px, py, c, c)).map(|h| h.object) {
+        let seen = self.seen_from(px, py);
+        match self
+            .nearest(self.eye, self.primary(px, py, c, c), seen)
+            .map(|h| h.object)
+        {
             Some(Object::Sphere(i)) => i,
             Some(Object::Plane(i)) => self.spheres.len() as u8 + i,
             None => Self::BACKGROUND,
@@ -315,7 +351,8 @@ impl<S: Scalar> Tracer<S> {
 
     pub const BACKGROUND: u8 = 255;
 
-    fn nearest(&self, o: V3<S>, d: V3<S>) -> Option<Hit<S>> {
+    /// The nearest of the spheres in set `among`, and of the planes.
+    fn nearest(&self, o: V3<S>, d: V3<S>, among: u32) -> Option<Hit<S>> {
         let mut best: Option<Hit<S>> = None;
         let mut consider = |t: S, object| {
             if t > self.epsilon && best.as_ref().is_none_or(|b| t < b.t) {
@@ -323,6 +360,9 @@ impl<S: Scalar> Tracer<S> {
             }
         };
         for (i, s) in self.spheres.iter().enumerate() {
+            if among & 1 << i == 0 {
+                continue;
+            }
             if let Some(t) = self.hit_sphere(s, o, d) {
                 consider(t, Object::Sphere(i as u8));
             }
@@ -389,8 +429,13 @@ impl<S: Scalar> Tracer<S> {
     }
 
     fn trace<F: FnMut()>(&self, o: V3<S>, d: V3<S>, depth: u8, between: &mut F) -> V3<S> {
+        self.trace_among(o, d, depth, EVERY_SPHERE, between)
+    }
+
+    /// [`Tracer::trace`], meeting only the spheres in set `among` first.
+    fn trace_among<F: FnMut()>(&self, o: V3<S>, d: V3<S>, depth: u8, among: u32, between: &mut F) -> V3<S> {
         between();
-        let Some(hit) = self.nearest(o, d) else {
+        let Some(hit) = self.nearest(o, d, among) else {
             return self.background;
         };
         let p = o.add(d.scale(hit.t));

@@ -20,6 +20,26 @@ pub fn host_render(world: &World) -> Result<Vec<u8>> {
     Ok(render_with(world, |x, y| t.pixel(x, y)))
 }
 
+/// [`host_render`] with every sphere tested for every primary ray
+/// ([`Tracer::unculled`]), and the f64 reference likewise when `f64_reference`.
+pub fn unculled_render(world: &World, f64_reference: bool) -> Result<Vec<u8>> {
+    let bad = |e| anyhow::anyhow!("the world model is unusable: {e:?}");
+    Ok(match (f64_reference, world.number) {
+        (true, _) => {
+            let t = Tracer::<f64>::new(world).map_err(bad)?.unculled();
+            render_with(world, |x, y| t.pixel(x, y))
+        }
+        (false, protocol::NumberFormat::F32) => {
+            let t = Tracer::<f32>::new(world).map_err(bad)?.unculled();
+            render_with(world, |x, y| t.pixel(x, y))
+        }
+        (false, protocol::NumberFormat::Fixed16) => {
+            let t = Tracer::<firmware::scalar::Q16>::new(world).map_err(bad)?.unculled();
+            render_with(world, |x, y| t.pixel(x, y))
+        }
+    })
+}
+
 /// Renders `world` in f32 on the host with the textbook sphere test instead
 /// of the robust one, to show what the robust one is for.
 pub fn naive_f32_render(world: &World) -> Result<Vec<u8>> {
