@@ -360,3 +360,45 @@ fn a_link_bound_chain_keeps_its_near_boards_working_to_the_end() {
         r.faults
     );
 }
+
+/// Patches of 32×32, most of them too detailed for one frame: each such
+/// comes back as an error, goes out again as its four quarters, and the
+/// picture is the default one. The sparse background's flat patches, four
+/// to a frame, come back whole.
+#[test]
+fn patches_too_big_for_a_frame_go_out_again_as_quarters() {
+    let _serial = one_chain_at_a_time();
+    for (name, size) in [("whitted.toml", (64, 48)), ("sparse.toml", (96, 96))] {
+        let scene = load_scene(name, Some(size));
+        let s = settings(4);
+        let cost = scene_cost(&scene, &s).unwrap();
+        let plain = run_virtual(&scene, &s, &cost).unwrap();
+        let big = VirtualSettings {
+            // Whole, not cut first by the host's estimates.
+            schedule: Schedule {
+                patch: protocol::MAX_PATCH_EDGE,
+                split_costly: false,
+                ..Schedule::default()
+            },
+            ..s.clone()
+        };
+        let r = run_virtual(&scene, &big, &cost).unwrap();
+        assert!(r.rgb == plain.rgb, "{name}: the pictures differ");
+        let whole = r.records.iter().filter(|p| p.pixels == 32 * 32).count();
+        let quarters = r.records.iter().filter(|p| p.pixels == 16 * 16).count();
+        assert!(
+            r.faults.too_big > 0 && quarters >= 4 * r.faults.too_big as usize,
+            "{name}: {:?}",
+            r.faults
+        );
+        assert!(
+            name != "sparse.toml" || whole > 0,
+            "{name}: no flat 32x32 patch came back whole"
+        );
+        assert_eq!(
+            r.records.iter().map(|p| p.pixels as u64).sum::<u64>(),
+            r.pixels,
+            "{name}"
+        );
+    }
+}

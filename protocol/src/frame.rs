@@ -12,7 +12,7 @@
 //! misses one random corruption in 4e9; it is also the polynomial that most
 //! hardware CRC units offer, should a board want to offload it.
 
-use crate::message::Message;
+use crate::message::{Message, MAX_PIXEL_BYTES};
 
 /// Largest postcard encoding of one [`Message`]. Fixes every frame buffer.
 pub const MAX_PAYLOAD: usize = 1024;
@@ -68,9 +68,11 @@ pub const REPLY_ROOM: usize = 2 * frame_len_bound(MAX_REPLY_PAYLOAD);
 pub const PIXELS_HEADER_MAX: usize = 1 + 3 + 5 + 3 + 1 + 5 + 5 + 5 + 2;
 
 /// Longest frame of a result of `pixels` pixels: no code makes a patch
-/// bigger than RGB888 (QOI falls back to it), so its frame is at most this.
+/// bigger than RGB888 (QOI falls back to it), and none carries more than
+/// [`MAX_PIXEL_BYTES`], so its frame is at most this.
 pub const fn pixels_frame_bound(pixels: usize) -> usize {
-    frame_len_bound(PIXELS_HEADER_MAX + 3 * pixels)
+    let data = 3 * pixels;
+    frame_len_bound(PIXELS_HEADER_MAX + if data < MAX_PIXEL_BYTES { data } else { MAX_PIXEL_BYTES })
 }
 
 const CRC32C: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISCSI);
@@ -114,46 +116,9 @@ pub fn encode_payload(parts: [&[u8]; 2], trailer: Trailer, out: &mut [u8]) -> Re
     digest.update(parts[1]);
     digest.update(&trailer);
     let crc = digest.finalize().to_le_bytes();
-    let n = cobs_encode(&[parts[0], parts[1], &trailer, &crc], out).ok_or(EncodeError::TooLarge)?;
+    let n = crate::cobs::encode(&[parts[0], parts[1], &trailer, &crc], out).ok_or(EncodeError::TooLarge)?;
     *out.get_mut(n).ok_or(EncodeError::TooLarge)? = 0;
     Ok(n + 1)
-}
-
-/// COBS-encodes the concatenation of `src` into `dst` without the trailing
-/// delimiter, byte for byte as the COBS paper's encoder does: a block of
-/// 254 non-zero bytes closes with code 0xFF and the next starts at once, so
-/// data ending in a full block ends with an empty one (`0x01`), as the wire
-/// always has (tests/frames.rs; the `cobs` crate stops after that block).
-///
-/// By runs: the crate's encoder moves a byte a call through a state
-/// machine, which cost an RP2040 more than the CRC; here each run up to a
-/// zero is copied whole.
-fn cobs_encode(src: &[&[u8]], dst: &mut [u8]) -> Option<usize> {
-    let total: usize = src.iter().map(|p| p.len()).sum();
-    if dst.len() < total + total / 254 + 1 {
-        return None;
-    }
-    // Where the open block's code goes, the next byte out, the block's length.
-    let (mut code_at, mut n, mut block) = (0usize, 1usize, 0usize);
-    for part in src {
-        let mut rest: &[u8] = part;
-        while !rest.is_empty() {
-            let room = (254 - block).min(rest.len());
-            let (run, zero) = match rest[..room].iter().position(|&b| b == 0) {
-                Some(z) => (z, true),
-                None => (room, false),
-            };
-            dst.get_mut(n..n + run)?.copy_from_slice(&rest[..run]);
-            (n, block) = (n + run, block + run);
-            rest = &rest[run + zero as usize..];
-            if zero || block == 254 {
-                *dst.get_mut(code_at)? = (block + 1) as u8;
-                (code_at, n, block) = (n, n + 1, 0);
-            }
-        }
-    }
-    *dst.get_mut(code_at)? = (block + 1) as u8;
-    Some(n)
 }
 
 /// Why a frame was dropped.
@@ -281,7 +246,7 @@ impl Decoder {
             // Back-to-back delimiters: a sender may use them to resync.
             return None;
         }
-        let Some(n) = cobs_decode_in_place(&mut self.buf[..len]) else {
+        let Some(n) = crate::cobs::decode_in_place(&mut self.buf[..len]) else {
             return broken(self, DropReason::Cobs);
         };
         if n < TRAILER_LEN + CRC_LEN + 1 {
@@ -308,33 +273,6 @@ impl Decoder {
             payload: &self.buf[..payload_len],
         }
     }
-}
-
-/// Decodes COBS in place; returns the decoded length, or `None` if broken.
-/// `buf` holds no zero: the decoder stops each frame at its delimiter.
-/// Block by block, for the reason [`cobs_encode`] gives.
-fn cobs_decode_in_place(buf: &mut [u8]) -> Option<usize> {
-    let len = buf.len();
-    if len == 0 {
-        return None;
-    }
-    let (mut read, mut written) = (0usize, 0usize);
-    while read < len {
-        let code = buf[read] as usize;
-        let end = read + code;
-        if code == 0 || end > len {
-            return None;
-        }
-        // The block's bytes move down over its code (and earlier codes).
-        buf.copy_within(read + 1..end, written);
-        written += code - 1;
-        read = end;
-        if code != 0xFF && read < len {
-            buf[written] = 0;
-            written += 1;
-        }
-    }
-    Some(written)
 }
 
 #[cfg(test)]
@@ -425,9 +363,10 @@ mod tests {
 
     #[test]
     fn a_result_frame_is_never_longer_than_its_bound() {
-        for pixels in [1, 2, 4, 16, 63, 64, 85, 128, 200, MAX_PATCH_PIXELS] {
-            // Every field at its longest varint, data that COBS cannot shorten.
-            let data = Vec::from_iter((0..pixels * 3).map(|i| (i % 255 + 1) as u8));
+        for pixels in [1, 2, 4, 16, 63, 64, 85, 128, 200, 256, 257, MAX_PATCH_PIXELS] {
+            // Every field at its longest varint, data that COBS cannot
+            // shorten, as much as a result carries.
+            let data = Vec::from_iter((0..(pixels * 3).min(MAX_PIXEL_BYTES)).map(|i| (i % 255 + 1) as u8));
             let msg = Message::Pixels(Pixels {
                 job: u16::MAX,
                 patch: u32::MAX,
@@ -543,7 +482,7 @@ mod tests {
         raw.extend_from_slice(&[0; TRAILER_LEN]);
         raw.extend_from_slice(&checksum(&raw).to_le_bytes());
         let mut out = [0u8; 64];
-        let n = cobs_encode(&[&raw], &mut out).unwrap();
+        let n = crate::cobs::encode(&[&raw], &mut out).unwrap();
         let mut d = Decoder::new();
         let mut seen = None;
         for &b in out[..n].iter().chain([0u8].iter()) {
@@ -555,7 +494,6 @@ mod tests {
     }
 
     extern crate std;
-    use proptest::strategy::Strategy;
     proptest::proptest! {
         #[test]
         fn never_panics_and_resyncs(garbage in proptest::collection::vec(proptest::num::u8::ANY, 0..3000)) {
@@ -567,74 +505,5 @@ mod tests {
             proptest::prop_assert_eq!(m.as_slice(), &[Message::Report]);
         }
 
-        /// Runs of non-zero bytes between zeros, many of them a block long
-        /// or one off, where COBS encoders can differ, given in parts.
-        #[test]
-        fn cobs_roundtrips(runs in proptest::collection::vec(proptest::prop_oneof![
-            0usize..600,
-            (1isize..=3, -1isize..=1).prop_map(|(k, d)| (k * 254 + d) as usize),
-        ], 1..4), zero_last in proptest::bool::ANY, cuts in proptest::collection::vec(0usize..1200, 0..3)) {
-            let mut data = std::vec::Vec::new();
-            for (i, &run) in runs.iter().enumerate() {
-                if i > 0 {
-                    data.push(0);
-                }
-                data.extend((0..run).map(|j| (j % 255 + 1) as u8));
-            }
-            if zero_last || data.is_empty() {
-                data.push(0);
-            }
-            let mut enc = std::vec![0u8; data.len() + data.len() / 254 + 2];
-            // The data in parts, cut anywhere, as a frame's payload,
-            // trailer and CRC come.
-            let mut cuts: std::vec::Vec<usize> = cuts.iter().map(|&c| c.min(data.len())).collect();
-            cuts.sort();
-            let mut parts = std::vec::Vec::new();
-            let mut from = 0;
-            for &c in cuts.iter().chain([data.len()].iter()) {
-                parts.push(&data[from..c]);
-                from = c;
-            }
-            let n = cobs_encode(&parts, &mut enc).unwrap();
-            proptest::prop_assert!(!enc[..n].contains(&0));
-            proptest::prop_assert_eq!(&enc[..n], &paper_encode(&data)[..]);
-            let n = cobs_decode_in_place(&mut enc[..n]).unwrap();
-            proptest::prop_assert_eq!(&enc[..n], &data[..]);
-        }
-    }
-
-    proptest::proptest! {
-        /// Whatever comes between delimiters, sound or not, decodes as the
-        /// `cobs` crate decodes it.
-        #[test]
-        fn cobs_decodes_as_the_crate_does(bytes in proptest::collection::vec(1u8..=255, 0..800)) {
-            let mut ours = bytes.clone();
-            let mut crate_s = bytes.clone();
-            let n = cobs_decode_in_place(&mut ours);
-            let m = cobs::decode_in_place(&mut crate_s).ok();
-            proptest::prop_assert_eq!(n, m);
-            if let Some(n) = n {
-                proptest::prop_assert_eq!(&ours[..n], &crate_s[..n]);
-            }
-        }
-    }
-
-    /// The COBS paper's encoder (Cheshire and Baker, 1999), as the framing
-    /// used before the crate: the reference for byte-identical frames.
-    fn paper_encode(src: &[u8]) -> std::vec::Vec<u8> {
-        let mut out = std::vec![0u8];
-        let mut code_at = 0;
-        for &b in src {
-            if b != 0 {
-                out.push(b);
-            }
-            if b == 0 || out.len() - code_at == 0xFF {
-                out[code_at] = (out.len() - code_at) as u8;
-                code_at = out.len();
-                out.push(0);
-            }
-        }
-        out[code_at] = (out.len() - code_at) as u8;
-        out
     }
 }

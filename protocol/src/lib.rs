@@ -12,6 +12,7 @@
 extern crate std;
 
 pub mod arq;
+mod cobs;
 pub mod frame;
 pub mod message;
 pub mod pixels;

@@ -9,14 +9,21 @@ use heapless::{String, Vec};
 use serde::{Deserialize, Serialize};
 
 /// Bumped on any change to [`Message`], [`crate::World`] or the framing.
-pub const PROTOCOL_VERSION: u16 = 5;
+pub const PROTOCOL_VERSION: u16 = 6;
 
 /// Bytes of world model per [`Message::SceneSegment`].
 pub const SEGMENT_BYTES: usize = 192;
-/// Largest patch edge: a 16×16 RGB888 patch fills one frame.
-pub const MAX_PATCH_EDGE: u8 = 16;
+/// Largest patch edge every result of which fits one frame: a 16×16
+/// RGB888 patch fills it.
+pub const FRAME_PATCH_EDGE: u8 = 16;
+/// Most pixel bytes a result carries: a [`FRAME_PATCH_EDGE`] patch in RGB888.
+pub const MAX_PIXEL_BYTES: usize = FRAME_PATCH_EDGE as usize * FRAME_PATCH_EDGE as usize * 3;
+/// Largest patch edge a node takes. A patch bigger than [`FRAME_PATCH_EDGE`]
+/// comes back only where its code fits [`MAX_PIXEL_BYTES`] (flat
+/// background, in QOI, takes a few bytes a row); otherwise the node answers
+/// [`ErrorCode::TooBig`] and the host sends its quarters.
+pub const MAX_PATCH_EDGE: u8 = 32;
 pub const MAX_PATCH_PIXELS: usize = MAX_PATCH_EDGE as usize * MAX_PATCH_EDGE as usize;
-pub const MAX_PIXEL_BYTES: usize = MAX_PATCH_PIXELS * 3;
 pub const BOARD_NAME_LEN: usize = 16;
 /// Most patches a node holds at once (one rendering, the rest waiting):
 /// enough to cover a long chain's round trip (the bandwidth-delay product).
@@ -232,6 +239,9 @@ pub enum ErrorCode {
     SceneInvalid,
     /// The world model asks for a number format this node lacks.
     FormatUnsupported,
+    /// Rendered, but no pixel code fits the patch's pixels in one frame:
+    /// a patch over [`FRAME_PATCH_EDGE`] with too much detail.
+    TooBig { patch: u32 },
 }
 
 /// Counters a node keeps for each of its two links.

@@ -175,16 +175,16 @@ pub fn from_565(p: u16) -> [u8; 3] {
 
 /// Encodes RGB888 `rgb` (3 bytes a pixel) as `encoding` asks, and says
 /// which encoding it used: QOI falls back to RGB888 for a patch it would
-/// make bigger. RGB888 is handed back as it is, so that case needs no
-/// second patch-sized buffer (on a node's stack, that matters). Every
-/// encoding of a patch of at most `MAX_PATCH_PIXELS` fits.
-pub fn encode(rgb: Vec<u8, MAX_PIXEL_BYTES>, encoding: PixelEncoding) -> (PixelEncoding, Vec<u8, MAX_PIXEL_BYTES>) {
+/// make bigger. `None` when no code fits [`MAX_PIXEL_BYTES`], which every
+/// patch of up to [`crate::FRAME_PATCH_EDGE`] squared pixels does.
+pub fn encode(rgb: &[u8], encoding: PixelEncoding) -> Option<(PixelEncoding, Vec<u8, MAX_PIXEL_BYTES>)> {
+    let raw = || Some((PixelEncoding::Rgb888, Vec::from_slice(rgb).ok()?));
     match encoding {
-        PixelEncoding::Rgb888 => return (encoding, rgb),
+        PixelEncoding::Rgb888 => return raw(),
         PixelEncoding::Qoi => {
-            return match qoi_encode(&rgb) {
-                Some(q) if q.len() < rgb.len() => (encoding, q),
-                _ => (PixelEncoding::Rgb888, rgb),
+            return match qoi_encode(rgb) {
+                Some(q) if q.len() < rgb.len() => Some((encoding, q)),
+                _ => raw(),
             }
         }
         PixelEncoding::Rgb565 | PixelEncoding::Rgb565Rle => {}
@@ -195,7 +195,7 @@ pub fn encode(rgb: Vec<u8, MAX_PIXEL_BYTES>, encoding: PixelEncoding) -> (PixelE
         PixelEncoding::Rgb888 | PixelEncoding::Qoi => {}
         PixelEncoding::Rgb565 => {
             for p in px {
-                let _ = out.extend_from_slice(&p.to_le_bytes());
+                out.extend_from_slice(&p.to_le_bytes()).ok()?;
             }
         }
         PixelEncoding::Rgb565Rle => {
@@ -209,21 +209,21 @@ pub fn encode(rgb: Vec<u8, MAX_PIXEL_BYTES>, encoding: PixelEncoding) -> (PixelE
                 }
                 if run >= 2 {
                     literal_at = None;
-                    let _ = out.push((run + 126) as u8);
+                    out.push((run + 126) as u8).ok()?;
                 } else {
                     match literal_at {
                         Some(at) if (out[at] as usize) < LITERAL_MAX - 1 => out[at] += 1,
                         _ => {
                             literal_at = Some(out.len());
-                            let _ = out.push(0);
+                            out.push(0).ok()?;
                         }
                     }
                 }
-                let _ = out.extend_from_slice(&p.to_le_bytes());
+                out.extend_from_slice(&p.to_le_bytes()).ok()?;
             }
         }
     }
-    (encoding, out)
+    Some((encoding, out))
 }
 
 /// Decodes `data` into exactly `pixels` RGB888 pixels, handed to `put` in
@@ -288,11 +288,14 @@ pub fn decode(
 mod tests {
     extern crate std;
     use super::*;
-    use crate::MAX_PATCH_PIXELS;
+    use crate::{FRAME_PATCH_EDGE, MAX_PATCH_PIXELS};
     use std::vec::Vec as StdVec;
 
+    /// Pixels of the largest patch every code fits in a frame.
+    const FRAME_PIXELS: usize = FRAME_PATCH_EDGE as usize * FRAME_PATCH_EDGE as usize;
+
     fn round_trip(rgb: &[u8], e: PixelEncoding) -> StdVec<u8> {
-        let (used, out) = encode(Vec::from_slice(rgb).unwrap(), e);
+        let (used, out) = encode(rgb, e).unwrap();
         let mut back = std::vec![0u8; rgb.len()];
         decode(&out, used, rgb.len() / 3, |i, p| {
             back[i * 3..i * 3 + 3].copy_from_slice(&p)
@@ -303,7 +306,7 @@ mod tests {
 
     #[test]
     fn every_encoding_round_trips_what_it_keeps() {
-        let rgb: StdVec<u8> = (0..MAX_PATCH_PIXELS * 3).map(|i| ((i * 37) % 256) as u8).collect();
+        let rgb: StdVec<u8> = (0..FRAME_PIXELS * 3).map(|i| ((i * 37) % 256) as u8).collect();
         assert_eq!(round_trip(&rgb, PixelEncoding::Rgb888), rgb);
         let in565: StdVec<u8> = rgb
             .chunks(3)
@@ -317,8 +320,8 @@ mod tests {
     fn runs_shrink_and_extremes_survive() {
         assert_eq!(from_565(to_565([255, 255, 255])), [255, 255, 255]);
         assert_eq!(from_565(to_565([0, 0, 0])), [0, 0, 0]);
-        let flat = [9u8, 200, 31].repeat(MAX_PATCH_PIXELS);
-        let (_, out) = encode(Vec::from_slice(&flat).unwrap(), PixelEncoding::Rgb565Rle);
+        let flat = [9u8, 200, 31].repeat(FRAME_PIXELS);
+        let (_, out) = encode(&flat, PixelEncoding::Rgb565Rle).unwrap();
         // 256 equal pixels: two runs of at most 129, 3 bytes each.
         assert_eq!(out.len(), 6);
         assert_eq!(
@@ -329,17 +332,15 @@ mod tests {
 
     #[test]
     fn qoi_is_lossless_small_on_flat_patches_and_never_bigger_than_rgb888() {
-        let flat = [9u8, 200, 31].repeat(MAX_PATCH_PIXELS);
-        let (used, out) = encode(Vec::from_slice(&flat).unwrap(), PixelEncoding::Qoi);
+        let flat = [9u8, 200, 31].repeat(FRAME_PIXELS);
+        let (used, out) = encode(&flat, PixelEncoding::Qoi).unwrap();
         // The first pixel differs from QOI's black start (4 bytes), then 255
         // copies in runs of at most 62 (5 bytes).
         assert_eq!((used, out.len()), (PixelEncoding::Qoi, 4 + 5));
         assert_eq!(round_trip(&flat, PixelEncoding::Qoi), flat);
         // A gradient: small differences, a byte or two a pixel.
-        let ramp: StdVec<u8> = (0..MAX_PATCH_PIXELS)
-            .flat_map(|i| [i as u8, (i / 2) as u8, 200])
-            .collect();
-        let (used, out) = encode(Vec::from_slice(&ramp).unwrap(), PixelEncoding::Qoi);
+        let ramp: StdVec<u8> = (0..FRAME_PIXELS).flat_map(|i| [i as u8, (i / 2) as u8, 200]).collect();
+        let (used, out) = encode(&ramp, PixelEncoding::Qoi).unwrap();
         assert!(
             used == PixelEncoding::Qoi && out.len() < ramp.len() / 2,
             "{}",
@@ -347,24 +348,46 @@ mod tests {
         );
         assert_eq!(round_trip(&ramp, PixelEncoding::Qoi), ramp);
         // Noise would cost 4 bytes a pixel: it goes as RGB888.
-        let noise: StdVec<u8> = (0..MAX_PATCH_PIXELS * 3)
+        let noise: StdVec<u8> = (0..FRAME_PIXELS * 3)
             .map(|i| ((i * 7919 + i * i * 31) % 251) as u8)
             .collect();
-        let (used, out) = encode(Vec::from_slice(&noise).unwrap(), PixelEncoding::Qoi);
+        let (used, out) = encode(&noise, PixelEncoding::Qoi).unwrap();
         assert_eq!((used, out.len()), (PixelEncoding::Rgb888, noise.len()));
         assert_eq!(round_trip(&noise, PixelEncoding::Qoi), noise);
     }
 
+    #[test]
+    fn a_patch_over_a_frame_comes_back_only_where_its_code_fits() {
+        // Flat: a few bytes of QOI, whatever the size.
+        let flat = [9u8, 200, 31].repeat(MAX_PATCH_PIXELS);
+        let (used, out) = encode(&flat, PixelEncoding::Qoi).unwrap();
+        assert!(used == PixelEncoding::Qoi && out.len() < 32, "{}", out.len());
+        assert_eq!(round_trip(&flat, PixelEncoding::Qoi), flat);
+        // Detail over a frame's worth, in any code, or RGB565 of any kind: none.
+        let noise: StdVec<u8> = (0..MAX_PATCH_PIXELS * 3)
+            .map(|i| ((i * 7919 + i * i * 31) % 251) as u8)
+            .collect();
+        for code in [
+            PixelEncoding::Rgb888,
+            PixelEncoding::Rgb565,
+            PixelEncoding::Rgb565Rle,
+            PixelEncoding::Qoi,
+        ] {
+            assert!(encode(&noise, code).is_none(), "{code:?}");
+        }
+        assert!(encode(&flat, PixelEncoding::Rgb565).is_none());
+    }
+
     proptest::proptest! {
         #[test]
-        fn qoi_round_trips_any_patch(px in proptest::collection::vec((0u8..6, proptest::num::u8::ANY), 1..=MAX_PATCH_PIXELS)) {
+        fn qoi_round_trips_any_patch(px in proptest::collection::vec((0u8..6, proptest::num::u8::ANY), 1..=FRAME_PIXELS)) {
             // Repeats, near neighbours and far jumps, so every operation shows up.
             let rgb: StdVec<u8> = px.iter().flat_map(|&(v, w)| [v * 3, v.wrapping_mul(40).wrapping_add(w % 9), w]).collect();
             proptest::prop_assert_eq!(round_trip(&rgb, PixelEncoding::Qoi), rgb);
         }
 
         #[test]
-        fn rle_round_trips_any_patch(px in proptest::collection::vec(0u8..4, 1..=MAX_PATCH_PIXELS)) {
+        fn rle_round_trips_any_patch(px in proptest::collection::vec(0u8..4, 1..=FRAME_PIXELS)) {
             // Few distinct values, so runs and literals mix.
             let rgb: StdVec<u8> = px.iter().flat_map(|&v| [v * 60, 0, v * 8]).collect();
             proptest::prop_assert_eq!(round_trip(&rgb, PixelEncoding::Rgb565Rle), round_trip(&rgb, PixelEncoding::Rgb565));

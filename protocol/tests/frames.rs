@@ -2,8 +2,10 @@
 //! must come out of `encode` byte for byte, and decode back to the messages
 //! they were made from.
 //!
-//! The file was written by the hand-written COBS encoder that came before
-//! the `cobs` crate, so any change of framing shows here. Rewrite it only
+//! The file was first written by the hand-written COBS encoder that came
+//! before the `cobs` crate, and rewritten for protocol versions since (the
+//! framing's COBS is checked against the COBS paper's encoder in frame.rs),
+//! so any change of framing shows here. Rewrite it only
 //! for a deliberate change of the wire (and bump `PROTOCOL_VERSION`):
 //! `RAYCHAIN_RECORD_FRAMES=1 cargo test -p protocol --test frames encoder_reproduces`
 //! (that test alone, so no other reads the file while it is written).
@@ -169,15 +171,24 @@ fn messages() -> std::vec::Vec<Message> {
             to: 7,
             x: 1000,
             y: 65_535,
-            w: MAX_PATCH_EDGE,
+            w: FRAME_PATCH_EDGE,
             h: 1,
+        }),
+        Message::Render(Patch {
+            job: 2,
+            patch: 9,
+            to: 7,
+            x: 32,
+            y: 64,
+            w: MAX_PATCH_EDGE,
+            h: MAX_PATCH_EDGE,
         }),
         pixels(0, PixelEncoding::Rgb888, &[]),
         pixels(1, PixelEncoding::Rgb888, &ramp),
         pixels(2, PixelEncoding::Rgb888, &[0; MAX_PIXEL_BYTES]),
         pixels(3, PixelEncoding::Rgb888, &sparse),
         pixels(4, PixelEncoding::Rgb888, &[0xFF; MAX_PIXEL_BYTES]),
-        pixels(5, PixelEncoding::Rgb565, &ramp[..MAX_PATCH_PIXELS * 2]),
+        pixels(5, PixelEncoding::Rgb565, &ramp[..MAX_PIXEL_BYTES / 3 * 2]),
         pixels(
             6,
             PixelEncoding::Rgb565Rle,
@@ -225,6 +236,7 @@ fn messages() -> std::vec::Vec<Message> {
         ErrorCode::SceneChecksum,
         ErrorCode::SceneInvalid,
         ErrorCode::FormatUnsupported,
+        ErrorCode::TooBig { patch: 70_000 },
     ] {
         out.push(Message::Error { node: UNCOUNTED, code });
     }

@@ -1,8 +1,8 @@
 //! The paper's `feedback`: everything bound for the host goes up, whether it
 //! comes from the nodes below or from this node's own `render`.
 
-use super::{Clock, Downstream, Router, Side, Work};
-use protocol::{Message, Pixels};
+use super::{Clock, Downstream, Router, Side};
+use protocol::{ErrorCode, Message, Pixels};
 
 impl Router {
     /// Results and answers from further down: pass them up.
@@ -50,26 +50,36 @@ impl Router {
         if !self.ports[self.active_up as usize].has_room_for(room) || !clock.render_ready() {
             return;
         }
-        let Some(work) = self.rendering.take() else { return };
         let now = clock.now();
         let elapsed = now.wrapping_sub(work.start);
-        let (encoding, data) = protocol::pixels::encode(work.pixels, self.encoding);
-        let msg = Message::Pixels(Pixels {
-            job: work.patch.job,
-            patch: work.patch.patch,
-            node: self.id,
-            encoding,
-            idle: work.idle.min(u32::MAX as u64) as u32,
-            elapsed: elapsed.min(u32::MAX as u64) as u32,
-            ticks: work.ticks.min(u32::MAX as u64) as u32,
-            data,
-        });
+        let msg = match protocol::pixels::encode(&work.pixels, self.encoding) {
+            Some((encoding, data)) => Message::Pixels(Pixels {
+                job: work.patch.job,
+                patch: work.patch.patch,
+                node: self.id,
+                encoding,
+                idle: work.idle.min(u32::MAX as u64) as u32,
+                elapsed: elapsed.min(u32::MAX as u64) as u32,
+                ticks: work.ticks.min(u32::MAX as u64) as u32,
+                data,
+            }),
+            None => Message::Error {
+                node: self.id,
+                code: ErrorCode::TooBig {
+                    patch: work.patch.patch,
+                },
+            },
+        };
+        let ticks = work.ticks;
         self.up().send(&msg, now);
         self.last_result = Some(now);
         self.patches = self.patches.wrapping_add(1);
-        self.busy_ticks = self.busy_ticks.wrapping_add(work.ticks);
-        if let Some(next) = self.waiting.pop_front() {
-            self.rendering = Some(Work::new(next));
+        self.busy_ticks = self.busy_ticks.wrapping_add(ticks);
+        // The next patch in the same buffer: not a patch's worth of pixels
+        // moved about for each.
+        match (self.waiting.pop_front(), &mut self.rendering) {
+            (Some(next), Some(work)) => work.restart(next),
+            _ => self.rendering = None,
         }
     }
 }

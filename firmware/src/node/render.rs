@@ -60,7 +60,8 @@ pub(super) struct Work {
     pub(super) idle: u64,
     /// Ticks spent computing its pixels.
     pub(super) ticks: u64,
-    pub(super) pixels: Vec<u8, { protocol::MAX_PIXEL_BYTES }>,
+    /// RGB888, as many as the largest patch takes.
+    pub(super) pixels: Vec<u8, { protocol::MAX_PATCH_PIXELS * 3 }>,
 }
 
 impl Work {
@@ -72,6 +73,12 @@ impl Work {
             ticks: 0,
             pixels: Vec::new(),
         }
+    }
+
+    /// Starts on `patch` afresh.
+    pub(super) fn restart(&mut self, patch: Patch) {
+        (self.patch, self.start, self.idle, self.ticks) = (patch, 0, 0, 0);
+        self.pixels.clear();
     }
 
     pub(super) fn done(&self) -> bool {

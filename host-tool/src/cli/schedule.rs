@@ -11,7 +11,8 @@ pub struct ScheduleArgs {
     /// nothing cut; the flags below override it.
     #[arg(long)]
     paper: bool,
-    /// Patch edge in pixels (1 to 16).
+    /// Patch edge in pixels (1 to 32; over 16, a patch whose pixels do not
+    /// fit one frame goes out again as quarters).
     #[arg(long)]
     patch: Option<u8>,
     /// Patches each node holds at once (1 to 32), its credits shared: 2 is

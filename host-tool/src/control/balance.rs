@@ -6,12 +6,12 @@ use super::credits::{NodeCredits, REQUEST_FRAME_BYTES};
 use super::pending::{link_short, Pending};
 use super::queues::{fed_as_needed, NodeQueues};
 use super::rejoin::{Rejoin, RejoinStep};
-use super::results::{frame_len, place, PatchRecord};
+use super::results::{frame_len, place, put, PatchRecord};
 use super::{Credits, Priced, Rect};
 use crate::link::Incoming;
 use anyhow::{anyhow, bail, Context, Result};
 use firmware::trace::Tracer;
-use protocol::{ErrorCode, Message, NodeInfo, Patch, PixelEncoding, Pixels, World};
+use protocol::{ErrorCode, Message, NodeInfo, Patch, Pixels, World};
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::Duration;
 
@@ -36,6 +36,8 @@ pub struct FaultFigures {
     pub audits: u32,
     /// Patches the host rendered itself because no node was left.
     pub rendered_by_host: u32,
+    /// Patches whose pixels no code fitted in a frame, sent again as quarters.
+    pub too_big: u32,
     /// Nodes lost, in the order found.
     pub lost: Vec<u16>,
     /// Boards that rebooted and came back, with when (seconds since the
@@ -77,6 +79,9 @@ pub struct Balance<'a> {
     /// Patches copied to a second node at the end ([`Balance::send_backups`]),
     /// and that node.
     backed_up: BTreeMap<usize, u16>,
+    /// Patches that came back too big for a frame and went out again as
+    /// quarters (appended to `list`): done, with no record of their own.
+    quartered: usize,
     /// Boards that rebooted, on their way back.
     pub rejoin: Rejoin,
     /// What bringing a board back needs sent now.
@@ -131,6 +136,7 @@ impl<'a> Balance<'a> {
             faults: FaultFigures::default(),
             audit_seq: 0,
             backed_up: BTreeMap::new(),
+            quartered: 0,
             rejoin: Rejoin::default(),
             rejoin_due: None,
             on_patch: Box::new(on_patch),
@@ -144,7 +150,7 @@ impl<'a> Balance<'a> {
     }
 
     pub fn finished(&self) -> bool {
-        self.records.len() == self.list.len()
+        self.records.len() + self.quartered == self.list.len()
     }
 
     /// The longest a patch has taken to come back so far.
@@ -307,7 +313,14 @@ impl<'a> Balance<'a> {
         send: &mut dyn FnMut(&Message) -> Result<()>,
     ) -> Result<bool> {
         let hops = (to != protocol::ANY_NODE).then(|| (to as usize).saturating_sub(self.credits.nearest_reachable()));
-        if let Some(i) = self.pending.next(&self.done, working, hops, link_short) {
+        // Where the link is the bottleneck, what decides the end is when
+        // results reach the host, and a far one waits at every node.
+        let look_s = if self.credits.is_link_bound() {
+            self.credits.look_s()
+        } else {
+            0.0
+        };
+        if let Some(i) = self.pending.next(&self.done, working, (hops, look_s), link_short) {
             let Rect { x, y, w, h } = self.list[i];
             send(&Message::Render(Patch {
                 job,
@@ -364,6 +377,34 @@ impl<'a> Balance<'a> {
             },
         );
         Ok(())
+    }
+
+    /// Node `node` rendered patch `i` but found no pixel code that fits its
+    /// detail in one frame: its quarters go out instead, first.
+    fn cut_up(&mut self, i: usize, node: u16) {
+        let Some(&rect) = self.list.get(i).filter(|_| !self.done[i]) else {
+            return;
+        };
+        self.outstanding.remove(&i);
+        self.backed_up.remove(&i);
+        self.queues.withdrawn(i);
+        if let Some(full) = self.full.get_mut(node as usize) {
+            *full = false;
+        }
+        self.done[i] = true;
+        self.quartered += 1;
+        self.faults.too_big += 1;
+        let quarters: Vec<usize> = (rect.quarters())
+            .map(|q| {
+                self.list.push(q);
+                self.done.push(false);
+                self.pending.add_part(i, q.pixels())
+            })
+            .collect();
+        self.pending.complete(i, None);
+        for &q in quarters.iter().rev() {
+            self.pending.push_front(q);
+        }
     }
 
     /// Patch `i` is in the picture.
@@ -436,6 +477,10 @@ impl<'a> Balance<'a> {
                     }
                 }
             }
+            Incoming::Message(Message::Error {
+                node,
+                code: ErrorCode::TooBig { patch },
+            }) => self.cut_up(patch as usize, node),
             Incoming::Message(Message::NodeLost { node, bypassed, .. }) => {
                 self.lose(node, bypassed, now);
                 return Ok(true);
@@ -524,23 +569,13 @@ impl<'a> Balance<'a> {
                 continue;
             }
             let rect = self.list[i];
-            let mut data = heapless::Vec::new();
+            let mut patch = Vec::with_capacity(rect.pixels() as usize * 3);
             for py in rect.y..rect.y + rect.h as u16 {
                 for px in rect.x..rect.x + rect.w as u16 {
-                    let _ = data.extend_from_slice(&tracer.pixel(px, py));
+                    patch.extend_from_slice(&tracer.pixel(px, py));
                 }
             }
-            let pixels = Pixels {
-                job: 0,
-                patch: i as u32,
-                node: u16::MAX,
-                encoding: PixelEncoding::Rgb888,
-                idle: 0,
-                elapsed: 0,
-                ticks: 0,
-                data,
-            };
-            place(&mut self.rgb, self.width, &pixels, rect)?;
+            put(&mut self.rgb, self.width, rect, &patch);
             self.outstanding.remove(&i);
             self.faults.rendered_by_host += 1;
             self.complete(

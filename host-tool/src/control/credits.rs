@@ -139,9 +139,15 @@ impl NodeCredits {
     /// pixel or look at its links (the wait counted once a hop, as the
     /// firmware routes both ways at one look).
     pub fn way_s(&self, j: usize, frame_bytes: f64) -> f64 {
-        let pixel_s = self.mean_patch().map_or(0.0, |(s, _)| s / self.mean_patch_px.max(1.0));
-        let hop_s = frame_bytes * 10.0 / self.baud.max(1) as f64 + pixel_s.min(MID_PIXEL_CHECK_S);
+        let hop_s = frame_bytes * 10.0 / self.baud.max(1) as f64 + self.look_s();
         (j + 1) as f64 * hop_s
+    }
+
+    /// Longest a frame waits at a node for it to look at its links: the
+    /// rest of its pixel, or the time between looks mid-pixel.
+    pub fn look_s(&self) -> f64 {
+        let pixel_s = self.mean_patch().map_or(0.0, |(s, _)| s / self.mean_patch_px.max(1.0));
+        pixel_s.min(MID_PIXEL_CHECK_S)
     }
 
     /// A mean patch's compute seconds, by the estimates until results say.

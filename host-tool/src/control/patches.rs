@@ -189,6 +189,7 @@ fn unpriced(rect: Rect) -> Priced {
         rect,
         cycles: 0.0,
         bytes: 0.0,
+        flat: false,
     }
 }
 

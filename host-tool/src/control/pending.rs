@@ -118,6 +118,23 @@ impl Pending {
         self.queue.len()
     }
 
+    /// A new patch, `pixels` of patch `i` and estimated as its share; its
+    /// index, next after the last. Not queued: see [`Pending::push_front`].
+    pub fn add_part(&mut self, i: usize, pixels: u32) -> usize {
+        let whole = self.estimates.get(i).copied().unwrap_or_default();
+        let share = pixels as f64 / whole.pixels.max(1.0);
+        let part = Estimate {
+            s: whole.s * share,
+            bytes: whole.bytes * share,
+            pixels: pixels as f64,
+        };
+        self.left.s += part.s;
+        self.left.bytes += part.bytes;
+        self.left.pixels += part.pixels;
+        self.estimates.push(part);
+        self.estimates.len() - 1
+    }
+
     /// Patch `i` goes out again before any other (lost, or refused).
     pub fn push_front(&mut self, i: usize) {
         self.queue.push_front(i);
@@ -159,9 +176,16 @@ impl Pending {
     /// The next patch to send to one of `nodes` in use, `hops` links beyond
     /// the nearest of them (`None` for whichever node has room), skipping
     /// those `done` meanwhile; `None` when none is left that suits it. The
-    /// nearest node in use is suited by every patch. `link_short`: the
-    /// host link lately carried less than [`LINK_SHORT_BELOW`] of its rate.
-    pub fn next(&mut self, done: &[bool], nodes: usize, hops: Option<usize>, link_short: bool) -> Option<usize> {
+    /// nearest node in use is suited by every patch; `look_s` is the longest
+    /// a frame waits at a node on its way. `link_short`: the host link
+    /// lately carried less than [`LINK_SHORT_BELOW`] of its rate.
+    pub fn next(
+        &mut self,
+        done: &[bool],
+        nodes: usize,
+        (hops, look_s): (Option<usize>, f64),
+        link_short: bool,
+    ) -> Option<usize> {
         // Done meanwhile: a copy came back first, or it was sent again.
         while self.queue.front().is_some_and(|&i| done[i]) {
             self.queue.pop_front();
@@ -171,7 +195,9 @@ impl Pending {
         // A result crosses each link whole before the next (store and
         // forward): from a far node a big one is late however early it starts.
         let reach = REACH * compute.max(link);
-        let near_enough = |e: &Estimate| hops.is_none_or(|h| e.bytes * byte_s * h as f64 <= reach);
+        // A frame waits half a look at each node on the way, as it comes.
+        let wait = look_s / 2.0;
+        let near_enough = |e: &Estimate| hops.is_none_or(|h| (e.bytes * byte_s + wait) * h as f64 <= reach);
         let fits = |&i: &usize| !done[i] && self.estimates.get(i).is_some_and(near_enough);
         if compute > 0.0 && link > compute {
             let mean = self.left.bytes / self.left.pixels.max(1.0);
@@ -209,6 +235,7 @@ mod tests {
             rect: Rect { x, y: 0, w: 16, h: 16 },
             cycles: s * 1e6,
             bytes,
+            flat: false,
         }
     }
 
@@ -225,7 +252,7 @@ mod tests {
 
     fn order(mut p: Pending, nodes: usize) -> Vec<usize> {
         let done = vec![false; 4];
-        std::iter::from_fn(|| p.next(&done, nodes, None, false)).collect()
+        std::iter::from_fn(|| p.next(&done, nodes, (None, 0.0), false)).collect()
     }
 
     #[test]
@@ -255,18 +282,18 @@ mod tests {
         let mut p = Pending::new(&detail_first(1), 1e6, 1_000_000);
         let done = vec![false; 4];
         assert_eq!(
-            p.next(&done, 100, Some(0), false),
+            p.next(&done, 100, (Some(0), 0.0), false),
             Some(2),
             "the nearest: the cheapest detailed patch"
         );
         assert_eq!(
-            p.next(&done, 100, None, false),
+            p.next(&done, 100, (None, 0.0), false),
             Some(0),
             "a shared credit: the costliest detailed one"
         );
         // Once a result is in, the nearest take the costliest detail too.
         p.complete(2, Some((0.1, 300.0)));
-        assert_eq!(p.next(&done, 100, Some(0), false), Some(1));
+        assert_eq!(p.next(&done, 100, (Some(0), 0.0), false), Some(1));
     }
 
     #[test]
@@ -275,16 +302,16 @@ mod tests {
         let done = vec![false; 5];
         p.complete(3, Some((0.05, 40.0)));
         assert_eq!(
-            p.next(&done, 100, None, true),
+            p.next(&done, 100, (None, 0.0), true),
             Some(0),
             "a shared credit: the costliest detail"
         );
         assert_eq!(
-            p.next(&done, 100, Some(0), true),
+            p.next(&done, 100, (Some(0), 0.0), true),
             Some(2),
             "the nearest: the cheapest detail"
         );
-        assert_eq!(p.next(&done, 100, Some(0), false), Some(1));
+        assert_eq!(p.next(&done, 100, (Some(0), 0.0), false), Some(1));
     }
 
     #[test]
@@ -295,20 +322,25 @@ mod tests {
         let mut p = Pending::new(&list(), 1e6, 1_000_000);
         let done = vec![false; 4];
         assert_eq!(
-            p.next(&done, 2, Some(100), false),
+            p.next(&done, 2, (Some(100), 0.0), false),
             Some(0),
             "40 bytes over 100 more links: 0.04 s"
         );
         assert_eq!(
-            p.next(&done, 2, Some(30), false),
+            p.next(&done, 2, (Some(30), 0.0), false),
             Some(3),
             "300 bytes over 30 more (0.09 s) wait"
         );
-        assert_eq!(p.next(&done, 2, Some(30), false), None);
-        assert_eq!(p.next(&done, 2, Some(26), false), Some(1), "over 26: 0.078 s");
+        assert_eq!(p.next(&done, 2, (Some(30), 0.0), false), None);
+        assert_eq!(p.next(&done, 2, (Some(26), 0.0), false), Some(1), "over 26: 0.078 s");
         // The nearest node in use takes anything, and so does a shared credit.
-        assert_eq!(p.next(&done, 2, Some(0), false), Some(2));
-        assert_eq!(p.next(&done, 2, None, false), None);
+        assert_eq!(p.next(&done, 2, (Some(0), 0.0), false), Some(2));
+        assert_eq!(p.next(&done, 2, (None, 0.0), false), None);
+        // Where a frame waits half a look of 1 ms at each node, 40 bytes
+        // over 100 more links take 0.09 s.
+        let mut q = Pending::new(&list(), 1e6, 1_000_000);
+        assert_eq!(q.next(&done, 2, (Some(100), 1e-3), false), None);
+        assert_eq!(q.next(&done, 2, (Some(80), 1e-3), false), Some(0), "over 80: 0.072 s");
     }
 
     #[test]
@@ -340,12 +372,12 @@ mod tests {
     fn done_and_refused_patches_are_handled() {
         let mut p = Pending::new(&list(), 1e6, 1_000_000);
         let mut done = vec![false; 4];
-        assert_eq!(p.next(&done, 1, Some(0), false), Some(0));
+        assert_eq!(p.next(&done, 1, (Some(0), 0.0), false), Some(0));
         done[1] = true;
         p.complete(1, Some((0.2, 300.0)));
         p.push_front(0);
-        assert_eq!(p.next(&done, 1, Some(0), false), Some(0));
-        assert_eq!(p.next(&done, 1, Some(0), false), Some(2));
+        assert_eq!(p.next(&done, 1, (Some(0), 0.0), false), Some(0));
+        assert_eq!(p.next(&done, 1, (Some(0), 0.0), false), Some(2));
         assert_eq!(p.len(), 1);
     }
 }

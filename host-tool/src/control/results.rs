@@ -39,9 +39,15 @@ pub(super) fn place(rgb: &mut [u8], width: usize, px: &Pixels, rect: Rect) -> Re
         patch[i * 3..i * 3 + 3].copy_from_slice(&p)
     })
     .map_err(|e| anyhow!("{e} ({w}x{h}, {:?})", px.encoding))?;
+    put(rgb, width, rect, &patch);
+    Ok(())
+}
+
+/// Writes `patch`, `rect`'s pixels in RGB888 row by row, into the picture.
+pub(super) fn put(rgb: &mut [u8], width: usize, rect: Rect, patch: &[u8]) {
+    let w = rect.w as usize;
     for (r, src) in patch.chunks_exact(w * 3).enumerate() {
         let at = ((rect.y as usize + r) * width + rect.x as usize) * 3;
         rgb[at..at + w * 3].copy_from_slice(src);
     }
-    Ok(())
 }

@@ -6,7 +6,9 @@ use protocol::PixelEncoding;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Schedule {
-    /// Edge of the square patches the image is first cut into (1 to 16).
+    /// Edge of the square patches the image is first cut into (1 to 32;
+    /// over 16, a patch whose pixels do not fit a frame goes out again as
+    /// quarters).
     pub patch: u8,
     pub order: Order,
     /// Seed of the random order.
@@ -75,7 +77,7 @@ impl Schedule {
 impl Default for Schedule {
     fn default() -> Self {
         Schedule {
-            patch: protocol::MAX_PATCH_EDGE,
+            patch: protocol::FRAME_PATCH_EDGE,
             order: Order::Costliest,
             seed: 0x5eed,
             slots: protocol::MAX_SLOTS as u8,

@@ -43,6 +43,8 @@ pub struct Priced {
     pub cycles: f64,
     /// Bytes its result takes on the link, framing included.
     pub bytes: f64,
+    /// Every probe saw one colour: likely flat background.
+    pub flat: bool,
 }
 
 /// Each patch of `list`, priced by the host's estimate
@@ -62,6 +64,7 @@ pub fn price(world: &World, list: &[Rect], plan: &SplitPlan) -> Vec<Priced> {
                     } else {
                         plan.pixel_bytes
                     },
+            flat: e.flat,
         })
         .collect()
 }
@@ -75,7 +78,9 @@ pub fn price(world: &World, list: &[Rect], plan: &SplitPlan) -> Vec<Priced> {
 /// would hold up its end are worth it.
 ///
 /// Then neighbouring pieces too cheap for their frames are joined again
-/// (`join_link_heavy`). Pieces stay where their patch stood in the order.
+/// (`join_link_heavy`), and flat patches four to one (`join_flat`), within
+/// the same share of the span. Pieces stay where their patch stood in the
+/// order.
 pub fn split_costly(world: &World, list: Vec<Rect>, plan: &SplitPlan) -> Split {
     let priced = price(world, &list, plan);
     let nodes = plan.nodes.max(1) as f64;
@@ -117,8 +122,10 @@ pub fn split_costly(world: &World, list: Vec<Rect>, plan: &SplitPlan) -> Split {
     for slot in slots.iter_mut() {
         *slot = join_link_heavy(std::mem::take(slot), plan.cpu_hz * budget, plan.frame_bytes, link_heavy);
     }
+    let patches = join_flat(slots.into_iter().flatten().collect(), plan, plan.cpu_hz * budget);
+    let link_s = patches.iter().map(|p| p.bytes).sum::<f64>() * byte_s;
     Split {
-        patches: slots.into_iter().flatten().collect(),
+        patches,
         link_bound: compute_span * nodes / link_s,
     }
 }
@@ -145,6 +152,7 @@ fn join_link_heavy(
             rect,
             cycles: a.cycles + b.cycles,
             bytes: a.bytes + b.bytes - frame_bytes,
+            flat: a.flat && b.flat,
         })
     };
     let mut out: Vec<Priced> = Vec::with_capacity(pieces.len());
@@ -160,6 +168,75 @@ fn join_link_heavy(
         }
     }
     out
+}
+
+/// Joins each square of four flat patches, square, of one edge and aligned
+/// on twice it, into one patch, and so on up while the result costs at
+/// most `max_cycles` and its pixels, flat, are estimated to take at most
+/// half a frame: a flat patch's frame is most of its bytes (a sparse
+/// background patch: some 9 bytes of QOI in a frame of 35), so four in one
+/// frame take the link about a quarter of the time. Where the probes
+/// missed detail, a node answers [`protocol::ErrorCode::TooBig`] and the
+/// host sends the four after all.
+fn join_flat(mut list: Vec<Priced>, plan: &SplitPlan, max_cycles: f64) -> Vec<Priced> {
+    loop {
+        let before = list.len();
+        list = join_flat_once(list, plan, max_cycles);
+        if list.len() == before {
+            return list;
+        }
+    }
+}
+
+fn join_flat_once(list: Vec<Priced>, plan: &SplitPlan, max_cycles: f64) -> Vec<Priced> {
+    let joinable = |p: &Priced| {
+        let e = p.rect.w as u16;
+        p.flat
+            && p.rect.w == p.rect.h
+            && 2 * e <= protocol::MAX_PATCH_EDGE as u16
+            && (4 * p.rect.pixels()) as f64 * plan.flat_pixel_bytes <= protocol::MAX_PIXEL_BYTES as f64 / 2.0
+    };
+    let at: std::collections::HashMap<(u16, u16, u8), usize> = (list.iter().enumerate())
+        .filter(|(_, p)| joinable(p))
+        .map(|(i, p)| ((p.rect.x, p.rect.y, p.rect.w), i))
+        .collect();
+    let mut joined: Vec<Option<Priced>> = vec![None; list.len()];
+    let mut gone = vec![false; list.len()];
+    for (i, p) in list.iter().enumerate() {
+        let (x, y, w) = (p.rect.x, p.rect.y, p.rect.w);
+        let e = w as u16;
+        if !joinable(p) || x % (2 * e) != 0 || y % (2 * e) != 0 || gone[i] {
+            continue;
+        }
+        let [Some(a), Some(b), Some(c)] =
+            [(x + e, y), (x, y + e), (x + e, y + e)].map(|(x, y)| at.get(&(x, y, w)).copied())
+        else {
+            continue;
+        };
+        let four = [i, a, b, c].map(|k| list[k]);
+        let cycles: f64 = four.iter().map(|q| q.cycles).sum();
+        if cycles > max_cycles {
+            continue;
+        }
+        joined[i] = Some(Priced {
+            rect: Rect {
+                x,
+                y,
+                w: 2 * w,
+                h: 2 * w,
+            },
+            cycles,
+            bytes: four.iter().map(|q| q.bytes).sum::<f64>() - 3.0 * plan.frame_bytes,
+            flat: true,
+        });
+        for k in [a, b, c] {
+            gone[k] = true;
+        }
+    }
+    (list.into_iter().zip(joined).zip(gone))
+        .filter(|(_, gone)| !gone)
+        .map(|((p, joined), _)| joined.unwrap_or(p))
+        .collect()
 }
 
 /// What [`split_costly`] made.
@@ -268,6 +345,7 @@ mod tests {
             rect: Rect { x, y, w: 2, h: 2 },
             cycles,
             bytes: 32.0,
+            flat: false,
         };
         // The quarters of a 4×4 patch, in the order a cut leaves them; the
         // first is costly, the others cheap for their frames.
@@ -312,5 +390,59 @@ mod tests {
         let uncut = link(&price(&w, &list, &p));
         assert!(link(&split.patches) <= uncut * (1.0 + LINK_SLACK) + 1e-9);
         assert!(split.link_bound < 64.0, "{}", split.link_bound);
+    }
+
+    #[test]
+    fn flat_squares_join_four_to_one_up_to_the_largest_patch_within_the_budget() {
+        let sq = |x, y, e, flat| Priced {
+            rect: Rect { x, y, w: e, h: e },
+            cycles: 100.0 * e as f64 * e as f64,
+            bytes: 28.0 + e as f64 * e as f64 * if flat { 0.05 } else { 1.0 },
+            flat,
+        };
+        // A 64x32 picture of 8x8 patches, flat but for one.
+        let list: Vec<Priced> = (0..4u16)
+            .flat_map(|r| (0..8u16).map(move |c| sq(c * 8, r * 8, 8, !(r == 3 && c == 7))))
+            .collect();
+        let p = plan(4, 1_000_000);
+        let rects = |v: &[Priced]| -> Vec<Rect> { v.iter().map(|q| q.rect).collect() };
+        let joined = join_flat(list.clone(), &p, f64::INFINITY);
+        // 8 -> 16 -> 32 on the left half; the right half's lower right
+        // quarter holds the detailed patch, so only its other three 16s form.
+        assert!(
+            rects(&joined).contains(&Rect {
+                x: 0,
+                y: 0,
+                w: 32,
+                h: 32
+            }),
+            "{:?}",
+            rects(&joined)
+        );
+        let (big, small) = (
+            joined.iter().filter(|q| q.rect.w == 16).count(),
+            joined.iter().filter(|q| q.rect.w == 8).count(),
+        );
+        assert_eq!((big, small), (3, 4), "{:?}", rects(&joined));
+        let total = |v: &[Priced]| {
+            v.iter()
+                .map(|q| (q.cycles, q.rect.pixels()))
+                .fold((0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
+        };
+        assert_eq!(total(&joined), total(&list), "the same compute and pixels");
+        let saved = list.iter().map(|q| q.bytes).sum::<f64>() - joined.iter().map(|q| q.bytes).sum::<f64>();
+        assert!(
+            (saved - (list.len() - joined.len()) as f64 * 28.0).abs() < 1e-9,
+            "a frame saved for each patch joined away: {saved}"
+        );
+        // Within the budget: no patch costlier than it.
+        let capped = join_flat(list.clone(), &p, 100.0 * 256.0);
+        assert!(capped.iter().all(|q| q.rect.w <= 16) && capped.len() < list.len());
+        // Nothing flat joins in a code that does not shrink flat pixels.
+        let raw = SplitPlan {
+            flat_pixel_bytes: 3.0,
+            ..p
+        };
+        assert_eq!(join_flat(list.clone(), &raw, f64::INFINITY).len(), list.len());
     }
 }

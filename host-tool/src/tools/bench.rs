@@ -323,7 +323,7 @@ pub struct FaultFree {
 /// lossless default code, none cut, the paper's credits.
 pub fn least_link_schedule() -> Schedule {
     Schedule {
-        patch: protocol::MAX_PATCH_EDGE,
+        patch: protocol::FRAME_PATCH_EDGE,
         encoding: protocol::PixelEncoding::Qoi,
         split_costly: false,
         shrink_tail: false,

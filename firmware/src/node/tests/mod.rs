@@ -461,7 +461,11 @@ fn bad_requests_get_errors_not_panics() {
     for bad in [
         Patch { x: 30, ..good },
         Patch { w: 0, ..good },
-        Patch { w: 17, h: 1, ..good },
+        Patch {
+            w: protocol::MAX_PATCH_EDGE + 1,
+            h: 1,
+            ..good
+        },
     ] {
         r.up.push(&Message::Render(bad));
         r.poll();
