@@ -6,7 +6,7 @@ use super::*;
 use core::cell::Cell;
 use embedded_io::{Read, ReadReady, Write, WriteReady};
 use heapless::Vec;
-use protocol::{checksum, Camera, ErrorCode, Heard, HostEnd, Material, Pixels, Sphere, World};
+use protocol::{checksum, Camera, ErrorCode, Heard, HostEnd, Material, Pixels, Plane, Sphere, World};
 use std::collections::VecDeque;
 use std::vec::Vec as StdVec;
 
@@ -134,6 +134,15 @@ fn world() -> World {
         .push(Sphere {
             center: [0.0; 3],
             radius: 1.0,
+            material: 0,
+        })
+        .unwrap();
+    // A wall behind, so every pixel traces its rays (a primary ray that
+    // can meet nothing traces none, and a node routes between rays).
+    w.planes
+        .push(Plane {
+            point: [0.0, 0.0, 10.0],
+            normal: [0.0, 0.0, -1.0],
             material: 0,
         })
         .unwrap();
