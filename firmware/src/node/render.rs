@@ -60,6 +60,10 @@ pub(super) struct Work {
     pub(super) idle: u64,
     /// Ticks spent computing its pixels.
     pub(super) ticks: u64,
+    /// The next pixel's column and row in the patch: counted, not divided
+    /// out of the pixels done, which an M0+ does in software (a sixth of a
+    /// lone Pico's cycles besides pixels on sparse's background).
+    pub(super) next: (u8, u8),
     /// RGB888, as many as the largest patch takes.
     pub(super) pixels: Vec<u8, { protocol::MAX_PATCH_PIXELS * 3 }>,
 }
@@ -71,13 +75,14 @@ impl Work {
             start: 0,
             idle: 0,
             ticks: 0,
+            next: (0, 0),
             pixels: Vec::new(),
         }
     }
 
     /// Starts on `patch` afresh.
     pub(super) fn restart(&mut self, patch: Patch) {
-        (self.patch, self.start, self.idle, self.ticks) = (patch, 0, 0, 0);
+        (self.patch, self.start, self.idle, self.ticks, self.next) = (patch, 0, 0, 0, (0, 0));
         self.pixels.clear();
     }
 
@@ -101,10 +106,11 @@ impl Node {
         if work.done() || !clock.render_ready() {
             return;
         }
-        let i = work.pixels.len() / 3;
+        let before = work.pixels.len();
         let p = work.patch;
-        let (px, py) = (p.x + (i % p.w as usize) as u16, p.y + (i / p.w as usize) as u16);
-        if i == 0 {
+        let (dx, dy) = work.next;
+        let (px, py) = (p.x + dx as u16, p.y + dy as u16);
+        if before == 0 {
             work.start = clock.now();
             let since = router.last_result.or(router.render_since).unwrap_or(work.start);
             work.idle = work.start.saturating_sub(since);
@@ -120,10 +126,15 @@ impl Node {
         let (rgb, ticks) = clock.measure((px, py), || scene.pixel_with(px, py, &mut between));
         let ticks = ticks.saturating_sub(router.mid_pixel_ticks.wrapping_sub(routed));
         // Routing may have dropped the patch meanwhile (a new scene).
-        let same = |w: &&mut Work| w.patch == p && w.pixels.len() == i * 3;
+        let same = |w: &&mut Work| w.patch == p && w.pixels.len() == before;
         if let Some(work) = router.rendering.as_mut().filter(same) {
             work.ticks = work.ticks.wrapping_add(ticks);
             let _ = work.pixels.extend_from_slice(&rgb);
+            work.next = if dx + 1 < p.w {
+                (dx + 1, dy)
+            } else {
+                (0, dy.wrapping_add(1))
+            };
         }
     }
 }
