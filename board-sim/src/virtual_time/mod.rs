@@ -16,7 +16,9 @@
 //! - a poll costs [`VirtualConfig::poll_cycles`] where it moves bytes, and
 //!   a quiet node's once a [`firmware::node::Node::route_period`]. Routing costs
 //!   [`VirtualConfig::frame_cycles`] a frame and [`VirtualConfig::byte_cycles`]
-//!   a byte moved, and what a poll sends leaves only when its routing is done.
+//!   a byte moved, and what a poll sends leaves only when its routing is done;
+//! - a pixel takes [`VirtualConfig::pixel_cycles`] more than the model's
+//!   cost of it, as the firmware's loop does.
 
 mod wire;
 
@@ -60,6 +62,9 @@ pub struct VirtualConfig {
     pub poll_cycles: u64,
     pub frame_cycles: u64,
     pub byte_cycles: u64,
+    /// What the firmware spends on a pixel besides the pixel: its loop and
+    /// the pixel's bookkeeping, outside what its ticks count.
+    pub pixel_cycles: u64,
     /// How long the last node waits for a neighbour at enumeration, in ms.
     pub neighbour_timeout_ms: u64,
     /// Each byte on every link is hit (a bit flipped or the byte lost) with
@@ -79,6 +84,8 @@ struct VirtualClock {
     pixel_done: Cell<u64>,
     /// Set by a pixel started in this poll: its cost in ns.
     started: Cell<Option<u64>>,
+    /// [`VirtualConfig::pixel_cycles`].
+    overhead: u64,
 }
 
 impl Clock for VirtualClock {
@@ -89,7 +96,8 @@ impl Clock for VirtualClock {
     fn measure(&self, (px, py): (u16, u16), pixel: impl FnOnce() -> [u8; 3]) -> ([u8; 3], u64) {
         let rgb = pixel();
         let cycles = (self.pixel.cycles)(px, py);
-        self.started.set(Some(self.pixel.ns(cycles)));
+        // The pixel's ticks count its cost alone, as the firmware's do.
+        self.started.set(Some(self.pixel.ns(cycles + self.overhead)));
         (rgb, cycles)
     }
 
@@ -196,6 +204,7 @@ impl VirtualChain {
                     pixel: config.pixel.clone(),
                     pixel_done: Cell::new(0),
                     started: Cell::new(None),
+                    overhead: config.pixel_cycles,
                 };
                 VirtualNode {
                     node,

@@ -180,6 +180,9 @@ pub struct ScalingArgs {
     frame_cycles: u64,
     #[arg(long, default_value_t = host_tool::tools::bench::VirtualSettings::default().byte_cycles)]
     byte_cycles: u64,
+    /// A pixel's cost besides the pixel (the firmware's loop), in cycles.
+    #[arg(long, default_value_t = host_tool::tools::bench::VirtualSettings::default().pixel_cycles)]
+    pixel_cycles: u64,
     /// Write every run as JSON.
     #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
@@ -250,6 +253,7 @@ fn scaling(args: ScalingArgs) -> Result<()> {
         poll_cycles: args.poll_cycles,
         frame_cycles: args.frame_cycles,
         byte_cycles: args.byte_cycles,
+        pixel_cycles: args.pixel_cycles,
         noise,
         bursts,
         ..virtual_settings(&args.scene, &scene, &args.schedule, number, args.baud)?

@@ -32,6 +32,8 @@ pub struct VirtualSettings {
     pub poll_cycles: u64,
     pub frame_cycles: u64,
     pub byte_cycles: u64,
+    /// The firmware's own cycles a pixel, besides the pixel's cost.
+    pub pixel_cycles: u64,
     /// How long the host takes to answer a result (0: at once).
     pub host_latency: Duration,
     /// Each byte on every link is hit with this probability (`noise:P`).
@@ -49,18 +51,19 @@ impl Default for VirtualSettings {
             number: NumberFormat::F32,
             cpu_hz: RP2040_HZ,
             // What the Pico image spends besides pixels: a poll of its four
-            // links, routing a frame, and each byte moved with its
-            // interrupt, COBS and CRC. Fitted to the emulated Pico chain
-            // (`raychain bench chain`, docs/emulation.md): twenty-three
-            // renders of four scenes on 1 to 32 boards, rms 1.2%, each
-            // within 3.2%. A busy node polls for whole frames, so a poll's
-            // cost and a frame's are told apart only roughly (0, 6 000
-            // and 170 fit as well); by rp2040js's profile, the eight boards
-            // of one render spend 205 cycles besides pixels for each byte
-            // they move, frames included.
+            // links, routing a frame, each byte moved with its interrupt,
+            // COBS and CRC, and its loop's own cycles a pixel. Fitted to the
+            // emulated Pico chain (`raychain bench chain`, docs/emulation.md):
+            // twenty-three renders of four scenes on 1 to 32 boards, rms
+            // 1.9%, each within 4.3%. A busy node polls for whole frames, so
+            // a poll's cost and a frame's are told apart only roughly, and
+            // the fit is chaotic (a schedule flips with the costs); by
+            // rp2040js's profile, the eight boards of one render spend 176
+            // cycles besides pixels for each byte they move, frames included.
             poll_cycles: 500,
             frame_cycles: 5_000,
-            byte_cycles: 170,
+            byte_cycles: 100,
+            pixel_cycles: 300,
             host_latency: Duration::ZERO,
             noise: 0.0,
             bursts: Vec::new(),
@@ -134,6 +137,7 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         poll_cycles: s.poll_cycles,
         frame_cycles: s.frame_cycles,
         byte_cycles: s.byte_cycles,
+        pixel_cycles: s.pixel_cycles,
         neighbour_timeout_ms: 50,
         noise: s.noise,
     };
