@@ -61,7 +61,8 @@ pub fn sphere_rect(w: &World, center: [f32; 3], radius: f32) -> PixelRect {
     }
     let eye = v64(c.eye);
     let q = [0, 1, 2].map(|k| center[k] as f64 - eye[k]);
-    let rad = radius as f64;
+    // The tracer squares the radius: a negative one is its magnitude.
+    let rad = libm::fabs(radius as f64);
     let z = dot(q, f) / lf;
     // In front of the eye with room to spare (false for NaN too).
     let in_front = z > rad * 1.001 + 1e-9;

@@ -241,7 +241,7 @@ pub enum ErrorCode {
     FormatUnsupported,
     /// Rendered, but no pixel code fits the patch's pixels in one frame:
     /// a patch over [`FRAME_PATCH_EDGE`] with too much detail.
-    TooBig { patch: u32 },
+    TooBig { job: u16, patch: u32 },
 }
 
 /// Counters a node keeps for each of its two links.

@@ -236,7 +236,7 @@ fn messages() -> std::vec::Vec<Message> {
         ErrorCode::SceneChecksum,
         ErrorCode::SceneInvalid,
         ErrorCode::FormatUnsupported,
-        ErrorCode::TooBig { patch: 70_000 },
+        ErrorCode::TooBig { job: 3, patch: 70_000 },
     ] {
         out.push(Message::Error { node: UNCOUNTED, code });
     }

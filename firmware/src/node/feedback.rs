@@ -66,6 +66,7 @@ impl Router {
             None => Message::Error {
                 node: self.id,
                 code: ErrorCode::TooBig {
+                    job: work.patch.job,
                     patch: work.patch.patch,
                 },
             },

@@ -153,6 +153,11 @@ impl<'a> Balance<'a> {
         self.records.len() + self.quartered == self.list.len()
     }
 
+    /// Share of the patches done, those sent again as quarters among them.
+    pub fn progress(&self) -> f64 {
+        (self.records.len() + self.quartered) as f64 / self.list.len().max(1) as f64
+    }
+
     /// The longest a patch has taken to come back so far.
     pub fn slowest(&self) -> Duration {
         self.slowest
@@ -381,16 +386,19 @@ impl<'a> Balance<'a> {
 
     /// Node `node` rendered patch `i` but found no pixel code that fits its
     /// detail in one frame: its quarters go out instead, first.
-    fn cut_up(&mut self, i: usize, node: u16) {
+    fn cut_up(&mut self, i: usize, node: u16, now: Duration) {
+        // It answered, so it has room, whether or not a copy answered first.
+        if let Some(full) = self.full.get_mut(node as usize) {
+            *full = false;
+        }
         let Some(&rect) = self.list.get(i).filter(|_| !self.done[i]) else {
             return;
         };
         self.outstanding.remove(&i);
         self.backed_up.remove(&i);
-        self.queues.withdrawn(i);
-        if let Some(full) = self.full.get_mut(node as usize) {
-            *full = false;
-        }
+        // Rendered, as a result would have been: the node's queue moved on.
+        let way = self.credits.way_s(node as usize, REQUEST_FRAME_BYTES);
+        self.queues.returned(node as usize, i, now.as_secs_f64(), way);
         self.done[i] = true;
         self.quartered += 1;
         self.faults.too_big += 1;
@@ -416,7 +424,7 @@ impl<'a> Balance<'a> {
             .map(|s| (s, record.frame_bytes as f64));
         self.pending.complete(i, measured);
         self.records.push(record);
-        (self.on_patch)(&self.rgb, self.records.len(), self.list.len());
+        (self.on_patch)(&self.rgb, self.records.len() + self.quartered, self.list.len());
     }
 
     /// Node `node` is found failed (and, without a bypass, all beyond it).
@@ -479,8 +487,13 @@ impl<'a> Balance<'a> {
             }
             Incoming::Message(Message::Error {
                 node,
-                code: ErrorCode::TooBig { patch },
-            }) => self.cut_up(patch as usize, node),
+                code: ErrorCode::TooBig { job: j, patch },
+            }) if j == job => self.cut_up(patch as usize, node, now),
+            // A copy's answer after its job ended.
+            Incoming::Message(Message::Error {
+                code: ErrorCode::TooBig { .. },
+                ..
+            }) => {}
             Incoming::Message(Message::NodeLost { node, bypassed, .. }) => {
                 self.lose(node, bypassed, now);
                 return Ok(true);

@@ -197,7 +197,9 @@ impl Pending {
         let reach = REACH * compute.max(link);
         // A frame waits half a look at each node on the way, as it comes.
         let wait = look_s / 2.0;
-        let near_enough = |e: &Estimate| hops.is_none_or(|h| (e.bytes * byte_s + wait) * h as f64 <= reach);
+        // Unpriced patches (no estimates) go anywhere, as they always did.
+        let priced = self.left.s > 0.0 || self.left.bytes > 0.0;
+        let near_enough = |e: &Estimate| !priced || hops.is_none_or(|h| (e.bytes * byte_s + wait) * h as f64 <= reach);
         let fits = |&i: &usize| !done[i] && self.estimates.get(i).is_some_and(near_enough);
         if compute > 0.0 && link > compute {
             let mean = self.left.bytes / self.left.pixels.max(1.0);
@@ -341,6 +343,17 @@ mod tests {
         let mut q = Pending::new(&list(), 1e6, 1_000_000);
         assert_eq!(q.next(&done, 2, (Some(100), 1e-3), false), None);
         assert_eq!(q.next(&done, 2, (Some(80), 1e-3), false), Some(0), "over 80: 0.072 s");
+        // Patches without estimates go anywhere: there is no reach to judge.
+        let unpriced: Vec<Priced> = list()
+            .iter()
+            .map(|p| Priced {
+                cycles: 0.0,
+                bytes: 0.0,
+                ..*p
+            })
+            .collect();
+        let mut u = Pending::new(&unpriced, 1e6, 1_000_000);
+        assert_eq!(u.next(&done, 2, (Some(100), 1e-3), false), Some(0));
     }
 
     #[test]

@@ -82,7 +82,7 @@ pub fn render<'a>(
         if let Some(item) = conn.recv_until(tick) {
             last_heard = conn.now();
             suspect = b.handle(item, job.job, since(conn))?;
-            conn.progress(b.records.len() as f64 / b.list.len().max(1) as f64);
+            conn.progress(b.progress());
         }
         // The host's own neighbour: node 0, or node 1 over the spare link.
         if conn.silence() > job.timing.timeout && b.capacity() > 0 {

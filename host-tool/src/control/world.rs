@@ -64,6 +64,8 @@ pub fn load_scene(
                     ErrorCode::SceneChecksum | ErrorCode::SceneInvalid => {
                         break anyhow!("node {node} rejected the scene: {code:?}")
                     }
+                    // An answer to the last job's requests, still on its way.
+                    ErrorCode::TooBig { .. } | ErrorCode::NoRoom { .. } => {}
                     other => bail!("node {node} refused the scene: {other:?}"),
                 },
                 Some(Incoming::Closed(why)) => bail!("while sending the scene: {why}"),
