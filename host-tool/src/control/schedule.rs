@@ -35,6 +35,24 @@ impl Schedule {
         if self.slots == 0 || self.slots as usize > MAX_SLOTS {
             anyhow::bail!("--slots must be 1 to {MAX_SLOTS}, got {}", self.slots);
         }
+        // A code of so many bytes a pixel, whatever the pixels: a patch it
+        // cannot fit in a frame would be rendered only to come back TooBig.
+        let per_pixel = match self.encoding {
+            PixelEncoding::Rgb888 => Some((3, "rgb888")),
+            PixelEncoding::Rgb565 => Some((2, "rgb565")),
+            PixelEncoding::Rgb565Rle | PixelEncoding::Qoi => None,
+        };
+        if let Some((b, code)) = per_pixel {
+            let edge = self.patch as usize;
+            let room = protocol::MAX_PIXEL_BYTES;
+            if edge * edge * b > room {
+                let most = (1..=edge).take_while(|e| e * e * b <= room).last().unwrap_or(1);
+                anyhow::bail!(
+                    "--patch {edge} with --encoding {code}: a patch's {} bytes do not fit a frame's {room}; at most --patch {most}",
+                    edge * edge * b
+                );
+            }
+        }
         Ok(())
     }
 
@@ -86,5 +104,29 @@ impl Default for Schedule {
             split_costly: true,
             shrink_tail: false,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_patch_no_frame_holds_in_its_code_is_refused_naming_the_largest() {
+        let with = |patch, encoding| Schedule {
+            patch,
+            encoding,
+            ..Schedule::default()
+        };
+        assert!(with(32, PixelEncoding::Qoi).check().is_ok());
+        assert!(with(16, PixelEncoding::Rgb888).check().is_ok());
+        let e = with(17, PixelEncoding::Rgb888).check().unwrap_err().to_string();
+        assert!(
+            e.contains("--patch 17") && e.contains("rgb888") && e.contains("at most --patch 16"),
+            "{e}"
+        );
+        let e = with(20, PixelEncoding::Rgb565).check().unwrap_err().to_string();
+        assert!(e.contains("at most --patch 19"), "{e}");
+        assert!(with(33, PixelEncoding::Qoi).check().is_err());
     }
 }
