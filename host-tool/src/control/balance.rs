@@ -3,6 +3,7 @@
 //! failure cost. [`super::render`] drives it over a transport.
 
 use super::credits::{NodeCredits, REQUEST_FRAME_BYTES};
+pub use super::faults::FaultFigures;
 use super::pending::{link_short, Pending};
 use super::queues::{fed_as_needed, NodeQueues};
 use super::rejoin::{Rejoin, RejoinStep};
@@ -14,39 +15,6 @@ use firmware::trace::Tracer;
 use protocol::{ErrorCode, Message, NodeInfo, Patch, Pixels, World};
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::Duration;
-
-/// What failures the render met and what they cost.
-#[derive(Debug, Clone, Default, serde::Serialize)]
-pub struct FaultFigures {
-    /// Nodes found failed (by a neighbour, or by the host for node 0).
-    pub detected: u32,
-    /// Patches handed out again because no live node held them.
-    pub patches_reissued: u32,
-    /// Results that came twice; the second is dropped by patch id.
-    pub duplicates_dropped: u32,
-    /// Copies of queued patches sent to idle nodes at the end.
-    pub backups_sent: u32,
-    /// Frames dropped on every link for a bad CRC or framing.
-    pub frames_dropped: u64,
-    /// Worst time from a fault striking to its detection, where the fault
-    /// time is known (injected faults).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub detect_ms: Option<f64>,
-    /// Audits run: asking every node what it holds.
-    pub audits: u32,
-    /// Patches the host rendered itself because no node was left.
-    pub rendered_by_host: u32,
-    /// Patches whose pixels no code fitted in a frame, sent again as quarters.
-    pub too_big: u32,
-    /// Nodes lost, in the order found.
-    pub lost: Vec<u16>,
-    /// Boards that rebooted and came back, with when (seconds since the
-    /// render started): counted again, sent the scene, given work.
-    pub rejoined: Vec<(u16, f64)>,
-    #[serde(skip)]
-    /// Who was found failed, and when, since the render started.
-    pub detections: Vec<(u16, Duration)>,
-}
 
 /// Shown the growing picture after each patch: the picture, patches done, patches in all.
 type OnPatch<'a> = Box<dyn FnMut(&[u8], usize, usize) + 'a>;
@@ -79,9 +47,6 @@ pub struct Balance<'a> {
     /// Patches copied to a second node at the end ([`Balance::send_backups`]),
     /// and that node.
     backed_up: BTreeMap<usize, u16>,
-    /// Patches that came back too big for a frame and went out again as
-    /// quarters (appended to `list`): done, with no record of their own.
-    quartered: usize,
     /// Boards that rebooted, on their way back.
     pub rejoin: Rejoin,
     /// What bringing a board back needs sent now.
@@ -136,7 +101,6 @@ impl<'a> Balance<'a> {
             faults: FaultFigures::default(),
             audit_seq: 0,
             backed_up: BTreeMap::new(),
-            quartered: 0,
             rejoin: Rejoin::default(),
             rejoin_due: None,
             on_patch: Box::new(on_patch),
@@ -150,12 +114,17 @@ impl<'a> Balance<'a> {
     }
 
     pub fn finished(&self) -> bool {
-        self.records.len() + self.quartered == self.list.len()
+        self.patches_done() == self.list.len()
     }
 
     /// Share of the patches done, those sent again as quarters among them.
     pub fn progress(&self) -> f64 {
-        (self.records.len() + self.quartered) as f64 / self.list.len().max(1) as f64
+        self.patches_done() as f64 / self.list.len().max(1) as f64
+    }
+
+    /// Patches in the picture, or out of the list for their quarters.
+    fn patches_done(&self) -> usize {
+        self.records.len() + self.faults.too_big as usize
     }
 
     /// The longest a patch has taken to come back so far.
@@ -400,7 +369,6 @@ impl<'a> Balance<'a> {
         let way = self.credits.way_s(node as usize, REQUEST_FRAME_BYTES);
         self.queues.returned(node as usize, i, now.as_secs_f64(), way);
         self.done[i] = true;
-        self.quartered += 1;
         self.faults.too_big += 1;
         let quarters: Vec<usize> = (rect.quarters())
             .map(|q| {
@@ -424,7 +392,8 @@ impl<'a> Balance<'a> {
             .map(|s| (s, record.frame_bytes as f64));
         self.pending.complete(i, measured);
         self.records.push(record);
-        (self.on_patch)(&self.rgb, self.records.len() + self.quartered, self.list.len());
+        let done = self.patches_done();
+        (self.on_patch)(&self.rgb, done, self.list.len());
     }
 
     /// Node `node` is found failed (and, without a bypass, all beyond it).

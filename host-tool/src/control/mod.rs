@@ -11,6 +11,7 @@
 mod balance;
 mod count;
 mod credits;
+mod faults;
 mod patches;
 mod pending;
 mod queues;
