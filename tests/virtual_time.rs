@@ -373,16 +373,27 @@ fn patches_too_big_for_a_frame_go_out_again_as_quarters() {
         let s = settings(4);
         let cost = scene_cost(&scene, &s).unwrap();
         let plain = run_virtual(&scene, &s, &cost).unwrap();
-        let big = VirtualSettings {
+        let big = |order| VirtualSettings {
             // Whole, not cut first by the host's estimates.
             schedule: Schedule {
                 patch: protocol::MAX_PATCH_EDGE,
                 split_costly: false,
+                order,
                 ..Schedule::default()
             },
             ..s.clone()
         };
-        let r = run_virtual(&scene, &big, &cost).unwrap();
+        // Priced, the detailed ones are quartered before they go out.
+        let priced = run_virtual(&scene, &big(Order::Costliest), &cost).unwrap();
+        assert!(priced.rgb == plain.rgb, "{name}: the pictures differ");
+        // Unpriced (in raster order), the nodes find them too big.
+        let r = run_virtual(&scene, &big(Order::Raster), &cost).unwrap();
+        assert!(
+            priced.faults.too_big < r.faults.too_big,
+            "{name}: {} refused priced, {} unpriced",
+            priced.faults.too_big,
+            r.faults.too_big
+        );
         assert!(r.rgb == plain.rgb, "{name}: the pictures differ");
         let whole = r.records.iter().filter(|p| p.pixels == 32 * 32).count();
         let quarters = r.records.iter().filter(|p| p.pixels == 16 * 16).count();

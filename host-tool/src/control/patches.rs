@@ -1,7 +1,7 @@
 //! The paper's patches: the image cut into squares, put in the order they
 //! go out, and (optionally) cut smaller where they would hold up the end.
 
-use super::split::{price, split_costly, Priced, SplitPlan};
+use super::split::{fit_frames, price, split_costly, Priced, SplitPlan};
 use super::RenderJob;
 use protocol::PixelEncoding;
 
@@ -166,7 +166,10 @@ pub fn job_patches(job: &RenderJob, nodes: usize, credits: usize) -> (Vec<Priced
         let split = split_costly(job.world, list, &plan);
         (split.patches, split.link_bound)
     } else if s.order == Order::Costliest {
-        (price(job.world, &list, &plan), f64::INFINITY)
+        (
+            fit_frames(job.world, price(job.world, &list, &plan), &plan),
+            f64::INFINITY,
+        )
     } else {
         (list.into_iter().map(unpriced).collect(), f64::INFINITY)
     };

@@ -82,7 +82,7 @@ pub fn price(world: &World, list: &[Rect], plan: &SplitPlan) -> Vec<Priced> {
 /// the same share of the span. Pieces stay where their patch stood in the
 /// order.
 pub fn split_costly(world: &World, list: Vec<Rect>, plan: &SplitPlan) -> Split {
-    let priced = price(world, &list, plan);
+    let priced = fit_frames(world, price(world, &list, plan), plan);
     let nodes = plan.nodes.max(1) as f64;
     let compute_span = priced.iter().map(|p| p.cycles).sum::<f64>() / plan.cpu_hz / nodes;
     let byte_s = 10.0 / plan.baud.max(1) as f64;
@@ -128,6 +128,28 @@ pub fn split_costly(world: &World, list: Vec<Rect>, plan: &SplitPlan) -> Split {
         patches,
         link_bound: compute_span * nodes / link_s,
     }
+}
+
+/// Each patch of `list` whose pixels, by the estimate, would not fit one
+/// frame, quartered (and so on) before the render, in its place: the node
+/// would otherwise compute it whole, only to answer `TooBig` and have it
+/// sent out again in quarters (whitted-aa with `--patch 32` on one board:
+/// 536.8 s, against 292.8 s at the default 16). Flat patches stay whole.
+pub fn fit_frames(world: &World, list: Vec<Priced>, plan: &SplitPlan) -> Vec<Priced> {
+    let fits = |p: &Priced| p.flat || p.rect.pixels() as f64 * plan.pixel_bytes <= protocol::MAX_PIXEL_BYTES as f64;
+    if list.iter().all(fits) {
+        return list;
+    }
+    let mut out = Vec::with_capacity(list.len());
+    for p in list {
+        if fits(&p) || p.rect.pixels() <= 1 {
+            out.push(p);
+        } else {
+            let parts: Vec<Rect> = p.rect.quarters().collect();
+            out.extend(fit_frames(world, price(world, &parts, plan), plan));
+        }
+    }
+    out
 }
 
 /// A piece is link-heavy when, were every node to compute such pieces,
@@ -322,6 +344,24 @@ mod tests {
             }
         }
         seen.iter().all(|&c| c == 1)
+    }
+
+    #[test]
+    fn a_detailed_patch_too_big_for_a_frame_is_quartered_before_the_render() {
+        let w = world();
+        let plan = plan(4, 1_000_000);
+        let list: Vec<Rect> = patches(96, 64, 32, Order::Raster, 1);
+        let fitted = fit_frames(&w, price(&w, &list, &plan), &plan);
+        assert!(covered_once(&fitted));
+        let room = protocol::MAX_PIXEL_BYTES as f64;
+        assert!(fitted
+            .iter()
+            .all(|p| p.flat || p.rect.pixels() as f64 * plan.pixel_bytes <= room));
+        // Some were detailed, and each of those now goes in quarters.
+        assert!(fitted.len() > list.len(), "{} pieces", fitted.len());
+        // A list that fits is left as it is.
+        let small = price(&w, &patches(96, 64, 16, Order::Raster, 1), &plan);
+        assert_eq!(fit_frames(&w, small.clone(), &plan), small);
     }
 
     #[test]
