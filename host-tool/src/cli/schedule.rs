@@ -11,8 +11,9 @@ pub struct ScheduleArgs {
     /// nothing cut; the flags below override it.
     #[arg(long)]
     paper: bool,
-    /// Patch edge in pixels (1 to 32; over 16, a patch whose pixels do not
-    /// fit one frame goes out again as quarters).
+    /// Patch edge in pixels (1 to 32; over 16, a detailed patch no frame
+    /// holds is quartered, before the render by the host's estimate, or
+    /// when the node finds it too big).
     #[arg(long)]
     patch: Option<u8>,
     /// Patches each node holds at once (1 to 32), its credits shared: 2 is
