@@ -37,7 +37,10 @@
 //!
 //! After a reset (a reboot, a new host, a link lost and given up) a sender
 //! marks its frames SYN until it is acknowledged, and the receiver takes a
-//! SYN frame's number as its new start unless it is one it has just had.
+//! SYN frame's number as its new start unless it is the very frame it has
+//! just had (the same number and payload: sent again, its acknowledgement
+//! lost). A receiver reset mid-message takes in the rest of that message
+//! without delivering it.
 
 #[cfg(feature = "std")]
 mod host;
@@ -170,6 +173,14 @@ pub struct Arq<const BYTES: usize> {
     ample: bool,
     /// A data frame was refused while not ready.
     refused: bool,
+    /// The number and payload checksum of the SYN frame delivered last,
+    /// while its sender stays in SYN: a SYN frame is taken again only if it
+    /// is another. Its number alone cannot tell: a sender reset after `n`
+    /// frames starts from 0, which is `n - 1` for a peer that was at `n`.
+    last_syn: Option<(u8, u32)>,
+    /// Synchronised on a piece that was not its message's first: the rest
+    /// of that message is taken in and not delivered.
+    skipping: bool,
     pub stats: ArqStats,
 }
 
@@ -221,6 +232,8 @@ impl<const BYTES: usize> Arq<BYTES> {
             ready: true,
             ample: true,
             refused: false,
+            last_syn: None,
+            skipping: false,
             stats: ArqStats {
                 resent: 0,
                 discarded: 0,

@@ -76,7 +76,7 @@ impl<const BYTES: usize> Arq<BYTES> {
         let t = match frame {
             Ok(t) => t,
             Err(reason) => {
-                self.rx_losses += 1;
+                self.rx_losses = self.rx_losses.saturating_add(1);
                 self.want_repeat();
                 return Some(Passing::Heard(Heard::Dropped { reason, payload: &[] }));
             }
@@ -85,7 +85,7 @@ impl<const BYTES: usize> Arq<BYTES> {
         // A whole message in one frame is read before its trailer is
         // trusted: a node of another protocol version has no trailer, and
         // its version must still be read.
-        let single = !more && self.reasm_len == 0;
+        let single = !more && self.reasm_len == 0 && !self.skipping;
         // No message is longer than MAX_PAYLOAD (a frame may be, by a few
         // bytes): one that is goes the way of any that does not decode,
         // dropped before it is acknowledged, as it could not be sent on.
@@ -107,7 +107,14 @@ impl<const BYTES: usize> Arq<BYTES> {
             self.acknowledged(t.ack, t.flags & flag::NAK != 0);
         }
         self.peer_busy = t.flags & flag::BUSY != 0;
-        if !self.in_order(t) {
+        let syn = t.flags & flag::SYN != 0;
+        // Only a sender's first frame after a reset is SYN: rarely summed.
+        let syn_sum = if syn && t.flags & flag::DATA != 0 {
+            crate::checksum(self.decoder.payload())
+        } else {
+            0
+        };
+        if !self.in_order(t, syn_sum) {
             return Some(Passing::Heard(Heard::Link));
         }
         if !self.ready {
@@ -116,14 +123,19 @@ impl<const BYTES: usize> Arq<BYTES> {
             return Some(Passing::Heard(Heard::Link));
         }
         self.expected = Some(t.seq.wrapping_add(1));
+        self.last_syn = syn.then_some((t.seq, syn_sum));
         // Acknowledged at once when it matters to the sender: its window
         // holds a few long frames, or it waits on a first (SYN) one. Short
         // frames (requests) are acknowledged four at a time, or with
         // whatever goes back first, or at the next heartbeat.
         self.unacked += 1;
         self.unacked_bytes += self.decoder.payload().len();
-        if self.unacked >= ACK_FRAMES || self.unacked_bytes >= ACK_BYTES || t.flags & flag::SYN != 0 {
+        if self.unacked >= ACK_FRAMES || self.unacked_bytes >= ACK_BYTES || syn {
             self.ack_due = true;
+        }
+        if self.skipping {
+            self.skipping = more;
+            return Some(Passing::Heard(Heard::Link));
         }
         if let Some(m) = single {
             return Some(Passing::Heard(Heard::Message(m)));
@@ -155,11 +167,18 @@ impl<const BYTES: usize> Arq<BYTES> {
 
     /// Whether frame `t` is the data frame to deliver next; keeps the
     /// numbering and asks for repeats.
-    fn in_order(&mut self, t: Trailer) -> bool {
+    fn in_order(&mut self, t: Trailer, syn_sum: u32) -> bool {
         let syn = t.flags & flag::SYN != 0;
         let data = t.flags & flag::DATA != 0;
         let Some(e) = self.expected else {
-            // Not synchronised yet: take the sender's numbering as it comes.
+            // Not synchronised yet: take the sender's numbering as it comes,
+            // but not a message whose head went before this end was reset.
+            if data && !syn && t.flags & flag::MORE != 0 {
+                self.resync(t.seq.wrapping_add(1));
+                self.skipping = true;
+                self.ack_due = true;
+                return false;
+            }
             self.resync(t.seq);
             return data;
         };
@@ -176,11 +195,19 @@ impl<const BYTES: usize> Arq<BYTES> {
             }
             return false;
         }
-        if t.seq == e {
+        if syn {
+            if self.last_syn == Some((t.seq, syn_sum)) {
+                // The one delivered last, sent again before its
+                // acknowledgement reached the sender.
+                self.stats.discarded = self.stats.discarded.wrapping_add(1);
+                self.ack_due = true;
+                return false;
+            }
+            // The sender was reset: its numbering, and a new message.
+            self.resync(t.seq);
             return true;
         }
-        if syn && !behind {
-            self.resync(t.seq);
+        if t.seq == e {
             return true;
         }
         self.stats.discarded = self.stats.discarded.wrapping_add(1);
@@ -197,6 +224,7 @@ impl<const BYTES: usize> Arq<BYTES> {
     fn resync(&mut self, seq: u8) {
         self.expected = Some(seq);
         self.reasm_len = 0;
+        self.skipping = false;
     }
 
     fn want_repeat(&mut self) {

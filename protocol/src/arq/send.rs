@@ -197,8 +197,11 @@ impl<const BYTES: usize> Arq<BYTES> {
         if k > self.sent_ever {
             // Not a frame this end has sent: the peer was reset, or this end
             // was. Number what is held from where the peer is; no piece is
-            // cut yet but the first, which is sent again.
-            if self.syn || nak {
+            // cut yet but the first, which is sent again. Not once this
+            // end's first SYN frame is out, unless the peer asks: the
+            // acknowledgement may be older than that frame, which the peer
+            // took as a new start, and would then take again.
+            if (self.syn && self.sent_ever == 0) || nak {
                 self.base = ack;
                 (self.sent, self.sent_ever, self.syn) = (0, 0, true);
             }
@@ -225,7 +228,7 @@ impl<const BYTES: usize> Arq<BYTES> {
         if nak && !self.pieces.is_empty() {
             self.go_back = true;
             self.lossy = LOSSY_FRAMES;
-            self.tx_losses += 1;
+            self.tx_losses = self.tx_losses.saturating_add(1);
         }
     }
 
