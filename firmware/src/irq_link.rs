@@ -134,7 +134,8 @@ impl<const N: usize> RxQueue<N> {
                 if n == 0 {
                     return;
                 }
-                *self.overruns.borrow_ref_mut(cs) += n as u32;
+                let overruns = &mut *self.overruns.borrow_ref_mut(cs);
+                *overruns = overruns.wrapping_add(n as u32);
             }
         });
     }

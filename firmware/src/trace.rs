@@ -146,7 +146,10 @@ const EVERY_SPHERE: u32 = u32::MAX;
 
 impl<S: Scalar> Tracer<S> {
     pub fn new(w: &World) -> Result<Self, WorldError> {
-        if w.width == 0 || w.height == 0 || w.samples == 0 {
+        // The host refuses these too; a node must not trust it: at depth 255
+        // a mirror's rays never end, and the recursion overruns the stack.
+        let samples = 1..=protocol::world::MAX_SAMPLES;
+        if w.width == 0 || w.height == 0 || !samples.contains(&w.samples) || w.max_depth > protocol::world::MAX_DEPTH {
             return Err(WorldError::BadShape);
         }
         let n_mat = w.materials.len();

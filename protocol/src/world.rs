@@ -15,6 +15,11 @@ pub const MAX_LIGHTS: usize = 8;
 pub const MAX_WORLD_BYTES: usize = 2048;
 /// Whitted's tracer, like INMOS's, stops after this many bounces by default.
 pub const DEFAULT_MAX_DEPTH: u8 = 6;
+/// Deepest recursion a node traces: each level is another frame of the
+/// tracer on its stack, and glass spawns two rays a level.
+pub const MAX_DEPTH: u8 = 16;
+/// Most samples a pixel edge (256 rays a pixel), as INMOS's tracer.
+pub const MAX_SAMPLES: u8 = 16;
 
 pub type Vec3 = [f32; 3];
 

@@ -166,7 +166,8 @@ impl Router {
             return;
         }
         // Links are FIFO, so a gap means a segment was lost: wait for a resend.
-        let end = offset + data.len();
+        // Checked: an offset near the top of a 32-bit usize would wrap.
+        let end = offset.saturating_add(data.len());
         if offset != s.received || end > s.len {
             s.failed = true;
             return self.error(ErrorCode::SceneInvalid, now);

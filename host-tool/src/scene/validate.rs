@@ -24,8 +24,8 @@ pub const MIN_LENGTH: f32 = 1e-9;
 pub const MAX_LENGTH: f64 = 1e9;
 /// Largest image side (see `Scene::validate`).
 pub const MAX_SIDE: f64 = 8192.0;
-/// Deepest recursion (see `Scene::validate`).
-pub const MAX_DEPTH: f64 = 16.0;
+/// Deepest recursion (see `Scene::validate`): what a node traces.
+pub const MAX_DEPTH: f64 = protocol::world::MAX_DEPTH as f64;
 /// Largest Phong exponent (see `Scene::validate`).
 pub const MAX_SHININESS: f64 = 10_000.0;
 /// Index of refraction (see `Scene::validate`).
@@ -118,7 +118,8 @@ impl Scene {
             self.number(v, || name.into(), |x| (1.0..=MAX_SIDE).contains(&x), "1 to 8192")?;
         }
         // Samples: 1 to 16 a pixel edge, as INMOS's tracer (256 rays a pixel).
-        self.within(&im.samples, "image.samples", 1.0..=16.0, "1 to 16")?;
+        let most = protocol::world::MAX_SAMPLES as f64;
+        self.within(&im.samples, "image.samples", 1.0..=most, "1 to 16")?;
         // Adaptive threshold: a colour difference, 0 (off) to 1.
         self.within(&im.adaptive, "image.adaptive", 0.0..=1.0, "0 (off) to 1")?;
         // Recursion: 0 to 16. Each level is another frame of the tracer on

@@ -10,6 +10,7 @@ use protocol::{checksum, Camera, ErrorCode, Heard, HostEnd, Material, Pixels, Pl
 use std::collections::VecDeque;
 use std::vec::Vec as StdVec;
 
+mod hostile;
 mod mid_pixel;
 
 /// An in-memory UART with the other end's link layer: bytes in `rx` are
