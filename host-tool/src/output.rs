@@ -334,7 +334,9 @@ impl Stats {
             )?;
         }
         let f = &self.faults;
-        if f.detected + f.patches_reissued + f.duplicates_dropped + f.rendered_by_host > 0 || f.frames_dropped > 0 {
+        if f.detected + f.patches_reissued + f.duplicates_dropped + f.bad_results + f.rendered_by_host > 0
+            || f.frames_dropped > 0
+        {
             write!(
                 out,
                 "faults: {} node(s) lost {:?}, {} patch(es) reissued, {} duplicate(s) dropped, {} frame(s) dropped",
@@ -342,6 +344,9 @@ impl Stats {
             )?;
             if let Some(ms) = f.detect_ms {
                 write!(out, ", detected within {ms:.0} ms")?;
+            }
+            if f.bad_results > 0 {
+                write!(out, ", {} result(s) for no patch or undecodable", f.bad_results)?;
             }
             if f.rendered_by_host > 0 {
                 write!(out, ", {} patch(es) rendered by the host", f.rendered_by_host)?;

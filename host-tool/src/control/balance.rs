@@ -10,8 +10,8 @@ use super::rejoin::{Rejoin, RejoinStep};
 use super::results::{frame_len, place, put, PatchRecord};
 use super::{Credits, Priced, Rect};
 use crate::link::Incoming;
-use anyhow::{anyhow, bail, Context, Result};
-use firmware::trace::Tracer;
+use anyhow::{anyhow, bail, Result};
+use firmware::node::Scene;
 use protocol::{ErrorCode, Message, NodeInfo, Patch, Pixels, World};
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::Duration;
@@ -42,6 +42,8 @@ pub struct Balance<'a> {
     /// send at once again to where it was just refused, and a chain's
     /// last node would spend its links on refusals.)
     full: Vec<bool>,
+    /// The node on the host's own link: 0, or 1 over the spare port.
+    pub neighbour: u16,
     pub faults: FaultFigures,
     audit_seq: u16,
     /// Patches copied to a second node at the end ([`Balance::send_backups`]),
@@ -98,6 +100,7 @@ impl<'a> Balance<'a> {
             max_outstanding: 0,
             refused: 0,
             full: vec![false; chain.len()],
+            neighbour: 0,
             faults: FaultFigures::default(),
             audit_seq: 0,
             backed_up: BTreeMap::new(),
@@ -317,25 +320,31 @@ impl<'a> Balance<'a> {
         Ok(false)
     }
 
-    fn accept(&mut self, px: &Pixels, now: Duration) -> Result<()> {
+    /// A result in; one for no patch of this render, or whose pixels do not
+    /// decode, is counted and dropped: the patch it stood for stays out, and
+    /// goes again once overdue.
+    fn accept(&mut self, px: &Pixels, now: Duration) {
         let i = px.patch as usize;
         let Some(&rect) = self.list.get(i) else {
-            bail!("node {} returned unknown patch {i}", px.node)
+            self.faults.bad_results += 1;
+            return;
         };
+        // Decoded whole before the picture is touched (see `place`).
+        if !self.done[i] && place(&mut self.rgb, self.width, px, rect).is_err() {
+            self.faults.bad_results += 1;
+            return;
+        }
         let way = self.credits.way_s(px.node as usize, frame_len(px) as f64);
         self.queues.returned(px.node as usize, i, now.as_secs_f64(), way);
         if let Some((sent, _)) = self.outstanding.remove(&i) {
             self.slowest = self.slowest.max(now.saturating_sub(sent));
         }
-        if let Some(full) = self.full.get_mut(px.node as usize) {
-            *full = false;
-        }
+        self.set_full(px.node, false);
         self.credits.observe(px, rect.pixels());
         if self.done[i] {
             self.faults.duplicates_dropped += 1;
-            return Ok(());
+            return;
         }
-        place(&mut self.rgb, self.width, px, rect).with_context(|| format!("patch {i} from node {}", px.node))?;
         self.complete(
             i,
             PatchRecord {
@@ -350,16 +359,13 @@ impl<'a> Balance<'a> {
                 received: now,
             },
         );
-        Ok(())
     }
 
     /// Node `node` rendered patch `i` but found no pixel code that fits its
     /// detail in one frame: its quarters go out instead, first.
     fn cut_up(&mut self, i: usize, node: u16, now: Duration) {
         // It answered, so it has room, whether or not a copy answered first.
-        if let Some(full) = self.full.get_mut(node as usize) {
-            *full = false;
-        }
+        self.set_full(node, false);
         let Some(&rect) = self.list.get(i).filter(|_| !self.done[i]) else {
             return;
         };
@@ -411,6 +417,13 @@ impl<'a> Balance<'a> {
         }
     }
 
+    /// Node `node` refused a request (`true`), or may have room again.
+    fn set_full(&mut self, node: u16, full: bool) {
+        if let Some(f) = self.full.get_mut(node as usize) {
+            *f = full;
+        }
+    }
+
     /// Takes `node` out (and those beyond, unless `alone`) and counts the
     /// loss; false if it was out already.
     fn take_out(&mut self, node: u16, alone: bool, now: Duration) -> bool {
@@ -433,22 +446,25 @@ impl<'a> Balance<'a> {
             for n in back {
                 self.credits.restore(n as usize);
                 self.queues.clear(n as usize);
+                self.set_full(n, false);
             }
             self.rejoin_due = self.rejoin_due.or(step);
         }
         match item {
-            Incoming::Message(Message::Pixels(px)) if px.job == job => self.accept(&px, now)?,
+            Incoming::Message(Message::Pixels(px)) if px.job == job => self.accept(&px, now),
             Incoming::Message(Message::Error {
+                node,
                 code: ErrorCode::NoRoom { patch },
-                ..
             }) => {
                 self.refused += 1;
                 let i = patch as usize;
-                if let Some((_, to)) = self.outstanding.remove(&i) {
+                if self.backed_up.get(&i) == Some(&node) {
+                    // The copy was refused; the original is still where it went.
+                    self.backed_up.remove(&i);
+                    self.set_full(node, true);
+                } else if let Some((_, to)) = self.outstanding.remove(&i) {
                     self.queues.withdrawn(i);
-                    if let Some(full) = self.full.get_mut(to as usize) {
-                        *full = true;
-                    }
+                    self.set_full(to, true);
                     if !self.done[i] {
                         self.pending.push_front(i);
                     }
@@ -475,7 +491,7 @@ impl<'a> Balance<'a> {
                 code: ErrorCode::NoScene,
             }) => {
                 let node = if node == protocol::UNCOUNTED {
-                    self.reachable().first().copied().unwrap_or(0)
+                    self.neighbour
                 } else {
                     node
                 };
@@ -495,10 +511,9 @@ impl<'a> Balance<'a> {
                 bail!("node {node} reported {code:?} during the render")
             }
             Incoming::Closed(_) => {
-                // The port itself is gone: as if node 0 failed.
-                if self.credits.reachable(0) {
-                    self.lose(0, false, now);
-                }
+                // The port itself is gone: as if node 0 failed, whatever
+                // was out already.
+                self.lose(0, false, now);
                 return Ok(true);
             }
             _ => {}
@@ -528,6 +543,10 @@ impl<'a> Balance<'a> {
     /// Hands out again every patch asked about that nobody holds and that
     /// did not come back meanwhile.
     pub fn finish_audit(&mut self, audit: Audit, now: Duration) {
+        // What each holds is known now: a node that refused may have room.
+        for &n in &audit.answered {
+            self.set_full(n, false);
+        }
         for i in audit.asked {
             if audit.held.contains(&i) {
                 // Alive and well: restart its deadline.
@@ -543,9 +562,10 @@ impl<'a> Balance<'a> {
     }
 
     /// The paper's control transputer calculates too: with no node left,
-    /// the host renders the rest itself, with the nodes' own code.
+    /// the host renders the rest itself, with the nodes' own code in the
+    /// nodes' number format, so the picture is the one they would have made.
     pub fn render_locally(&mut self, world: &World, now: Duration) -> Result<()> {
-        let tracer = Tracer::<f32>::new(world).map_err(|e| anyhow!("the world model is unusable: {e:?}"))?;
+        let scene = Scene::new(world).map_err(|e| anyhow!("the world model is unusable: {e:?}"))?;
         for i in 0..self.list.len() {
             if self.done[i] {
                 continue;
@@ -554,7 +574,7 @@ impl<'a> Balance<'a> {
             let mut patch = Vec::with_capacity(rect.pixels() as usize * 3);
             for py in rect.y..rect.y + rect.h as u16 {
                 for px in rect.x..rect.x + rect.w as u16 {
-                    patch.extend_from_slice(&tracer.pixel(px, py));
+                    patch.extend_from_slice(&scene.pixel(px, py));
                 }
             }
             put(&mut self.rgb, self.width, rect, &patch);

@@ -224,10 +224,6 @@ impl NodeCredits {
         }
     }
 
-    pub fn reachable(&self, node: usize) -> bool {
-        self.reachable.get(node) == Some(&true)
-    }
-
     /// The nodes still reachable, in chain order.
     pub fn reachable_nodes(&self) -> Vec<u16> {
         (0..self.nodes() as u16)
@@ -243,16 +239,16 @@ impl NodeCredits {
     }
 
     /// Takes node `n` out, and without a bypass everything beyond it too;
-    /// false if it was out already.
+    /// false if none of those was reachable. A node taken out alone (it
+    /// rebooted) that then fails for good cuts off the nodes beyond it.
     pub fn cut_off(&mut self, n: usize, bypassed: bool) -> bool {
-        if !self.reachable(n) {
-            return false;
-        }
         let end = if bypassed { n + 1 } else { self.nodes() };
-        for r in &mut self.reachable[n..end] {
-            *r = false;
-        }
-        true
+        let Some(cut) = self.reachable.get_mut(n..end) else {
+            return false;
+        };
+        let any = cut.contains(&true);
+        cut.fill(false);
+        any
     }
 }
 

@@ -12,6 +12,9 @@ pub struct FaultFigures {
     pub patches_reissued: u32,
     /// Results that came twice; the second is dropped by patch id.
     pub duplicates_dropped: u32,
+    /// Results for no patch of the render, or whose pixels did not decode:
+    /// dropped, their patches sent again.
+    pub bad_results: u32,
     /// Copies of queued patches sent to idle nodes at the end.
     pub backups_sent: u32,
     /// Frames dropped on every link for a bad CRC or framing.

@@ -9,6 +9,8 @@
 //! [render](render()) over a [`Transport`](crate::transport::Transport).
 
 mod balance;
+#[cfg(test)]
+mod balance_tests;
 mod count;
 mod credits;
 mod faults;

@@ -80,12 +80,17 @@ impl Rejoin {
     pub fn forbid(&mut self) {
         self.forbidden = true;
         self.wanted.clear();
+        // And not the count under way, nor a try of it again later.
+        self.current = None;
     }
 
     /// What to send now, if anything: the count for the next board due.
     /// One that takes longer than `patience`, or that the count ends
     /// short of, is tried again a quarter of that later.
     pub fn next(&mut self, now: Duration, patience: Duration) -> Option<RejoinStep> {
+        if self.forbidden {
+            return None;
+        }
         if self
             .current
             .is_some_and(|(_, _, since)| now.saturating_sub(since) > patience)
@@ -155,5 +160,24 @@ impl Rejoin {
         self.rejoined.push((node, now));
         let beyond = self.counted.iter().copied().filter(|&c| c > node);
         std::iter::once(node).chain(beyond).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_bypass_stops_the_count_under_way_and_its_retries() {
+        let (second, patience) = (Duration::from_secs(1), Duration::from_secs(1));
+        let mut r = Rejoin::default();
+        r.want(1);
+        assert_eq!(r.next(Duration::ZERO, patience), Some(RejoinStep::Count));
+        r.forbid();
+        for t in 1..10 {
+            assert_eq!(r.next(second * t, patience), None, "at {t} s");
+        }
+        r.want(2);
+        assert_eq!(r.next(second * 10, patience), None);
     }
 }

@@ -80,7 +80,11 @@ pub fn render<'a>(
         }
         let mut suspect = false;
         if let Some(item) = conn.recv_until(tick) {
-            last_heard = conn.now();
+            // A closed port says so at once, every time: not the chain heard.
+            if !matches!(item, Incoming::Closed(_)) {
+                last_heard = conn.now();
+            }
+            b.neighbour = if conn.on_spare() { 1 } else { 0 };
             suspect = b.handle(item, job.job, since(conn))?;
             conn.progress(b.progress());
         }
