@@ -220,8 +220,11 @@ pub(super) fn virtual_settings(
 }
 
 pub(super) fn check_chain_sizes(nodes: &[usize]) -> Result<()> {
-    if nodes.is_empty() || nodes.contains(&0) {
-        bail!("--nodes needs chain sizes of at least 1, like 1,2,4");
+    if nodes.is_empty() {
+        bail!("--nodes needs a chain size, like 8, or several, like 1,2,4");
+    }
+    if nodes.contains(&0) {
+        bail!("--nodes needs chain sizes of at least 1, got 0");
     }
     Ok(())
 }
