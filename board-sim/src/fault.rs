@@ -33,6 +33,26 @@ pub enum Fault {
 /// The chance a byte is hit during a burst: every one.
 pub const BURST_NOISE: f64 = 1.0;
 
+/// The latest a fault may strike, and the longest it may last, in seconds
+/// (a million: eleven days, beyond any render; a clock takes no more).
+pub const MAX_FAULT_SECS: f64 = 1e6;
+
+/// Seconds no later and no longer than [`MAX_FAULT_SECS`].
+fn seconds(s: &str) -> Option<f64> {
+    s.parse::<f64>().ok().filter(|v| (0.0..=MAX_FAULT_SECS).contains(v))
+}
+
+impl Fault {
+    /// The highest node the fault names, if it names any.
+    pub fn highest_node(&self) -> Option<usize> {
+        match *self {
+            Fault::Kill { node, .. } | Fault::Stall { node, .. } | Fault::Reboot { node, .. } => Some(node),
+            Fault::Cut { b, .. } | Fault::Burst { b, .. } => Some(b),
+            Fault::Noise { .. } => None,
+        }
+    }
+}
+
 impl fmt::Display for When {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
@@ -45,7 +65,9 @@ impl fmt::Display for When {
 impl FromStr for When {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        let bad = || format!("bad time {s:?}: give seconds (1.5) or a share of patches returned (40%)");
+        let bad = || {
+            format!("bad time {s:?}: give seconds (1.5, at most {MAX_FAULT_SECS}) or a share of patches returned (40%)")
+        };
         match s.strip_suffix('%') {
             Some(p) => p
                 .parse::<f64>()
@@ -53,12 +75,7 @@ impl FromStr for When {
                 .filter(|v| (0.0..=100.0).contains(v))
                 .map(|v| When::Share(v / 100.0))
                 .ok_or_else(bad),
-            None => s
-                .parse::<f64>()
-                .ok()
-                .filter(|v| *v >= 0.0)
-                .map(When::Seconds)
-                .ok_or_else(bad),
+            None => seconds(s).map(When::Seconds).ok_or_else(bad),
         }
     }
 }
@@ -81,11 +98,8 @@ impl FromStr for Fault {
             let (t, d) = t
                 .split_once('+')
                 .ok_or_else(|| format!("fault {spec:?}: expected {form}"))?;
-            let secs: f64 = d
-                .parse()
-                .ok()
-                .filter(|v: &f64| *v >= 0.0)
-                .ok_or_else(|| format!("fault {spec:?}: bad duration {d:?}"))?;
+            let secs = seconds(d)
+                .ok_or_else(|| format!("fault {spec:?}: bad duration {d:?} (0 to {MAX_FAULT_SECS} seconds)"))?;
             Ok((t.parse()?, secs))
         };
         let neighbours = |ab: &str, form: &str| -> Result<(usize, usize), String> {

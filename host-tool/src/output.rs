@@ -61,11 +61,31 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     write_via_temp(path, |file| Ok(file.write_all(bytes)?))
 }
 
+/// The file writing `path` replaces: a symbolic link's target, even one
+/// not made yet (the link stays a link), or `path` itself.
+pub fn write_target(path: &Path) -> std::path::PathBuf {
+    let mut at = path.to_path_buf();
+    // As many links as the kernel follows (ELOOP beyond).
+    for _ in 0..40 {
+        match std::fs::read_link(&at) {
+            Ok(to) => at = at.parent().unwrap_or(Path::new("")).join(to),
+            Err(_) => break,
+        }
+    }
+    at
+}
+
 /// Writes through a temporary file beside `path` and renames it into place.
 /// The temporary file has a name of its own, so two writers never share
-/// one, and it is removed if anything fails.
+/// one, and it is removed if anything fails. Only a plain file is
+/// replaced: a rename would put a file where a device or FIFO was.
 fn write_via_temp(path: &Path, write: impl FnOnce(&mut std::fs::File) -> Result<()>) -> Result<()> {
     use std::os::unix::fs::PermissionsExt;
+    let shown = path;
+    let path = &write_target(path);
+    if std::fs::metadata(path).is_ok_and(|m| !m.is_file()) {
+        anyhow::bail!("cannot write {}: it is not a plain file", shown.display());
+    }
     let dir = path
         .parent()
         .filter(|d| !d.as_os_str().is_empty())
@@ -79,10 +99,12 @@ fn write_via_temp(path: &Path, write: impl FnOnce(&mut std::fs::File) -> Result<
             .permissions(std::fs::Permissions::from_mode(0o666))
             .tempfile_in(dir)?;
         write(tmp.as_file_mut())?;
-        tmp.persist(path)?;
+        // The error alone: with it goes the temporary file, deleted, which
+        // an exit before the error was dropped would leave behind.
+        tmp.persist(path).map_err(|e| e.error)?;
         Ok(())
     };
-    write_and_rename().with_context(|| format!("writing {}", path.display()))
+    write_and_rename().with_context(|| format!("writing {}", shown.display()))
 }
 
 /// Reads an 8-bit RGB or RGBA PNG into RGB bytes.

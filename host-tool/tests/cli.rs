@@ -1,5 +1,6 @@
 //! The `raychain` binary as a user runs it.
 
+use std::os::unix::fs::FileTypeExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -337,7 +338,7 @@ fn bad_values_are_refused_before_any_work() {
     let dir = tempfile::tempdir().unwrap();
     let scene = scenes().join("whitted.toml");
     let scene = scene.to_str().unwrap();
-    let cases: [(&[&str], &str); 8] = [
+    let cases: &[(&[&str], &str)] = &[
         (
             &["render", scene, "--sim", "2", "--baud", "0", "-o", "x.png"],
             "--baud must be 300 to 7812500",
@@ -358,6 +359,60 @@ fn bad_values_are_refused_before_any_work() {
             &["scan", "--sim", "2", "--timeout-ms", "70000"],
             "--timeout-ms at most 65535",
         ),
+        // Numbers clap's f64 takes but no clock or ratio can.
+        (
+            &["render", scene, "--sim", "2", "--stall-timeout", "inf", "-o", "x.png"],
+            "expected a number from 0.1 to 86400",
+        ),
+        (
+            &[
+                "render",
+                scene,
+                "--sim-speed",
+                "host",
+                "--sim-slowdown",
+                "nan",
+                "-o",
+                "x.png",
+            ],
+            "expected a number from 1 to 1000",
+        ),
+        (
+            &["render", scene, "--target", "0", "-o", "x.png"],
+            "expected a share above 0",
+        ),
+        (
+            &["render", scene, "--sim", "4", "--fault", "kill:1@1e30", "-o", "x.png"],
+            "at most 1000000",
+        ),
+        (
+            &["render", scene, "--sim", "4", "--fault", "kill:9@1", "-o", "x.png"],
+            "--fault names node 9, but the chain's nodes are 0 to 3",
+        ),
+        (
+            &["render", scene, "--patch", "1000", "-o", "x.png"],
+            "1000 is not in 1..=32",
+        ),
+        (&["bench", "ratio", scene, "--nodes", "0"], "at least 1, got 0"),
+        (&["bench", "ratio", scene, "--patch", "0"], "0 is not in 1..=32"),
+        (
+            &["bench", "scaling", scene, "--nodes", "100000"],
+            "holds 1024 boards at most",
+        ),
+        // Where the results go, before the work.
+        (
+            &["reference", scene, "-o", "no/such/dir/x.png"],
+            "there is no directory no/such/dir",
+        ),
+        (&["reference", scene, "-o", "x.txt"], "x.txt must end in .png"),
+        (
+            &["bench", "scaling", scene, "-o", "x.png"],
+            "the chart x.png must end in .svg",
+        ),
+        (
+            &["bench", "ratio", scene, "--json", "no/such/dir/x.json"],
+            "there is no directory no/such/dir",
+        ),
     ];
     for (args, says) in cases {
         let started = std::time::Instant::now();
@@ -372,4 +427,50 @@ fn bad_values_are_refused_before_any_work() {
         );
     }
     assert!(!dir.path().join("x.png").exists());
+}
+
+#[test]
+fn an_output_never_takes_the_place_of_a_directory_a_fifo_or_another_output() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scenes().join("whitted.toml");
+    let scene = scene.to_str().unwrap();
+    std::fs::create_dir(dir.path().join("taken.png")).unwrap();
+    let fifo = dir.path().join("fifo.json");
+    assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    let small = ["render", scene, "--sim", "2", "--size", "16x16", "--no-preview"];
+    let cases: [(&[&str], &str); 3] = [
+        (&["-o", "taken.png"], "cannot write taken.png: it is a directory"),
+        (
+            &["-o", "x.png", "--stats-json", "fifo.json"],
+            "cannot write fifo.json: it is not a plain file",
+        ),
+        (
+            &["-o", "x.png", "--stats-json", "x.png"],
+            "x.png is given as both the output and --stats-json",
+        ),
+    ];
+    for (args, says) in cases {
+        let out = raychain(&[&small[..], args].concat(), dir.path());
+        let err = text(&out.stderr);
+        assert!(!out.status.success() && err.contains(says), "{args:?}: {err}");
+    }
+    // Nothing written, nothing replaced, no temporary file left.
+    let left: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    let mut left = left;
+    left.sort();
+    assert_eq!(left, ["fifo.json", "taken.png"]);
+    assert!(std::fs::metadata(&fifo).unwrap().file_type().is_fifo());
+    // A symbolic link is written through: it stays a link, to the picture.
+    std::os::unix::fs::symlink("real.png", dir.path().join("link.png")).unwrap();
+    let out = raychain(&[&small[..], &["-o", "link.png"]].concat(), dir.path());
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(std::fs::symlink_metadata(dir.path().join("link.png"))
+        .unwrap()
+        .file_type()
+        .is_symlink());
+    let (w, h, _) = host_tool::output::read_png(&dir.path().join("real.png")).unwrap();
+    assert_eq!((w, h), (16, 16));
 }

@@ -107,7 +107,7 @@ pub struct RatioArgs {
     scene: PathBuf,
     #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16")]
     nodes: Vec<usize>,
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = super::patch_edge())]
     patch: u8,
     #[arg(long, value_name = "WxH", value_parser = parse_size)]
     size: Option<(u16, u16)>,
@@ -126,7 +126,7 @@ pub struct CalibrateArgs {
     scenes: Vec<PathBuf>,
     #[arg(long, value_name = "WxH", value_parser = parse_size, default_value = "48x48")]
     size: (u16, u16),
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = super::patch_edge())]
     patch: u8,
     /// Where the model goes (the one raychain is built with by default).
     #[arg(short, long, default_value = "host-tool/cost-model.json")]
@@ -219,12 +219,18 @@ pub(super) fn virtual_settings(
     })
 }
 
+/// The longest virtual chain: eight times the longest the benchmarks run.
+pub const MAX_VIRTUAL_NODES: usize = 1024;
+
 pub(super) fn check_chain_sizes(nodes: &[usize]) -> Result<()> {
     if nodes.is_empty() {
         bail!("--nodes needs a chain size, like 8, or several, like 1,2,4");
     }
     if nodes.contains(&0) {
         bail!("--nodes needs chain sizes of at least 1, got 0");
+    }
+    if let Some(n) = nodes.iter().find(|&&n| n > MAX_VIRTUAL_NODES) {
+        bail!("--nodes {n}: a virtual chain holds {MAX_VIRTUAL_NODES} boards at most; longer ones run for minutes");
     }
     Ok(())
 }
@@ -235,10 +241,10 @@ fn scaling(args: ScalingArgs) -> Result<()> {
     let number = args.number.for_scene(&scene)?;
     check_chain_sizes(&args.nodes)?;
     super::chain::check_baud(args.baud)?;
-    super::check_writable(&args.output)?;
-    if let Some(path) = &args.json {
-        super::check_writable(path)?;
-    }
+    super::Outputs::new()
+        .chart(&args.output, "the chart")
+        .json(args.json.as_deref(), "--json")
+        .check()?;
     let mut noise = 0.0;
     let mut bursts = Vec::new();
     for f in &args.fault {
@@ -328,6 +334,7 @@ fn scaling(args: ScalingArgs) -> Result<()> {
 }
 
 fn calibrate(args: CalibrateArgs) -> Result<()> {
+    super::Outputs::new().json(Some(&args.output), "the model").check()?;
     let mut runs = Vec::new();
     // SCENE@WxH gives a scene its own size: a heavy scene can be measured smaller.
     let mut sized = Vec::new();
@@ -389,6 +396,8 @@ fn calibrate(args: CalibrateArgs) -> Result<()> {
 }
 
 fn ratio(args: RatioArgs) -> Result<()> {
+    check_chain_sizes(&args.nodes)?;
+    super::Outputs::new().json(args.json.as_deref(), "--json").check()?;
     let scene = load_sized(&args.scene, args.size)?;
     // The paper's chain: its patches, credits and pixels.
     let base = host_tool::tools::bench::VirtualSettings {
@@ -398,6 +407,7 @@ fn ratio(args: RatioArgs) -> Result<()> {
         },
         ..Default::default()
     };
+    base.schedule.check()?;
     out!(
         "{}, patch {}: one slot a node, 2n requests (the paper's unbuffered chain)",
         scene_and_size(&args.scene, &scene),
@@ -439,6 +449,7 @@ fn ratio(args: RatioArgs) -> Result<()> {
 
 fn host_link(args: HostLinkArgs) -> Result<()> {
     use host_tool::rp2040::HostLink;
+    super::Outputs::new().json(args.json.as_deref(), "--json").check()?;
     let pico = args.pico.config();
     let scene = Scene::load(&args.scene)?;
     out!(
@@ -485,6 +496,7 @@ fn chain(args: ChainCheckArgs) -> Result<()> {
         bail!("--number auto is not a setting both chains can share; give f32 or fixed");
     };
     check_chain_sizes(&args.nodes)?;
+    super::Outputs::new().json(args.json.as_deref(), "--json").check()?;
     let base = virtual_settings(&args.scene, &scene, &args.schedule, number, args.pico.baud)?;
     let pico = args.pico.config();
     out!(

@@ -70,7 +70,7 @@ pub struct ChainArgs {
     #[arg(long, value_enum, default_value_t = SimSpeed::Rp2040)]
     pub sim_speed: SimSpeed,
     /// At host speed, render this many times slower than the host.
-    #[arg(long, default_value_t = 1.0, value_name = "K")]
+    #[arg(long, default_value_t = 1.0, value_name = "K", value_parser = super::parse_slowdown)]
     pub sim_slowdown: f64,
 }
 
@@ -99,6 +99,18 @@ pub fn check_timing(t: LinkTiming) -> Result<()> {
         bail!(
             "--timeout-ms {to} is under two heartbeats (--heartbeat-ms {hb}): a busy board's heartbeat may come \
              half a heartbeat late, and its neighbours would take it for lost"
+        );
+    }
+    Ok(())
+}
+
+/// Refuses a fault aimed at a node the chain of `nodes` does not have: it
+/// would never strike, and the run would pass for one that survived it.
+pub fn check_fault_nodes(faults: &[board_sim::Fault], nodes: usize) -> Result<()> {
+    if let Some(k) = faults.iter().filter_map(|f| f.highest_node()).find(|&k| k >= nodes) {
+        bail!(
+            "--fault names node {k}, but the chain's nodes are 0 to {}",
+            nodes.saturating_sub(1)
         );
     }
     Ok(())
@@ -160,6 +172,7 @@ impl ChainArgs {
             if !kills_only {
                 bail!("{}", only_sim("faults other than kill"));
             }
+            check_fault_nodes(&self.fault, nodes)?;
             return Ok(Target::Rp2040(Rp2040Config {
                 bootrom: self.rp2040_bootrom.clone(),
                 firmware: self.firmware.clone(),
@@ -192,10 +205,11 @@ impl ChainArgs {
                     eprintln!("no --port given: using 4 simulated boards");
                     4
                 });
+                check_fault_nodes(&self.fault, nodes)?;
                 Target::Sim(ChainConfig {
                     nodes,
                     baud: self.baud,
-                    slowdown: self.sim_slowdown.max(1.0),
+                    slowdown: self.sim_slowdown,
                     bypass: self.bypass,
                     faults: self.fault.clone(),
                     ..ChainConfig::default()

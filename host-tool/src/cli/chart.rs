@@ -32,6 +32,10 @@ pub struct ChartArgs {
 pub fn run(args: ChartArgs) -> Result<()> {
     use host_tool::tools::chart::Point;
     use protocol::NumberFormat;
+    super::Outputs::new()
+        .chart(&args.output, "the chart")
+        .json(args.json.as_deref(), "--json")
+        .check()?;
     host_tool::tools::chart::load_font()?;
     // The real chip's cycles too, when its boot ROM is at hand.
     let rom = host_tool::rp2040::bootrom(args.rp2040_bootrom.as_deref());

@@ -4,6 +4,7 @@ pub mod bench;
 pub mod chain;
 pub mod chart;
 pub mod compare;
+pub mod outputs;
 pub mod reference;
 pub mod render;
 pub mod scan;
@@ -15,6 +16,8 @@ use anyhow::{Context, Result};
 use host_tool::scene::Scene;
 use protocol::NumberFormat;
 use std::path::{Path, PathBuf};
+
+pub use outputs::Outputs;
 
 /// `--number`: the arithmetic the nodes render with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -59,6 +62,37 @@ pub fn parse_size(s: &str) -> Result<(u16, u16), String> {
     Ok((w, h))
 }
 
+/// A number within `lo..=hi`: clap's own `f64` parser takes `inf` and `NaN`.
+fn number_in(s: &str, lo: f64, hi: f64) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if (lo..=hi).contains(&v) => Ok(v),
+        _ => Err(format!("expected a number from {lo} to {hi}, got {s:?}")),
+    }
+}
+
+/// `--stall-timeout`: seconds, a tenth to a day.
+pub fn parse_stall_timeout(s: &str) -> Result<f64, String> {
+    number_in(s, 0.1, 86_400.0)
+}
+
+/// `--sim-slowdown`: 1 (host speed) to 1000 times slower.
+pub fn parse_slowdown(s: &str) -> Result<f64, String> {
+    number_in(s, 1.0, 1000.0)
+}
+
+/// `--target`: a share of the smallest feature, above 0 and at most 1.
+pub fn parse_target(s: &str) -> Result<f64, String> {
+    match number_in(s, 0.0, 1.0) {
+        Ok(v) if v > 0.0 => Ok(v),
+        _ => Err(format!("expected a share above 0 and at most 1, got {s:?}")),
+    }
+}
+
+/// A patch's edge, 1 to [`protocol::MAX_PATCH_EDGE`] pixels.
+pub fn patch_edge() -> clap::builder::RangedI64ValueParser<u8> {
+    clap::value_parser!(u8).range(1..=protocol::MAX_PATCH_EDGE as i64)
+}
+
 /// A scene file, at `size` if one is given.
 pub fn load_sized(path: &Path, size: Option<(u16, u16)>) -> Result<Scene> {
     let mut scene = Scene::load(path)?;
@@ -81,30 +115,6 @@ pub fn scenes_or_bundled(asked: &[PathBuf]) -> Result<Vec<PathBuf>> {
         .collect();
     found.sort();
     Ok(found)
-}
-
-/// Refuses an output path whose directory cannot take a file, by making
-/// (and dropping) a temporary file beside where it will go.
-pub fn check_writable(path: &Path) -> Result<()> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    if !dir.is_dir() {
-        anyhow::bail!(
-            "cannot write {}: there is no directory {}",
-            path.display(),
-            dir.display()
-        );
-    }
-    tempfile::NamedTempFile::new_in(dir).map(drop).map_err(|e| {
-        anyhow::anyhow!(
-            "cannot write {}: {} refuses new files ({})",
-            path.display(),
-            dir.display(),
-            e.kind()
-        )
-    })
 }
 
 pub fn write_json(path: &Path, json: String) -> Result<()> {

@@ -20,6 +20,11 @@ pub struct ReferenceArgs {
 }
 
 pub fn run(args: ReferenceArgs) -> Result<()> {
+    let mut outputs = super::Outputs::new().png(&args.output, "the output");
+    if args.object_ids {
+        outputs = outputs.png(&host_tool::quality::ids_path(&args.output), "the object ids");
+    }
+    outputs.check()?;
     let scene = load_sized(&args.scene, args.size)?;
     // The f32 world (placed as written, with its epsilons) traced in f64:
     // against it, a method's figures measure its arithmetic alone.

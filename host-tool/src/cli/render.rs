@@ -3,7 +3,7 @@
 use super::chain::ChainArgs;
 use super::schedule::ScheduleArgs;
 use super::{load_sized, parse_size, write_json, Number};
-use anyhow::{bail, Result};
+use anyhow::Result;
 use clap::Args;
 use host_tool::out;
 use host_tool::output::{write_png, Preview};
@@ -33,13 +33,13 @@ pub struct RenderArgs {
     #[arg(long)]
     no_preview: bool,
     /// Give up when no result arrives for this many seconds.
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = 20.0, value_parser = super::parse_stall_timeout)]
     stall_timeout: f64,
     /// The arithmetic the nodes render with.
     #[arg(long, value_enum, default_value_t = Number::F32)]
     number: Number,
     /// Largest predicted error a format may have, as a share of the scene's smallest feature.
-    #[arg(long, default_value_t = host_tool::fit::DEFAULT_TARGET)]
+    #[arg(long, default_value_t = host_tool::fit::DEFAULT_TARGET, value_parser = super::parse_target)]
     target: f64,
     /// Also write what each pixel's central ray hits first, as OUTPUT.ids.png.
     #[arg(long)]
@@ -58,14 +58,12 @@ pub fn run(args: RenderArgs) -> Result<()> {
         )
         .with_extension("png")
     });
-    if output.extension().is_none_or(|e| !e.eq_ignore_ascii_case("png")) {
-        bail!("output {} must end in .png", output.display());
-    }
     // Where the results go must take them, before any work is done.
-    super::check_writable(&output)?;
-    if let Some(path) = &args.stats_json {
-        super::check_writable(path)?;
+    let mut outputs = super::Outputs::new().png(&output, "the output");
+    if args.object_ids {
+        outputs = outputs.png(&host_tool::quality::ids_path(&output), "the object ids");
     }
+    outputs.json(args.stats_json.as_deref(), "--stats-json").check()?;
     let mut settings = RenderSettings {
         schedule: args.schedule.schedule(),
         timing: args.chain.timing(),
@@ -73,7 +71,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
         target: args.target,
         ..RenderSettings::default()
     };
-    settings.timeouts.stall = Duration::from_secs_f64(args.stall_timeout.max(0.1));
+    settings.timeouts.stall = Duration::from_secs_f64(args.stall_timeout);
     // An RP2040 has no FPU: the format the fit would choose for one.
     let number = scene.number_format(settings.number, settings.target, false)?;
     let target = args.chain.target_for(&scene, number)?;

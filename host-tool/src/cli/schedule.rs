@@ -14,7 +14,7 @@ pub struct ScheduleArgs {
     /// Patch edge in pixels (1 to 32; over 16, a detailed patch no frame
     /// holds is quartered, before the render by the host's estimate, or
     /// when the node finds it too big).
-    #[arg(long)]
+    #[arg(long, value_parser = super::patch_edge())]
     patch: Option<u8>,
     /// Patches each node holds at once (1 to 32), its credits shared: 2 is
     /// the paper's throughput buffer.

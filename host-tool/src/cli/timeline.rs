@@ -45,10 +45,10 @@ pub fn run(args: TimelineArgs) -> Result<()> {
     if args.bucket_ms == 0 || args.groups == 0 {
         bail!("--bucket-ms and --groups must be at least 1");
     }
-    super::check_writable(&args.output)?;
-    if let Some(path) = &args.json {
-        super::check_writable(path)?;
-    }
+    super::Outputs::new()
+        .chart(&args.output, "the chart")
+        .json(args.json.as_deref(), "--json")
+        .check()?;
     let s = VirtualSettings {
         nodes: args.nodes,
         ..super::bench::virtual_settings(&args.scene, &scene, &args.schedule, number, args.baud)?

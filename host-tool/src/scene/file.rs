@@ -58,11 +58,15 @@ impl<T: Copy> Vec3<T> {
 
 impl<'de, T: Deserialize<'de>> Deserialize<'de> for Vec3<T> {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        let whole = Spanned::<[Spanned<T>; 3]>::deserialize(d)?;
-        Ok(Vec3 {
-            span: whole.span(),
-            parts: whole.into_inner(),
-        })
+        // A Vec first: serde's arrays take the first three of a longer list
+        // and drop the rest unread.
+        let whole = Spanned::<Vec<Spanned<T>>>::deserialize(d)?;
+        let span = whole.span();
+        let parts: [Spanned<T>; 3] = whole
+            .into_inner()
+            .try_into()
+            .map_err(|v: Vec<_>| serde::de::Error::invalid_length(v.len(), &"3 numbers"))?;
+        Ok(Vec3 { span, parts })
     }
 }
 

@@ -301,3 +301,32 @@ fn a_number_on_a_later_line_of_an_array_is_found_there() {
         "{e}"
     );
 }
+
+#[test]
+fn a_vector_of_more_or_fewer_than_three_numbers_is_refused_at_its_line() {
+    for (eye, found) in [("[0, 1, -5, 4]", 4), ("[0, 1]", 2), ("[0, 1, -5, 2, 3]", 5)] {
+        let bad = GOOD.replace("eye = [0, 1, -5]", &format!("eye = {eye}"));
+        let e = parse(&bad).err().unwrap();
+        assert_eq!(
+            (e.line, e.field.as_deref()),
+            (Some(3), Some("camera.eye")),
+            "{eye}: {e}"
+        );
+        assert!(
+            e.message.contains(&format!("invalid length {found}, expected 3")),
+            "{eye}: {e}"
+        );
+    }
+}
+
+#[test]
+fn too_many_spheres_says_how_many_and_the_limit() {
+    let extra = "\n[[sphere]]\ncenter = [0, 1, 0]\nradius = 1\nmaterial = \"red\"\n".repeat(40);
+    let s = parse(&(GOOD.to_owned() + &extra)).unwrap();
+    let e = s.world(NumberFormat::F32).unwrap_err().to_string();
+    let most = protocol::MAX_SPHERES;
+    assert!(
+        e.contains(&format!("41 spheres, but the wire format holds {most} at most")),
+        "{e}"
+    );
+}

@@ -218,7 +218,7 @@ impl Scene {
                     }
                 })),
         );
-        let full = |what: &str| anyhow::anyhow!("{}: too many {what} for the wire format", self.path.display());
+        let full = |what: String| anyhow::anyhow!("{}: {what}", self.path.display());
         let (materials, spheres, planes, lights) = (
             materials.map_err(full)?,
             spheres.map_err(full)?,
@@ -264,10 +264,16 @@ impl Scene {
 
 /// The items as a fixed-capacity wire list, or the list's name when they
 /// do not fit.
-fn bounded<T, const N: usize>(what: &'static str, items: impl Iterator<Item = T>) -> Result<HVec<T, N>, &'static str> {
+fn bounded<T, const N: usize>(what: &'static str, items: impl Iterator<Item = T>) -> Result<HVec<T, N>, String> {
     let mut out = HVec::new();
+    let mut count = 0;
     for item in items {
-        out.push(item).map_err(|_| what)?;
+        count += 1;
+        // Counted on past the limit, so the message can say how far over it is.
+        let _ = out.push(item);
+    }
+    if count > N {
+        return Err(format!("{count} {what}, but the wire format holds {N} at most"));
     }
     Ok(out)
 }
