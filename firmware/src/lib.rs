@@ -14,7 +14,9 @@
 //! traits, and whether a frame waits): a board supplies two and a clock and
 //! calls [`node::Node::poll`] from its main loop.
 #![no_std]
-#![forbid(unsafe_code)]
+// Denied, not forbidden: the one exception is `board-sqrtf`'s call of the
+// C symbol a board's HAL defines (scalar.rs).
+#![deny(unsafe_code)]
 
 #[macro_use]
 mod fmt;
