@@ -73,8 +73,10 @@ impl<'de, T: Deserialize<'de>> Deserialize<'de> for Vec3<T> {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Image {
-    pub width: Spanned<u16>,
-    pub height: Spanned<u16>,
+    /// Signed and wide, so that -1 or 100000 meets the range check (which
+    /// names it) rather than the type's.
+    pub width: Spanned<i32>,
+    pub height: Spanned<i32>,
     pub samples: Spanned<u8>,
     /// Supersample only where the grid's corners differ by more than this.
     pub adaptive: Spanned<f32>,

@@ -54,12 +54,13 @@ pub struct Scene {
 }
 
 impl Scene {
+    /// Checked to be 1 to 8192 when the file was read.
     pub fn width(&self) -> u16 {
-        *self.file.image.width.get_ref()
+        (*self.file.image.width.get_ref()).clamp(0, u16::MAX.into()) as u16
     }
 
     pub fn height(&self) -> u16 {
-        *self.file.image.height.get_ref()
+        (*self.file.image.height.get_ref()).clamp(0, u16::MAX.into()) as u16
     }
 
     /// Scales the whole scene by `k` about the origin: in exact arithmetic
@@ -88,8 +89,8 @@ impl Scene {
 
     /// Overrides the image size (the CLI's `--size`).
     pub fn set_size(&mut self, width: u16, height: u16) {
-        self.file.image.width = Spanned::new(0..0, width);
-        self.file.image.height = Spanned::new(0..0, height);
+        self.file.image.width = Spanned::new(0..0, width.into());
+        self.file.image.height = Spanned::new(0..0, height.into());
     }
 }
 

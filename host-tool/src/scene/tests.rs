@@ -153,6 +153,8 @@ fn out_of_range_and_non_finite_numbers_are_refused() {
     let cases = "
         [image] | width = 0 | image.width | must be 1 to 8192, got 0
         [image] | height = 8193 | image.height | must be 1 to 8192, got 8193
+        [image] | width = 100000 | image.width | must be 1 to 8192, got 100000
+        [image] | height = -1 | image.height | must be 1 to 8192, got -1
         [image] | samples = 17 | image.samples | must be 1 to 16, got 17
         [image] | samples = 0 | image.samples | got 0
         [image] | adaptive = nan | image.adaptive | must be 0 (off) to 1, got nan
