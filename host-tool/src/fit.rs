@@ -22,7 +22,7 @@ const F32_EPSILON: f64 = 1.0 / 16_777_216.0;
 pub const DEFAULT_TARGET: f64 = 1.0 / 256.0;
 
 /// What the error prediction needs to know of a scene.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct Metrics {
     pub bounds: Bounds,
     /// The smallest length the picture depends on.
@@ -30,6 +30,8 @@ pub struct Metrics {
     /// The largest distance-to-size ratio of a feature seen from the eye: a
     /// direction error of δ radians moves a hit by δ times the distance.
     pub angular_ratio: f64,
+    /// The feature with that ratio, as an error names it (`sphere[2], line 14`).
+    pub angular_at: String,
     /// The largest image edge times the samples per pixel edge: primary
     /// rays are placed with integers up to twice this.
     pub sample_span: u32,
@@ -171,10 +173,11 @@ fn verdict(n: NumberFormat, m: &Metrics) -> String {
 fn refuse(m: &Metrics, target: f64) -> Result<NumberFormat> {
     let each = [NumberFormat::Fixed16, NumberFormat::F32].map(|n| verdict(n, m));
     bail!(
-        "no number format can render this scene within {target:.1e} of its smallest feature ({:.3e} in a scene reaching {:.3e}, seen at up to {:.3e} times its size): {}",
+        "no number format can render this scene within {target:.1e} of its smallest feature ({:.3e} in a scene reaching {:.3e}, seen at up to {:.3e} times its size, {}): {}",
         m.smallest_feature,
         m.bounds.reach(),
         m.angular_ratio,
+        if m.angular_at.is_empty() { "from the eye" } else { &m.angular_at },
         each.join("; ")
     )
 }

@@ -234,6 +234,11 @@ impl Scene {
         Ok(scene)
     }
 
+    /// The line `span` starts on, if the file wrote it.
+    pub(super) fn line(&self, span: &Range<usize>) -> Option<usize> {
+        line_of(&self.text, span)
+    }
+
     pub(super) fn err(&self, span: &Range<usize>, field: String, message: String) -> SceneError {
         SceneError {
             file: self.path.clone(),

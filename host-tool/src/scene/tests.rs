@@ -332,3 +332,14 @@ fn too_many_spheres_says_how_many_and_the_limit() {
         "{e}"
     );
 }
+
+#[test]
+fn a_scene_no_format_can_render_names_what_is_seen_from_where() {
+    let s = parse(&GOOD.replace("eye = [0, 1, -5]", "eye = [0, 1, -1e9]")).unwrap();
+    let e = s
+        .number_format(None, crate::fit::DEFAULT_TARGET, false)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("no number format can render this scene"), "{e}");
+    assert!(e.contains("sphere[0] at line 10 from camera.eye at line 3"), "{e}");
+}

@@ -107,10 +107,24 @@ impl Scene {
         let f = &self.file;
         let eye = f.camera.eye.get();
         let mut angular = 0.0f64;
-        for s in &f.sphere {
-            angular = angular.max(norm(sub(eye, s.center.get().map(f64::from))) / *s.radius.get_ref() as f64);
+        // Which feature sets the ratio, as an error should name it.
+        let mut angular_at = String::new();
+        let at = |what: String, span: &std::ops::Range<usize>| match self.line(span) {
+            Some(line) => format!("{what} at line {line}"),
+            None => what,
+        };
+        let from = at("camera.eye".into(), &f.camera.eye.span);
+        let mut widest = |ratio: f64, what: String, span: std::ops::Range<usize>| {
+            if ratio > angular {
+                angular = ratio;
+                angular_at = format!("{} from {from}", at(what, &span));
+            }
+        };
+        for (i, s) in f.sphere.iter().enumerate() {
+            let ratio = norm(sub(eye, s.center.get().map(f64::from))) / *s.radius.get_ref() as f64;
+            widest(ratio, format!("sphere[{i}]"), s.center.span.clone());
         }
-        for p in &f.plane {
+        for (i, p) in f.plane.iter().enumerate() {
             let Some(size) = f
                 .materials
                 .get(p.material.get_ref())
@@ -121,7 +135,8 @@ impl Scene {
             };
             let n = p.normal.get().map(f64::from);
             let h = sub(eye, p.point.get().map(f64::from));
-            angular = angular.max((h[0] * n[0] + h[1] * n[1] + h[2] * n[2]).abs() / norm(n) / size);
+            let ratio = (h[0] * n[0] + h[1] * n[1] + h[2] * n[2]).abs() / norm(n) / size;
+            widest(ratio, format!("plane[{i}]'s checker"), p.point.span.clone());
         }
         let sample_span = self.width().max(self.height()) as u32 * *f.image.samples.get_ref() as u32;
         let bounds = self.fit_box();
@@ -130,6 +145,7 @@ impl Scene {
             bounds,
             smallest_feature: self.smallest_feature(),
             angular_ratio: angular,
+            angular_at,
             sample_span,
         }
     }
