@@ -14,8 +14,8 @@
 //! traits, and whether a frame waits): a board supplies two and a clock and
 //! calls [`node::Node::poll`] from its main loop.
 #![no_std]
-// Denied, not forbidden: the one exception is `board-sqrtf`'s call of the
-// C symbol a board's HAL defines (scalar.rs).
+// Denied, not forbidden: the exceptions are the f32 square root's, the FPU
+// instruction or the C symbol a board's HAL defines (scalar.rs).
 #![deny(unsafe_code)]
 
 #[macro_use]

@@ -80,14 +80,16 @@ macro_rules! ieee_scalar {
 
 ieee_scalar!(f32, sqrtf, libm::floorf);
 
-/// An f32 square root: libm's, in software, unless the board's HAL defines
-/// the C symbol `sqrtf` better (`board-sqrtf`; rp2040-hal's is the boot
-/// ROM's: whitted-aa 5.9% fewer cycles a pixel on a Pico). Either is
-/// correctly rounded, as IEEE 754 asks of a root, so pictures do not change.
-#[cfg(not(feature = "board-sqrtf"))]
+/// An f32 square root: the FPU's one instruction where there is an FPU (a
+/// hard-float Cortex-M: libm knows no Arm FPU and roots in software), the
+/// C symbol `sqrtf` where the board's HAL defines it better (`board-sqrtf`;
+/// rp2040-hal's is the boot ROM's: whitted-aa 5.9% fewer cycles a pixel on
+/// a Pico), else libm's. Each is correctly rounded, as IEEE 754 asks of a
+/// root, so the pictures do not change.
+#[cfg(not(any(feature = "board-sqrtf", all(target_arch = "arm", target_abi = "eabihf"))))]
 use libm::sqrtf;
 
-#[cfg(feature = "board-sqrtf")]
+#[cfg(all(feature = "board-sqrtf", not(all(target_arch = "arm", target_abi = "eabihf"))))]
 #[allow(unsafe_code)]
 fn sqrtf(x: f32) -> f32 {
     extern "C" {
@@ -95,6 +97,28 @@ fn sqrtf(x: f32) -> f32 {
     }
     // SAFETY: a pure function of its argument, which the board links in.
     unsafe { sqrtf(x) }
+}
+
+#[cfg(all(target_arch = "arm", target_abi = "eabihf"))]
+#[allow(unsafe_code)]
+fn sqrtf(x: f32) -> f32 {
+    let root: u32;
+    // s0 is saved and restored around it: asm! names FPU registers only on
+    // targets with double precision (`vfp2`), and these have single only.
+    // SAFETY: touches s0, restored, and its own stack slot, nothing else.
+    unsafe {
+        core::arch::asm!(
+            "vpush {{s0}}",
+            "vmov s0, {x}",
+            "vsqrt.f32 s0, s0",
+            "vmov {root}, s0",
+            "vpop {{s0}}",
+            x = in(reg) x.to_bits(),
+            root = lateout(reg) root,
+            options(pure, nomem),
+        );
+    }
+    f32::from_bits(root)
 }
 ieee_scalar!(f64, libm::sqrt, libm::floor);
 
