@@ -491,9 +491,9 @@ mod shipped {
     use super::*;
 
     /// The model raychain is built with fits the real firmware closely. The
-    /// worst patch is the lightest kind, 16 pixels of background that meet
-    /// nothing (40 000 cycles in f32): a link's interrupt in one of them is
-    /// a tenth of it.
+    /// worst patch is the lightest kind, background that meets nothing,
+    /// into which a link's interrupt falls: in 4×4 patches that was 16.7%
+    /// of one in Q16.16, which is why the model is fitted in 8×8 patches.
     #[test]
     fn the_shipped_model_was_calibrated_and_fits() {
         let m = CostModel::calibrated().unwrap();
