@@ -3,36 +3,13 @@
 //! delivered once, or, cut short by the reset, not at all; never twice,
 //! never spliced.
 
+mod common;
+
+use common::{message, number};
 use protocol::arq::flag;
-use protocol::{Arq, Heard, Message, Patch};
+use protocol::{Arq, Heard, Message};
 
 type End = Arq<3072>;
-
-fn render(i: u32) -> Message {
-    Message::Render(Patch {
-        job: 1,
-        patch: i,
-        to: 0,
-        x: 0,
-        y: 0,
-        w: 8,
-        h: 8,
-    })
-}
-
-/// A result of 600 bytes, which a fresh link cuts into pieces.
-fn result(i: u32) -> Message {
-    Message::Pixels(protocol::Pixels {
-        job: 1,
-        patch: i,
-        node: 0,
-        encoding: protocol::PixelEncoding::Rgb888,
-        idle: 0,
-        elapsed: 0,
-        ticks: 0,
-        data: heapless::Vec::from_iter((0..600).map(|k| (k + i) as u8)),
-    })
-}
 
 /// The next frame `from` puts on the wire, whole; empty if none.
 fn frame(from: &mut End) -> Vec<u8> {
@@ -57,18 +34,12 @@ fn frames(from: &mut End) -> Vec<u8> {
 /// that a result came whole.
 fn feed(to: &mut End, bytes: &[u8], got: &mut Vec<u32>) {
     for &b in bytes {
-        match to.push(b) {
-            Some(Heard::Message(Message::Render(p))) => got.push(p.patch),
-            Some(Heard::Message(Message::Pixels(p))) => {
-                assert!(
-                    p.data.iter().enumerate().all(|(k, &b)| b == (k as u32 + p.patch) as u8),
-                    "result {} spliced",
-                    p.patch
-                );
-                got.push(p.patch)
+        if let Some(Heard::Message(m)) = to.push(b) {
+            match number(&m) {
+                Some(i) => got.push(i),
+                None if m == Message::Heartbeat => {}
+                None => panic!("delivered {m:?}"),
             }
-            Some(Heard::Message(m)) if m != Message::Heartbeat => panic!("delivered {m:?}"),
-            _ => {}
         }
     }
 }
@@ -92,7 +63,7 @@ fn settle(a: &mut End, b: &mut End) -> Vec<u32> {
 fn warm(n: u32) -> (End, End) {
     let (mut a, mut b) = (End::new(), End::new());
     for i in 0..n {
-        assert!(a.send(&render(i)));
+        assert!(a.send(&message(i, false)));
         assert_eq!(settle(&mut a, &mut b), [i]);
     }
     (a, b)
@@ -103,9 +74,9 @@ fn a_rebooted_sender_is_heard_once_wherever_its_peer_had_counted_to() {
     for n in [0, 1, 2, 95, 96, 97, 255, 256, 257] {
         let (_, mut b) = warm(n);
         let mut a = End::new();
-        assert!(a.send(&render(1000)));
+        assert!(a.send(&message(1000, false)));
         assert_eq!(settle(&mut a, &mut b), [1000], "after {n} frames");
-        assert!(a.send(&render(1001)));
+        assert!(a.send(&message(1001, false)));
         assert_eq!(settle(&mut a, &mut b), [1001], "after {n} frames");
     }
 }
@@ -118,7 +89,7 @@ fn a_rebooted_sender_racing_its_peers_old_acknowledgement_is_heard_once() {
         b.send(&Message::Heartbeat);
         let stale = frames(&mut b);
         let mut a = End::new();
-        assert!(a.send(&render(1000)));
+        assert!(a.send(&message(1000, false)));
         let mut got = Vec::new();
         let first = frames(&mut a);
         feed(&mut b, &first, &mut got);
@@ -132,7 +103,7 @@ fn a_rebooted_sender_racing_its_peers_old_acknowledgement_is_heard_once() {
 fn a_reset_sender_starts_a_new_message_not_the_half_one_its_peer_holds() {
     // The old sender's last frame: the head of a result, numbered 255.
     let mut raw = [0u8; 1024];
-    let n = protocol::serialize(&result(7), &mut raw).unwrap();
+    let n = protocol::serialize(&message(7, true), &mut raw).unwrap();
     let head = protocol::Trailer {
         flags: flag::DATA | flag::SYN | flag::MORE,
         seq: 255,
@@ -146,14 +117,14 @@ fn a_reset_sender_starts_a_new_message_not_the_half_one_its_peer_holds() {
     assert!(got.is_empty());
     // Reset, the sender starts from 0: the very number b expects next.
     let mut a = End::new();
-    assert!(a.send(&render(8)));
+    assert!(a.send(&message(8, false)));
     assert_eq!(settle(&mut a, &mut b), [8]);
 }
 
 #[test]
 fn a_receiver_reset_mid_message_skips_its_rest_and_takes_the_next() {
     let (mut a, mut b) = (End::new(), End::new());
-    assert!(a.send(&result(7)));
+    assert!(a.send(&message(7, true)));
     let mut got = Vec::new();
     for _ in 0..2 {
         let f = frame(&mut a);
@@ -164,7 +135,7 @@ fn a_receiver_reset_mid_message_skips_its_rest_and_takes_the_next() {
     assert!(got.is_empty());
     // b reboots while a is part way through the result.
     let mut b = End::new();
-    assert!(a.send(&render(8)));
-    assert!(a.send(&result(9)));
+    assert!(a.send(&message(8, false)));
+    assert!(a.send(&message(9, true)));
     assert_eq!(settle(&mut a, &mut b), [8, 9], "the rest of result 7 went as a message");
 }

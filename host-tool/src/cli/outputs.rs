@@ -82,7 +82,7 @@ fn resolved(path: &Path) -> PathBuf {
 
 /// Refuses an output path that is not a plain file or whose directory
 /// cannot take a file (by making, and dropping, a temporary file there).
-pub fn check_writable(path: &Path) -> Result<()> {
+fn check_writable(path: &Path) -> Result<()> {
     let target = host_tool::output::write_target(path);
     if let Ok(meta) = std::fs::metadata(&target) {
         if meta.is_dir() {

@@ -2,34 +2,12 @@
 //! nodes that reboot and then fail, refusals, copies, results that make no
 //! sense, and no node left at all.
 
-use super::{patches, Balance, Credits, Order, Priced, Rect};
+use super::{patches, test_chain as chain, Balance, Credits, Order, Priced, Rect};
 use crate::link::Incoming;
-use protocol::{ErrorCode, Message, NodeInfo, PixelEncoding, Pixels, SceneCapacity, UNCOUNTED};
+use protocol::{ErrorCode, Message, PixelEncoding, Pixels, UNCOUNTED};
 use std::time::Duration;
 
 const T: Duration = Duration::from_millis(10);
-
-fn chain(n: u16) -> Vec<NodeInfo> {
-    (0..n)
-        .map(|id| NodeInfo {
-            protocol: protocol::PROTOCOL_VERSION,
-            id,
-            firmware: [0; 3],
-            board: "test".try_into().unwrap(),
-            capacity: SceneCapacity {
-                bytes: 1,
-                materials: 1,
-                spheres: 1,
-                planes: 1,
-                lights: 1,
-            },
-            formats: 1,
-            slots: 8,
-            hard_float: false,
-            tick_hz: 1000,
-        })
-        .collect()
-}
 
 /// `n` unpriced 4×4 patches in a row.
 fn row(n: u16) -> Vec<Priced> {

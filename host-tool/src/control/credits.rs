@@ -254,30 +254,8 @@ impl NodeCredits {
 
 #[cfg(test)]
 mod tests {
+    use super::super::test_chain as chain;
     use super::*;
-    use protocol::SceneCapacity;
-
-    fn chain(n: u16) -> Vec<NodeInfo> {
-        (0..n)
-            .map(|id| NodeInfo {
-                protocol: protocol::PROTOCOL_VERSION,
-                id,
-                firmware: [0; 3],
-                board: "x".try_into().unwrap(),
-                capacity: SceneCapacity {
-                    bytes: 1,
-                    materials: 1,
-                    spheres: 1,
-                    planes: 1,
-                    lights: 1,
-                },
-                formats: 1,
-                slots: 8,
-                hard_float: false,
-                tick_hz: 1,
-            })
-            .collect()
-    }
 
     #[test]
     fn every_reachable_node_has_credits_and_a_lost_one_none() {

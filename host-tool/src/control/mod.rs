@@ -44,3 +44,27 @@ pub struct LinkTiming {
     pub heartbeat: Duration,
     pub timeout: Duration,
 }
+
+/// A chain of `n` nodes for the tests: 8 slots each and a 1 kHz clock.
+#[cfg(test)]
+fn test_chain(n: u16) -> Vec<protocol::NodeInfo> {
+    (0..n)
+        .map(|id| protocol::NodeInfo {
+            protocol: protocol::PROTOCOL_VERSION,
+            id,
+            firmware: [0; 3],
+            board: "test".try_into().unwrap(),
+            capacity: protocol::SceneCapacity {
+                bytes: 1,
+                materials: 1,
+                spheres: 1,
+                planes: 1,
+                lights: 1,
+            },
+            formats: 1,
+            slots: 8,
+            hard_float: false,
+            tick_hz: 1000,
+        })
+        .collect()
+}
