@@ -413,6 +413,14 @@ fn bad_values_are_refused_before_any_work() {
             &["bench", "ratio", scene, "--json", "no/such/dir/x.json"],
             "there is no directory no/such/dir",
         ),
+        (
+            &["render", scene, "--sim", "1", "--stats-json", "stats.txt"],
+            "--stats-json stats.txt must end in .json",
+        ),
+        (
+            &["bench", "calibrate", "--on", "rp2040", scene, "-o", "model.toml"],
+            "the model model.toml must end in .json",
+        ),
     ];
     for (args, says) in cases {
         let started = std::time::Instant::now();
@@ -437,6 +445,7 @@ fn an_output_never_takes_the_place_of_a_directory_a_fifo_or_another_output() {
     std::fs::create_dir(dir.path().join("taken.png")).unwrap();
     let fifo = dir.path().join("fifo.json");
     assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    std::os::unix::fs::symlink("x.png", dir.path().join("same.json")).unwrap();
     let small = ["render", scene, "--sim", "2", "--size", "16x16", "--no-preview"];
     let cases: [(&[&str], &str); 3] = [
         (&["-o", "taken.png"], "cannot write taken.png: it is a directory"),
@@ -444,9 +453,10 @@ fn an_output_never_takes_the_place_of_a_directory_a_fifo_or_another_output() {
             &["-o", "x.png", "--stats-json", "fifo.json"],
             "cannot write fifo.json: it is not a plain file",
         ),
+        // Through a symbolic link, the same file.
         (
-            &["-o", "x.png", "--stats-json", "x.png"],
-            "x.png is given as both the output and --stats-json",
+            &["-o", "x.png", "--stats-json", "same.json"],
+            "same.json is given as both the output and --stats-json",
         ),
     ];
     for (args, says) in cases {
@@ -461,7 +471,7 @@ fn an_output_never_takes_the_place_of_a_directory_a_fifo_or_another_output() {
         .collect();
     let mut left = left;
     left.sort();
-    assert_eq!(left, ["fifo.json", "taken.png"]);
+    assert_eq!(left, ["fifo.json", "same.json", "taken.png"]);
     assert!(std::fs::metadata(&fifo).unwrap().file_type().is_fifo());
     // A symbolic link is written through: it stays a link, to the picture.
     std::os::unix::fs::symlink("real.png", dir.path().join("link.png")).unwrap();

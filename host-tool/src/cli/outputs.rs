@@ -28,10 +28,10 @@ impl Outputs {
         self.with(path, what, Some("svg")).with(&png, "the chart's PNG", None)
     }
 
-    /// A JSON file, if one is asked for.
+    /// A JSON file, if one is asked for: its name must end in `.json`.
     pub fn json(self, path: Option<&Path>, what: &'static str) -> Outputs {
         match path {
-            Some(p) => self.with(p, what, None),
+            Some(p) => self.with(p, what, Some("json")),
             None => self,
         }
     }

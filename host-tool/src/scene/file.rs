@@ -192,6 +192,79 @@ fn white() -> Vec3<f32> {
     Vec3::new([1.0; 3])
 }
 
+/// The first control character TOML forbids (all but tab and line ends),
+/// which toml's parser reports only as an unexpected token: its line, and
+/// a message naming it and its column.
+fn control_character(text: &str) -> Option<(usize, String)> {
+    let (at, c) = text
+        .char_indices()
+        .find(|&(_, c)| c.is_control() && !matches!(c, '\t' | '\n' | '\r'))?;
+    let line_start = text[..at].rfind('\n').map_or(0, |i| i + 1);
+    let column = text[line_start..at].chars().count() + 1;
+    let line = text[..at].matches('\n').count() + 1;
+    Some((
+        line,
+        format!(
+            "column {column}: control character U+{:04X}; a scene file is text",
+            c as u32
+        ),
+    ))
+}
+
+/// toml says only "duplicate key": this names the key, or the table, and
+/// the line it was first given on.
+fn duplicate(text: &str, span: Range<usize>) -> String {
+    let Some(key) = text.get(span.clone()) else {
+        return "duplicate key".to_owned();
+    };
+    let before: Vec<&str> = text[..span.start].split('\n').collect();
+    let here = before.len() - 1;
+    // A dotted key (`eye.x = 1`) as written, where toml's span has only `x`.
+    let written = format!("{}{key}", before[here].trim_start());
+    let key = if written.chars().all(|c| c.is_alphanumeric() || "_-.".contains(c)) {
+        written.as_str()
+    } else {
+        key
+    };
+    let line = |i: usize| text.lines().nth(i).unwrap_or("");
+    let first_of = |from: usize, pred: &dyn Fn(&str) -> bool| (from..here).find(|&i| pred(line(i))).map(|i| i + 1);
+    let (what, first) = if before[here].trim_start().starts_with('[') {
+        let table = header(line(here)).unwrap_or(key);
+        (format!("table [{table}]"), first_of(0, &|l| header(l) == Some(table)))
+    } else {
+        // The key's table: the last header before it.
+        let section = (0..here).rev().find(|&i| line(i).trim_start().starts_with('['));
+        let name = section.map_or(key.to_owned(), |i| {
+            format!(
+                "{}.{key}",
+                line(i)
+                    .trim_start()
+                    .trim_start_matches('[')
+                    .split(']')
+                    .next()
+                    .unwrap_or("")
+                    .trim()
+            )
+        });
+        let is_key = |l: &str| {
+            l.trim_start()
+                .strip_prefix(key)
+                .is_some_and(|r| r.trim_start().starts_with('='))
+        };
+        (format!("key {name}"), first_of(section.map_or(0, |i| i + 1), &is_key))
+    };
+    match first {
+        Some(line) => format!("{what} is given twice (first at line {line})"),
+        None => format!("{what} is given twice"),
+    }
+}
+
+/// The table a header line opens: `[name]`, not an array's `[[name]]`.
+fn header(line: &str) -> Option<&str> {
+    let rest = line.trim_start().strip_prefix('[')?;
+    (!rest.starts_with('[')).then(|| rest.split(']').next().unwrap_or("").trim())
+}
+
 fn line_of(text: &str, span: &Range<usize>) -> Option<usize> {
     (span.end > 0).then(|| text[..span.start.min(text.len())].matches('\n').count() + 1)
 }
@@ -208,11 +281,26 @@ impl Scene {
     }
 
     pub fn parse(path: &Path, text: String) -> Result<Scene, SceneError> {
-        let de = toml::Deserializer::parse(&text).map_err(|e| SceneError {
-            file: path.to_owned(),
-            line: e.span().and_then(|s| line_of(&text, &s)),
-            field: None,
-            message: e.message().to_owned(),
+        if let Some((line, message)) = control_character(&text) {
+            return Err(SceneError {
+                file: path.to_owned(),
+                line: Some(line),
+                field: None,
+                message,
+            });
+        }
+        let de = toml::Deserializer::parse(&text).map_err(|e| {
+            let span = e.span();
+            let message = match &span {
+                Some(s) if e.message() == "duplicate key" => duplicate(&text, s.clone()),
+                _ => e.message().to_owned(),
+            };
+            SceneError {
+                file: path.to_owned(),
+                line: span.and_then(|s| line_of(&text, &s)),
+                field: None,
+                message,
+            }
         })?;
         let file: SceneFile = serde_path_to_error::deserialize(de).map_err(|e| {
             // Spanned<T> adds a private segment to the path; users never wrote it.

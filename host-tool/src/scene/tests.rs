@@ -78,6 +78,42 @@ fn syntax_error_names_line() {
 }
 
 #[test]
+fn a_key_or_table_given_twice_is_named_with_both_lines() {
+    let e = parse(&GOOD.replace("radius = 1", "radius = 1\nradius = 2"))
+        .err()
+        .unwrap();
+    assert_eq!(e.line, Some(12), "{e}");
+    assert_eq!(e.message, "key sphere.radius is given twice (first at line 11)", "{e}");
+    let e = parse(&GOOD.replace("color = [1, 0, 0]", "color = [1, 0, 0]\ncolor = [0, 1, 0]"))
+        .err()
+        .unwrap();
+    assert_eq!(
+        e.message, "key materials.red.color is given twice (first at line 7)",
+        "{e}"
+    );
+    let e = parse(&format!("{GOOD}\n[camera]\nfov = 30\n")).err().unwrap();
+    assert_eq!(e.message, "table [camera] is given twice (first at line 2)", "{e}");
+    let e = parse(&GOOD.replace("eye = [0, 1, -5]", "eye.x = 1\neye.x = 2"))
+        .err()
+        .unwrap();
+    assert_eq!(e.message, "key camera.eye.x is given twice (first at line 3)", "{e}");
+}
+
+#[test]
+fn a_control_character_is_named_with_its_line_and_column() {
+    for c in ['\0', '\u{7}', '\u{1b}', '\u{7f}'] {
+        let e = parse(&GOOD.replace("radius = 1", &format!("radius{c} = 1")))
+            .err()
+            .unwrap();
+        assert_eq!(e.line, Some(11), "{e}");
+        let want = format!("column 7: control character U+{:04X}; a scene file is text", c as u32);
+        assert_eq!(e.message, want, "{e}");
+    }
+    // Tabs and both line ends are text.
+    assert!(parse(&GOOD.replace("radius = 1", "radius\t= 1").replace('\n', "\r\n")).is_ok());
+}
+
+#[test]
 fn unused_materials_are_not_sent() {
     let s = parse(&format!("{GOOD}\n[materials.unused]\ncolor = [0, 1, 0]\n")).unwrap();
     assert_eq!(s.world(NumberFormat::F32).unwrap().materials.len(), 1);
