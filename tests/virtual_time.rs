@@ -84,9 +84,12 @@ fn the_thread_mode_charges_every_patch_what_virtual_time_does() {
         assert!(r.rgb == v.rgb, "{nodes} node(s): the pictures differ");
         assert_rendered_by_the_chain(&r);
         // Every patch once, and each charged the model's cycles in both
-        // modes: exactly in virtual time, in whole ticks of the sim boards'
-        // clock (each pixel rounded down) in threads.
+        // modes, counted as a Pico counts them, in microseconds of its
+        // timer: in virtual time with nothing lost between pixels (a node's
+        // ticks add up to its cycles, less under one tick), in threads in
+        // whole ticks of the sim boards' clock (each pixel rounded down).
         let sim_hz = r.chain[0].tick_hz as f64;
+        assert_eq!(v.tick_hz as f64, sim_hz, "both modes count a Pico's ticks");
         let by_patch = |recs: &[host_tool::control::PatchRecord]| {
             let mut m: Vec<(u32, u32, u32)> = recs.iter().map(|p| (p.patch, p.pixels, p.ticks)).collect();
             m.sort_unstable();
@@ -99,12 +102,17 @@ fn the_thread_mode_charges_every_patch_what_virtual_time_does() {
             "{nodes} node(s): patches missing or twice"
         );
         assert!(vp.iter().map(|p| p.0).eq(tp.iter().map(|p| p.0)));
-        assert_eq!(vp.iter().map(|p| p.2 as u64).sum::<u64>(), cost.cycles);
+        let exact = cost.cycles as f64 / hz * sim_hz;
+        let total = vp.iter().map(|p| p.2 as f64).sum::<f64>();
+        assert!(
+            total <= exact + 1e-6 && total > exact - nodes as f64 - 1e-6,
+            "{nodes} node(s): {total} ticks in virtual time for {exact:.1} ticks of cycles"
+        );
         for (a, b) in vp.iter().zip(&tp) {
-            let want = a.2 as f64 / hz * sim_hz;
+            let want = a.2 as f64;
             assert!(
-                b.2 as f64 <= want + 1e-6 && b.2 as f64 > want - b.1 as f64 - 1e-6,
-                "patch {}: {} cycles in virtual time ({want:.1} sim ticks), {} ticks in threads",
+                b.2 as f64 <= want + 1.0 + 1e-6 && b.2 as f64 > want - b.1 as f64 - 1.0 - 1e-6,
+                "patch {}: {} ticks in virtual time, {} ticks in threads",
                 a.0,
                 a.2,
                 b.2

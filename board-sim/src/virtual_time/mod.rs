@@ -57,7 +57,7 @@ impl std::fmt::Debug for PixelModel {
 pub struct VirtualConfig {
     pub nodes: usize,
     pub baud: u32,
-    /// Node ticks are the model's cycles.
+    /// What pixels cost; the nodes measure them in [`TICK_HZ`] ticks.
     pub pixel: PixelModel,
     pub poll_cycles: u64,
     pub frame_cycles: u64,
@@ -70,6 +70,15 @@ pub struct VirtualConfig {
     /// Each byte on every link is hit (a bit flipped or the byte lost) with
     /// this probability, as `noise:P` does in the thread mode.
     pub noise: f64,
+}
+
+/// The rate of the clock the nodes measure with: a Pico's timer, as in the
+/// thread mode. It counts microseconds, not cycles, so the times a result
+/// carries take the bytes they take from a Pico.
+pub const TICK_HZ: u32 = crate::chain::SIM_TICK_HZ;
+
+fn ticks_ns(ticks: u64) -> u64 {
+    (ticks as u128 * 1_000_000_000 / TICK_HZ as u128) as u64
 }
 
 /// How often the firmware looks at its links between a pixel's rays (ns).
@@ -86,11 +95,14 @@ struct VirtualClock {
     started: Cell<Option<u64>>,
     /// [`VirtualConfig::pixel_cycles`].
     overhead: u64,
+    /// Cycles times [`TICK_HZ`] measured but not yet a whole tick: a timer
+    /// read before and after each pixel loses no time over a patch.
+    tick_rest: Cell<u64>,
 }
 
 impl Clock for VirtualClock {
     fn now(&self) -> u64 {
-        (self.now.get() as u128 * self.pixel.cpu_hz as u128 / 1_000_000_000) as u64
+        (self.now.get() as u128 * TICK_HZ as u128 / 1_000_000_000) as u64
     }
 
     fn measure(&self, (px, py): (u16, u16), pixel: impl FnOnce() -> [u8; 3]) -> ([u8; 3], u64) {
@@ -98,7 +110,10 @@ impl Clock for VirtualClock {
         let cycles = (self.pixel.cycles)(px, py);
         // The pixel's ticks count its cost alone, as the firmware's do.
         self.started.set(Some(self.pixel.ns(cycles + self.overhead)));
-        (rgb, cycles)
+        let hz = self.pixel.cpu_hz.max(1) as u64;
+        let scaled = self.tick_rest.get() + cycles * TICK_HZ as u64;
+        self.tick_rest.set(scaled % hz);
+        (rgb, scaled / hz)
     }
 
     /// One pixel a poll: its cost is charged when the poll is over.
@@ -195,9 +210,9 @@ impl VirtualChain {
                 let down = end(out_up.get(i + 1).cloned().flatten(), into.get(i + 1).cloned().flatten());
                 let node = Node::new(Config {
                     board: "virtual",
-                    tick_hz: config.pixel.cpu_hz,
+                    tick_hz: TICK_HZ,
                     hard_float: false,
-                    neighbour_timeout: config.neighbour_timeout_ms * config.pixel.cpu_hz as u64 / 1000,
+                    neighbour_timeout: config.neighbour_timeout_ms * TICK_HZ as u64 / 1000,
                 });
                 let clock = VirtualClock {
                     now: now.clone(),
@@ -205,6 +220,7 @@ impl VirtualChain {
                     pixel_done: Cell::new(0),
                     started: Cell::new(None),
                     overhead: config.pixel_cycles,
+                    tick_rest: Cell::new(0),
                 };
                 VirtualNode {
                     node,
@@ -407,7 +423,7 @@ impl VirtualChain {
         let moved = n.moved.get();
         // A quiet node routes once a route period: the firmware renders on
         // for that long while no link wants it.
-        let quiet = n.clock.pixel.ns(n.node.route_period());
+        let quiet = ticks_ns(n.node.route_period());
         let polled = moved.bytes > 0 || n.charged_poll.is_none_or(|c| t >= c + quiet);
         if polled {
             n.charged_poll = Some(t);

@@ -37,7 +37,7 @@ pub struct TimelineArgs {
 }
 
 pub fn run(args: TimelineArgs) -> Result<()> {
-    use host_tool::tools::bench::{run_virtual, scene_cost, VirtualSettings, RP2040_HZ};
+    use host_tool::tools::bench::{run_virtual, scene_cost, VirtualSettings};
     let scene = load_sized(&args.scene, args.size)?;
     let number = args.number.for_scene(&scene)?;
     super::bench::check_chain_sizes(&[args.nodes])?;
@@ -54,13 +54,7 @@ pub fn run(args: TimelineArgs) -> Result<()> {
         ..super::bench::virtual_settings(&args.scene, &scene, &args.schedule, number, args.baud)?
     };
     let run = run_virtual(&scene, &s, &scene_cost(&scene, &s)?)?;
-    let t = host_tool::tools::timeline::timeline(
-        &run,
-        RP2040_HZ as f64,
-        args.baud,
-        args.bucket_ms as f64 / 1000.0,
-        args.groups,
-    );
+    let t = host_tool::tools::timeline::timeline(&run, args.baud, args.bucket_ms as f64 / 1000.0, args.groups);
     out!(
         "{} nodes: {:.3} s. No schedule beats {:.3} s (the compute spread evenly) or {:.3} s \
          (these results on the link); costliest first on links that take no time: {:.3} s",

@@ -77,6 +77,8 @@ pub struct VirtualRun {
     /// The picture, RGB888 row by row.
     pub rgb: Vec<u8>,
     pub nodes: usize,
+    /// The rate of the nodes' clock, which their results' times count.
+    pub tick_hz: u32,
     /// From the first request to the last pixel, in virtual seconds.
     pub virtual_s: f64,
     pub pixels: u64,
@@ -209,11 +211,13 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         );
     }
     let span = outcome.wall.as_secs_f64();
-    let hz = s.cpu_hz as f64;
+    // Ticks as the nodes count them (a Pico's timer), not cycles.
+    let tick_hz = infos.first().map_or(s.cpu_hz, |n| n.tick_hz);
     let records = outcome.records;
     let busy = infos
         .iter()
         .map(|n| {
+            let hz = n.tick_hz.max(1) as f64;
             // A fold from 0.0: an empty f64 sum is -0.0, printed "-0.000".
             let ticks = records
                 .iter()
@@ -224,6 +228,7 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         .collect();
     Ok(VirtualRun {
         nodes: s.nodes,
+        tick_hz,
         virtual_s: span,
         pixels: records.iter().map(|r| r.pixels as u64).sum(),
         patches: records.len(),

@@ -84,7 +84,7 @@ impl Sweep<'_> {
                 ..base.clone()
             };
             let r = self.run(&s)?;
-            let ratio = compute_over_round_trip(&r, base.cpu_hz as f64);
+            let ratio = compute_over_round_trip(&r, r.tick_hz as f64);
             Ok((r, ratio))
         };
         let mut out = Vec::new();

@@ -46,8 +46,9 @@ pub struct NodeGroup {
 }
 
 /// Takes `run` apart into `groups` stretches of the chain and buckets of
-/// `bucket_s`; `cpu_hz` is the boards' tick rate, `baud` the links'.
-pub fn timeline(run: &VirtualRun, cpu_hz: f64, baud: u32, bucket_s: f64, groups: usize) -> Timeline {
+/// `bucket_s`; `baud` is the links' rate.
+pub fn timeline(run: &VirtualRun, baud: u32, bucket_s: f64, groups: usize) -> Timeline {
+    let tick_hz = run.tick_hz.max(1) as f64;
     let n = run.nodes.max(1);
     let span = run.virtual_s.max(f64::MIN_POSITIVE);
     let byte_s = 10.0 / baud.max(1) as f64;
@@ -57,7 +58,7 @@ pub fn timeline(run: &VirtualRun, cpu_hz: f64, baud: u32, bucket_s: f64, groups:
         let at = ((r.received.as_secs_f64() / bucket_s) as usize).min(buckets - 1);
         link_use[at] += r.frame_bytes as f64 * byte_s / bucket_s;
     }
-    let mut ticks: Vec<f64> = run.records.iter().map(|r| r.ticks as f64 / cpu_hz).collect();
+    let mut ticks: Vec<f64> = run.records.iter().map(|r| r.ticks as f64 / tick_hz).collect();
     ticks.sort_by(|a, b| b.total_cmp(a));
     let mut boards = vec![0.0f64; n];
     for t in &ticks {
@@ -75,7 +76,7 @@ pub fn timeline(run: &VirtualRun, cpu_hz: f64, baud: u32, bucket_s: f64, groups:
                 .filter(|r| r.node.is_some_and(|m| (from..to).contains(&(m as usize))))
                 .collect();
             let share = |f: fn(&crate::control::PatchRecord) -> u32| {
-                mine.iter().map(|r| f(r) as f64).sum::<f64>() / cpu_hz / span / (to - from) as f64
+                mine.iter().map(|r| f(r) as f64).sum::<f64>() / tick_hz / span / (to - from) as f64
             };
             let received = mine.iter().map(|r| r.received.as_secs_f64());
             NodeGroup {
@@ -126,6 +127,7 @@ mod tests {
         VirtualRun {
             rgb: Vec::new(),
             nodes,
+            tick_hz: 1000,
             virtual_s,
             pixels: records.len() as u64,
             patches: records.len(),
@@ -150,7 +152,7 @@ mod tests {
                 record(1, 100, 0, 5, 399),
             ],
         );
-        let t = timeline(&r, 1000.0, 1000, 0.1, 2);
+        let t = timeline(&r, 1000, 0.1, 2);
         assert_eq!(t.link_use.len(), 4);
         let expect = [1.0, 2.0, 0.0, 0.5];
         for (got, want) in t.link_use.iter().zip(expect) {
@@ -173,7 +175,7 @@ mod tests {
         let mut slow = record(0, 100, 0, 10, 100);
         slow.elapsed = 150;
         let r = run(4, 0.2, vec![slow]);
-        let t = timeline(&r, 1000.0, 1000, 0.05, 8);
+        let t = timeline(&r, 1000, 0.05, 8);
         assert_eq!(t.groups.len(), 4, "no more stretches than nodes");
         assert_eq!((t.groups[3].patches, t.groups[3].first_s), (0, None));
         assert_eq!(t.groups[3].busy, 0.0);
