@@ -344,6 +344,21 @@ fn bad_values_are_refused_before_any_work() {
             "--baud must be 300 to 7812500",
         ),
         (&["scan", "--sim", "2", "--baud", "0"], "--baud must be 300 to 7812500"),
+        (&["serve", "--sim", "2", "--baud", "0"], "--baud must be 300 to 7812500"),
+        (&["serve", "--sim", "100000"], "holds 256 at most"),
+        // --size replaces the file's size, within the file's limits.
+        (
+            &["render", scene, "--sim", "2", "--size", "65535x65535", "-o", "x.png"],
+            "width must be 1 to 8192, got \"65535\"",
+        ),
+        (
+            &["bench", "timeline", scene, "--size", "8x8193"],
+            "height must be 1 to 8192, got \"8193\"",
+        ),
+        (
+            &["bench", "scaling", scene, "--frame-cycles", "18446744073709551615"],
+            "is not in 0..=10000000",
+        ),
         (
             &["render", scene, "--sim", "2", "-o", "no/such/dir/x.png"],
             "there is no directory no/such/dir",
@@ -423,16 +438,27 @@ fn bad_values_are_refused_before_any_work() {
         ),
     ];
     for (args, says) in cases {
+        // Refused up front: the render (seconds) never started, and a
+        // command that took its bad value (`serve` runs until stopped) is
+        // stopped, not waited for.
+        let mut child = Command::new(env!("CARGO_BIN_EXE_raychain"))
+            .args(*args)
+            .current_dir(dir.path())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("raychain runs");
         let started = std::time::Instant::now();
-        let out = raychain(args, dir.path());
+        while child.try_wait().unwrap().is_none() {
+            if started.elapsed() > std::time::Duration::from_secs(5) {
+                child.kill().unwrap();
+                panic!("{args:?} was still running after 5 s");
+            }
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        let out = child.wait_with_output().unwrap();
         let err = text(&out.stderr);
         assert!(!out.status.success() && err.contains(says), "{args:?}: {err}");
-        // Refused up front: the render (seconds) never started.
-        assert!(
-            started.elapsed() < std::time::Duration::from_secs(5),
-            "{args:?} took {:?}",
-            started.elapsed()
-        );
     }
     assert!(!dir.path().join("x.png").exists());
 }
@@ -473,6 +499,30 @@ fn an_output_never_takes_the_place_of_a_directory_a_fifo_or_another_output() {
     left.sort();
     assert_eq!(left, ["fifo.json", "same.json", "taken.png"]);
     assert!(std::fs::metadata(&fifo).unwrap().file_type().is_fifo());
+    // Nor over what it reads: the scene, by its own name or through a link.
+    let copy = dir.path().join("scene.png");
+    std::fs::copy(scene, &copy).unwrap();
+    std::os::unix::fs::symlink("whitted.toml", dir.path().join("onto-scene.png")).unwrap();
+    std::fs::copy(scene, dir.path().join("whitted.toml")).unwrap();
+    for (args, says) in [
+        (
+            ["render", "scene.png", "-o", "scene.png"],
+            "scene.png would be written as the output over the scene scene.png",
+        ),
+        (
+            ["render", "whitted.toml", "-o", "onto-scene.png"],
+            "onto-scene.png would be written as the output over the scene whitted.toml",
+        ),
+    ] {
+        let out = raychain(&[&args[..], &small[2..]].concat(), dir.path());
+        let err = text(&out.stderr);
+        assert!(!out.status.success() && err.contains(says), "{args:?}: {err}");
+    }
+    assert_eq!(std::fs::read(&copy).unwrap(), std::fs::read(scene).unwrap());
+    assert_eq!(
+        std::fs::read(dir.path().join("whitted.toml")).unwrap(),
+        std::fs::read(scene).unwrap()
+    );
     // A symbolic link is written through: it stays a link, to the picture.
     std::os::unix::fs::symlink("real.png", dir.path().join("link.png")).unwrap();
     let out = raychain(&[&small[..], &["-o", "link.png"]].concat(), dir.path());

@@ -43,7 +43,7 @@ pub struct PixelModel {
 
 impl PixelModel {
     pub fn ns(&self, cycles: u64) -> u64 {
-        (cycles as u128 * 1_000_000_000 / self.cpu_hz.max(1) as u128) as u64
+        (cycles as u128 * 1_000_000_000 / self.cpu_hz.max(1) as u128).min(u64::MAX as u128) as u64
     }
 }
 
@@ -109,9 +109,13 @@ impl Clock for VirtualClock {
         let rgb = pixel();
         let cycles = (self.pixel.cycles)(px, py);
         // The pixel's ticks count its cost alone, as the firmware's do.
-        self.started.set(Some(self.pixel.ns(cycles + self.overhead)));
+        self.started
+            .set(Some(self.pixel.ns(cycles.saturating_add(self.overhead))));
         let hz = self.pixel.cpu_hz.max(1) as u64;
-        let scaled = self.tick_rest.get() + cycles * TICK_HZ as u64;
+        let scaled = self
+            .tick_rest
+            .get()
+            .saturating_add(cycles.saturating_mul(TICK_HZ as u64));
         self.tick_rest.set(scaled % hz);
         (rgb, scaled / hz)
     }
@@ -429,7 +433,10 @@ impl VirtualChain {
             n.charged_poll = Some(t);
         }
         let c = &self.config;
-        let cycles = polled as u64 * c.poll_cycles + moved.frames * c.frame_cycles + moved.bytes * c.byte_cycles;
+        // Saturating: the costs are the caller's, and a wrap would make routing free.
+        let cycles = (polled as u64 * c.poll_cycles)
+            .saturating_add(moved.frames.saturating_mul(c.frame_cycles))
+            .saturating_add(moved.bytes.saturating_mul(c.byte_cycles));
         let routing = n.clock.pixel.ns(cycles);
         let done = t + routing;
         // The pixel this poll started comes after its routing; one under

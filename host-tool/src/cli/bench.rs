@@ -119,6 +119,10 @@ pub struct RatioArgs {
     json: Option<PathBuf>,
 }
 
+/// The most cycles `--poll-cycles` and its like may charge: sums of them
+/// over a render stay far inside a u64, and a what-if past it is no chain.
+const MAX_ROUTING_CYCLES: u64 = 10_000_000;
+
 #[derive(Args)]
 pub struct CalibrateArgs {
     /// Scenes to calibrate on (SCENE@WxH for a size of its own); every
@@ -172,16 +176,22 @@ pub struct ScalingArgs {
     /// Image size, overriding the scene's.
     #[arg(long, value_name = "WxH", value_parser = parse_size)]
     size: Option<(u16, u16)>,
-    /// A node's cost of a poll of its links, in cycles.
-    #[arg(long, default_value_t = host_tool::tools::bench::VirtualSettings::default().poll_cycles)]
+    /// A node's cost of a poll of its links, in cycles (0 to 10 000 000:
+    /// 80 ms of a Pico, far past any poll's).
+    #[arg(long, default_value_t = host_tool::tools::bench::VirtualSettings::default().poll_cycles,
+          value_parser = clap::value_parser!(u64).range(0..=MAX_ROUTING_CYCLES))]
     poll_cycles: u64,
-    /// Routing cost per frame and per byte, in cycles.
-    #[arg(long, default_value_t = host_tool::tools::bench::VirtualSettings::default().frame_cycles)]
+    /// Routing cost per frame and per byte, in cycles (each 0 to 10 000 000).
+    #[arg(long, default_value_t = host_tool::tools::bench::VirtualSettings::default().frame_cycles,
+          value_parser = clap::value_parser!(u64).range(0..=MAX_ROUTING_CYCLES))]
     frame_cycles: u64,
-    #[arg(long, default_value_t = host_tool::tools::bench::VirtualSettings::default().byte_cycles)]
+    #[arg(long, default_value_t = host_tool::tools::bench::VirtualSettings::default().byte_cycles,
+          value_parser = clap::value_parser!(u64).range(0..=MAX_ROUTING_CYCLES))]
     byte_cycles: u64,
-    /// A pixel's cost besides the pixel (the firmware's loop), in cycles.
-    #[arg(long, default_value_t = host_tool::tools::bench::VirtualSettings::default().pixel_cycles)]
+    /// A pixel's cost besides the pixel (the firmware's loop), in cycles
+    /// (0 to 10 000 000).
+    #[arg(long, default_value_t = host_tool::tools::bench::VirtualSettings::default().pixel_cycles,
+          value_parser = clap::value_parser!(u64).range(0..=MAX_ROUTING_CYCLES))]
     pixel_cycles: u64,
     /// Write every run as JSON.
     #[arg(long, value_name = "FILE")]
@@ -244,6 +254,7 @@ fn scaling(args: ScalingArgs) -> Result<()> {
     super::Outputs::new()
         .chart(&args.output, "the chart")
         .json(args.json.as_deref(), "--json")
+        .reads([args.scene.as_path()], "the scene")
         .check()?;
     let mut noise = 0.0;
     let mut bursts = Vec::new();
@@ -334,7 +345,18 @@ fn scaling(args: ScalingArgs) -> Result<()> {
 }
 
 fn calibrate(args: CalibrateArgs) -> Result<()> {
-    super::Outputs::new().json(Some(&args.output), "the model").check()?;
+    super::Outputs::new()
+        .json(Some(&args.output), "the model")
+        .reads(
+            args.scenes
+                .iter()
+                .map(|s| match s.to_str().and_then(|t| t.split_once('@')) {
+                    Some((path, _)) => Path::new(path),
+                    None => s.as_path(),
+                }),
+            "the scene",
+        )
+        .check()?;
     let mut runs = Vec::new();
     // SCENE@WxH gives a scene its own size: a heavy scene can be measured smaller.
     let mut sized = Vec::new();
@@ -397,7 +419,10 @@ fn calibrate(args: CalibrateArgs) -> Result<()> {
 
 fn ratio(args: RatioArgs) -> Result<()> {
     check_chain_sizes(&args.nodes)?;
-    super::Outputs::new().json(args.json.as_deref(), "--json").check()?;
+    super::Outputs::new()
+        .json(args.json.as_deref(), "--json")
+        .reads([args.scene.as_path()], "the scene")
+        .check()?;
     let scene = load_sized(&args.scene, args.size)?;
     // The paper's chain: its patches, credits and pixels.
     let base = host_tool::tools::bench::VirtualSettings {
@@ -449,7 +474,10 @@ fn ratio(args: RatioArgs) -> Result<()> {
 
 fn host_link(args: HostLinkArgs) -> Result<()> {
     use host_tool::rp2040::HostLink;
-    super::Outputs::new().json(args.json.as_deref(), "--json").check()?;
+    super::Outputs::new()
+        .json(args.json.as_deref(), "--json")
+        .reads([args.scene.as_path()], "the scene")
+        .check()?;
     let pico = args.pico.config();
     let scene = Scene::load(&args.scene)?;
     out!(
@@ -496,7 +524,10 @@ fn chain(args: ChainCheckArgs) -> Result<()> {
         bail!("--number auto is not a setting both chains can share; give f32 or fixed");
     };
     check_chain_sizes(&args.nodes)?;
-    super::Outputs::new().json(args.json.as_deref(), "--json").check()?;
+    super::Outputs::new()
+        .json(args.json.as_deref(), "--json")
+        .reads([args.scene.as_path()], "the scene")
+        .check()?;
     let base = virtual_settings(&args.scene, &scene, &args.schedule, number, args.pico.baud)?;
     let pico = args.pico.config();
     out!(

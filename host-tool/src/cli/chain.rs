@@ -79,6 +79,20 @@ pub struct ChainArgs {
 pub const MAX_SIM_NODES: usize = 256;
 
 /// A link rate the UARTs can run: 300 baud to the RP2040's 7.8 Mbaud.
+/// `--sim N`: the thread mode's chain lengths.
+pub fn check_sim_nodes(n: usize) -> Result<()> {
+    if n == 0 {
+        bail!("--sim needs at least one node");
+    }
+    if n > MAX_SIM_NODES {
+        bail!(
+            "--sim {n}: the thread mode runs a thread a board and holds {MAX_SIM_NODES} at most; \
+             `raychain bench scaling SCENE --nodes {n}` runs longer chains in virtual time"
+        );
+    }
+    Ok(())
+}
+
 pub fn check_baud(baud: u32) -> Result<()> {
     const RANGE: std::ops::RangeInclusive<u32> = 300..=7_812_500;
     if !RANGE.contains(&baud) {
@@ -159,12 +173,7 @@ impl ChainArgs {
             check_timing(t)?;
         }
         if let Some(n) = self.sim {
-            if n > MAX_SIM_NODES {
-                bail!(
-                    "--sim {n}: the thread mode runs a thread a board and holds {MAX_SIM_NODES} at most; \
-                     `raychain bench scaling SCENE --nodes {n}` runs longer chains in virtual time"
-                );
-            }
+            check_sim_nodes(n)?;
         }
         let only_sim = |what: &str| format!("{what} needs --sim (or --rp2040 for kill faults and --bypass)");
         let kills_only = self.fault.iter().all(|f| matches!(f, board_sim::Fault::Kill { .. }));

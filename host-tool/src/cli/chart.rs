@@ -35,6 +35,7 @@ pub fn run(args: ChartArgs) -> Result<()> {
     super::Outputs::new()
         .chart(&args.output, "the chart")
         .json(args.json.as_deref(), "--json")
+        .reads(args.scenes.iter().map(PathBuf::as_path), "the scene")
         .check()?;
     host_tool::tools::chart::load_font()?;
     // The real chip's cycles too, when its boot ROM is at hand.

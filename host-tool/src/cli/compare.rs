@@ -18,7 +18,10 @@ pub struct CompareArgs {
 }
 
 pub fn run(args: CompareArgs) -> Result<()> {
-    super::Outputs::new().json(args.json.as_deref(), "--json").check()?;
+    super::Outputs::new()
+        .json(args.json.as_deref(), "--json")
+        .reads([args.reference.as_path(), args.other.as_path()], "the picture")
+        .check()?;
     let (w1, h1, a) = host_tool::output::read_png(&args.reference)?;
     let (w2, h2, b) = host_tool::output::read_png(&args.other)?;
     if (w1, h1) != (w2, h2) {

@@ -49,17 +49,18 @@ impl Number {
     }
 }
 
-/// `WxH`, as `--size` takes it.
+/// `WxH`, as `--size` takes it: each side within what a scene file may
+/// give ([`host_tool::scene::MAX_SIDE`]), since it replaces the file's.
 pub fn parse_size(s: &str) -> Result<(u16, u16), String> {
     let (w, h) = s
         .split_once(['x', 'X'])
         .ok_or_else(|| format!("expected WxH, like 64x64, got {s:?}"))?;
-    let w: u16 = w.parse().map_err(|_| format!("bad width in {s:?}"))?;
-    let h: u16 = h.parse().map_err(|_| format!("bad height in {s:?}"))?;
-    if w == 0 || h == 0 {
-        return Err(format!("size must be at least 1x1, got {s:?}"));
-    }
-    Ok((w, h))
+    let max = host_tool::scene::MAX_SIDE as u32;
+    let side = |v: &str, what: &str| match v.parse::<u32>() {
+        Ok(n) if (1..=max).contains(&n) => Ok(n as u16),
+        _ => Err(format!("{what} must be 1 to {max}, got {v:?} in {s:?}")),
+    };
+    Ok((side(w, "width")?, side(h, "height")?))
 }
 
 /// A number within `lo..=hi`: clap's own `f64` parser takes `inf` and `NaN`.

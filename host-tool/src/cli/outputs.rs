@@ -5,11 +5,13 @@
 use anyhow::{bail, Result};
 use std::path::{Path, PathBuf};
 
-/// The files one command writes.
+/// The files one command writes, and those it reads, which none of them
+/// may replace.
 #[derive(Default)]
 pub struct Outputs {
     /// Each file, what it is, and the extension its name must have.
     files: Vec<(PathBuf, &'static str, Option<&'static str>)>,
+    inputs: Vec<(PathBuf, &'static str)>,
 }
 
 impl Outputs {
@@ -34,6 +36,12 @@ impl Outputs {
             Some(p) => self.with(p, what, Some("json")),
             None => self,
         }
+    }
+
+    /// Files the command reads: an output that is one of them is refused.
+    pub fn reads<'a>(mut self, paths: impl IntoIterator<Item = &'a Path>, what: &'static str) -> Outputs {
+        self.inputs.extend(paths.into_iter().map(|p| (p.to_path_buf(), what)));
+        self
     }
 
     fn with(mut self, path: &Path, what: &'static str, ext: Option<&'static str>) -> Outputs {
@@ -61,6 +69,19 @@ impl Outputs {
                 );
             }
             seen.push((at, what));
+        }
+        for (input, read_as) in &self.inputs {
+            // An input that cannot be resolved is not there: reading it fails on its own.
+            let Ok(input_at) = std::fs::canonicalize(input) else {
+                continue;
+            };
+            if let Some((path, what, _)) = self.files.iter().find(|(p, ..)| resolved(p) == input_at) {
+                bail!(
+                    "{} would be written as {what} over {read_as} {}, which this command reads",
+                    path.display(),
+                    input.display()
+                );
+            }
         }
         Ok(())
     }

@@ -24,7 +24,7 @@ pub fn run(args: ReferenceArgs) -> Result<()> {
     if args.object_ids {
         outputs = outputs.png(&host_tool::quality::ids_path(&args.output), "the object ids");
     }
-    outputs.check()?;
+    outputs.reads([args.scene.as_path()], "the scene").check()?;
     let scene = load_sized(&args.scene, args.size)?;
     // The f32 world (placed as written, with its epsilons) traced in f64:
     // against it, a method's figures measure its arithmetic alone.

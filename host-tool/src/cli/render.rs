@@ -63,7 +63,10 @@ pub fn run(args: RenderArgs) -> Result<()> {
     if args.object_ids {
         outputs = outputs.png(&host_tool::quality::ids_path(&output), "the object ids");
     }
-    outputs.json(args.stats_json.as_deref(), "--stats-json").check()?;
+    outputs
+        .json(args.stats_json.as_deref(), "--stats-json")
+        .reads([args.scene.as_path()], "the scene")
+        .check()?;
     let mut settings = RenderSettings {
         schedule: args.schedule.schedule(),
         timing: args.chain.timing(),

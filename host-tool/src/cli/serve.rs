@@ -1,7 +1,7 @@
 //! `raychain serve`: a simulated chain behind a pseudo-terminal, to try the
 //! serial path without boards.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use board_sim::ChainConfig;
 use clap::Args;
 use host_tool::out;
@@ -22,9 +22,8 @@ pub struct ServeArgs {
 }
 
 pub fn run(args: ServeArgs) -> Result<()> {
-    if args.sim == 0 {
-        bail!("--sim needs at least one node");
-    }
+    super::chain::check_sim_nodes(args.sim)?;
+    super::chain::check_baud(args.baud)?;
     let cfg = ChainConfig {
         nodes: args.sim,
         baud: args.baud,

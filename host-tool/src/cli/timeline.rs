@@ -48,6 +48,7 @@ pub fn run(args: TimelineArgs) -> Result<()> {
     super::Outputs::new()
         .chart(&args.output, "the chart")
         .json(args.json.as_deref(), "--json")
+        .reads([args.scene.as_path()], "the scene")
         .check()?;
     let s = VirtualSettings {
         nodes: args.nodes,
