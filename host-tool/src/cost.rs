@@ -177,25 +177,31 @@ fn traced_pixel<S: Scalar>(tracer: &Tracer<Counted<S>>, px: u16, py: u16) -> [u8
 /// Counts the operations of every pixel of `world`, in its own number
 /// format, row by row.
 pub fn count_ops(world: &World) -> Result<Vec<Ops>> {
-    fn run<S: Scalar>(world: &World) -> Result<Vec<Ops>> {
+    let mut out = Vec::with_capacity(world.width as usize * world.height as usize);
+    each_pixel_ops(world, 0..world.height, |o| out.push(o))?;
+    Ok(out)
+}
+
+/// The operations of each pixel of rows `rows` of `world`, in order, to `f`.
+fn each_pixel_ops(world: &World, rows: std::ops::Range<u16>, f: impl FnMut(Ops)) -> Result<()> {
+    fn run<S: Scalar>(world: &World, rows: std::ops::Range<u16>, mut f: impl FnMut(Ops)) -> Result<()> {
         let tracer =
             Tracer::<Counted<S>>::new(world).map_err(|e| anyhow::anyhow!("the world model is unusable: {e:?}"))?;
-        let mut out = Vec::with_capacity(world.width as usize * world.height as usize);
-        for py in 0..world.height {
+        for py in rows {
             for px in 0..world.width {
                 OPS.with(|c| c.set(Ops::default()));
                 traced_pixel(&tracer, px, py);
-                out.push(Ops {
+                f(Ops {
                     pixels: 1,
                     ..OPS.with(|c| c.get())
                 });
             }
         }
-        Ok(out)
+        Ok(())
     }
     match world.number {
-        NumberFormat::F32 => run::<f32>(world),
-        NumberFormat::Fixed16 => run::<Q16>(world),
+        NumberFormat::F32 => run::<f32>(world, rows, f),
+        NumberFormat::Fixed16 => run::<Q16>(world, rows, f),
     }
 }
 
@@ -246,12 +252,42 @@ impl CostModel {
 
     /// What every pixel of `world` costs, row by row, in the unit the model
     /// was fitted to (cycles of an RP2040).
+    /// Each pixel's predicted cost, row by row: priced on every core, in
+    /// bands of rows, and only the costs kept (an 8192×8192 scene's
+    /// operation counts alone would take 5 GB).
     pub fn pixel_cost(&self, world: &World) -> Result<Vec<u64>> {
         let w = self.format(world.number).weights;
-        Ok(count_ops(world)?
-            .iter()
-            .map(|o| predict(&w, o).round().max(1.0) as u64)
-            .collect())
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(64) as u32;
+        let band = (world.height as u32).div_ceil(threads).max(1);
+        let bands: Vec<std::ops::Range<u16>> = (0..world.height as u32)
+            .step_by(band as usize)
+            .map(|y| y as u16..(y + band).min(world.height as u32) as u16)
+            .collect();
+        let priced: Vec<Result<Vec<u64>>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = bands
+                .iter()
+                .map(|rows| {
+                    let rows = rows.clone();
+                    scope.spawn(move || {
+                        let mut costs = Vec::with_capacity(rows.len() * world.width as usize);
+                        each_pixel_ops(world, rows, |o| costs.push(predict(&w, &o).round().max(1.0) as u64))?;
+                        Ok(costs)
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join()
+                        .unwrap_or_else(|_| Err(anyhow::anyhow!("pricing a band of rows failed")))
+                })
+                .collect()
+        });
+        let mut out = Vec::with_capacity(world.width as usize * world.height as usize);
+        for band in priced {
+            out.extend(band?);
+        }
+        Ok(out)
     }
 }
 
