@@ -419,6 +419,9 @@ fn calibrate(args: CalibrateArgs) -> Result<()> {
 
 fn ratio(args: RatioArgs) -> Result<()> {
     check_chain_sizes(&args.nodes)?;
+    if !(args.ratio > 0.0 && args.ratio < 100.0) {
+        bail!("--ratio must be above 0 and below 100, got {}", args.ratio);
+    }
     super::Outputs::new()
         .json(args.json.as_deref(), "--json")
         .reads([args.scene.as_path()], "the scene")
@@ -438,9 +441,6 @@ fn ratio(args: RatioArgs) -> Result<()> {
         scene_and_size(&args.scene, &scene),
         args.patch
     );
-    if !(args.ratio > 0.0 && args.ratio < 100.0) {
-        bail!("--ratio must be above 0 and below 100, got {}", args.ratio);
-    }
     out!(
         "{:>5} {:>12} {:>14} {:>8} {:>7} {:>9} {:>17}",
         "nodes",

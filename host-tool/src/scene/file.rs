@@ -219,26 +219,31 @@ fn duplicate(text: &str, span: Range<usize>) -> String {
     };
     let before: Vec<&str> = text[..span.start].split('\n').collect();
     let here = before.len() - 1;
-    // A dotted key (`eye.x = 1`) as written, where toml's span has only `x`.
-    let written = format!("{}{key}", before[here].trim_start());
-    let key = if written.chars().all(|c| c.is_alphanumeric() || "_-.".contains(c)) {
-        written.as_str()
-    } else {
-        key
+    let start = bare(before[here]);
+    // A dotted key (`eye.x = 1`) as written, where toml's span has only `x`;
+    // one in an inline table (`eye = { x = 1, x = 2 }`) under the table's.
+    let written = format!("{start}{key}");
+    let inline = start
+        .rfind('{')
+        .map(|at| start[..at].trim_end().trim_end_matches('=').trim());
+    let key = match inline {
+        _ if written.chars().all(|c| c.is_alphanumeric() || "_-.".contains(c)) => written,
+        Some(table) if !table.is_empty() => format!("{table}.{key}"),
+        _ => key.to_owned(),
     };
+    let key = key.as_str();
     let line = |i: usize| text.lines().nth(i).unwrap_or("");
     let first_of = |from: usize, pred: &dyn Fn(&str) -> bool| (from..here).find(|&i| pred(line(i))).map(|i| i + 1);
-    let (what, first) = if before[here].trim_start().starts_with('[') {
+    let (what, first) = if start.starts_with('[') {
         let table = header(line(here)).unwrap_or(key);
         (format!("table [{table}]"), first_of(0, &|l| header(l) == Some(table)))
     } else {
         // The key's table: the last header before it.
-        let section = (0..here).rev().find(|&i| line(i).trim_start().starts_with('['));
+        let section = (0..here).rev().find(|&i| bare(line(i)).starts_with('['));
         let name = section.map_or(key.to_owned(), |i| {
             format!(
                 "{}.{key}",
-                line(i)
-                    .trim_start()
+                bare(line(i))
                     .trim_start_matches('[')
                     .split(']')
                     .next()
@@ -247,7 +252,7 @@ fn duplicate(text: &str, span: Range<usize>) -> String {
             )
         });
         let is_key = |l: &str| {
-            l.trim_start()
+            bare(l)
                 .strip_prefix(key)
                 .is_some_and(|r| r.trim_start().starts_with('='))
         };
@@ -259,9 +264,14 @@ fn duplicate(text: &str, span: Range<usize>) -> String {
     }
 }
 
+/// A line without its indent, or the byte-order mark a file may start with.
+fn bare(line: &str) -> &str {
+    line.trim_start_matches('\u{feff}').trim_start()
+}
+
 /// The table a header line opens: `[name]`, not an array's `[[name]]`.
 fn header(line: &str) -> Option<&str> {
-    let rest = line.trim_start().strip_prefix('[')?;
+    let rest = bare(line).strip_prefix('[')?;
     (!rest.starts_with('[')).then(|| rest.split(']').next().unwrap_or("").trim())
 }
 
@@ -271,11 +281,19 @@ fn line_of(text: &str, span: &Range<usize>) -> Option<usize> {
 
 impl Scene {
     pub fn load(path: &Path) -> Result<Scene, SceneError> {
-        let text = std::fs::read_to_string(path).map_err(|e| SceneError {
+        let failed = |line, message| SceneError {
             file: path.to_owned(),
-            line: None,
+            line,
             field: None,
-            message: format!("cannot read: {e}"),
+            message,
+        };
+        let bytes = std::fs::read(path).map_err(|e| failed(None, format!("cannot read: {e}")))?;
+        let text = String::from_utf8(bytes).map_err(|e| {
+            let good = &e.as_bytes()[..e.utf8_error().valid_up_to()];
+            let line_start = good.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+            let column = String::from_utf8_lossy(&good[line_start..]).chars().count() + 1;
+            let line = good.iter().filter(|&&b| b == b'\n').count() + 1;
+            failed(Some(line), format!("column {column}: not UTF-8 text"))
         })?;
         Self::parse(path, text)
     }

@@ -108,8 +108,9 @@ fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
         a[0] * b[1] - a[1] * b[0],
     ]
 }
+/// By `hypot`, so a vector of 1e-200 is not taken for zero.
 pub(crate) fn norm(a: [f64; 3]) -> f64 {
-    (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
+    a[0].hypot(a[1]).hypot(a[2])
 }
 fn normalize(a: [f64; 3]) -> [f64; 3] {
     scale(a, 1.0 / norm(a))

@@ -97,6 +97,54 @@ fn a_key_or_table_given_twice_is_named_with_both_lines() {
         .err()
         .unwrap();
     assert_eq!(e.message, "key camera.eye.x is given twice (first at line 3)", "{e}");
+    let e = parse(&GOOD.replace("eye = [0, 1, -5]", "eye = { x = 1, x = 2 }"))
+        .err()
+        .unwrap();
+    assert_eq!(e.message, "key camera.eye.x is given twice", "{e}");
+    // A byte-order mark before the first table does not hide its name.
+    let e = parse(&format!(
+        "\u{feff}{}",
+        GOOD.trim_start().replace("radius = 1", "radius = 1\nradius = 2")
+    ))
+    .err()
+    .unwrap();
+    assert_eq!(e.message, "key sphere.radius is given twice (first at line 10)", "{e}");
+}
+
+#[test]
+fn a_file_that_is_not_utf8_is_named_at_its_first_bad_byte() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("latin1.toml");
+    let mut bytes = GOOD.replace("material = \"red\"", "material = \"r\u{1}\"").into_bytes();
+    let at = bytes.iter().position(|&b| b == 1).unwrap();
+    bytes[at] = 0xe9;
+    std::fs::write(&path, bytes).unwrap();
+    let e = Scene::load(&path).err().unwrap();
+    assert_eq!(
+        (e.line, e.message.as_str()),
+        (Some(12), "column 14: not UTF-8 text"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_literal_of_a_megabyte_is_shown_by_its_ends() {
+    let long = format!("-1.{}", "0".repeat(1 << 20));
+    let e = parse(&GOOD.replace("radius = 1", &format!("radius = {long}")))
+        .err()
+        .unwrap();
+    assert!(e.message.len() < 200, "{} bytes", e.message.len());
+    assert!(
+        e.message
+            .contains("got -1.0000000000000…0000000000000000 (1048579 characters), -1"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_vector_too_short_to_square_is_not_taken_for_zero() {
+    let tiny = GOOD.replace("[camera]", "[camera]\nup = [1e-200, 1e-200, 0]");
+    assert!(parse(&tiny).is_ok(), "{:?}", parse(&tiny).err().map(|e| e.to_string()));
 }
 
 #[test]
@@ -360,12 +408,16 @@ fn a_vector_of_more_or_fewer_than_three_numbers_is_refused_at_its_line() {
 #[test]
 fn too_many_spheres_says_how_many_and_the_limit() {
     let extra = "\n[[sphere]]\ncenter = [0, 1, 0]\nradius = 1\nmaterial = \"red\"\n".repeat(40);
-    let s = parse(&(GOOD.to_owned() + &extra)).unwrap();
+    let text = GOOD.to_owned() + &extra;
+    let s = parse(&text).unwrap();
     let e = s.world(NumberFormat::F32).unwrap_err().to_string();
     let most = protocol::MAX_SPHERES;
-    assert!(
-        e.contains(&format!("41 spheres, but the wire format holds {most} at most")),
-        "{e}"
+    // Named at the first sphere the wire cannot hold.
+    let at = text.match_indices("center").nth(most).unwrap().0;
+    let line = text[..at].matches('\n').count() + 1;
+    assert_eq!(
+        e,
+        format!("t.toml:{line}: sphere[{most}]: 41 spheres, but the wire format holds {most} at most")
     );
 }
 

@@ -59,6 +59,12 @@ impl Scene {
     /// it became in an f32), or `value` where the file wrote nothing.
     fn written(&self, span: &Range<usize>, value: impl fmt::Display) -> String {
         match self.text.get(span.clone()) {
+            // A literal of a megabyte is shown by its ends.
+            Some(t) if t.trim().chars().count() > 40 => {
+                let t: Vec<char> = t.trim().chars().collect();
+                let (head, tail): (String, String) = (t[..16].iter().collect(), t[t.len() - 16..].iter().collect());
+                format!("{head}…{tail} ({} characters), {value}", t.len())
+            }
             Some(t) if !t.trim().is_empty() => t.trim().to_owned(),
             _ => value.to_string(),
         }

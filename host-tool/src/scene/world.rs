@@ -234,12 +234,36 @@ impl Scene {
                     }
                 })),
         );
-        let full = |what: String| anyhow::anyhow!("{}: {what}", self.path.display());
+        // Named at the first one past what the wire holds.
+        let past = |field: String, span: Option<&std::ops::Range<usize>>| {
+            let span = span.cloned().unwrap_or(0..0);
+            move |what: String| anyhow::Error::from(self.err(&span, field, what))
+        };
+        let (light_n, wire_n) = (f.light.len(), protocol::MAX_LIGHTS);
+        let (light_field, light_span) = if wire_n < light_n {
+            (
+                format!("light[{wire_n}]"),
+                f.light.get(wire_n).map(|l| &l.position.span),
+            )
+        } else {
+            let i = wire_n - light_n;
+            (format!("sun[{i}]"), f.sun.get(i).map(|l| &l.direction.span))
+        };
+        let material_past = used.get(protocol::MAX_MATERIALS);
         let (materials, spheres, planes, lights) = (
-            materials.map_err(full)?,
-            spheres.map_err(full)?,
-            planes.map_err(full)?,
-            lights.map_err(full)?,
+            materials.map_err(past(
+                format!("materials.{}", material_past.map_or("", |n| n.as_str())),
+                material_past.map(|n| &f.materials[*n].color.span),
+            ))?,
+            spheres.map_err(past(
+                format!("sphere[{}]", protocol::MAX_SPHERES),
+                f.sphere.get(protocol::MAX_SPHERES).map(|s| &s.center.span),
+            ))?,
+            planes.map_err(past(
+                format!("plane[{}]", protocol::MAX_PLANES),
+                f.plane.get(protocol::MAX_PLANES).map(|p| &p.point.span),
+            ))?,
+            lights.map_err(past(light_field, light_span))?,
         );
         Ok(World {
             number,
