@@ -346,6 +346,19 @@ fn bad_values_are_refused_before_any_work() {
         (&["scan", "--sim", "2", "--baud", "0"], "--baud must be 300 to 7812500"),
         (&["serve", "--sim", "2", "--baud", "0"], "--baud must be 300 to 7812500"),
         (&["serve", "--sim", "100000"], "holds 256 at most"),
+        // Options another kind of chain reads are refused, not ignored.
+        (
+            &["render", scene, "--sim", "2", "--spare-port", "/dev/null"],
+            "--spare-port needs --port",
+        ),
+        (
+            &["scan", "--sim", "2", "--host-link", "usb"],
+            "--host-link needs --rp2040",
+        ),
+        (
+            &["render", scene, "--sim", "2", "--firmware", "x.elf"],
+            "--firmware needs --qemu or --rp2040",
+        ),
         // --size replaces the file's size, within the file's limits.
         (
             &["render", scene, "--sim", "2", "--size", "65535x65535", "-o", "x.png"],

@@ -167,7 +167,52 @@ impl ChainArgs {
         Ok(target)
     }
 
+    /// Options that only one kind of chain reads, refused on the others
+    /// rather than ignored.
+    fn check_applies(&self) -> Result<()> {
+        let needs = [
+            (self.spare_port.is_some(), "--spare-port", self.port.is_some(), "--port"),
+            (
+                self.rp2040_bootrom.is_some(),
+                "--rp2040-bootrom",
+                self.rp2040.is_some(),
+                "--rp2040",
+            ),
+            (
+                self.host_link != HostLink::Uart,
+                "--host-link",
+                self.rp2040.is_some(),
+                "--rp2040",
+            ),
+            (
+                self.qemu_target.is_some(),
+                "--qemu-target",
+                self.qemu.is_some(),
+                "--qemu",
+            ),
+            (
+                self.qemu_machine != Machine::An385,
+                "--qemu-machine",
+                self.qemu.is_some(),
+                "--qemu",
+            ),
+            (
+                self.firmware.is_some(),
+                "--firmware",
+                self.qemu.is_some() || self.rp2040.is_some(),
+                "--qemu or --rp2040",
+            ),
+        ];
+        for (given, option, chain, needed) in needs {
+            if given && !chain {
+                bail!("{option} needs {needed}: no other chain reads it");
+            }
+        }
+        Ok(())
+    }
+
     pub fn target(&self) -> Result<Target> {
+        self.check_applies()?;
         check_baud(self.baud)?;
         if let Some(t) = self.timing() {
             check_timing(t)?;
