@@ -33,7 +33,8 @@ fn judge(case: &str, scene: &Scene) -> [Verdict; 2] {
                 let why = e.to_string();
                 // It names the format, and says by how much it misses or why it cannot.
                 assert!(
-                    why.contains(&format!("{n:?}")) && (why.contains("predicted") || why.contains("cannot place")),
+                    why.contains(&format!("{n:?}"))
+                        && (why.contains("predicted") || why.contains("cannot place") || why.contains("cannot tell")),
                     "{case}: refusal says too little: {why}"
                 );
                 Verdict::Refused
@@ -120,6 +121,28 @@ fn small_sphere_far_away() {
     }
     // Fixed point cannot resolve r = 1 at 1e4: refused, not rendered wrong.
     assert_eq!(judge("r=1 at D=1e4", &parse(&far_sphere(1e4)))[1], Verdict::Refused);
+}
+
+#[test]
+fn a_field_of_view_too_narrow_for_a_format_is_refused_not_drawn_in_blocks() {
+    // The sphere at D = 10 framed ever tighter: at 0.01 degrees Q16.16's
+    // rays would step in blocks of pixels, at 1e-201 every ray is one.
+    let narrow = |fov: &str| {
+        parse(&far_sphere(10.0).replacen(
+            &format!("fov = {}", (4.0f64 * 0.1f64.atan()).to_degrees()),
+            &format!("fov = {fov}"),
+            1,
+        ))
+    };
+    assert_eq!(judge("fov 0.01 degrees", &narrow("0.01"))[1], Verdict::Refused);
+    let none = narrow("1e-201")
+        .number_format(None, DEFAULT_TARGET, false)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        none.contains("F32 cannot tell neighbouring samples' rays apart") && none.contains("camera.fov at line 7"),
+        "{none}"
+    );
 }
 
 #[test]

@@ -35,6 +35,11 @@ pub struct Metrics {
     /// The largest image edge times the samples per pixel edge: primary
     /// rays are placed with integers up to twice this.
     pub sample_span: u32,
+    /// The angle between neighbouring primary samples at the image's
+    /// centre, in radians, and where the field of view that sets it is
+    /// written (`camera.fov at line 16`).
+    pub sample_step: f64,
+    pub sample_step_at: String,
     /// The light farthest from the box's centre, in half extents of the
     /// box: which light, and how far.
     pub light_reach: Option<(usize, f64)>,
@@ -107,11 +112,22 @@ fn direction_error(number: NumberFormat) -> f64 {
     }
 }
 
+/// Steps of a format's direction resolution that neighbouring samples must
+/// be apart, or their rays come out the same and the picture in blocks.
+const SAMPLE_STEP_RESOLUTIONS: f64 = 4.0;
+
+/// Whether `number` tells neighbouring samples' rays apart: a field of view
+/// narrow enough (1e-201 degrees is "between 0 and 180") sends every
+/// primary ray of the picture along one direction.
+fn resolves_samples(number: NumberFormat, m: &Metrics) -> bool {
+    m.sample_step >= SAMPLE_STEP_RESOLUTIONS * direction_error(number)
+}
+
 /// Predicted error of `number` as a share of the feature it lands on: the
 /// position error of the format's resolution on the smallest feature, plus
 /// the direction error carried out to the farthest feature for its size.
 pub fn predicted_error(number: NumberFormat, m: &Metrics) -> f64 {
-    if !places_rays(number, m) || !places_lights(number, m) {
+    if !places_rays(number, m) || !places_lights(number, m) || !resolves_samples(number, m) {
         return f64::INFINITY;
     }
     resolution(number, &m.bounds) / m.smallest_feature.max(1e-300) + direction_error(number) * m.angular_ratio
@@ -159,6 +175,13 @@ fn verdict(n: NumberFormat, m: &Metrics) -> String {
         let (i, r) = m.light_reach.unwrap_or_default();
         format!(
             "{n:?} cannot place light[{i}], {r:.0} times the scene's half extent from its centre (at most {FIXED_LIGHT_REACH})"
+        )
+    } else if !resolves_samples(n, m) {
+        format!(
+            "{n:?} cannot tell neighbouring samples' rays apart, {:.1e} radians apart by {} (it needs {:.1e})",
+            m.sample_step,
+            m.sample_step_at,
+            SAMPLE_STEP_RESOLUTIONS * direction_error(n)
         )
     } else if places_rays(n, m) {
         format!("{n:?} is predicted {:.1e} off", predicted_error(n, m))

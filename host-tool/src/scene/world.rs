@@ -139,6 +139,10 @@ impl Scene {
             widest(ratio, format!("plane[{i}]'s checker"), p.point.span.clone());
         }
         let sample_span = self.width().max(self.height()) as u32 * *f.image.samples.get_ref() as u32;
+        // The camera's half height over the rows' samples (see `camera`).
+        let half_h = (f.camera.fov.get_ref().to_radians() / 2.0).tan();
+        let sample_step = 2.0 * half_h / (self.height() as f64 * *f.image.samples.get_ref() as f64).max(1.0);
+        let sample_step_at = at("camera.fov".into(), &f.camera.fov.span());
         let bounds = self.fit_box();
         crate::fit::Metrics {
             light_reach: self.light_reach(&bounds),
@@ -147,6 +151,8 @@ impl Scene {
             angular_ratio: angular,
             angular_at,
             sample_span,
+            sample_step,
+            sample_step_at,
         }
     }
 
