@@ -10,7 +10,8 @@ use crate::Activity;
 /// A decimal baud rate from a build-time variable (`RAYCHAIN_BAUD`), at
 /// compile time: `const BAUD: u32 = parse_baud(env!("RAYCHAIN_BAUD"));`
 /// fails the build, rather than the board, on anything but digits or a
-/// rate that does not fit a `u32`.
+/// rate outside a UART's 300 to 7 812 500 (an RP2040's at 125 MHz; the
+/// host checks the same range).
 pub const fn parse_baud(s: &str) -> u32 {
     let b = s.as_bytes();
     assert!(!b.is_empty(), "RAYCHAIN_BAUD must be a number");
@@ -27,6 +28,7 @@ pub const fn parse_baud(s: &str) -> u32 {
         v = next;
         i += 1;
     }
+    assert!(v >= 300 && v <= 7_812_500, "RAYCHAIN_BAUD must be 300 to 7812500");
     v
 }
 
@@ -90,7 +92,13 @@ mod tests {
         const BAUD: u32 = parse_baud("1000000");
         assert_eq!(BAUD, 1_000_000);
         assert_eq!(parse_baud("460800"), 460_800);
-        assert_eq!(parse_baud("4294967295"), u32::MAX);
+        assert_eq!((parse_baud("300"), parse_baud("7812500")), (300, 7_812_500));
+    }
+
+    #[test]
+    #[should_panic(expected = "300 to 7812500")]
+    fn a_baud_rate_is_a_uarts() {
+        parse_baud("0");
     }
 
     #[test]

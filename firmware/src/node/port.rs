@@ -17,6 +17,9 @@ pub const ARQ_BYTES: usize = core::mem::size_of::<Arq<TX_QUEUE>>();
 /// Bytes taken from a UART per read call.
 const RX_CHUNK: usize = 128;
 
+/// Most frames one poll takes from one link.
+pub(super) const MAX_FRAMES_PER_TAKE: usize = 64;
+
 /// A link as the node needs it: embedded-io's byte traits, and whether a
 /// whole frame has come in. The boards' interrupt-fed [`crate::irq_link::QueuedLink`]
 /// looks for frames; a link that cannot say takes the default (an
@@ -348,7 +351,11 @@ impl Router {
     /// most of an idle poll's cycles.
     #[inline(never)]
     fn take_frames<L: Link>(&mut self, side: Side, link: &mut L, now: u64) {
-        loop {
+        // Bounded, so that a link bringing short frames as fast as they are
+        // taken (a PC on the Pico's USB port) cannot keep the node from its
+        // heartbeats, its other links and its patch; the rest waits for
+        // the next poll, which comes at once.
+        for _ in 0..MAX_FRAMES_PER_TAKE {
             let (room, ample) = self.room(side);
             self.ports[side as usize].arq.set_room(room, ample);
             let received = match side {

@@ -128,8 +128,10 @@ impl<const BYTES: usize> Arq<BYTES> {
         // holds a few long frames, or it waits on a first (SYN) one. Short
         // frames (requests) are acknowledged four at a time, or with
         // whatever goes back first, or at the next heartbeat.
-        self.unacked += 1;
-        self.unacked_bytes += self.decoder.payload().len();
+        // Saturating: a link whose own sending is stuck never stages the
+        // frame that would clear these.
+        self.unacked = self.unacked.saturating_add(1);
+        self.unacked_bytes = self.unacked_bytes.saturating_add(self.decoder.payload().len());
         if self.unacked >= ACK_FRAMES || self.unacked_bytes >= ACK_BYTES || syn {
             self.ack_due = true;
         }

@@ -178,3 +178,25 @@ proptest::proptest! {
         proptest::prop_assert!(answered);
     }
 }
+
+#[test]
+fn a_flood_of_frames_on_one_link_is_taken_a_bounded_share_a_poll() {
+    let mut r = Rig::with_slots(2).loaded(1);
+    let n = 100u32;
+    for i in 0..n {
+        r.up.push(&Message::Render(Patch { to: 1, ..corner(1, i) }));
+    }
+    // One poll takes at most its share, so the node also gets to its
+    // other links, its heartbeats and its patch; the rest comes next poll.
+    r.node.poll(&mut r.up, &mut r.down, &r.clock);
+    r.down.exchange();
+    let first = patches(&r.down.take(), false).len();
+    let most = crate::node::port::MAX_FRAMES_PER_TAKE;
+    assert!(first > 0 && first <= most, "{first} of {n} passed on in one poll");
+    let mut all = first;
+    for _ in 0..8 {
+        r.poll();
+        all += patches(&r.down.take(), false).len();
+    }
+    assert_eq!(all, n as usize, "every request passed on");
+}
