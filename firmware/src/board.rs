@@ -7,11 +7,13 @@ pub use crate::node::Links;
 use crate::node::{Clock, Link, NoLink, Node, Status};
 use crate::Activity;
 
+/// The link rates a UART runs: 300 baud to an RP2040's 7.8 Mbaud at 125 MHz.
+pub const BAUD_RANGE: core::ops::RangeInclusive<u32> = 300..=7_812_500;
+
 /// A decimal baud rate from a build-time variable (`RAYCHAIN_BAUD`), at
 /// compile time: `const BAUD: u32 = parse_baud(env!("RAYCHAIN_BAUD"));`
 /// fails the build, rather than the board, on anything but digits or a
-/// rate outside a UART's 300 to 7 812 500 (an RP2040's at 125 MHz; the
-/// host checks the same range).
+/// rate outside [`BAUD_RANGE`].
 pub const fn parse_baud(s: &str) -> u32 {
     let b = s.as_bytes();
     assert!(!b.is_empty(), "RAYCHAIN_BAUD must be a number");
@@ -28,7 +30,11 @@ pub const fn parse_baud(s: &str) -> u32 {
         v = next;
         i += 1;
     }
-    assert!(v >= 300 && v <= 7_812_500, "RAYCHAIN_BAUD must be 300 to 7812500");
+    // RangeInclusive::contains is not const.
+    assert!(
+        v >= *BAUD_RANGE.start() && v <= *BAUD_RANGE.end(),
+        "RAYCHAIN_BAUD must be 300 to 7812500"
+    );
     v
 }
 

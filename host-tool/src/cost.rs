@@ -251,10 +251,9 @@ impl CostModel {
     }
 
     /// What every pixel of `world` costs, row by row, in the unit the model
-    /// was fitted to (cycles of an RP2040).
-    /// Each pixel's predicted cost, row by row: priced on every core, in
-    /// bands of rows, and only the costs kept (an 8192×8192 scene's
-    /// operation counts alone would take 5 GB).
+    /// was fitted to (cycles of an RP2040): priced on every core, in bands
+    /// of rows, and only the costs kept (an 8192×8192 scene's operation
+    /// counts alone would take 5 GB).
     pub fn pixel_cost(&self, world: &World) -> Result<Vec<u64>> {
         let w = self.format(world.number).weights;
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(64) as u32;

@@ -78,7 +78,6 @@ pub struct ChainArgs {
 /// this length (measured: 256 render, 500 do not finish counting).
 pub const MAX_SIM_NODES: usize = 256;
 
-/// A link rate the UARTs can run: 300 baud to the RP2040's 7.8 Mbaud.
 /// `--sim N`: the thread mode's chain lengths.
 pub fn check_sim_nodes(n: usize) -> Result<()> {
     if n == 0 {
@@ -93,9 +92,10 @@ pub fn check_sim_nodes(n: usize) -> Result<()> {
     Ok(())
 }
 
+/// A link rate the UARTs can run ([`firmware::board::BAUD_RANGE`], which
+/// the boards' builds check too).
 pub fn check_baud(baud: u32) -> Result<()> {
-    const RANGE: std::ops::RangeInclusive<u32> = 300..=7_812_500;
-    if !RANGE.contains(&baud) {
+    if !firmware::board::BAUD_RANGE.contains(&baud) {
         bail!("--baud must be 300 to 7812500 (a UART's range), got {baud}");
     }
     Ok(())

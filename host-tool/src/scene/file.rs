@@ -199,9 +199,7 @@ fn control_character(text: &str) -> Option<(usize, String)> {
     let (at, c) = text
         .char_indices()
         .find(|&(_, c)| c.is_control() && !matches!(c, '\t' | '\n' | '\r'))?;
-    let line_start = text[..at].rfind('\n').map_or(0, |i| i + 1);
-    let column = text[line_start..at].chars().count() + 1;
-    let line = text[..at].matches('\n').count() + 1;
+    let (line, column) = line_and_column(text, at);
     Some((
         line,
         format!(
@@ -211,15 +209,27 @@ fn control_character(text: &str) -> Option<(usize, String)> {
     ))
 }
 
+/// The line and column, from 1, of byte `at` of `text`.
+fn line_and_column(text: &str, at: usize) -> (usize, usize) {
+    let before = &text[..at];
+    let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+    (
+        before.matches('\n').count() + 1,
+        before[line_start..].chars().count() + 1,
+    )
+}
+
 /// toml says only "duplicate key": this names the key, or the table, and
 /// the line it was first given on.
 fn duplicate(text: &str, span: Range<usize>) -> String {
     let Some(key) = text.get(span.clone()) else {
         return "duplicate key".to_owned();
     };
-    let before: Vec<&str> = text[..span.start].split('\n').collect();
-    let here = before.len() - 1;
-    let start = bare(before[here]);
+    // Split once: a file of a million lines is searched, not re-split a line at a time.
+    let lines: Vec<&str> = text.split('\n').collect();
+    let here = text[..span.start].matches('\n').count();
+    let line_start = text[..span.start].rfind('\n').map_or(0, |i| i + 1);
+    let start = bare(&text[line_start..span.start]);
     // A dotted key (`eye.x = 1`) as written, where toml's span has only `x`;
     // one in an inline table (`eye = { x = 1, x = 2 }`) under the table's.
     let written = format!("{start}{key}");
@@ -232,7 +242,7 @@ fn duplicate(text: &str, span: Range<usize>) -> String {
         _ => key.to_owned(),
     };
     let key = key.as_str();
-    let line = |i: usize| text.lines().nth(i).unwrap_or("");
+    let line = |i: usize| lines.get(i).copied().unwrap_or("").trim_end_matches('\r');
     let first_of = |from: usize, pred: &dyn Fn(&str) -> bool| (from..here).find(|&i| pred(line(i))).map(|i| i + 1);
     let (what, first) = if start.starts_with('[') {
         let table = header(line(here)).unwrap_or(key);
@@ -290,9 +300,7 @@ impl Scene {
         let bytes = std::fs::read(path).map_err(|e| failed(None, format!("cannot read: {e}")))?;
         let text = String::from_utf8(bytes).map_err(|e| {
             let good = &e.as_bytes()[..e.utf8_error().valid_up_to()];
-            let line_start = good.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
-            let column = String::from_utf8_lossy(&good[line_start..]).chars().count() + 1;
-            let line = good.iter().filter(|&&b| b == b'\n').count() + 1;
+            let (line, column) = line_and_column(&String::from_utf8_lossy(good), good.len());
             failed(Some(line), format!("column {column}: not UTF-8 text"))
         })?;
         Self::parse(path, text)
