@@ -156,6 +156,27 @@ fn a_pico_that_loses_power_mid_render_loses_no_pixel() {
     assert!(r.stats.nodes.iter().find(|n| n.id == 2).is_some_and(|n| n.lost));
 }
 
+#[test]
+fn noisy_lines_between_picos_lose_no_pixel() {
+    let _serial = one_chain_at_a_time();
+    let Some(rom) = available() else { return };
+    let scene = load_scene("whitted.toml", Some((32, 32)));
+    let settings = RenderSettings::default();
+    let clean = render_sim_with(&scene, sim(3), &settings);
+    // One byte in a hundred hit on every UART line, the host's included: a
+    // data bit flipped, the byte missed, or its stop bit hit, which the
+    // UART reports as a framing error (tools/rp2040-chain/lib/wire.js).
+    let cfg = Rp2040Config {
+        faults: vec!["noise:0.01".parse().unwrap()],
+        ..config(3, rom)
+    };
+    let r = render_pico(&scene, cfg, &settings);
+    assert!(png_bytes(&r) == png_bytes(&clean), "noise changed the picture");
+    let f = &r.stats.faults;
+    assert!(f.lost.is_empty(), "noise is not a death: {f:?}");
+    assert!(f.frames_dropped >= 20, "the noise hit frames: {f:?}");
+}
+
 /// `nodes` Picos with their spare links wired, Pico `dead` losing power 40%
 /// into the render: only it is lost, the Picos beyond it go on rendering,
 /// and the picture is the sim's.

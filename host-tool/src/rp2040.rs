@@ -43,7 +43,8 @@ pub struct Rp2040Config {
     pub bootrom: Option<PathBuf>,
     /// A firmware ELF to run instead of building the bundled board crate.
     pub firmware: Option<PathBuf>,
-    /// Board `kill:K@T` faults: power cuts, in emulated time or by progress.
+    /// Board `kill:K@T` faults (power cuts, in emulated time or by
+    /// progress) and `noise:P` on every UART line.
     pub faults: Vec<board_sim::Fault>,
     /// The link rate the firmware was built for (`RAYCHAIN_BAUD`).
     pub baud: u32,
@@ -84,6 +85,17 @@ impl Rp2040Config {
             bypass: false,
         }
     }
+}
+
+/// The most line noise the emulated chain takes (chain.js `--noise`).
+pub const MAX_NOISE: f64 = 0.1;
+
+/// The line noise `faults` ask for (the last `noise:P`), if any.
+pub fn noise(faults: &[board_sim::Fault]) -> Option<f64> {
+    faults.iter().rev().find_map(|f| match *f {
+        board_sim::Fault::Noise { p } => Some(p),
+        _ => None,
+    })
 }
 
 /// The environment variable that names the boot ROM.
@@ -220,6 +232,11 @@ impl Rp2040Chain {
                 "--stdio",
             ])
             .args(cfg.bypass.then_some("--bypass"))
+            .args(
+                noise(&cfg.faults)
+                    .into_iter()
+                    .flat_map(|p| ["--noise".to_string(), p.to_string()]),
+            )
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(std::fs::File::create(&log)?);

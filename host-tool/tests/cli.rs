@@ -359,6 +359,24 @@ fn bad_values_are_refused_before_any_work() {
             &["render", scene, "--sim", "2", "--firmware", "x.elf"],
             "--firmware needs --qemu or --rp2040",
         ),
+        // The emulated chain's lines take noise up to a byte in ten.
+        (
+            &["render", scene, "--rp2040", "2", "--fault", "noise:0.5", "-o", "x.png"],
+            "--fault noise:0.5: on --rp2040 at most 0.1",
+        ),
+        (
+            &[
+                "render",
+                scene,
+                "--rp2040",
+                "2",
+                "--fault",
+                "stall:1@1+1",
+                "-o",
+                "x.png",
+            ],
+            "faults other than kill and noise needs --sim",
+        ),
         // --size replaces the file's size, within the file's limits.
         (
             &["render", scene, "--sim", "2", "--size", "65535x65535", "-o", "x.png"],

@@ -2,10 +2,12 @@
 // A chain of emulated RP2040s running the real raychain firmware, stepped
 // in lockstep on one emulated clock. See README.md for the record protocol.
 //
-//   node chain.js --elf FILE --bootrom FILE --boards N [--baud B] [--host-link uart|usb] [--bypass] [--pty [--unthrottled] | --stdio] [--verbose] [--trace]
+//   node chain.js --elf FILE --bootrom FILE --boards N [--baud B] [--host-link uart|usb] [--bypass] [--noise P] [--pty [--unthrottled] | --stdio] [--verbose] [--trace]
 //
 // --host-link usb: the host on board 0's own USB port instead of its UART0;
 // --bypass: each board's PIO spare links wired to the board after next;
+// --noise P: each byte on every UART line is hit with probability P (0 to
+// 0.1): a bit flipped, the byte missed, or a framing error (lib/wire.js);
 // --verbose: rp2040js's own info messages, and in --pty mode a progress line
 // every 5 s; --trace: in --pty mode, every chunk the host writes, with how
 // many frames had reached the host before it (bench.js replays such a trace);
@@ -16,7 +18,7 @@ import { Chain } from './lib/chain.js';
 import { serveStdio, ProtocolError } from './lib/stdio.js';
 import { servePty } from './lib/serve-pty.js';
 
-const USAGE = 'usage: chain.js --elf FILE --bootrom FILE --boards N [--baud B] [--host-link uart|usb] [--bypass] [--pty [--unthrottled] | --stdio] [--verbose] [--trace]';
+const USAGE = 'usage: chain.js --elf FILE --bootrom FILE --boards N [--baud B] [--host-link uart|usb] [--bypass] [--noise P] [--pty [--unthrottled] | --stdio] [--verbose] [--trace]';
 
 function usage(msg) {
   process.stderr.write(`${msg}\n${USAGE}\n`);
@@ -24,7 +26,7 @@ function usage(msg) {
 }
 
 function parseArgs(argv) {
-  const o = { elf: null, bootrom: null, boards: 1, baud: 1_000_000, hostLink: 'uart', bypass: false, mode: 'stdio', verbose: false, trace: false, unthrottled: false };
+  const o = { elf: null, bootrom: null, boards: 1, baud: 1_000_000, hostLink: 'uart', bypass: false, noise: 0, mode: 'stdio', verbose: false, trace: false, unthrottled: false };
   for (let i = 0; i < argv.length; i++) {
     const a = argv[i];
     const value = () => {
@@ -44,6 +46,11 @@ function parseArgs(argv) {
       o.hostLink = value();
       if (o.hostLink !== 'uart' && o.hostLink !== 'usb') usage(`--host-link is uart or usb, not ${o.hostLink}`);
     } else if (a === '--bypass') o.bypass = true;
+    else if (a === '--noise') {
+      const v = value();
+      o.noise = Number(v);
+      if (v.trim() === '' || !(o.noise >= 0 && o.noise <= 0.1)) usage(`--noise must be a probability from 0 to 0.1, not ${v}`);
+    }
     else if (a === '--pty') o.mode = 'pty';
     else if (a === '--stdio') o.mode = 'stdio';
     else if (a === '--verbose' || a === '-v') o.verbose = true;
@@ -70,7 +77,7 @@ async function main() {
     process.stderr.write(`error: ${e.message}\n`);
     process.exit(2);
   }
-  const chain = new Chain({ bootrom, segments, boards: o.boards, baud: o.baud, hostLink: o.hostLink, bypass: o.bypass, verbose: o.verbose });
+  const chain = new Chain({ bootrom, segments, boards: o.boards, baud: o.baud, hostLink: o.hostLink, bypass: o.bypass, noise: o.noise, verbose: o.verbose });
   if (o.mode === 'pty') await servePty(chain, o);
   else await serveStdio(chain, process.stdin, process.stdout);
 }

@@ -47,7 +47,9 @@ pub struct ChainArgs {
     /// Inject a fault into the simulated chain (repeatable): kill:K@T,
     /// cut:A-B@T, noise:P, stall:K@T+D or reboot:K@T; T in seconds (1.5)
     /// or a share of patches returned (40%). On --rp2040, kill:K@T (a
-    /// power cut, T in emulated seconds).
+    /// power cut, T in emulated seconds) and noise:P (each byte on every
+    /// UART line hit with probability P, at most 0.1: a bit flipped, the
+    /// byte missed or a framing error).
     #[arg(long, value_name = "SPEC")]
     pub fault: Vec<board_sim::Fault>,
     /// Wire the spare links (each node also to the node after next, and
@@ -220,11 +222,18 @@ impl ChainArgs {
         if let Some(n) = self.sim {
             check_sim_nodes(n)?;
         }
-        let only_sim = |what: &str| format!("{what} needs --sim (or --rp2040 for kill faults and --bypass)");
-        let kills_only = self.fault.iter().all(|f| matches!(f, board_sim::Fault::Kill { .. }));
+        let only_sim = |what: &str| format!("{what} needs --sim (or --rp2040 for kill and noise faults and --bypass)");
+        let on_picos =
+            |f: &board_sim::Fault| matches!(f, board_sim::Fault::Kill { .. } | board_sim::Fault::Noise { .. });
         if let Some(nodes) = self.rp2040 {
-            if !kills_only {
-                bail!("{}", only_sim("faults other than kill"));
+            if !self.fault.iter().all(on_picos) {
+                bail!("{}", only_sim("faults other than kill and noise"));
+            }
+            if let Some(p) = host_tool::rp2040::noise(&self.fault).filter(|&p| p > host_tool::rp2040::MAX_NOISE) {
+                bail!(
+                    "--fault noise:{p}: on --rp2040 at most {} (a byte in ten hit)",
+                    host_tool::rp2040::MAX_NOISE
+                );
             }
             check_fault_nodes(&self.fault, nodes)?;
             return Ok(Target::Rp2040(Rp2040Config {

@@ -19,7 +19,7 @@ import { Board } from './board.js';
 import { PinUart } from './pinuart.js';
 import { UsbHost } from './usb.js';
 import { wirePin } from './pio.js';
-import { SINK, Wire } from './wire.js';
+import { FRAMING_ERROR, SINK, Wire } from './wire.js';
 
 const FIFO = 32;
 // The spare links' pins (firmware/boards/common/rp/spare.rs).
@@ -27,7 +27,8 @@ const SPARE = { downTx: 6, downRx: 7, upTx: 8, upRx: 9 };
 
 export class Chain {
   /**
-   * @param {{bootrom:Uint32Array, segments:object[], boards:number, baud:number, hostLink?:'uart'|'usb', bypass?:boolean, verbose?:boolean}} o
+   * @param {{bootrom:Uint32Array, segments:object[], boards:number, baud:number, hostLink?:'uart'|'usb', bypass?:boolean, noise?:number, verbose?:boolean}} o
+   *   noise: each byte on every UART line is hit with this probability (lib/wire.js)
    */
   constructor(o) {
     // 8N1: a start bit, 8 data bits and a stop bit on the wire per byte.
@@ -49,9 +50,10 @@ export class Chain {
     }
     // up[i]: board i's UART0 TX, towards the host; down[i]: its UART1 TX.
     this.toHost = null;
-    this.hostTx = new Wire('host TX', this.byteNs, Infinity); // the host's adapter has no FIFO limit
-    const up = this.boards.map((_, i) => new Wire(`board ${i} UART0 TX`, this.byteNs, FIFO));
-    const down = this.boards.map((_, i) => new Wire(`board ${i} UART1 TX`, this.byteNs, FIFO));
+    const noise = o.noise ?? 0;
+    this.hostTx = new Wire('host TX', this.byteNs, Infinity, noise); // the host's adapter has no FIFO limit
+    const up = this.boards.map((_, i) => new Wire(`board ${i} UART0 TX`, this.byteNs, FIFO, noise));
+    const down = this.boards.map((_, i) => new Wire(`board ${i} UART1 TX`, this.byteNs, FIFO, noise));
     const usb = o.hostLink === 'usb';
     this.boards.forEach((b, i) => {
       const fromAbove = i > 0 ? down[i - 1] : usb ? null : this.hostTx;
@@ -67,8 +69,9 @@ export class Chain {
     if (!usb) {
       this.toHost = up[0];
       up[0].rx = {
+        // The host's adapter hands on a byte with a framing error as it came.
         accept: (byte) => {
-          heard(byte);
+          heard(byte & 0xff);
           return true;
         },
       };
@@ -98,6 +101,11 @@ export class Chain {
   send(bytes) {
     if (this.usb) this.usb.send(bytes);
     else for (const b of bytes) this.hostTx.write(b, this.now);
+  }
+
+  /** One byte into board 0's UART0 with its stop bit hit by the line: a framing error. */
+  sendFramingError(byte) {
+    this.hostTx.write(byte | FRAMING_ERROR, this.now);
   }
 
   /** Everything board 0 has sent the host so far, and forgets it. */

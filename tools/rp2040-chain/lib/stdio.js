@@ -6,13 +6,15 @@
 //   'R' u64 deadline_ns                'O' u64 now_ns, u32 len, len bytes,
 //                                          u32 len2, len2 bytes
 //   'K' u8 board                       (nothing)
+//   'F' u8 byte                        (nothing)
 //   'C' u8 board                       'c' u64 cycles
 //   'Q' or end of input: exit 0
 //
 // 'S' is for board 0 (the host's port), 'T' for board 1's up spare link
 // (the host's spare port, with --bypass); 'O' brings what each sent the
-// host, board 0's first. Nothing else is written to stdout; diagnostics go
-// to stderr.
+// host, board 0's first. 'F' sends board 0 one byte whose stop bit the
+// line hits: it arrives with a framing error (lib/wire.js). Nothing else is
+// written to stdout; diagnostics go to stderr.
 
 class ProtocolError extends Error {}
 
@@ -76,6 +78,8 @@ export async function serveStdio(chain, input, output) {
       const len2 = Buffer.alloc(4);
       len2.writeUInt32LE(spare.length, 0);
       send(Buffer.concat([head, bytes, len2, spare]));
+    } else if (type === 'F') {
+      chain.sendFramingError((await r.need(1))[0]);
     } else if (type === 'K') {
       const i = boardArg(await r.need(1), 'K');
       if (i !== null) chain.kill(i);

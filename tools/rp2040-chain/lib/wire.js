@@ -21,6 +21,25 @@
 /** An end that takes every byte: the host, a dead board, an unconnected pin. */
 export const SINK = { accept: () => true };
 
+/**
+ * The PL011's framing-error flag, bit 8 of a UARTDR read: a byte whose stop
+ * bit was hit reaches the receiver with it (its RX FIFO entries are 12 bits).
+ */
+export const FRAMING_ERROR = 0x100;
+
+/**
+ * What line noise does to a byte it hits: one of its ten bits on the wire,
+ * each as likely. A hit start bit makes the receiver miss the byte (null);
+ * a data bit arrives flipped; a stop bit arrives as a framing error. This is
+ * board-sim's noise (a bit flipped or the byte lost) with the third case a
+ * real UART adds, so the firmware's UART error path is exercised too.
+ */
+export function hitByte(byte, bit) {
+  if (bit === 0) return null;
+  if (bit <= 8) return byte ^ (1 << (bit - 1));
+  return byte | FRAMING_ERROR;
+}
+
 export class Wire {
   /**
    * @param {string} name for diagnostics, e.g. "board 0 UART1 TX"
@@ -28,8 +47,13 @@ export class Wire {
    * @param {number} depth the sender's TX FIFO entries (Infinity for the host;
    *   a board passes its own at each write, 1 if its FIFOs are off)
    */
-  constructor(name, byteNs, depth) {
+  constructor(name, byteNs, depth, noise = 0) {
     this.name = name;
+    // Each byte is hit with probability `noise` (0 to 1); xorshift32 state
+    // seeded from the name, so a run repeats.
+    this.noise = noise;
+    this.rng = [...name].reduce((h, c) => Math.imul(h ^ c.charCodeAt(0), 0x01000193) >>> 0, 0x811c9dc5) || 1;
+    this.hits = 0;
     this.byteNs = byteNs;
     this.depth = depth;
     this.txq = []; // [byte, writeNs] pairs, flattened; txHead indexes the oldest
@@ -68,7 +92,8 @@ export class Wire {
       const start = q[h + 1] > this.freeAt ? q[h + 1] : this.freeAt;
       if (start > ns) break;
       this.freeAt = start + this.byteNs;
-      this.flight.push(q[h], this.freeAt);
+      const byte = this.noise > 0 ? this.throughNoise(q[h]) : q[h];
+      if (byte !== null) this.flight.push(byte, this.freeAt);
       h += 2;
     }
     if (h === q.length) {
@@ -79,6 +104,23 @@ export class Wire {
       h = 0;
     }
     this.txHead = h;
+  }
+
+  /** `byte` as the receiver gets it: hit with probability `noise` (see hitByte). */
+  throughNoise(byte) {
+    if (this.random() >= this.noise) return byte;
+    this.hits++;
+    return hitByte(byte, Math.floor(this.random() * 10));
+  }
+
+  /** Uniform in [0, 1), from the wire's own xorshift32. */
+  random() {
+    let x = this.rng;
+    x ^= x << 13;
+    x ^= x >>> 17;
+    x ^= x << 5;
+    this.rng = x >>> 0;
+    return this.rng / 4294967296;
   }
 
   /** True while the sender's UART is shifting or holds bytes (UARTFR.BUSY). */
@@ -142,7 +184,8 @@ export class Wire {
   /** The next arrival of `byte` in flight, or Infinity (for the host's frame ends). */
   arrivalOf(byte) {
     const f = this.flight;
-    for (let h = this.flHead; h < f.length; h += 2) if (f[h] === byte) return f[h + 1];
+    // A byte with a framing error is still that byte to the host's adapter.
+    for (let h = this.flHead; h < f.length; h += 2) if ((f[h] & 0xff) === byte) return f[h + 1];
     return Infinity;
   }
 

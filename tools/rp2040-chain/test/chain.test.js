@@ -14,11 +14,11 @@ const BYTE_NS = 10e3; // 10 bit times at 1 Mbaud
  * `limitNs`). Returns every reply record and the checked frames, each with
  * its arrival time; heartbeats are kept too.
  */
-async function enumerate(chain, { kill = [], limitNs = 2e9 } = {}) {
+async function enumerate(chain, { kill = [], limitNs = 2e9, send = () => chain.send(ENUMERATE) } = {}) {
   const records = [await chain.run(BOOT_NS)];
   while (records[records.length - 1].now < BOOT_NS) records.push(await chain.run(BOOT_NS)); // 'R' stops at heartbeats too
   for (const k of kill) chain.kill(k);
-  chain.send(ENUMERATE);
+  send();
   const got = [];
   let pending = Buffer.alloc(0);
   for (;;) {
@@ -88,6 +88,27 @@ test("over board 0's own USB (its UART0 loose), 2 boards count themselves", { sk
   assert.equal(enumerateEnd(got), 2);
   assert.equal(await chain.quit(), 0);
   assert.doesNotMatch(chain.stderr, /fault|locked up|emulator error/);
+});
+
+test('a byte with a framing error right after a frame costs only its own frame', { skip, timeout: 120e3 }, async () => {
+  // A resync delimiter first, so that the RX interrupt at the FIFO's
+  // half-full level takes it and fifteen of Enumerate's sixteen bytes, and
+  // the receive timeout then takes the last (the frame's end) and the bad
+  // byte behind it in one read: the UART stops at the error and hands back
+  // the good byte before it. Dropping both lost Enumerate with it.
+  const chain = new StdioChain(1);
+  const send = () => {
+    chain.send(Buffer.concat([Buffer.alloc(1), ENUMERATE]));
+    chain.sendFramingError(0x55);
+  };
+  const { got } = await enumerate(chain, { send, limitNs: BOOT_NS + 500e6 });
+  assert.deepEqual(
+    nodeInfos(got).map((i) => i.id),
+    [0],
+    'Enumerate was taken: nobody sent it again',
+  );
+  assert.equal(enumerateEnd(got), 1);
+  await chain.quit();
 });
 
 test('two runs give the same bytes at the same emulated times and the same cycles', { skip, timeout: 180e3 }, async () => {

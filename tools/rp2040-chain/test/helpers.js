@@ -135,6 +135,10 @@ export class StdioChain {
     const spare = Buffer.from(await this.bytes((await this.bytes(4)).readUInt32LE(0)));
     return { now, bytes, spare };
   }
+  /** 'F': one byte into board 0 with a framing error. */
+  sendFramingError(byte) {
+    this.proc.stdin.write(Buffer.from([0x46, byte])); // 'F'
+  }
   kill(board) {
     this.proc.stdin.write(Buffer.from([0x4b, board])); // 'K'
   }

@@ -4,7 +4,7 @@
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import { Board } from '../lib/board.js';
-import { Wire } from '../lib/wire.js';
+import { FRAMING_ERROR, Wire } from '../lib/wire.js';
 
 const BYTE = 10_000; // ns, 1 Mbaud 8N1
 const TIMEOUT = 32_000; // 32 bit times at 1 Mbaud
@@ -98,4 +98,13 @@ test('a core asleep in WFI has its receive timeout raised when it falls due, not
   board.runTo(BYTE + 100 * TIMEOUT);
   assert.equal(raised(), RTINTR);
   assert.deepEqual(rose, [BYTE + TIMEOUT], 'the step loop stopped at the due time');
+});
+
+test('a byte that came with a framing error reads with UARTDR bit 8 (FE) set', () => {
+  const { uart, into, at } = uart1();
+  into.write(0x41, 0);
+  into.write(0x42 | FRAMING_ERROR, 0);
+  at(2 * BYTE);
+  assert.equal(uart.readUint32(UARTDR), 0x41);
+  assert.equal(uart.readUint32(UARTDR), 0x142, 'the data, and the PL011 FE flag above it');
 });

@@ -1,7 +1,7 @@
 // The link model alone (lib/wire.js): pacing, the TX FIFO, back-pressure.
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { Wire } from '../lib/wire.js';
+import { FRAMING_ERROR, Wire, hitByte } from '../lib/wire.js';
 
 const BYTE = 10_000; // ns, 1 Mbaud 8N1
 
@@ -89,4 +89,35 @@ test('a sender that loses power: queued bytes and the one half sent are gone', (
     rx.got.map(([b]) => b),
     [0],
   );
+});
+
+test('noise hits each bit of a byte on the wire alike: start, data or stop', () => {
+  assert.equal(hitByte(0x5a, 0), null, 'a start bit hit: the receiver misses the byte');
+  for (let bit = 1; bit <= 8; bit++) assert.equal(hitByte(0x5a, bit), 0x5a ^ (1 << (bit - 1)));
+  assert.equal(hitByte(0x5a, 9), 0x5a | FRAMING_ERROR, 'a stop bit hit: a framing error');
+});
+
+test('a noisy wire hits about its share of bytes, the same ones every run, and keeps the line time', () => {
+  const run = () => {
+    const w = new Wire('board 3 UART1 TX', BYTE, Infinity, 0.1);
+    const rx = receiver(Infinity);
+    w.rx = rx;
+    for (let i = 0; i < 10_000; i++) w.write(0x41, 0);
+    const end = 10_001 * BYTE;
+    w.advance(end);
+    w.deliver(end);
+    return { w, got: rx.got };
+  };
+  const { w, got } = run();
+  assert.ok(w.hits > 900 && w.hits < 1100, `${w.hits} of 10000 hit at 0.1`);
+  const changed = got.filter(([b]) => b !== 0x41).length;
+  const missed = 10_000 - got.length;
+  const framing = got.filter(([b]) => b & FRAMING_ERROR).length;
+  assert.equal(changed + missed, w.hits, 'every hit shows');
+  assert.ok(missed > 50 && framing > 50, `${missed} missed, ${framing} framing errors`);
+  // Missed bytes still took their line time.
+  assert.equal(w.freeAt, 10_000 * BYTE);
+  assert.deepEqual(run().got, got, 'seeded by the wire: a run repeats');
+  const clean = new Wire('t', BYTE, Infinity);
+  assert.equal(clean.noise, 0);
 });

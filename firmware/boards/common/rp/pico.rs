@@ -198,10 +198,31 @@ fn tx_due(uart: *const pac::uart0::RegisterBlock) -> bool {
     unsafe { (*uart).uartmis().read().txmis().bit_is_set() }
 }
 
+/// Reads what the UART holds into `buf`; how many bytes. On a line error
+/// (framing, parity, break, overrun) the HAL stops at the bad byte and hands
+/// back the good ones before it as `discarded`: they are kept, as a frame's
+/// end may be among them (else that frame is lost with the next). The bad
+/// byte is gone, and its frame fails its CRC and is sent again. A bad byte
+/// with none before it is read past, at most a FIFO's worth of them.
+fn read_uart<D: UartDevice, P: ValidUartPinout<D>>(r: &Reader<D, P>, buf: &mut [u8]) -> usize {
+    for _ in 0..UART_FIFO {
+        match r.read_raw(buf) {
+            Ok(n) => return n,
+            Err(nb::Error::WouldBlock) => return 0,
+            Err(nb::Error::Other(e)) if e.discarded.is_empty() => {}
+            Err(nb::Error::Other(e)) => return e.discarded.len(),
+        }
+    }
+    0
+}
+
+/// Entries of the PL011's receive FIFO.
+const UART_FIFO: usize = 32;
+
 #[interrupt]
 fn UART0_IRQ() {
     // Once USB is the host link, UART0's pin is loose: drain what it hears.
-    let heard = |r: &mut Reader<pac::UART0, UpPins>, buf: &mut [u8]| r.read_raw(buf).unwrap_or(0);
+    let heard = |r: &mut Reader<pac::UART0, UpPins>, buf: &mut [u8]| read_uart(r, buf);
     if usb::is_open() {
         UP_RX.on_interrupt(|r, buf| {
             while heard(r, buf) > 0 {}
@@ -223,7 +244,7 @@ fn USBCTRL_IRQ() {
 
 #[interrupt]
 fn UART1_IRQ() {
-    DOWN_RX.on_interrupt(|r, buf| r.read_raw(buf).unwrap_or(0));
+    DOWN_RX.on_interrupt(|r, buf| read_uart(r, buf));
     if tx_due(pac::UART1::ptr()) {
         pump_down();
     }
