@@ -229,7 +229,11 @@ impl ChainArgs {
             if !self.fault.iter().all(on_picos) {
                 bail!("{}", only_sim("faults other than kill and noise"));
             }
-            if let Some(p) = host_tool::rp2040::noise(&self.fault).filter(|&p| p > host_tool::rp2040::MAX_NOISE) {
+            let too_noisy = self.fault.iter().find_map(|f| match *f {
+                board_sim::Fault::Noise { p } if p > host_tool::rp2040::MAX_NOISE => Some(p),
+                _ => None,
+            });
+            if let Some(p) = too_noisy {
                 bail!(
                     "--fault noise:{p}: on --rp2040 at most {} (a byte in ten hit)",
                     host_tool::rp2040::MAX_NOISE

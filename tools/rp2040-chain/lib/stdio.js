@@ -79,7 +79,9 @@ export async function serveStdio(chain, input, output) {
       len2.writeUInt32LE(spare.length, 0);
       send(Buffer.concat([head, bytes, len2, spare]));
     } else if (type === 'F') {
-      chain.sendFramingError((await r.need(1))[0]);
+      const byte = (await r.need(1))[0];
+      if (chain.usb) throw new ProtocolError("'F' needs the host on board 0's UART0, not its USB (--host-link usb)");
+      chain.sendFramingError(byte);
     } else if (type === 'K') {
       const i = boardArg(await r.need(1), 'K');
       if (i !== null) chain.kill(i);

@@ -46,6 +46,7 @@ export class Wire {
    * @param {number} byteNs one 8N1 byte on the wire: 10 bit times
    * @param {number} depth the sender's TX FIFO entries (Infinity for the host;
    *   a board passes its own at each write, 1 if its FIFOs are off)
+   * @param {number} noise the chance that line noise hits each byte (see hitByte)
    */
   constructor(name, byteNs, depth, noise = 0) {
     this.name = name;

@@ -105,7 +105,7 @@ test('a byte with a framing error right after a frame costs only its own frame',
   assert.deepEqual(
     nodeInfos(got).map((i) => i.id),
     [0],
-    'Enumerate was taken: nobody sent it again',
+    'board 0 took the Enumerate sent once, though a bad byte followed its end',
   );
   assert.equal(enumerateEnd(got), 1);
   await chain.quit();
@@ -123,6 +123,33 @@ test('two runs give the same bytes at the same emulated times and the same cycle
   const b = await once();
   assert.ok(a.records.length > 3);
   assert.deepEqual(b, a);
+});
+
+test('on noisy lines too, two runs give the same bytes at the same times and the same cycles', { skip, timeout: 180e3 }, async () => {
+  // Raw records, not frames: the noise damages some, and this host does not
+  // ask for them again.
+  const once = async (noise = '0.01') => {
+    const chain = new StdioChain(3, ['--noise', noise]);
+    const records = [];
+    const until = async (end) => {
+      for (let now = 0; now < end; ) {
+        const r = await chain.run(end);
+        records.push([r.now, r.bytes.toString('hex')]);
+        now = r.now;
+      }
+    };
+    await until(BOOT_NS);
+    chain.send(ENUMERATE);
+    await until(BOOT_NS + 300e6);
+    const cycles = [await chain.cycles(0), await chain.cycles(1), await chain.cycles(2)];
+    await chain.quit();
+    return { records, cycles };
+  };
+  const a = await once();
+  const b = await once();
+  assert.ok(a.records.filter(([, hex]) => hex.length > 0).length > 3);
+  assert.deepEqual(b, a);
+  assert.notDeepEqual((await once('0')).records, a.records, 'the noise hit something');
 });
 
 test("a board that loses power ('K') drops out of the count", { skip, timeout: 120e3 }, async () => {

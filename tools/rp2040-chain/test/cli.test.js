@@ -48,6 +48,11 @@ test('bad arguments: exit 2 with the usage', () => {
   assert.equal(r.status, 2);
   assert.match(r.stderr, /--bootrom is required/);
   assert.match(r.stderr, /usage: chain\.js/);
+  for (const noise of ['0.5', '-1', 'x', '']) {
+    const n = run('--elf', notElf, '--bootrom', rom, '--noise', noise);
+    assert.equal(n.status, 2, `--noise ${noise}`);
+    assert.match(n.stderr, /--noise must be a probability from 0 to 0\.1/);
+  }
 });
 
 /** A minimal ARM ELF: one PT_LOAD of `code` at 0x10000000 (where boot2 would be). */

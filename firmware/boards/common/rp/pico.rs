@@ -199,11 +199,13 @@ fn tx_due(uart: *const pac::uart0::RegisterBlock) -> bool {
 }
 
 /// Reads what the UART holds into `buf`; how many bytes. On a line error
-/// (framing, parity, break, overrun) the HAL stops at the bad byte and hands
-/// back the good ones before it as `discarded`: they are kept, as a frame's
-/// end may be among them (else that frame is lost with the next). The bad
-/// byte is gone, and its frame fails its CRC and is sent again. A bad byte
-/// with none before it is read past, at most a FIFO's worth of them.
+/// the HAL stops and hands back the good bytes it read as `discarded`:
+/// they are kept, as a frame's end may be among them (else that frame is
+/// lost with the next). A byte with a framing, parity or break error is
+/// gone, and its frame fails its CRC and is sent again; on an overrun the
+/// byte flagged is good and among those kept, and the bytes lost are the
+/// ones the full FIFO could not take. An error with no good byte before it
+/// is read past, at most a FIFO's worth of them.
 fn read_uart<D: UartDevice, P: ValidUartPinout<D>>(r: &Reader<D, P>, buf: &mut [u8]) -> usize {
     for _ in 0..UART_FIFO {
         match r.read_raw(buf) {
