@@ -100,7 +100,9 @@ impl Router {
         // is known to be there alone: it answers, and the last node ends it.
         if self.downstream != Downstream::Present {
             self.downstream = Downstream::Probing {
+                since: now,
                 deadline: now.saturating_add(self.config.neighbour_timeout),
+                bytes: self.ports[Side::Down as usize].counters.bytes_rx,
             };
         }
     }
@@ -108,11 +110,28 @@ impl Router {
     /// Enumeration's end of chain: nobody answered below, so this node is
     /// the last and turns the count around, as the paper's last transputer.
     pub(super) fn end_count_if_last(&mut self, now: u64) {
-        if let Downstream::Probing { deadline } = self.downstream {
+        if let Downstream::Probing { since, deadline, bytes } = self.downstream {
             // Heard from below while probing, if only its link layer: there.
-            let since = deadline.saturating_sub(self.config.neighbour_timeout);
-            if self.ports[Side::Down as usize].heard.is_some_and(|t| t >= since) {
+            let down = &self.ports[Side::Down as usize];
+            if down.heard.is_some_and(|t| t >= since) {
                 self.downstream = Downstream::Present;
+                return;
+            }
+            // Bytes but no sound frame: a neighbour whose answer the line
+            // damaged. It sends it again at its next heartbeat, so wait
+            // that long more, while bytes keep coming, up to the link's
+            // timeout. (On a line hitting one byte in fifty, the count
+            // ended at the first board when its neighbour's answer was hit:
+            // that comes again a heartbeat later, past the neighbour timeout.)
+            let rx = down.counters.bytes_rx;
+            if now >= deadline && rx != bytes && now.saturating_sub(since) < self.timeout {
+                self.downstream = Downstream::Probing {
+                    since,
+                    deadline: now
+                        .saturating_add(self.heartbeat)
+                        .saturating_add(self.config.neighbour_timeout),
+                    bytes: rx,
+                };
                 return;
             }
             if now >= deadline {

@@ -103,9 +103,13 @@ pub enum Activity {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Downstream {
     Unknown,
-    /// The count went down; silence until `deadline` makes this node the last.
+    /// The count went down at `since`; silence until `deadline` makes this
+    /// node the last. `bytes`: what the link below had brought in when the
+    /// deadline was set.
     Probing {
+        since: u64,
         deadline: u64,
+        bytes: u32,
     },
     Present,
     Absent,

@@ -347,6 +347,57 @@ fn a_node_that_hears_from_below_is_not_last() {
     );
 }
 
+/// Bytes from below that end no sound frame: what a line hitting a
+/// frame leaves of it.
+const DAMAGED: [u8; 6] = [0x05, 0x11, 0x22, 0x33, 0x44, 0x00];
+
+#[test]
+fn a_neighbour_whose_answer_the_line_damaged_is_waited_for() {
+    let mut r = Rig::new();
+    r.down.absent = true;
+    r.up.push(&enumerate(0, 2));
+    r.poll();
+    r.up.take();
+    // Its answer comes damaged; the neighbour timeout passes.
+    r.down.rx.extend(DAMAGED);
+    r.clock.0.set(1000);
+    r.poll();
+    assert!(r.up.take().is_empty(), "something is below: not the last yet");
+    // The answer again at the neighbour's next heartbeat (25 ms), sound.
+    r.down.absent = false;
+    r.clock.0.set(25_000);
+    r.down.push(&Message::EnumerateEnd { nodes: 2 });
+    r.poll();
+    assert_eq!(r.up.take(), [Message::EnumerateEnd { nodes: 2 }], "no end of its own");
+}
+
+#[test]
+fn a_line_that_brings_only_damage_ends_the_count_by_the_link_timeout() {
+    let mut r = Rig::new();
+    r.down.absent = true;
+    r.up.push(&enumerate(3, 2));
+    r.poll();
+    r.up.take();
+    let mut ended = None;
+    for ms in 1..=400u64 {
+        r.down.rx.extend(DAMAGED);
+        // The host keeps its own link alive, as it does while it counts.
+        if ms % 20 == 0 {
+            r.up.push(&Message::Heartbeat);
+        }
+        r.clock.0.set(ms * 1000);
+        r.poll();
+        if r.up.take().contains(&Message::EnumerateEnd { nodes: 4 }) {
+            ended = Some(ms);
+            break;
+        }
+    }
+    // The link timeout is 250 ms; the last wait may start just before it
+    // and lasts a heartbeat and a neighbour timeout.
+    let ms = ended.expect("the count ended");
+    assert!((250..=250 + 25 + 1).contains(&ms), "ended after {ms} ms");
+}
+
 #[test]
 fn scene_is_stored_forwarded_and_acknowledged() {
     let mut r = Rig::new();
