@@ -110,37 +110,40 @@ impl Router {
     /// Enumeration's end of chain: nobody answered below, so this node is
     /// the last and turns the count around, as the paper's last transputer.
     pub(super) fn end_count_if_last(&mut self, now: u64) {
-        if let Downstream::Probing { since, deadline, bytes } = self.downstream {
-            // Heard from below while probing, if only its link layer: there.
-            let down = &self.ports[Side::Down as usize];
-            if down.heard.is_some_and(|t| t >= since) {
-                self.downstream = Downstream::Present;
-                return;
-            }
-            // Bytes but no sound frame: a neighbour whose answer the line
-            // damaged. It sends it again at its next heartbeat, so wait
-            // that long more, while bytes keep coming, up to the link's
-            // timeout. (On a line hitting one byte in fifty, the count
-            // ended at the first board when its neighbour's answer was hit:
-            // that comes again a heartbeat later, past the neighbour timeout.)
-            let rx = down.counters.bytes_rx;
-            if now >= deadline && rx != bytes && now.saturating_sub(since) < self.timeout {
-                self.downstream = Downstream::Probing {
-                    since,
-                    deadline: now
-                        .saturating_add(self.heartbeat)
-                        .saturating_add(self.config.neighbour_timeout),
-                    bytes: rx,
-                };
-                return;
-            }
-            if now >= deadline {
-                self.downstream = Downstream::Absent;
-                let nodes = self.id.wrapping_add(1);
-                info!("last node; chain of {}", nodes);
-                self.up().send(&Message::EnumerateEnd { nodes }, now);
-            }
+        let Downstream::Probing { since, deadline, bytes } = self.downstream else {
+            return;
+        };
+        // Heard from below while probing, if only its link layer: there.
+        let down = &self.ports[Side::Down as usize];
+        if down.heard.is_some_and(|t| t >= since) {
+            self.downstream = Downstream::Present;
+            return;
         }
+        if now < deadline {
+            return;
+        }
+        // Bytes but no sound frame: a neighbour whose answer the line
+        // damaged. It sends it again at its next heartbeat, so wait that
+        // long more, while bytes keep coming, up to the link's timeout. (On
+        // a line hitting one byte in fifty, the count ended at the first
+        // board when its neighbour's answer was hit: that comes again a
+        // heartbeat later, past the neighbour timeout.)
+        let rx = down.counters.bytes_rx;
+        if rx != bytes && now.saturating_sub(since) < self.timeout {
+            let deadline = now
+                .saturating_add(self.heartbeat)
+                .saturating_add(self.config.neighbour_timeout);
+            self.downstream = Downstream::Probing {
+                since,
+                deadline,
+                bytes: rx,
+            };
+            return;
+        }
+        self.downstream = Downstream::Absent;
+        let nodes = self.id.wrapping_add(1);
+        info!("last node; chain of {}", nodes);
+        self.up().send(&Message::EnumerateEnd { nodes }, now);
     }
 
     /// Whether this node holds job `job`'s scene, whole.

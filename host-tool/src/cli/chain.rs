@@ -97,8 +97,13 @@ pub fn check_sim_nodes(n: usize) -> Result<()> {
 /// A link rate the UARTs can run ([`firmware::board::BAUD_RANGE`], which
 /// the boards' builds check too).
 pub fn check_baud(baud: u32) -> Result<()> {
-    if !firmware::board::BAUD_RANGE.contains(&baud) {
-        bail!("--baud must be 300 to 7812500 (a UART's range), got {baud}");
+    let range = firmware::board::BAUD_RANGE;
+    if !range.contains(&baud) {
+        bail!(
+            "--baud must be {} to {} (a UART's range), got {baud}",
+            range.start(),
+            range.end()
+        );
     }
     Ok(())
 }

@@ -181,6 +181,16 @@ impl Rig {
         r.down.take();
         r
     }
+    /// Counted as node `next_id` with nobody answering below yet: the
+    /// count has gone down and the node waits to hear from below.
+    fn probing(next_id: u16) -> Rig {
+        let mut r = Rig::new();
+        r.down.absent = true;
+        r.up.push(&enumerate(next_id, 2));
+        r.poll();
+        r.up.take();
+        r
+    }
     /// Counted as node 0 with `slots` slots and, nobody answering below,
     /// the last.
     fn last_node(slots: u8) -> Rig {
@@ -353,11 +363,7 @@ const DAMAGED: [u8; 6] = [0x05, 0x11, 0x22, 0x33, 0x44, 0x00];
 
 #[test]
 fn a_neighbour_whose_answer_the_line_damaged_is_waited_for() {
-    let mut r = Rig::new();
-    r.down.absent = true;
-    r.up.push(&enumerate(0, 2));
-    r.poll();
-    r.up.take();
+    let mut r = Rig::probing(0);
     // Its answer comes damaged; the neighbour timeout passes.
     r.down.rx.extend(DAMAGED);
     r.clock.0.set(1000);
@@ -373,11 +379,7 @@ fn a_neighbour_whose_answer_the_line_damaged_is_waited_for() {
 
 #[test]
 fn a_line_that_brings_only_damage_ends_the_count_by_the_link_timeout() {
-    let mut r = Rig::new();
-    r.down.absent = true;
-    r.up.push(&enumerate(3, 2));
-    r.poll();
-    r.up.take();
+    let mut r = Rig::probing(3);
     let mut ended = None;
     for ms in 1..=400u64 {
         r.down.rx.extend(DAMAGED);
