@@ -4,6 +4,7 @@ import { RP2040, Simulator } from 'rp2040js';
 import { loadSegments, FLASH_BASE } from './image.js';
 import { SINK } from './wire.js';
 import { PioClock } from './pio.js';
+import { addCore1 } from './core1.js';
 import { writeFileSync } from 'node:fs';
 
 const NS_PER_CYCLE = 8; // rp2040js counts cycles at a fixed 125 MHz
@@ -188,6 +189,8 @@ export class Board {
     thumbVectors(this.core);
     this.rp.loadBootrom(bootrom); // resets the chip, blanking flash: load the firmware after
     loadSegments(this.rp, segments);
+    this.core1 = addCore1(this.rp); // parked in the boot ROM until core 0 starts it
+    thumbVectors(this.core1);
     this.core.PC = FLASH_BASE; // boot2, which maps flash and jumps to the vector table
     this.rp.onBreak = (code) => this.fault(`breakpoint (BKPT/UDF 0x${code.toString(16)})`, this.core.PC - this.core.breakRewind);
     this.dead = false; // lost power ('K') or faulted: never stepped again
@@ -201,9 +204,40 @@ export class Board {
     this.pio = new PioClock(this.rp); // after loadBootrom, which resets the PIO blocks
   }
 
-  /** Total cycles executed (sleep in WFI is not counted). */
+  /** Total cycles core 0 executed (sleep in WFI is not counted). */
   get cycles() {
     return this.core.cycles;
+  }
+
+  /** Cycles core 1 executed since it last left reset. */
+  get cycles1() {
+    return this.core1.cycles;
+  }
+
+  /**
+   * Core 1 runs up to `t` (ns), as core 0's last instruction took the clock
+   * there: the two interleave an instruction apart. A core that has slept
+   * starts again from the clock.
+   */
+  catchUp1(t) {
+    const c1 = this.core1;
+    let n = c1.ns > this.clock.nanosCounter ? c1.ns : this.clock.nanosCounter;
+    while (n < t && !c1.waiting && !c1.off) n += c1.executeInstruction() * NS_PER_CYCLE;
+    c1.ns = n;
+  }
+
+  /** Core 0 asleep: core 1 alone moves the clock, until `next` or either core's wake or sleep. */
+  runCore1(next) {
+    const { core, core1: c1, clock, pio } = this;
+    let n = c1.ns > clock.nanosCounter ? c1.ns : clock.nanosCounter;
+    do {
+      n += c1.executeInstruction() * NS_PER_CYCLE;
+      const alarm = clock.nextAlarm;
+      if (alarm !== null && alarm.nanos <= n) clock.tick(n - clock.nanosCounter);
+      else clock.nanosCounter = n;
+      if (pio.nextNs <= n) pio.runTo(n);
+    } while (n < next && !c1.waiting && !c1.off && core.waiting && !core.interruptsUpdated && !this.dead);
+    c1.ns = n;
   }
 
   get now() {
@@ -354,7 +388,7 @@ export class Board {
   }
 
   step(target) {
-    const { core, clock, pio } = this;
+    const { core, core1: c1, clock, pio } = this;
     const in0 = this.in[0];
     const in1 = this.in[1];
     for (;;) {
@@ -378,9 +412,15 @@ export class Board {
         if (at < next) next = at;
       }
       if (now >= target || this.dead) return;
+      // rp2040js's SysTick only flags a sleeping core's interrupts (above).
+      if (c1.waiting && c1.interruptsUpdated && !c1.off && c1.checkForInterrupts()) c1.waiting = false;
       if (core.waiting) {
         if (core.interruptsUpdated && core.checkForInterrupts()) {
           core.waiting = false;
+          continue;
+        }
+        if (!c1.waiting && !c1.off) {
+          this.runCore1(next);
           continue;
         }
         const alarm = clock.nextAlarm;
@@ -393,11 +433,13 @@ export class Board {
       // clock's tick() is only needed when an alarm falls due; otherwise
       // moving its counter is the same thing, for less.
       if (this.profile) {
-        this.profile.run(core, clock, next, this);
+        this.profile.run(core, clock, next, this); // core 1 follows a stretch at a time here
+        if (!c1.waiting && !c1.off) this.catchUp1(clock.nanosCounter);
         continue;
       }
       do {
         const t = clock.nanosCounter + core.executeInstruction() * NS_PER_CYCLE;
+        if (!c1.waiting && !c1.off) this.catchUp1(t);
         const alarm = clock.nextAlarm;
         if (alarm !== null && alarm.nanos <= t) clock.tick(t - clock.nanosCounter);
         else clock.nanosCounter = t;

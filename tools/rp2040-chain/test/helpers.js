@@ -12,6 +12,8 @@ export const CHAIN_JS = join(TOOL, 'chain.js');
 const ROOT = resolve(TOOL, '..', '..');
 export const ELF =
   process.env.RAYCHAIN_RP2040_ELF ?? join(ROOT, 'firmware/boards/rp2040/target/thumbv6m-none-eabi/release/raychain-rp2040');
+// The second core's test image (firmware/boards/rp2040/examples/core1.rs).
+export const CORE1_ELF = join(ROOT, 'firmware/boards/rp2040/target/thumbv6m-none-eabi/release/examples/core1');
 // Never part of the project: the shared copy next to it (see /work/shared/rp2040/README.md).
 export const BOOTROM = process.env.RAYCHAIN_RP2040_BOOTROM ?? resolve(ROOT, '..', 'shared/rp2040/bootrom-b1.bin');
 
