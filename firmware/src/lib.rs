@@ -15,7 +15,8 @@
 //! calls [`node::Node::poll`] from its main loop.
 #![no_std]
 // Denied, not forbidden: the exceptions are the f32 square root's, the FPU
-// instruction or the C symbol a board's HAL defines (scalar.rs).
+// instruction or the C symbol a board's HAL defines (scalar.rs), and a
+// scene lent to a second core (node/render.rs).
 #![deny(unsafe_code)]
 
 #[macro_use]

@@ -1,7 +1,7 @@
 //! The host's requests other than patches: the count (enumeration), the
 //! scene, and the Report and Audit every node answers before passing them on.
 
-use super::{Downstream, Loaded, Node, Router, Scene, Side, FORMATS};
+use super::{Clock, Downstream, Loaded, Node, Router, Scene, Side, FORMATS};
 use heapless::{String, Vec};
 use protocol::{
     checksum, ErrorCode, Message, NodeId, NodeInfo, NodeStats, PixelEncoding, World, MAX_SLOTS, MAX_WORLD_BYTES,
@@ -243,11 +243,13 @@ impl Node {
     /// Decodes and acknowledges a scene whose segments have all come and
     /// passed their checksum. Between pixels only: until then the tracer
     /// may still be tracing the last scene. Says whether it had one.
-    pub(super) fn load_scene(&mut self, now: u64) -> bool {
+    pub(super) fn load_scene<C: Clock>(&mut self, clock: &C) -> bool {
         let r = &mut self.router;
-        if !r.store.ready {
+        // A second core still tracing the old scene has it until it is done.
+        if !r.store.ready || clock.pixel_core().is_some_and(|c| !c.idle()) {
             return false;
         }
+        let now = clock.now();
         let s = &mut r.store;
         s.ready = false;
         let (job, checksum) = (s.job, s.checksum);

@@ -44,8 +44,8 @@ use protocol::{
     Message, NodeId, NumberFormat, Patch, PixelEncoding, SceneCapacity, MAX_LIGHTS, MAX_MATERIALS, MAX_PLANES,
     MAX_SLOTS, MAX_SPHERES, MAX_WORLD_BYTES, PROTOCOL_VERSION,
 };
-pub use render::Scene;
 use render::Work;
+pub use render::{PixelCore, Scene, PIXELS_IN_FLIGHT};
 
 /// The board's clock, in ticks of [`Config::tick_hz`].
 pub trait Clock {
@@ -67,6 +67,11 @@ pub trait Clock {
     /// board computes a pixel in no time and routes while its cost passes.
     fn routes_mid_pixel(&self) -> bool {
         true
+    }
+    /// The board's second core, where it traces pixels while this one
+    /// routes; with none, the node traces between its routing.
+    fn pixel_core(&self) -> Option<&dyn PixelCore> {
+        None
     }
 }
 
@@ -278,10 +283,42 @@ impl Node {
         links: &mut Links<'_, U, D, U2, D2>,
         clock: &C,
     ) -> Activity {
+        let core = clock.pixel_core();
+        if let Some(core) = core {
+            self.take_pixels(core);
+        }
         self.router.route(links, clock);
-        if self.load_scene(clock.now()) {
+        if self.load_scene(clock) {
             self.router.transmit_all(links);
         }
+        if let Some(core) = core {
+            // Routing never waits for a pixel here: the loop goes on at once.
+            self.hand_pixels(core, clock);
+        } else {
+            self.render_on_this_core(links, clock);
+        }
+        // A rendering node is busy whatever its links hold: asking four of
+        // them first cost node 0 0.3% of its cycles (sparse, eight Picos).
+        // With a second core tracing, only a finished patch keeps it busy;
+        // the board knows when its core still traces.
+        let r = &self.router;
+        let rendering = match core {
+            Some(_) => r.rendering.as_ref().is_some_and(|w| w.done()),
+            None => r.rendering.is_some(),
+        };
+        if rendering || r.ports.iter().any(|p| p.arq.has_output()) {
+            Activity::Busy
+        } else {
+            Activity::Idle
+        }
+    }
+
+    /// Renders on this core, a pixel and more while no link wants a look.
+    fn render_on_this_core<U: Link, D: Link, U2: Link, D2: Link, C: Clock>(
+        &mut self,
+        links: &mut Links<'_, U, D, U2, D2>,
+        clock: &C,
+    ) {
         // render, at low priority: a pixel, and more while no link has a
         // frame to take in or anything to send, for up to half a heartbeat,
         // when heartbeats and timeouts want a look at the links. Routing
@@ -310,14 +347,6 @@ impl Node {
                     break;
                 }
             }
-        }
-        // A rendering node is busy whatever its links hold: asking four of
-        // them first cost node 0 0.3% of its cycles (sparse, eight Picos).
-        let r = &self.router;
-        if r.rendering.is_some() || r.ports.iter().any(|p| p.arq.has_output()) {
-            Activity::Busy
-        } else {
-            Activity::Idle
         }
     }
 }

@@ -2,8 +2,9 @@
 //! rp-rs HAL the board crate names `hal` (rp2040-hal, rp235x-hal): their
 //! UART, GPIO and clock APIs are the same, their types are not, so this is
 //! one source compiled into each board (`#[path]`) rather than a crate.
-//! The board gives [`crate::BOARD`], [`crate::HARD_FLOAT`], its timer type
-//! `crate::BoardTimer` and a `board_timer!` macro that makes it.
+//! The board gives [`crate::BOARD`], [`crate::HARD_FLOAT`],
+//! [`crate::TRACE_ON_CORE1`], its timer type `crate::BoardTimer` and a
+//! `board_timer!` macro that makes it.
 //!
 //! - UART0 (GP0 TX, GP1 RX) is the upstream link: to the previous Pico, or
 //!   for the first board to the PC through a 3.3 V USB-serial adapter;
@@ -15,6 +16,8 @@
 //! - PIO0 runs the two spare links of the paper's bypass, to the Picos two
 //!   away (GP6-GP9, `spare.rs`);
 //! - the clock is the 1 MHz timer; SysTick wakes WFI every millisecond;
+//! - on a board whose [`crate::TRACE_ON_CORE1`] says so, core 1 traces the
+//!   pixels and core 0 routes (`core1.rs`); else core 0 does both;
 //! - the LED (GP25) blinks slowly when idle, is lit while rendering and
 //!   flickers fast when a neighbour was lost;
 //! - logs go out as defmt over RTT, to the probe.
@@ -32,9 +35,11 @@ use cortex_m_rt::exception;
 use embedded_hal::digital::OutputPin;
 use firmware::board::parse_baud;
 use firmware::irq_link::{IrqRx, IrqTx, RxQueue, TxQueue};
-use firmware::node::{Clock, Config};
+use firmware::node::{Clock, Config, PixelCore};
 use fugit::{HertzU32, RateExtU32};
 
+#[path = "core1.rs"]
+mod core1;
 #[path = "spare.rs"]
 mod spare;
 #[path = "usb.rs"]
@@ -109,12 +114,16 @@ fn link<D: UartDevice, P: ValidUartPinout<D>>(
     uart
 }
 
-/// Microseconds from the chip's 64-bit timer.
-struct TimerClock(crate::BoardTimer);
+/// Microseconds from the chip's 64-bit timer, and core 1 if it traces.
+struct TimerClock(crate::BoardTimer, Option<core1::Core1>);
 
 impl Clock for TimerClock {
     fn now(&self) -> u64 {
         self.0.get_counter().ticks()
+    }
+
+    fn pixel_core(&self) -> Option<&dyn PixelCore> {
+        self.1.as_ref().map(|c| c as &dyn PixelCore)
     }
 }
 
@@ -135,6 +144,7 @@ fn main() -> ! {
     .ok()
     .unwrap();
     let sio = Sio::new(pac.SIO);
+    let fifo = sio.fifo;
     let pins = hal::gpio::Pins::new(pac.IO_BANK0, pac.PADS_BANK0, sio.gpio_bank0, &mut pac.RESETS);
     let uart_hz = clocks.peripheral_clock.freq();
 
@@ -168,7 +178,13 @@ fn main() -> ! {
     unsafe { NVIC::unmask(pac::Interrupt::PIO0_IRQ_0) };
 
     let mut led = pins.gpio25.into_push_pull_output();
-    let clock = TimerClock(board_timer!(pac, &clocks));
+    let timer = board_timer!(pac, &clocks);
+    let core1 = if crate::TRACE_ON_CORE1 {
+        core1::Core1::start(&mut pac.PSM, &mut pac.PPB, fifo, timer)
+    } else {
+        None
+    };
+    let clock = TimerClock(timer, core1);
     usb::start(usb_bus!(pac, clocks));
     // SAFETY: as for the UARTs: the handler touches the port and UP_QUEUE only.
     unsafe { NVIC::unmask(pac::Interrupt::USBCTRL_IRQ) };
@@ -185,7 +201,11 @@ fn main() -> ! {
     let show = |lit: bool| {
         let _ = if lit { led.set_high() } else { led.set_low() };
     };
-    raychain_board::run_spares(node, (up, down, up_spare, down_spare), &clock, 1000, show)
+    // Core 0 polls on while core 1 traces, as it did while it traced
+    // itself: sleeping meanwhile, a Pico lost frames on its PIO spare links
+    // once a neighbour had died (tests/rp2040.rs, the bypass).
+    let tracing = || clock.1.as_ref().is_some_and(|c| !c.idle());
+    raychain_board::run_spares(node, (up, down, up_spare, down_spare), &clock, 1000, show, tracing)
 }
 
 /// Whether a UART's TX interrupt is raised (its FIFO down to the level):

@@ -43,17 +43,20 @@ where
 {
     let (up_rx, down_rx) = (up.rx, down.rx);
     firmware::board::run(node, &mut up, &mut down, clock, ticks_per_ms, show, || {
-        sleep_unless_heard(&[up_rx, down_rx])
+        sleep_unless_heard(&[up_rx, down_rx], || false)
     })
 }
 
-/// [`run`] with the two spare links of the paper's bypass as well.
+/// [`run`] with the two spare links of the paper's bypass as well, and
+/// `awake`: whether something besides the links keeps the board from
+/// sleeping (a second core tracing), asked with interrupts masked.
 pub fn run_spares<W1, W2, W3, W4, C: Clock, const N: usize>(
     node: &mut Node,
     links: QueuedLinks<W1, W2, W3, W4, N>,
     clock: &C,
     ticks_per_ms: u64,
     show: impl FnMut(bool),
+    awake: impl Fn() -> bool,
 ) -> !
 where
     QueuedLink<W1, N>: Link,
@@ -69,7 +72,9 @@ where
         up_spare: &mut up_spare,
         down_spare: &mut down_spare,
     };
-    firmware::board::run_spares(node, links, clock, ticks_per_ms, show, || sleep_unless_heard(&queues))
+    firmware::board::run_spares(node, links, clock, ticks_per_ms, show, || {
+        sleep_unless_heard(&queues, &awake)
+    })
 }
 
 /// The four links a board with spares hands over: up, down, up spare, down spare.
@@ -80,11 +85,11 @@ pub type QueuedLinks<W1, W2, W3, W4, const N: usize> = (
     QueuedLink<W4, N>,
 );
 
-/// Sleeps unless a byte came in since the poll; a pending interrupt wakes
-/// WFI even with interrupts masked.
-fn sleep_unless_heard<const N: usize>(queues: &[&RxQueue<N>]) {
+/// Sleeps unless a byte came in since the poll or `awake` says; a pending
+/// interrupt wakes WFI even with interrupts masked.
+fn sleep_unless_heard<const N: usize>(queues: &[&RxQueue<N>], awake: impl Fn() -> bool) {
     cortex_m::interrupt::free(|_| {
-        if queues.iter().all(|q| q.is_empty()) {
+        if queues.iter().all(|q| q.is_empty()) && !awake() {
             cortex_m::asm::wfi();
         }
     })

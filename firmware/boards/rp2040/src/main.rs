@@ -16,6 +16,9 @@ const BOARD: &str = "rp2040-pico";
 /// f32 is soft float here (the boot ROM's routines).
 const HARD_FLOAT: bool = false;
 
+/// Core 1 traces while core 0 routes (`../../common/rp/core1.rs`).
+const TRACE_ON_CORE1: bool = true;
+
 /// The RP2040's one 64-bit timer, at 1 MHz.
 type BoardTimer = hal::Timer;
 macro_rules! board_timer {

@@ -17,6 +17,10 @@ const BOARD: &str = "rp2350-pico2";
 /// The M33's FPU runs f32.
 const HARD_FLOAT: bool = true;
 
+/// Core 0 alone runs the node: core 1's split (`../../common/rp/core1.rs`)
+/// is measured on the emulated RP2040 only, and no emulator runs an RP2350.
+const TRACE_ON_CORE1: bool = false;
+
 /// TIMER0 of the RP2350's two 64-bit timers, at 1 MHz.
 type BoardTimer = hal::Timer<hal::timer::CopyableTimer0>;
 macro_rules! board_timer {

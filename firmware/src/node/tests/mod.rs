@@ -12,6 +12,7 @@ use std::vec::Vec as StdVec;
 
 mod hostile;
 mod mid_pixel;
+mod pixel_core;
 
 /// An in-memory UART with the other end's link layer: bytes in `rx` are
 /// read by the node, bytes the node writes land in `tx`, and the other end
@@ -84,8 +85,8 @@ impl Pipe {
 
 /// The rig's 1 MHz clock: it stands still but for pixels, each of which
 /// takes the second field's ticks (a millisecond, as a costly pixel on a
-/// board: then a poll renders one).
-struct TestClock(Cell<u64>, u64);
+/// board: then a poll renders one); with a second core, that traces them.
+struct TestClock(Cell<u64>, u64, Option<pixel_core::TestCore>);
 impl Clock for TestClock {
     fn now(&self) -> u64 {
         self.0.get()
@@ -93,6 +94,9 @@ impl Clock for TestClock {
     fn measure(&self, _at: (u16, u16), pixel: impl FnOnce() -> [u8; 3]) -> ([u8; 3], u64) {
         self.0.set(self.0.get() + self.1);
         (pixel(), self.1)
+    }
+    fn pixel_core(&self) -> Option<&dyn PixelCore> {
+        self.2.as_ref().map(|c| c as &dyn PixelCore)
     }
 }
 
@@ -169,7 +173,7 @@ impl Rig {
             node: Node::new(config),
             up: Pipe::default(),
             down: Pipe::default(),
-            clock: TestClock(Cell::new(0), 1000),
+            clock: TestClock(Cell::new(0), 1000, None),
         }
     }
     /// Counted as node 0 with `slots` slots; the count goes on below.
