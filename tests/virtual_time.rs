@@ -421,3 +421,45 @@ fn patches_too_big_for_a_frame_go_out_again_as_quarters() {
         );
     }
 }
+
+#[test]
+fn a_second_core_tracing_draws_the_same_picture_and_no_routing_delays_a_pixel() {
+    let _serial = one_chain_at_a_time();
+    // Sparse on eight boards moves the most bytes a pixel of the suite.
+    let scene = load_scene("sparse.toml", Some((96, 96)));
+    let two = settings(8);
+    let one = VirtualSettings {
+        second_core: false,
+        ..settings(8)
+    };
+    let cost = scene_cost(&scene, &two).unwrap();
+    let (a, b) = (
+        run_virtual(&scene, &two, &cost).unwrap(),
+        run_virtual(&scene, &one, &cost).unwrap(),
+    );
+    assert_eq!(a.rgb, b.rgb);
+    assert!(
+        a.virtual_s < b.virtual_s * 0.97,
+        "two cores {} s, one {} s: routing off the tracer's core saves its time",
+        a.virtual_s,
+        b.virtual_s
+    );
+    // Routing that cost nothing would leave one core as fast as two.
+    let free = |second_core| VirtualSettings {
+        poll_cycles: 0,
+        frame_cycles: 0,
+        byte_cycles: 0,
+        second_core,
+        ..settings(1)
+    };
+    let (c, d) = (
+        run_virtual(&scene, &free(true), &cost).unwrap(),
+        run_virtual(&scene, &free(false), &cost).unwrap(),
+    );
+    assert!(
+        (c.virtual_s / d.virtual_s - 1.0).abs() < 0.01,
+        "free routing: two cores {} s, one {} s",
+        c.virtual_s,
+        d.virtual_s
+    );
+}

@@ -18,12 +18,17 @@
 //!   [`VirtualConfig::frame_cycles`] a frame and [`VirtualConfig::byte_cycles`]
 //!   a byte moved, and what a poll sends leaves only when its routing is done;
 //! - a pixel takes [`VirtualConfig::pixel_cycles`] more than the model's
-//!   cost of it, as the firmware's loop does.
+//!   cost of it, as the firmware's loop does;
+//! - with [`VirtualConfig::second_core`], as the Pico image runs, core 1
+//!   traces the pixels one after another and routing pushes back none of
+//!   them (`core1.rs`); the mid-pixel routing above is the single core's.
 
+mod core1;
 mod wire;
 
 use crate::uart::RX_RING;
-use firmware::node::{Activity, Clock, Config, Node};
+use core1::ModelledCore;
+use firmware::node::{Activity, Clock, Config, Node, PixelCore};
 use protocol::{Heard, HostEnd, Message};
 use std::cell::{Cell, RefCell};
 use std::cmp::Reverse;
@@ -70,6 +75,8 @@ pub struct VirtualConfig {
     /// Each byte on every link is hit (a bit flipped or the byte lost) with
     /// this probability, as `noise:P` does in the thread mode.
     pub noise: f64,
+    /// Core 1 traces while core 0 routes, as the Pico image does.
+    pub second_core: bool,
 }
 
 /// The rate of the clock the nodes measure with: a Pico's timer, as in the
@@ -95,9 +102,23 @@ struct VirtualClock {
     started: Cell<Option<u64>>,
     /// [`VirtualConfig::pixel_cycles`].
     overhead: u64,
-    /// Cycles times [`TICK_HZ`] measured but not yet a whole tick: a timer
-    /// read before and after each pixel loses no time over a patch.
-    tick_rest: Cell<u64>,
+    tick_rest: TickCarry,
+    core1: Option<ModelledCore>,
+}
+
+/// Cycles times [`TICK_HZ`] measured but not yet a whole tick: a timer
+/// read before and after each pixel loses no time over a patch.
+#[derive(Default)]
+struct TickCarry(Cell<u64>);
+
+impl TickCarry {
+    /// A pixel's `cycles` at `cpu_hz` as whole ticks, the rest kept for the next.
+    fn ticks(&self, cycles: u64, cpu_hz: u32) -> u64 {
+        let hz = cpu_hz.max(1) as u64;
+        let scaled = self.0.get().saturating_add(cycles.saturating_mul(TICK_HZ as u64));
+        self.0.set(scaled % hz);
+        scaled / hz
+    }
 }
 
 impl Clock for VirtualClock {
@@ -111,13 +132,7 @@ impl Clock for VirtualClock {
         // The pixel's ticks count its cost alone, as the firmware's do.
         self.started
             .set(Some(self.pixel.ns(cycles.saturating_add(self.overhead))));
-        let hz = self.pixel.cpu_hz.max(1) as u64;
-        let scaled = self
-            .tick_rest
-            .get()
-            .saturating_add(cycles.saturating_mul(TICK_HZ as u64));
-        self.tick_rest.set(scaled % hz);
-        (rgb, scaled / hz)
+        (rgb, self.tick_rest.ticks(cycles, self.pixel.cpu_hz))
     }
 
     /// One pixel a poll: its cost is charged when the poll is over.
@@ -128,6 +143,10 @@ impl Clock for VirtualClock {
     /// Routing runs while the pixel's cost passes, in [`VirtualChain`]'s polls.
     fn routes_mid_pixel(&self) -> bool {
         false
+    }
+
+    fn pixel_core(&self) -> Option<&dyn PixelCore> {
+        self.core1.as_ref().map(|c| c as &dyn PixelCore)
     }
 }
 
@@ -224,7 +243,10 @@ impl VirtualChain {
                     pixel_done: Cell::new(0),
                     started: Cell::new(None),
                     overhead: config.pixel_cycles,
-                    tick_rest: Cell::new(0),
+                    tick_rest: TickCarry::default(),
+                    core1: config
+                        .second_core
+                        .then(|| ModelledCore::new(now.clone(), config.pixel.clone(), config.pixel_cycles)),
                 };
                 VirtualNode {
                     node,
@@ -468,7 +490,17 @@ impl VirtualChain {
                 wakes.push((w.from, done));
             }
         }
-        let busy = (activity == Activity::Busy).then(|| n.clock.pixel_done.get().max(done));
+        let mut busy = (activity == Activity::Busy).then(|| n.clock.pixel_done.get().max(done));
+        if let Some(core1) = &n.clock.core1 {
+            core1.settle(done);
+            // A busy core 0 polls again straight away, which costs it a
+            // poll; it looks anyway when core 1's next pixel is done, as its
+            // FIFO interrupt wakes it.
+            busy = busy.map(|b| b.max(t + n.clock.pixel.ns(c.poll_cycles.max(1))));
+            if let Some(next) = core1.next_done() {
+                busy = Some(busy.map_or(next, |b| b.min(next)).max(done));
+            }
+        }
         if let Some(at) = busy.filter(|&at| at != n.busy) {
             n.busy = at;
             self.queue.push(Reverse((at, i, Wake::Busy)));

@@ -193,6 +193,10 @@ pub struct ScalingArgs {
     #[arg(long, default_value_t = host_tool::tools::bench::VirtualSettings::default().pixel_cycles,
           value_parser = clap::value_parser!(u64).range(0..=MAX_ROUTING_CYCLES))]
     pixel_cycles: u64,
+    /// Model the Pico image before core 1 traced: one core routing between
+    /// its rays.
+    #[arg(long)]
+    one_core: bool,
     /// Write every run as JSON.
     #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
@@ -276,6 +280,7 @@ fn scaling(args: ScalingArgs) -> Result<()> {
         pixel_cycles: args.pixel_cycles,
         noise,
         bursts,
+        second_core: !args.one_core,
         ..virtual_settings(&args.scene, &scene, &args.schedule, number, args.baud)?
     };
     let title = format!(

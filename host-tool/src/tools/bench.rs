@@ -40,6 +40,9 @@ pub struct VirtualSettings {
     pub noise: f64,
     /// Links garbled for a while (`burst:A-B@T+D`), from the render's start.
     pub bursts: Vec<board_sim::Fault>,
+    /// Core 1 traces while core 0 routes, as the Pico image does; false
+    /// models the image before it, one core doing both.
+    pub second_core: bool,
 }
 
 impl Default for VirtualSettings {
@@ -67,6 +70,7 @@ impl Default for VirtualSettings {
             host_latency: Duration::ZERO,
             noise: 0.0,
             bursts: Vec::new(),
+            second_core: true,
         }
     }
 }
@@ -142,6 +146,7 @@ pub fn run_virtual(scene: &Scene, s: &VirtualSettings, cost: &SceneCost) -> Resu
         pixel_cycles: s.pixel_cycles,
         neighbour_timeout_ms: 50,
         noise: s.noise,
+        second_core: s.second_core,
     };
     let mut host = Stepped::new(
         VirtualLink {
