@@ -11,8 +11,8 @@
 // PSM's FRCE_OFF.proc1 resets it there again. An event (SEV) from one core
 // is taken to come with each FIFO write, as every FIFO user does (the SDK's
 // and rp2040-hal's pushes SEV right after the write): rp2040js's SEV does
-// nothing, and a WFE may wake early anyway, so a waiting core only looks
-// again.
+// nothing, and a WFE may wake early anyway, so a core waiting in WFE only
+// looks again; one in WFI sleeps on, as on the chip.
 //
 // Not modelled: the MPU's protection (its registers hold what is written),
 // SEV outside a FIFO write, and core 1's own SysTick frequency following a
@@ -27,6 +27,7 @@ const ST_RDY = 1 << 1; // its TX FIFO has room
 const ST_WOF = 1 << 2; // written while full (sticky, cleared by writing it)
 const ST_ROE = 1 << 3; // read while empty (the same)
 const FIFO_DEPTH = 8;
+const WFE = 0xbf20; // the Thumb instruction a waiting core stopped at
 const SIO_IRQ_PROC = [15, 16];
 // Per core in the SIO: the divider (0x060-0x07c) and both interpolators (0x080-0x0fc).
 const PER_CORE_FROM = 0x060;
@@ -108,10 +109,17 @@ class CoreSio {
     this.core.setInterrupt(SIO_IRQ_PROC[this.cpu], this.rx.length > 0 || this.sticky !== 0);
   }
 
-  /** The other core's SEV: a WFE under way ends, one to come returns at once. */
+  /**
+   * The other core's SEV: a WFE under way ends, one to come returns at
+   * once. A WFI sleeps on: it wakes for interrupts alone, on the chip too.
+   */
   event() {
-    this.core.eventRegistered = true;
-    this.core.waiting = false;
+    const { core } = this;
+    core.eventRegistered = true;
+    if (core.waiting && core.rp2040.readUint16((core.PC - 2) >>> 0) === WFE) {
+      core.eventRegistered = false; // the WFE it ends takes the event
+      core.waiting = false;
+    }
   }
 }
 

@@ -56,15 +56,27 @@ test('a full FIFO refuses a ninth word and says so; an empty one, a read; writin
   assert.equal(bus1.readUint32(SIO + FIFO_ST) & (WOF | ROE), 0);
 });
 
-test("a word for core 0 raises its SIO interrupt, not core 1's, and wakes a core waiting for an event", () => {
-  const { rp, core1, bus1 } = chip();
+/** Core 0 asleep at a WFE (0xbf20) or a WFI (0xbf30) in SRAM. */
+function asleepAt(rp, opcode) {
+  rp.writeUint16(0x20000000, opcode);
+  rp.core.PC = 0x20000002; // past it, as rp2040js leaves a waiting core
   rp.core.waiting = true;
+  rp.core.eventRegistered = false;
+}
+
+test("a word for core 0 raises its SIO interrupt, not core 1's, and ends a WFE but not a WFI", () => {
+  const { rp, core1, bus1 } = chip();
+  asleepAt(rp, 0xbf20);
   bus1.writeUint32(SIO + FIFO_WR, 1);
   assert.ok(rp.core.pendingInterrupts & (1 << SIO_IRQ_PROC0));
   assert.equal(core1.pendingInterrupts & (1 << SIO_IRQ_PROC0), 0);
-  assert.equal(rp.core.waiting, false);
+  assert.equal(rp.core.waiting, false, 'the WFE ends');
   rp.readUint32(SIO + FIFO_RD);
   assert.equal(rp.core.pendingInterrupts & (1 << SIO_IRQ_PROC0), 0, 'drained, the line drops');
+  asleepAt(rp, 0xbf30);
+  bus1.writeUint32(SIO + FIFO_WR, 2);
+  assert.equal(rp.core.waiting, true, 'a WFI wakes for an interrupt, not an event');
+  assert.equal(rp.core.eventRegistered, true, 'the next WFE returns at once');
 });
 
 test('each core divides on its own divider', () => {

@@ -202,8 +202,9 @@ fn main() -> ! {
         let _ = if lit { led.set_high() } else { led.set_low() };
     };
     // Core 0 polls on while core 1 traces, as it did while it traced
-    // itself: sleeping meanwhile, a Pico lost frames on its PIO spare links
-    // once a neighbour had died (tests/rp2040.rs, the bypass).
+    // itself: a first version that slept meanwhile, woken by the FIFO's
+    // interrupt, lost frames on its PIO spare links once a neighbour had
+    // died (tests/rp2040.rs, the bypass), for a cause not found.
     let tracing = || clock.1.as_ref().is_some_and(|c| !c.idle());
     raychain_board::run_spares(node, (up, down, up_spare, down_spare), &clock, 1000, show, tracing)
 }
