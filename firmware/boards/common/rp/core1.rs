@@ -19,8 +19,9 @@ use heapless::Deque;
 
 /// Looks for a result's second word, which core 1 writes right after its
 /// first: far more than the few cycles between them. Past it, core 1 has
-/// stopped (a fault): the node keeps routing, its patch stays unfinished,
-/// and the host hands that patch to another board once it is overdue.
+/// stopped (a fault): the node keeps routing, its patch stays unfinished
+/// and the host hands that patch to another board once it is overdue. It
+/// loads no new scene either, as the stopped core may still read the old.
 const LATER_WORD_TRIES: u32 = 10_000;
 
 /// Core 1's stack: the tracer's recursion and nothing else (no interrupt
@@ -33,7 +34,7 @@ const _: fn() = || {
     shared::<Scene>();
 };
 
-/// Core 0's side: the FIFO, and how many pixels are out.
+/// Core 0's side: the FIFO, and which pixels are out.
 pub struct Core1 {
     fifo: RefCell<crate::hal::sio::SioFifo>,
     /// The pixels out, in the order handed over (column and row, as sent).
