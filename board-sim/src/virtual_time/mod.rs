@@ -494,8 +494,8 @@ impl VirtualChain {
         if let Some(core1) = &n.clock.core1 {
             core1.settle(done);
             // A busy core 0 polls again straight away, which costs it a
-            // poll; it looks anyway when core 1's next pixel is done, as its
-            // FIFO interrupt wakes it.
+            // poll; and as it polls on while core 1 traces, it sees each of
+            // core 1's pixels when it is done.
             busy = busy.map(|b| b.max(t + n.clock.pixel.ns(c.poll_cycles.max(1))));
             if let Some(next) = core1.next_done() {
                 busy = Some(busy.map_or(next, |b| b.min(next)).max(done));
