@@ -172,33 +172,33 @@ class Core1Bus {
     this.rp.onBreak(code);
   }
 
+  /** Whether `address` is one of core 1's own: its PPB or its SIO. */
   own(address) {
-    return address >>> 12 === PPB_PAGE ? this.ppb : address >= SIO_BASE && address < SIO_END ? this.sio : null;
+    return address >>> 12 === PPB_PAGE || (address >= SIO_BASE && address < SIO_END);
   }
 
   readUint32(address) {
     address >>>= 0;
-    const p = this.own(address);
-    if (p === null) return this.rp.readUint32(address);
-    return p === this.ppb ? p.readUint32(address & 0xfff) : p.readUint32(address - SIO_BASE);
+    if (address >>> 12 === PPB_PAGE) return this.ppb.readUint32(address & 0xfff);
+    if (address >= SIO_BASE && address < SIO_END) return this.sio.readUint32(address - SIO_BASE);
+    return this.rp.readUint32(address);
   }
 
   writeUint32(address, value) {
     address >>>= 0;
-    const p = this.own(address);
-    if (p === null) this.rp.writeUint32(address, value);
-    else if (p === this.ppb) p.writeUint32(address & 0xfff, value >>> 0);
-    else p.writeUint32(address - SIO_BASE, value >>> 0);
+    if (address >>> 12 === PPB_PAGE) this.ppb.writeUint32(address & 0xfff, value >>> 0);
+    else if (address >= SIO_BASE && address < SIO_END) this.sio.writeUint32(address - SIO_BASE, value >>> 0);
+    else this.rp.writeUint32(address, value);
   }
 
   readUint16(address) {
-    if (this.own(address >>> 0) === null) return this.rp.readUint16(address);
+    if (!this.own(address >>> 0)) return this.rp.readUint16(address);
     const word = this.readUint32(address & ~3);
     return (word >>> ((address & 2) * 8)) & 0xffff;
   }
 
   readUint8(address) {
-    if (this.own(address >>> 0) === null) return this.rp.readUint8(address);
+    if (!this.own(address >>> 0)) return this.rp.readUint8(address);
     const word = this.readUint32(address & ~3);
     return (word >>> ((address & 3) * 8)) & 0xff;
   }
@@ -212,12 +212,12 @@ class Core1Bus {
   }
 
   writeUint16(address, value) {
-    if (this.own(address >>> 0) === null) this.rp.writeUint16(address, value);
+    if (!this.own(address >>> 0)) this.rp.writeUint16(address, value);
     else this.writeNarrow(address, value, 16);
   }
 
   writeUint8(address, value) {
-    if (this.own(address >>> 0) === null) this.rp.writeUint8(address, value);
+    if (!this.own(address >>> 0)) this.rp.writeUint8(address, value);
     else this.writeNarrow(address, value, 8);
   }
 }
